@@ -1,0 +1,1 @@
+"""pybullet manipulation cell: UR5 or Panda, randomized tabletop scene, task library, scripted experts."""

@@ -1,0 +1,1 @@
+"""Topic contract, QoS, status events, parameter schema and node/test helpers shared by every VLAS cell package."""

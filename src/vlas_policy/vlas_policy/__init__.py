@@ -1,0 +1,1 @@
+"""VLAS policy model, training, policy_node and the action detokenizer with ruckig smoothing."""

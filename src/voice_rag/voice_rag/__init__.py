@@ -1,0 +1,1 @@
+"""Voiceprint identification and the personal knowledge store (Voice RAG)."""
