@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-
 from vlas_common.testing import RosClient, RosGraph
 
 

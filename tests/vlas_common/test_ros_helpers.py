@@ -2,9 +2,9 @@
 
 import pytest
 from std_msgs.msg import String
+from vlas_common.testing import RosClient, next_domain_id
 
 from vlas_common import topics
-from vlas_common.testing import RosClient, next_domain_id
 
 pytestmark = pytest.mark.ros
 

@@ -4,7 +4,6 @@ import math
 from dataclasses import dataclass
 
 import pytest
-
 from vlas_common.params import param
 from vlas_common.status import EventCounter, decode_event, encode_event, make_event
 

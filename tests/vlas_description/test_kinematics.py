@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-
 from vlas_description.ee_action import (
     POS_SCALE_M,
     ROT_SCALE_RAD,
