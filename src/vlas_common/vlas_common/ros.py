@@ -27,8 +27,14 @@ class StatusPublisher:
         n = self.counts.bump(event)
         evt = make_event(self._node.get_name(), event, level, count=n, **details)
         text = encode_event(evt)
-        log = self._node.get_logger()
-        {"info": log.info, "warn": log.warning, "error": log.error}[level](f"{event}: {text}")
+        log, line = self._node.get_logger(), f"{event}: {text}"
+        # rclpy fixes a call site's severity on first use: one call site per level.
+        if level == "error":
+            log.error(line)
+        elif level == "warn":
+            log.warning(line)
+        else:
+            log.info(line)
         self._pub.publish(String(data=text))
         return evt
 

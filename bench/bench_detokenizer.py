@@ -1,0 +1,154 @@
+"""Detokenizer timings: one control cycle, one IK solve, and the real loop's period jitter.
+
+    source env.sh && python bench/bench_detokenizer.py [--robot ur5] [--loop-seconds 10]
+
+1. control cycle: one ruckig update (JointStreamer.step) plus building the /joint_cmd
+   JointState, while the target changes every 12 cycles (as at 10 Hz policy steps);
+   also the whole Detokenizer.tick including the IK of the cycles that take a step.
+2. IK solve: Kinematics.ik for a goal one full relative action (2 cm, 0.05 rad per axis) away,
+   seeded from the current joints, as the detokenizer calls it.
+3. loop jitter (UR5): detokenizer_node and ur5_driver_stub (standalone) run as processes for
+   `--loop-seconds` while chunks arrive every 0.4 s; the /joint_cmd header stamps (taken in
+   the timer callback) give the period of the real 125 Hz timer loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from sensor_msgs.msg import JointState
+from vlas_description.kinematics import Kinematics
+from vlas_description.robots import load_robot
+from vlas_policy.detokenizer import Detokenizer, DetokenizerParams
+from vlas_policy.smoothing import JointStreamer
+
+from vlas_policy import action_tokens as tok
+
+
+def stats_ms(samples_s) -> str:
+    a = np.asarray(samples_s) * 1e3
+    return (
+        f"median {np.median(a):.3f} ms  p99 {np.percentile(a, 99):.3f} ms  "
+        f"max {a.max():.3f} ms  (n={a.size})"
+    )
+
+
+def bench_cycle(robot, n: int) -> None:
+    rng = np.random.default_rng(0)
+    lim = robot.limits
+    streamer = JointStreamer(lim, robot.control_rate_hz)
+    q0 = np.append(robot.home, robot.gripper_open)
+    streamer.reset(q0)
+    names = list(robot.joint_names)
+    times = []
+    for k in range(n):
+        if k % 12 == 0:
+            streamer.set_target(q0 + rng.uniform(-0.3, 0.3, q0.size) * (lim.upper - lim.lower) / 8)
+        t = time.perf_counter()
+        cmd = streamer.step()
+        msg = JointState()
+        msg.name = names
+        msg.position = cmd.position.tolist()
+        msg.velocity = cmd.velocity.tolist()
+        times.append(time.perf_counter() - t)
+    print(f"control cycle (ruckig update + JointState): {stats_ms(times)}")
+
+    detok = Detokenizer(DetokenizerParams(robot=robot.name))
+    detok.set_joint_state(names, q0)
+    times, dt = [], 1.0 / robot.control_rate_hz
+    lo, hi = tok.action_token_range(detok.params.vocab_size)
+    for k in range(n):
+        now = k * dt
+        if k % 50 == 0:  # a 5-step chunk every 0.4 s, as the policy sends them
+            detok.submit_chunk(rng.integers(lo, hi + 1, 35), (5, 7), now)
+        t = time.perf_counter()
+        cmd = detok.tick(now)
+        times.append(time.perf_counter() - t)
+        detok.set_joint_state(names, cmd.position)
+    print(f"Detokenizer.tick (incl. IK on step cycles):  {stats_ms(times)}")
+
+
+def bench_ik(robot, n: int) -> None:
+    from vlas_description.ee_action import apply_action
+
+    kin = Kinematics(robot)
+    rng = np.random.default_rng(1)
+    times, ok, q = [], 0, robot.home.copy()
+    for _ in range(n):
+        pose = kin.fk(q)
+        action = np.append(rng.choice([-1.0, 1.0], 6), 1.0)
+        goal = apply_action(pose, action, robot.workspace)
+        t = time.perf_counter()
+        res = kin.ik(goal, q)
+        times.append(time.perf_counter() - t)
+        ok += res.success
+        q = res.q if res.success else robot.home.copy()
+    print(f"IK solve (one full action step away):       {stats_ms(times)}  success {ok}/{n}")
+
+
+def bench_loop(seconds: float) -> None:
+    from std_msgs.msg import Int32MultiArray, MultiArrayDimension
+    from vlas_common.qos import COMMAND_QOS
+    from vlas_common.testing import RosClient, RosGraph
+
+    from vlas_common import topics
+
+    graph = RosGraph()
+    client = None
+    try:
+        graph.start("ur5_driver_stub", "ur5_driver_stub", params={"standalone": True})
+        graph.start("vlas_policy", "detokenizer_node", params={"robot": "ur5"})
+        client = RosClient(graph.domain_id, "bench_client")
+        cmds = client.collect(topics.JOINT_CMD, COMMAND_QOS)
+        pub = client.node.create_publisher(Int32MultiArray, topics.ACTION_TOKENS.name, COMMAND_QOS)
+        client.wait_for(lambda: len(cmds) > 50, 30.0, "/joint_cmd from detokenizer_node")
+        cmds.clear()
+        rng = np.random.default_rng(2)
+        vocab = tok.DEFAULT_VOCAB_SIZE
+        end, next_chunk = time.monotonic() + seconds, 0.0
+        while time.monotonic() < end:
+            if time.monotonic() >= next_chunk:
+                actions = rng.uniform(-0.5, 0.5, (5, 7))
+                msg = Int32MultiArray(data=tok.encode(actions, vocab).reshape(-1).tolist())
+                msg.layout.dim = [
+                    MultiArrayDimension(label="step", size=5, stride=35),
+                    MultiArrayDimension(label="token", size=7, stride=7),
+                ]
+                pub.publish(msg)
+                next_chunk = time.monotonic() + 0.4
+            client.executor.spin_once(timeout_sec=0.002)
+        stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in cmds])
+    finally:
+        if client is not None:
+            client.close()
+        graph.close()
+    period = np.diff(stamps)
+    nominal = 1.0 / 125.0
+    jitter = np.abs(period - nominal)
+    print(
+        f"loop at 125 Hz for {seconds:.0f} s: {len(stamps)} commands "
+        f"({len(stamps) / (stamps[-1] - stamps[0]):.1f} Hz); period median "
+        f"{np.median(period) * 1e3:.3f} ms; jitter |period - 8 ms| median "
+        f"{np.median(jitter) * 1e3:.3f} ms, p99 {np.percentile(jitter, 99) * 1e3:.3f} ms, "
+        f"max {jitter.max() * 1e3:.3f} ms"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robot", default="ur5", choices=["ur5", "panda"])
+    ap.add_argument("--cycles", type=int, default=5000)
+    ap.add_argument("--ik-solves", type=int, default=1000)
+    ap.add_argument("--loop-seconds", type=float, default=10.0)
+    args = ap.parse_args()
+    robot = load_robot(args.robot)
+    bench_cycle(robot, args.cycles)
+    bench_ik(robot, args.ik_solves)
+    if args.loop_seconds > 0:
+        bench_loop(args.loop_seconds)
+
+
+if __name__ == "__main__":
+    main()

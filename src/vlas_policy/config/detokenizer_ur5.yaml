@@ -1,0 +1,12 @@
+# detokenizer_node for the UR5 (limits come from vlas_description's ur5.yaml).
+detokenizer_node:
+  ros__parameters:
+    robot: ur5
+    control_rate_hz: 125.0      # the UR control loop
+    action_rate_hz: 10.0        # policy steps per second
+    chunk_timeout_s: 1.0
+    vocab_size: 2304            # vlas_policy.action_tokens.DEFAULT_VOCAB_SIZE
+    limit_scale: 1.0
+    max_chunk_steps: 64
+    max_joint_step_rad: 0.5
+    resync_threshold_rad: 0.05

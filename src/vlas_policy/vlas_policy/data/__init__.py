@@ -1,0 +1,1 @@
+"""Generated training data: on-disk format, recording, corpora, the generator and the loader."""

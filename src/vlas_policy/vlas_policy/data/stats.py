@@ -1,0 +1,63 @@
+"""Dataset statistics, written beside the shards as stats.json.
+
+For demos: episodes, steps, success rate, counts per task family and robot, the speech/text
+split, voices and speakers used, and the per-dimension action quantiles q01/q99 (with mean,
+std, min, max) that normalization and the action tokenizer's range checks read. For ASR and
+SQA: samples, voices, and counts per question category.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from vlas_policy.data.loader import STATS_FILE, open_dataset
+
+
+def action_stats(actions: np.ndarray) -> dict:
+    """Per-dimension statistics of (N, 7) actions, as lists of 7 floats."""
+    a = np.asarray(actions, dtype=np.float64)
+    return {
+        "q01": np.quantile(a, 0.01, axis=0).tolist(),
+        "q99": np.quantile(a, 0.99, axis=0).tolist(),
+        "mean": a.mean(axis=0).tolist(),
+        "std": a.std(axis=0).tolist(),
+        "min": a.min(axis=0).tolist(),
+        "max": a.max(axis=0).tolist(),
+    }
+
+
+def compute_stats(root: str | Path, kind: str) -> dict:
+    """Statistics of the dataset in `root` (reads meta and actions, not images)."""
+    ds = open_dataset(root, kind)
+    metas = [ds.meta(j) for j in range(len(ds))]
+    voices = Counter(m["voice"] for m in metas)
+    out: dict = {"kind": kind, "records": len(ds), "n_voices": len(voices), "voices": dict(voices)}
+    if kind == "demos":
+        actions = [ds.actions(j) for j in range(len(ds))]
+        out |= {
+            "episodes": len(ds),
+            "steps": int(sum(len(a) for a in actions)),
+            "success_rate": float(np.mean([m["success"] for m in metas])),
+            "families": dict(Counter(m["family"] for m in metas)),
+            "robots": dict(Counter(m["robot"] for m in metas)),
+            "modality": dict(Counter(m["modality"] for m in metas)),
+            "templates_used": len({(m["family"], m["template"]) for m in metas}),
+            "speakers": dict(Counter(m["speaker"] for m in metas)),
+            "action": action_stats(np.concatenate(actions)),
+        }
+    elif kind == "sqa":
+        out["categories"] = dict(Counter(m["category"] for m in metas))
+    return out
+
+
+def write_stats(root: str | Path, kind: str) -> dict:
+    stats = compute_stats(root, kind)
+    path = Path(root) / STATS_FILE
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(stats, indent=2, sort_keys=True) + "\n")
+    tmp.replace(path)
+    return stats

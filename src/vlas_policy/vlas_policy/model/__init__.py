@@ -1,0 +1,1 @@
+"""The VLAS network and its processing: config, speech/vision encoders, tokenizer, checkpoints."""

@@ -1,0 +1,68 @@
+"""A VLAS checkpoint directory: config.json, model.safetensors, tokenizer.json, normalization.json.
+
+The frozen speech encoder is not stored (it is the packaged Whisper weights, or the local
+checkpoint the config names); everything trained here is.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_model, save_model
+
+from vlas_policy.model.config import VLASConfig
+from vlas_policy.model.modeling import VLASModel
+from vlas_policy.model.processor import NormStats, VLASProcessor
+from vlas_policy.model.tokenizer import TextTokenizer
+
+FILES = ("config.json", "model.safetensors", "tokenizer.json", "normalization.json")
+
+
+def save_checkpoint(path: str | Path, model: VLASModel, processor: VLASProcessor) -> Path:
+    """Write the four files atomically enough: each goes to a temp name, then is renamed."""
+    out = Path(path)
+    out.mkdir(parents=True, exist_ok=True)
+    writers = {
+        "config.json": model.cfg.save,
+        "model.safetensors": lambda p: save_model(model, str(p)),
+        "tokenizer.json": processor.tok.save,
+        "normalization.json": processor.stats.save,
+    }
+    for name, write in writers.items():
+        tmp = out / f".{name}.tmp"
+        write(tmp)
+        tmp.replace(out / name)
+    return out
+
+
+def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[VLASModel, VLASProcessor]:
+    """Model (eval mode, on `device`) and processor from a checkpoint directory."""
+    src = Path(path)
+    missing = [f for f in FILES if not (src / f).exists()]
+    if missing:
+        raise FileNotFoundError(f"checkpoint {src} lacks {', '.join(missing)}")
+    cfg = VLASConfig.load(src / "config.json")
+    tok = TextTokenizer.load(src / "tokenizer.json")
+    stats = NormStats.load(src / "normalization.json")
+    model = VLASModel(cfg, pretrained=False)
+    load_model(model, str(src / "model.safetensors"), device=str(torch.device(device)))
+    model.to(device).eval()
+    return model, VLASProcessor(cfg, tok, stats)
+
+
+def build(cfg: VLASConfig, tokenizer: TextTokenizer, stats: NormStats, seed: int = 0):
+    """A freshly initialised model and its processor; vocab_size defaults to the shared one."""
+    from vlas_policy.action_tokens import DEFAULT_VOCAB_SIZE, N_BINS
+
+    if not cfg.llm.path:
+        if cfg.vocab_size == 0:
+            cfg.vocab_size = DEFAULT_VOCAB_SIZE
+        if tokenizer.n_text > cfg.vocab_size - N_BINS:
+            raise ValueError(
+                f"vocab_size={cfg.vocab_size}: tokenizer has {tokenizer.n_text} text ids, "
+                f"more than the {cfg.vocab_size - N_BINS} slots before the action tokens"
+            )
+    torch.manual_seed(seed)
+    model = VLASModel(cfg)
+    return model, VLASProcessor(cfg, tokenizer, stats)

@@ -1,0 +1,178 @@
+"""Model configuration: dataclasses validated on construction, saved beside each checkpoint.
+
+The tiny defaults fit training on 2 CPU cores; setting a `path` on a part loads a local
+Hugging Face checkpoint of the same class instead (Whisper encoder, CLIP vision tower,
+Llama/Vicuna LLM), so the same code runs at the paper's scale.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+SPEECH_BACKENDS = ("ct2", "hf")
+
+
+def _check(cond: bool, name: str, value, why: str) -> None:
+    if not cond:
+        raise ValueError(f"{name}={value!r}: {why}")
+
+
+@dataclass
+class SpeechConfig:
+    """Frozen Whisper encoder + time reshape (reduction) + trainable 2-layer GELU MLP.
+
+    backend "ct2": CTranslate2 Whisper (path None = the packaged Whisper-base weights);
+    backend "hf": a local transformers Whisper checkpoint (e.g. large-v2), full 30 s window.
+    trim_to_utterance keeps only the encoder states that cover the clip (plus padding to a
+    multiple of `reduction`) instead of all 1500.
+    """
+
+    backend: str = "ct2"
+    path: str | None = None
+    hidden_size: int = 512  # Whisper-base d_model; large-v2 is 1280
+    n_mels: int = 80
+    reduction: int = 5
+    trim_to_utterance: bool = True
+    max_seconds: float = 30.0
+
+    def __post_init__(self):
+        _check(
+            self.backend in SPEECH_BACKENDS,
+            "speech.backend",
+            self.backend,
+            f"one of {SPEECH_BACKENDS}",
+        )
+        _check(self.hidden_size > 0, "speech.hidden_size", self.hidden_size, "must be positive")
+        _check(
+            self.n_mels == 80, "speech.n_mels", self.n_mels, "the frontend's log-mel has 80 bins"
+        )
+        _check(self.reduction >= 1, "speech.reduction", self.reduction, "must be >= 1")
+        _check(0 < self.max_seconds <= 30.0, "speech.max_seconds", self.max_seconds, "in (0, 30]")
+
+
+@dataclass
+class VisionConfig:
+    """CLIP-ViT tower on the two views stacked into one square image, then an MLP projector.
+
+    Each view is resized to (image_size/2, image_size) and the static view is put above the
+    gripper view, as in the paper. Patch tokens (no CLS) are average-pooled by `token_pool`
+    per side before the projector: 64 px / patch 8 = 8x8 patches, pool 2 -> 16 tokens.
+    """
+
+    path: str | None = None
+    image_size: int = 64
+    patch_size: int = 8
+    hidden_size: int = 128
+    num_layers: int = 4
+    num_heads: int = 4
+    intermediate_size: int = 256
+    token_pool: int = 2
+
+    def __post_init__(self):
+        _check(self.image_size % 2 == 0, "vision.image_size", self.image_size, "must be even")
+        _check(
+            self.image_size % self.patch_size == 0,
+            "vision.patch_size",
+            self.patch_size,
+            f"must divide image_size {self.image_size}",
+        )
+        side = self.image_size // self.patch_size
+        _check(
+            side % self.token_pool == 0, "vision.token_pool", self.token_pool, f"must divide {side}"
+        )
+        _check(
+            self.hidden_size % self.num_heads == 0,
+            "vision.num_heads",
+            self.num_heads,
+            "must divide hidden_size",
+        )
+
+    @property
+    def n_tokens(self) -> int:
+        return (self.image_size // self.patch_size // self.token_pool) ** 2
+
+
+@dataclass
+class LLMConfig:
+    """Llama decoder. With `path`, a local LlamaForCausalLM checkpoint (its vocabulary wins)."""
+
+    path: str | None = None
+    hidden_size: int = 256
+    num_layers: int = 4
+    num_heads: int = 4
+    intermediate_size: int = 688
+    max_positions: int = 512
+
+    def __post_init__(self):
+        _check(
+            self.hidden_size % self.num_heads == 0,
+            "llm.num_heads",
+            self.num_heads,
+            "must divide hidden_size",
+        )
+        _check(self.num_layers >= 1, "llm.num_layers", self.num_layers, "must be >= 1")
+        _check(self.max_positions >= 64, "llm.max_positions", self.max_positions, "must be >= 64")
+
+
+@dataclass
+class VLASConfig:
+    """The whole policy: parts, vocabulary, action chunk and proprioception layout."""
+
+    speech: SpeechConfig = field(default_factory=SpeechConfig)
+    vision: VisionConfig = field(default_factory=VisionConfig)
+    llm: LLMConfig = field(default_factory=LLMConfig)
+    vocab_size: int = 0  # text vocabulary + 256 action tokens; set from the tokenizer
+    chunk_size: int = 5  # r: steps of 7 action tokens per inference
+    action_dim: int = 7
+    robot: str = "ur5"  # vlas_description robot the proprio layout (and FK) belongs to
+    proprio_joints: list[str] = field(default_factory=list)  # /joint_states names, in order
+    proprio_tcp: bool = True  # append the FK TCP pose [x, y, z, roll, pitch, yaw] (base_link)
+    status_tokens: list[str] = field(default_factory=lambda: ["<go>", "<stop>"])
+    max_knowledge_tokens: int = 48
+    max_text_tokens: int = 32
+
+    def __post_init__(self):
+        for name, cls in (("speech", SpeechConfig), ("vision", VisionConfig), ("llm", LLMConfig)):
+            if isinstance(getattr(self, name), dict):
+                setattr(self, name, cls(**getattr(self, name)))
+        _check(self.vocab_size >= 0, "vocab_size", self.vocab_size, "must be >= 0")
+        _check(1 <= self.chunk_size <= 64, "chunk_size", self.chunk_size, "in 1..64")
+        _check(
+            self.action_dim == 7, "action_dim", self.action_dim, "the action token scheme is 7-D"
+        )
+        _check(
+            len(self.proprio_joints) > 0, "proprio_joints", self.proprio_joints, "name the joints"
+        )
+        _check(
+            len(self.status_tokens) == 2, "status_tokens", self.status_tokens, "[continue, stop]"
+        )
+        _check(
+            self.max_knowledge_tokens >= 0,
+            "max_knowledge_tokens",
+            self.max_knowledge_tokens,
+            ">= 0",
+        )
+        _check(self.max_text_tokens >= 1, "max_text_tokens", self.max_text_tokens, ">= 1")
+
+    @property
+    def proprio_dim(self) -> int:
+        """Joint positions, then the TCP pose: the data loader's Episode.proprio(t) layout."""
+        return len(self.proprio_joints) + (6 if self.proprio_tcp else 0)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+    @classmethod
+    def load(cls, path: str | Path) -> VLASConfig:
+        data = json.loads(Path(path).read_text())
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"{path}: unknown config fields {sorted(unknown)}")
+        return cls(**data)

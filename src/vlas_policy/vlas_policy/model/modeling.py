@@ -1,0 +1,233 @@
+"""The VLAS network: speech and vision projectors into a Llama decoder that emits action tokens.
+
+Prompt order (one sequence; see processor.py for the exact text markers):
+
+    <s> instruction: [speech tokens | instruction text] knowledge: [retrieved text]   <- prefix
+    observation: [16 vision tokens] [1 proprio token] action:                          <- suffix
+    -> 7*r action tokens, then one status token (<go> continue, <stop> task done)
+
+The per-instruction part comes first, so its KV cache is computed once per instruction and
+reused for every chunk (`prefill` then `decode_chunk`, which crops the cache back to the
+prefix); only the suffix and the 7*r+1 generated tokens run per chunk.
+
+Speech: frozen Whisper states (T, D) are regrouped 5 along time -> (T/5, 5D) and go through
+a 2-layer GELU MLP. Vision: see vision.py. Proprioception: joint positions through a linear
+layer into one token. The status token is the learned stop: it is trained to be <stop> on
+the chunk in which the demonstration ends.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+from transformers import DynamicCache, LlamaConfig, LlamaForCausalLM
+
+from vlas_policy.action_tokens import action_token_range
+from vlas_policy.model.config import VLASConfig
+from vlas_policy.model.vision import VisionTower
+
+IGNORE = -100
+
+
+class SpeechProjector(nn.Module):
+    """(T, D) encoder states -> (T/k, width): regroup k frames, then Linear-GELU-Linear."""
+
+    def __init__(self, in_dim: int, reduction: int, width: int):
+        super().__init__()
+        self.k = reduction
+        self.mlp = nn.Sequential(
+            nn.Linear(in_dim * reduction, width), nn.GELU(), nn.Linear(width, width)
+        )
+
+    def forward(self, states: torch.Tensor) -> torch.Tensor:
+        t = states.shape[0] - states.shape[0] % self.k
+        x = states[:t].reshape(t // self.k, -1)  # (T/k, k*D)
+        return self.mlp(x)
+
+
+@dataclass
+class Part:
+    """One piece of a prompt: kind is 'text' (ids), 'speech' ((T, D) states), 'image' or
+    'proprio' (an index into the batch's pixel / proprio tensors)."""
+
+    kind: str
+    value: object
+
+
+@dataclass
+class Batch:
+    """Prompts and targets of B examples, with the stacked images and proprio they point to."""
+
+    prompts: list[list[Part]]
+    targets: list[list[int]]
+    pixels: torch.Tensor | None  # (N_img, 3, S, S)
+    proprio: torch.Tensor | None  # (N_prop, P)
+
+
+class VLASModel(nn.Module):
+    def __init__(self, cfg: VLASConfig, pretrained: bool = True):
+        """`pretrained`: load the weights of parts that name a `path` (False when a VLAS
+        checkpoint's own weights will be loaded next: only the architecture is read)."""
+        super().__init__()
+        self.cfg = cfg
+        if cfg.llm.path:
+            if pretrained:
+                self.llm = LlamaForCausalLM.from_pretrained(cfg.llm.path)
+            else:
+                self.llm = LlamaForCausalLM(LlamaConfig.from_pretrained(cfg.llm.path))
+            lc = self.llm.config
+            cfg.vocab_size, cfg.llm.hidden_size = lc.vocab_size, lc.hidden_size
+            cfg.llm.num_layers, cfg.llm.num_heads = lc.num_hidden_layers, lc.num_attention_heads
+        else:
+            self.llm = LlamaForCausalLM(
+                LlamaConfig(
+                    vocab_size=cfg.vocab_size,
+                    hidden_size=cfg.llm.hidden_size,
+                    num_hidden_layers=cfg.llm.num_layers,
+                    num_attention_heads=cfg.llm.num_heads,
+                    num_key_value_heads=cfg.llm.num_heads,
+                    intermediate_size=cfg.llm.intermediate_size,
+                    max_position_embeddings=cfg.llm.max_positions,
+                    tie_word_embeddings=False,
+                )
+            )
+        width = cfg.llm.hidden_size
+        self.speech_projector = SpeechProjector(cfg.speech.hidden_size, cfg.speech.reduction, width)
+        self.vision = VisionTower(cfg.vision, width, pretrained)
+        self.proprio_projector = nn.Linear(cfg.proprio_dim, width)
+        self.action_lo, self.action_hi = action_token_range(cfg.vocab_size)
+
+    @property
+    def device(self) -> torch.device:
+        return self.proprio_projector.weight.device
+
+    # ---- embedding -------------------------------------------------------------------
+    def embed_parts(self, parts: list[Part], img: torch.Tensor | None, prop: torch.Tensor | None):
+        """Prompt parts -> (n, width); img/prop are this batch's projected tokens."""
+        table = self.llm.get_input_embeddings()
+        out = []
+        for p in parts:
+            if p.kind == "text":
+                out.append(table(torch.as_tensor(p.value, dtype=torch.long, device=self.device)))
+            elif p.kind == "speech":
+                states = torch.as_tensor(p.value, dtype=torch.float32, device=self.device)
+                out.append(self.speech_projector(states))
+            elif p.kind == "image":
+                out.append(img[p.value])
+            elif p.kind == "proprio":
+                out.append(prop[p.value][None])
+            else:
+                raise ValueError(f"unknown prompt part kind {p.kind!r}")
+        return torch.cat(out, dim=0)
+
+    def _modal_tokens(self, pixels, proprio):
+        img = self.vision(pixels.to(self.device)) if pixels is not None else None
+        prop = self.proprio_projector(proprio.to(self.device)) if proprio is not None else None
+        return img, prop
+
+    # ---- training --------------------------------------------------------------------
+    def forward(self, batch: Batch) -> dict:
+        """Teacher-forced cross-entropy on the target tokens; also action-token accuracy."""
+        img, prop = self._modal_tokens(batch.pixels, batch.proprio)
+        table = self.llm.get_input_embeddings()
+        seqs, labels = [], []
+        for parts, tgt in zip(batch.prompts, batch.targets, strict=True):
+            prompt = self.embed_parts(parts, img, prop)
+            t = torch.as_tensor(tgt, dtype=torch.long, device=self.device)
+            seqs.append(torch.cat([prompt, table(t)], dim=0))
+            labels.append(torch.cat([torch.full((len(prompt),), IGNORE, device=self.device), t]))
+        n = max(len(s) for s in seqs)
+        width = seqs[0].shape[1]
+        emb = torch.zeros(len(seqs), n, width, device=self.device)
+        lab = torch.full((len(seqs), n), IGNORE, dtype=torch.long, device=self.device)
+        mask = torch.zeros(len(seqs), n, dtype=torch.long, device=self.device)
+        for i, (s, y) in enumerate(zip(seqs, labels, strict=True)):
+            emb[i, : len(s)], lab[i, : len(s)], mask[i, : len(s)] = s, y, 1
+        out = self.llm(inputs_embeds=emb, attention_mask=mask, labels=lab)
+        with torch.no_grad():
+            pred = out.logits[:, :-1].argmax(-1)
+            gold = lab[:, 1:]
+            is_act = (gold >= self.action_lo) & (gold <= self.action_hi)
+            acc = (
+                (pred[is_act] == gold[is_act]).float().mean()
+                if is_act.any()
+                else torch.tensor(float("nan"))
+            )
+        return {"loss": out.loss, "action_acc": acc}
+
+    # ---- inference -------------------------------------------------------------------
+    @torch.no_grad()
+    def prefill(self, parts: list[Part]) -> tuple[DynamicCache, int]:
+        """Run the per-instruction prefix once; returns its KV cache and length."""
+        emb = self.embed_parts(parts, None, None)[None]
+        cache = DynamicCache()
+        self.llm(inputs_embeds=emb, past_key_values=cache, use_cache=True)
+        return cache, emb.shape[1]
+
+    @torch.no_grad()
+    def decode_chunk(
+        self,
+        suffix: list[Part],
+        pixels: torch.Tensor,
+        proprio: torch.Tensor,
+        steps: int,
+        status_ids: tuple[int, int],
+        cache: DynamicCache | None = None,
+        prefix_len: int = 0,
+        prefix: list[Part] | None = None,
+    ) -> tuple[np.ndarray, bool]:
+        """Greedy decode of steps*7 action tokens (constrained to the action range), then the
+        status token (constrained to {continue, stop}). With `cache`, the prefix KV is reused
+        (cropped back to `prefix_len` first); without, `prefix` is run again."""
+        img, prop = self._modal_tokens(pixels[None], proprio[None])
+        emb = self.embed_parts(suffix, img, prop)
+        if cache is None:
+            cache = DynamicCache()
+            emb = torch.cat([self.embed_parts(prefix, None, None), emb], dim=0)
+        elif cache.get_seq_length() > prefix_len:
+            cache.crop(prefix_len - cache.get_seq_length())  # drop the last chunk's tokens
+        table = self.llm.get_input_embeddings()
+        logits = self.llm(inputs_embeds=emb[None], past_key_values=cache, use_cache=True).logits[
+            0, -1
+        ]
+        tokens = []
+        for _ in range(steps * self.cfg.action_dim):
+            tok = int(logits[self.action_lo : self.action_hi + 1].argmax()) + self.action_lo
+            tokens.append(tok)
+            nxt = table(torch.tensor([[tok]], device=self.device))
+            logits = self.llm(inputs_embeds=nxt, past_key_values=cache, use_cache=True).logits[
+                0, -1
+            ]
+        go, stop = status_ids
+        done = bool(logits[stop] > logits[go])
+        return np.asarray(tokens, dtype=np.int64).reshape(steps, self.cfg.action_dim), done
+
+    @torch.no_grad()
+    def generate_text(self, parts: list[Part], eos_id: int, max_tokens: int) -> list[int]:
+        """Greedy text continuation (ASR / SQA evaluation), stopping at eos."""
+        cache = DynamicCache()
+        table = self.llm.get_input_embeddings()
+        pixels_needed = any(p.kind in ("image", "proprio") for p in parts)
+        if pixels_needed:
+            raise ValueError("generate_text takes speech/text prompts only")
+        logits = self.llm(
+            inputs_embeds=self.embed_parts(parts, None, None)[None],
+            past_key_values=cache,
+            use_cache=True,
+        ).logits[0, -1]
+        out = []
+        for _ in range(max_tokens):
+            logits[self.action_lo :] = -float("inf")
+            tok = int(logits.argmax())
+            if tok == eos_id:
+                break
+            out.append(tok)
+            logits = self.llm(
+                inputs_embeds=table(torch.tensor([[tok]], device=self.device)),
+                past_key_values=cache,
+                use_cache=True,
+            ).logits[0, -1]
+        return out

@@ -1,0 +1,80 @@
+"""Vision: the two camera views stacked into one image, a CLIP-ViT tower and an MLP projector.
+
+As in the paper, each view is resized to half height (size/2 x size) and the static view is
+put above the gripper view. The tiny tower is a `CLIPVisionModel` built from a config and
+trained here; `VisionConfig.path` loads a pretrained one (e.g. CLIP ViT-L/14-336) instead.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from transformers import CLIPVisionConfig, CLIPVisionModel
+
+from vlas_policy.model.config import VisionConfig
+
+CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
+CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
+
+
+def stack_views(static_rgb: np.ndarray, gripper_rgb: np.ndarray, size: int) -> torch.Tensor:
+    """Two (H, W, 3) uint8 views -> (3, size, size) float32, CLIP-normalized, static on top."""
+    halves = []
+    for name, view in (("static_rgb", static_rgb), ("gripper_rgb", gripper_rgb)):
+        view = np.asarray(view)
+        if view.ndim != 3 or view.shape[2] != 3 or view.dtype != np.uint8:
+            raise ValueError(f"{name}: expected (H, W, 3) uint8, got {view.shape} {view.dtype}")
+        x = torch.from_numpy(np.ascontiguousarray(view)).permute(2, 0, 1)[None].float() / 255.0
+        x = F.interpolate(
+            x, size=(size // 2, size), mode="bilinear", antialias=True, align_corners=False
+        )
+        halves.append(x[0])
+    img = torch.cat(halves, dim=1)  # (3, size, size)
+    mean = torch.tensor(CLIP_MEAN).view(3, 1, 1)
+    std = torch.tensor(CLIP_STD).view(3, 1, 1)
+    return (img - mean) / std
+
+
+class VisionTower(nn.Module):
+    """(B, 3, S, S) pixels -> (B, n_tokens, llm_width) embeddings."""
+
+    def __init__(self, cfg: VisionConfig, llm_width: int, pretrained: bool = True):
+        super().__init__()
+        if cfg.path:
+            if pretrained:
+                self.encoder = CLIPVisionModel.from_pretrained(cfg.path)
+            else:
+                self.encoder = CLIPVisionModel(CLIPVisionConfig.from_pretrained(cfg.path))
+            vc = self.encoder.config
+            cfg.image_size, cfg.patch_size, cfg.hidden_size = (
+                vc.image_size,
+                vc.patch_size,
+                vc.hidden_size,
+            )
+            cfg.__post_init__()
+        else:
+            self.encoder = CLIPVisionModel(
+                CLIPVisionConfig(
+                    image_size=cfg.image_size,
+                    patch_size=cfg.patch_size,
+                    hidden_size=cfg.hidden_size,
+                    num_hidden_layers=cfg.num_layers,
+                    num_attention_heads=cfg.num_heads,
+                    intermediate_size=cfg.intermediate_size,
+                )
+            )
+        self.cfg = cfg
+        self.projector = nn.Sequential(
+            nn.Linear(cfg.hidden_size, llm_width), nn.GELU(), nn.Linear(llm_width, llm_width)
+        )
+
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        h = self.encoder(pixel_values=pixels).last_hidden_state[:, 1:]  # (B, side*side, C), no CLS
+        side = self.cfg.image_size // self.cfg.patch_size
+        if self.cfg.token_pool > 1:
+            b, _, c = h.shape
+            grid = h.transpose(1, 2).reshape(b, c, side, side)
+            h = F.avg_pool2d(grid, self.cfg.token_pool).flatten(2).transpose(1, 2)
+        return self.projector(h)  # (B, n_tokens, llm_width)

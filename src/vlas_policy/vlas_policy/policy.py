@@ -1,0 +1,159 @@
+"""The ROS-free policy core (LeRobot-style): reset(), an action chunk queue, predict_chunk().
+
+    policy = VLASPolicy.from_checkpoint("path/to/checkpoint")
+    policy.set_instruction(speech_samples=samples, knowledge="Alice's cup is the blue one.")
+    chunk = policy.predict_chunk(obs)       # Chunk(tokens (r, 7) int64, stop)
+    tokens = policy.select_action(obs)      # one (7,) row, refilling the queue when empty
+
+Per instruction, the Whisper states are computed once and the prompt prefix (speech or text
+instruction + knowledge) is run once through the LLM; each chunk then reuses that KV cache
+and runs only the observation suffix and the 7*r generated tokens. Both caches can be
+switched off to measure what they save (bench/bench_policy_latency.py).
+
+The learned stop: after the r*7 action tokens the model emits a status token, <stop> on the
+chunk where its demonstrations ended; `Chunk.stop` reports it (read only when r equals the
+trained chunk size, since other positions were never trained).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vlas_policy.model.checkpoint import load_checkpoint
+from vlas_policy.model.modeling import VLASModel
+from vlas_policy.model.processor import VLASProcessor
+from vlas_policy.model.speech_encoder import SpeechEncoder
+
+
+@dataclass
+class Observation:
+    static_rgb: np.ndarray  # (H, W, 3) uint8
+    gripper_rgb: np.ndarray  # (H, W, 3) uint8
+    proprio: np.ndarray  # joint positions in config.proprio_joints order
+
+
+@dataclass
+class Chunk:
+    tokens: np.ndarray  # (r, 7) action token ids
+    stop: bool  # the model's own end-of-task signal
+
+
+class VLASPolicy:
+    def __init__(
+        self,
+        model: VLASModel,
+        processor: VLASProcessor,
+        speech_encoder: SpeechEncoder | None = None,
+        r: int | None = None,
+        prefix_cache: bool = True,
+        speech_cache: bool = True,
+    ):
+        self.model, self.proc = model.eval(), processor
+        self.speech_encoder = speech_encoder
+        self.r = int(r or model.cfg.chunk_size)
+        if not 1 <= self.r <= 64:
+            raise ValueError(f"r={self.r}: must be in 1..64")
+        self.prefix_cache, self.speech_cache = prefix_cache, speech_cache
+        self.queue: deque[np.ndarray] = deque(maxlen=self.r)
+        self.reset()
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | Path, device: str = "cpu", r: int | None = None, **kw
+    ) -> VLASPolicy:
+        model, proc = load_checkpoint(path, device)
+        encoder = SpeechEncoder(model.cfg.speech, device=device)
+        return cls(model, proc, encoder, r=r, **kw)
+
+    @property
+    def vocab_size(self) -> int:
+        return self.model.cfg.vocab_size
+
+    def reset(self) -> None:
+        """Forget the instruction, its caches and any queued actions."""
+        self.queue.clear()
+        self._text: str | None = None
+        self._samples: np.ndarray | None = None
+        self._states: np.ndarray | None = None
+        self._knowledge = ""
+        self._prefix = None
+        self._cache = None
+        self._prefix_len = 0
+        self.stopped = False
+
+    @property
+    def has_instruction(self) -> bool:
+        return self._text is not None or self._samples is not None or self._states is not None
+
+    def set_instruction(
+        self,
+        text: str | None = None,
+        speech_samples: np.ndarray | None = None,
+        speech_states: np.ndarray | None = None,
+        knowledge: str = "",
+    ) -> None:
+        """A new instruction: drops the queue; speech wins over text when both are given."""
+        self.reset()
+        if speech_samples is None and speech_states is None and not text:
+            raise ValueError("an instruction needs text, speech_samples or speech_states")
+        if speech_samples is not None and speech_states is None and self.speech_encoder is None:
+            raise ValueError("speech_samples given but the policy has no speech encoder")
+        self._text, self._samples, self._states = text, speech_samples, speech_states
+        self.set_knowledge(knowledge)
+
+    def set_knowledge(self, knowledge: str) -> None:
+        """Knowledge that arrived after the instruction: rebuild the prefix, keep the speech."""
+        self._knowledge = knowledge or ""
+        self._prefix = self._cache = None
+        self.queue.clear()
+
+    def _speech_states(self) -> np.ndarray | None:
+        if self._states is not None:
+            return self._states
+        if self._samples is None:
+            return None
+        states = self.speech_encoder.encode(self._samples)
+        if self.speech_cache:
+            self._states = states
+        return states
+
+    def _prefix_parts(self):
+        if self._prefix is None or not self.speech_cache:
+            states = self._speech_states()
+            text = None if states is not None else self._text
+            self._prefix = self.proc.prefix(text, states, self._knowledge)
+            self._cache = None
+        return self._prefix
+
+    def predict_chunk(self, obs: Observation) -> Chunk:
+        """r steps of 7 action tokens for this observation, and the learned stop."""
+        if not self.has_instruction:
+            raise RuntimeError("predict_chunk before set_instruction")
+        prefix = self._prefix_parts()
+        if self.prefix_cache and self._cache is None:
+            self._cache, self._prefix_len = self.model.prefill(prefix)
+        pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)
+        proprio = self.proc.proprio(obs.proprio)
+        tokens, stop = self.model.decode_chunk(
+            self.proc.suffix(),
+            pixels,
+            proprio,
+            self.r,
+            self.proc.status_ids,
+            cache=self._cache if self.prefix_cache else None,
+            prefix_len=self._prefix_len,
+            prefix=prefix,
+        )
+        stop = stop and self.r == self.model.cfg.chunk_size
+        self.stopped = self.stopped or stop
+        return Chunk(tokens, stop)
+
+    def select_action(self, obs: Observation) -> np.ndarray:
+        """One (7,) token row; a new chunk is predicted only when the queue is empty."""
+        if not self.queue:
+            self.queue.extend(self.predict_chunk(obs).tokens)
+        return self.queue.popleft()

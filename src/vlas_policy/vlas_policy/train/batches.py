@@ -1,0 +1,175 @@
+"""What training reads, and how it becomes model batches.
+
+The interface (vlas_policy.data.loader provides exactly these; tests build them directly):
+
+- demo episodes: objects with `instruction` (str), `knowledge` (str, '' when none),
+  `static_rgb` / `gripper_rgb` (T, H, W, 3) uint8, `actions` (T, 7) float32 in [-1, 1],
+  `n_steps`, `proprio(t)` -> (J + 6,) float32 (joints in /joint_states order of
+  `meta["robot"]`, then the TCP pose), `action_chunk(t, r)` -> (r, 7), `speech_wav` (bytes,
+  the instruction spoken; b'' when none) and `meta` with "robot".
+- ASR samples: `text`, `speech_wav`.   SQA samples: `question`, `answer`, `knowledge`,
+  `static_rgb`, `gripper_rgb`, `speech_wav`.
+
+Frozen Whisper states are computed once per clip (keyed by clip_id, the first 16 hex of the
+sha256 of the WAV bytes) into an HDF5 `SpeechStore`, so training never runs the encoder
+twice for a clip. Demo steps are flattened into an in-memory `StepTable`; the step t sample
+is (views at t, proprio at t) -> (actions t..t+r-1, done = the episode ends in this chunk).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+from tqdm import tqdm
+from vlas_policy.model.modeling import Batch
+from vlas_policy.model.processor import VLASProcessor
+
+
+def clip_id(wav: bytes) -> str:
+    return hashlib.sha256(bytes(wav)).hexdigest()[:16]
+
+
+class SpeechStore:
+    """clip_id -> (T, D) float16 Whisper states in one HDF5 file, filled once per clip."""
+
+    def __init__(self, path: str | Path, encoder_tag: str):
+        self.path = Path(path)
+        self.tag = encoder_tag
+        self._mem: dict[str, np.ndarray] = {}
+        if self.path.exists():
+            with h5py.File(self.path, "r") as f:
+                if f.attrs.get("encoder", "") != encoder_tag:
+                    raise ValueError(
+                        f"{self.path}: states of encoder {f.attrs.get('encoder')!r}, "
+                        f"this model uses {encoder_tag!r}; pass another --speech-store"
+                    )
+                for k in f:
+                    self._mem[k] = f[k][()]
+
+    def __contains__(self, cid: str) -> bool:
+        return cid in self._mem
+
+    def __len__(self) -> int:
+        return len(self._mem)
+
+    def get(self, cid: str) -> np.ndarray:
+        return self._mem[cid].astype(np.float32)
+
+    def fill(self, wavs: Iterable[bytes], encoder, progress: bool = True) -> int:
+        """Encode every clip not stored yet (decode -> log-mel -> Whisper); returns how many."""
+        from vlas_speech.frontend import decode_audio
+
+        todo = {}
+        for wav in wavs:
+            if wav:
+                cid = clip_id(wav)
+                if cid not in self._mem:
+                    todo[cid] = wav
+        if not todo:
+            return 0
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with h5py.File(self.path, "a") as f:
+            f.attrs["encoder"] = self.tag
+            for cid, wav in tqdm(todo.items(), desc="speech states", disable=not progress):
+                samples, _ = decode_audio(wav)
+                states = encoder.encode(samples).astype(np.float16)
+                f.create_dataset(cid, data=states)
+                self._mem[cid] = states
+        return len(todo)
+
+
+def encoder_tag(speech_cfg) -> str:
+    return f"{speech_cfg.backend}:{speech_cfg.path or 'whisper-base'}:trim={speech_cfg.trim_to_utterance}"
+
+
+@dataclass
+class StepTable:
+    """Every demo step flattened: arrays indexed by global step, texts per episode."""
+
+    static_rgb: np.ndarray  # (N, H, W, 3) uint8
+    gripper_rgb: np.ndarray  # (N, H, W, 3) uint8
+    proprio: np.ndarray  # (N, P) float32
+    chunks: np.ndarray  # (N, r, 7) float32
+    done: np.ndarray  # (N,) bool
+    episode: np.ndarray  # (N,) int: index into the per-episode lists
+    instruction: list[str]
+    knowledge: list[str]
+    clip: list[str | None]  # clip_id of the spoken instruction
+
+    def __len__(self) -> int:
+        return len(self.done)
+
+    @classmethod
+    def from_episodes(cls, episodes: Iterable, r: int, robot: str | None = None) -> StepTable:
+        """Episodes of `robot` only (the proprio layout is per robot); None keeps all."""
+        cols: dict[str, list] = {k: [] for k in ("s", "g", "p", "c", "d", "e")}
+        instr, know, clips = [], [], []
+        for ep in episodes:
+            if robot is not None and ep.meta.get("robot", robot) != robot:
+                continue
+            e, n = len(instr), ep.n_steps
+            instr.append(ep.instruction)
+            know.append(ep.knowledge or "")
+            clips.append(clip_id(ep.speech_wav) if ep.speech_wav else None)
+            cols["s"].append(ep.static_rgb)
+            cols["g"].append(ep.gripper_rgb)
+            cols["p"].append(np.stack([ep.proprio(t) for t in range(n)]))
+            cols["c"].append(np.stack([ep.action_chunk(t, r) for t in range(n)]))
+            cols["d"].append(np.arange(n) + r >= n)
+            cols["e"].append(np.full(n, e))
+        if not instr:
+            raise ValueError(f"no demo episodes (robot={robot!r})")
+        cat = {k: np.concatenate(v) for k, v in cols.items()}
+        return cls(
+            cat["s"], cat["g"], cat["p"].astype(np.float32), cat["c"].astype(np.float32),
+            cat["d"].astype(bool), cat["e"], instr, know, clips,
+        )  # fmt: skip
+
+
+def robot_batch(
+    table: StepTable,
+    idx: Sequence[int],
+    proc: VLASProcessor,
+    store: SpeechStore | None,
+    speech_fraction: float,
+    rng: np.random.Generator,
+) -> Batch:
+    """Steps `idx` as one batch; each uses its spoken instruction with prob speech_fraction."""
+    prompts, targets, pixels, proprio = [], [], [], []
+    for i, j in enumerate(idx):
+        e = int(table.episode[j])
+        cid = table.clip[e]
+        speak = (
+            store is not None
+            and cid is not None
+            and cid in store
+            and rng.random() < speech_fraction
+        )
+        states = store.get(cid) if speak else None
+        text = None if speak else table.instruction[e]
+        prompts.append(proc.prefix(text, states, table.knowledge[e]) + proc.suffix(i, i))
+        targets.append(proc.action_targets(table.chunks[j], bool(table.done[j])))
+        pixels.append(proc.pixels(table.static_rgb[j], table.gripper_rgb[j]))
+        proprio.append(proc.proprio(table.proprio[j]))
+    return Batch(prompts, targets, torch.stack(pixels), torch.stack(proprio))
+
+
+def speech_text_batch(samples: Sequence, proc: VLASProcessor, store: SpeechStore) -> Batch:
+    """ASR samples (have `text`) and SQA samples (have `answer`, images) in one batch."""
+    prompts, targets, pixels = [], [], []
+    for s in samples:
+        states = store.get(clip_id(s.speech_wav))
+        if hasattr(s, "answer"):
+            prompts.append(proc.sqa_prompt(states, s.knowledge, image_index=len(pixels)))
+            pixels.append(proc.pixels(s.static_rgb, s.gripper_rgb))
+            targets.append(proc.text_targets(s.answer))
+        else:
+            prompts.append(proc.asr_prompt(states))
+            targets.append(proc.text_targets(s.text))
+    return Batch(prompts, targets, torch.stack(pixels) if pixels else None, None)

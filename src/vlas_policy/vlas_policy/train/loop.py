@@ -1,0 +1,208 @@
+"""One training loop for every stage: seeded, resumable, with progress bar and loss curves.
+
+Batches are drawn by a function of the step number alone (its own seeded generator), so a
+resumed run sees exactly the batches the uninterrupted one would have. Every `ckpt_every`
+steps the model, the optimizer and the loss log are written to `<out>/resume/` (a temp
+directory renamed into place, so a kill never leaves a half-written state); a new run with
+the same `out_dir` continues from there. At the end the checkpoint files, the train config,
+`loss.csv` and `loss.png` are written to `<out>`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_model, save_model
+from tqdm import tqdm
+
+from vlas_policy.model.checkpoint import save_checkpoint
+from vlas_policy.model.modeling import Batch, VLASModel
+from vlas_policy.model.processor import VLASProcessor
+
+STAGES = ("text", "asr", "sqa", "robot", "vla")
+
+
+@dataclass
+class TrainConfig:
+    """One stage's run. stage: text (0, LM warm-up on the project text), asr (I), sqa (II),
+    robot (III, VLAS: speech and text instructions) or vla (the text-only baseline)."""
+
+    stage: str
+    out_dir: str
+    init_from: str | None = None  # previous stage's checkpoint directory
+    steps: int = 1000
+    batch_size: int = 16
+    lr: float = 3e-4
+    warmup_ratio: float = 0.03
+    grad_clip: float = 1.0
+    speech_fraction: float = 0.5  # robot stage: share of samples given as speech
+    seed: int = 0
+    ckpt_every: int = 200
+    eval_every: int = 100
+    threads: int = 2
+
+    def __post_init__(self):
+        def check(ok, name, why):
+            if not ok:
+                raise ValueError(f"{name}={getattr(self, name)!r}: {why}")
+
+        check(self.stage in STAGES, "stage", f"one of {STAGES}")
+        check(self.steps >= 1, "steps", "must be >= 1")
+        check(self.batch_size >= 1, "batch_size", "must be >= 1")
+        check(0 < self.lr < 1, "lr", "in (0, 1)")
+        check(0 <= self.warmup_ratio < 1, "warmup_ratio", "in [0, 1)")
+        check(0 <= self.speech_fraction <= 1, "speech_fraction", "in [0, 1]")
+        check(self.ckpt_every >= 1, "ckpt_every", "must be >= 1")
+        check(self.eval_every >= 1, "eval_every", "must be >= 1")
+        check(self.threads >= 1, "threads", "must be >= 1")
+
+    def save(self, path: Path) -> None:
+        path.write_text(json.dumps(asdict(self), indent=2) + "\n")
+
+
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    """Linear warmup over warmup_ratio of the steps, then cosine to zero (the paper's schedule)."""
+    warm = max(1, int(cfg.warmup_ratio * cfg.steps))
+    if step < warm:
+        return cfg.lr * (step + 1) / warm
+    t = (step - warm) / max(1, cfg.steps - warm)
+    return cfg.lr * 0.5 * (1 + math.cos(math.pi * t))
+
+
+def _save_resume(out: Path, model, opt, log: list[dict], step: int) -> None:
+    tmp, final = out / ".resume.tmp", out / "resume"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    save_model(model, str(tmp / "model.safetensors"))
+    torch.save(opt.state_dict(), tmp / "optimizer.pt")
+    (tmp / "progress.json").write_text(json.dumps({"step": step, "log": log}))
+    old = out / ".resume.old"
+    if final.exists():
+        final.replace(old)
+    tmp.replace(final)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _load_resume(out: Path, model, opt) -> tuple[int, list[dict]]:
+    state = out / "resume"
+    if not (state / "progress.json").exists():
+        return 0, []
+    load_model(model, str(state / "model.safetensors"))
+    opt.load_state_dict(torch.load(state / "optimizer.pt", weights_only=True))
+    progress = json.loads((state / "progress.json").read_text())
+    return int(progress["step"]), progress["log"]
+
+
+def plot_losses(log: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    train = [(r["step"], r["loss"]) for r in log if "loss" in r]
+    val = [(r["step"], r["val_loss"]) for r in log if "val_loss" in r]
+    if train:
+        ax.plot(*zip(*train, strict=True), label="train", lw=0.8)
+    if val:
+        ax.plot(*zip(*val, strict=True), "o-", label="held out", ms=3)
+    ax.set_xlabel("step")
+    ax.set_ylabel("cross-entropy")
+    ax.set_yscale("log")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def train(
+    cfg: TrainConfig,
+    model: VLASModel,
+    proc: VLASProcessor,
+    trainable: list[torch.nn.Parameter],
+    make_batch: Callable[[int], Batch],
+    eval_batches: list[Batch] | None = None,
+    progress: bool = True,
+) -> list[dict]:
+    """Run (or resume) `cfg.steps` steps of AdamW on `trainable`; returns the loss log."""
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg.save(out / "train_config.json")
+    model.requires_grad_(False)
+    for p in trainable:
+        p.requires_grad_(True)
+    opt = torch.optim.AdamW(trainable, lr=cfg.lr, weight_decay=0.0)
+    start, log = _load_resume(out, model, opt)
+    model.train()
+    bar = tqdm(
+        range(start, cfg.steps),
+        initial=start,
+        total=cfg.steps,
+        desc=cfg.stage,
+        disable=not progress,
+    )
+    t0 = time.monotonic()
+    for step in bar:
+        for group in opt.param_groups:
+            group["lr"] = lr_at(step, cfg)
+        out_ = model(make_batch(step))
+        opt.zero_grad(set_to_none=True)
+        out_["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(trainable, cfg.grad_clip)
+        opt.step()
+        rec = {
+            "step": step + 1,
+            "loss": float(out_["loss"].detach()),
+            "lr": opt.param_groups[0]["lr"],
+        }
+        if not math.isnan(float(out_["action_acc"])):
+            rec["action_acc"] = float(out_["action_acc"])
+        if eval_batches and ((step + 1) % cfg.eval_every == 0 or step + 1 == cfg.steps):
+            rec.update(evaluate(model, eval_batches))
+            model.train()
+        log.append(rec)
+        bar.set_postfix(loss=f"{rec['loss']:.3f}")
+        if (step + 1) % cfg.ckpt_every == 0 or step + 1 == cfg.steps:
+            _save_resume(out, model, opt, log, step + 1)
+    model.eval()
+    save_checkpoint(out, model, proc)
+    _write_log(log, out / "loss.csv")
+    plot_losses(log, out / "loss.png", f"stage {cfg.stage}")
+    if log:
+        log[-1]["wall_s_this_run"] = time.monotonic() - t0
+    return log
+
+
+@torch.no_grad()
+def evaluate(model: VLASModel, batches: list[Batch]) -> dict:
+    model.eval()
+    losses, accs = [], []
+    for b in batches:
+        o = model(b)
+        losses.append(float(o["loss"]))
+        if not math.isnan(float(o["action_acc"])):
+            accs.append(float(o["action_acc"]))
+    rec = {"val_loss": sum(losses) / len(losses)}
+    if accs:
+        rec["val_action_acc"] = sum(accs) / len(accs)
+    return rec
+
+
+def _write_log(log: list[dict], path: Path) -> None:
+    keys = sorted({k for r in log for k in r})
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(log)

@@ -1,0 +1,234 @@
+"""Train one stage of VLAS (or the text-only VLA baseline) on the generated data.
+
+    python -m vlas_policy.train.run --stage text  --data data --out runs/s0 --steps 1500
+    python -m vlas_policy.train.run --stage asr   --data data --out runs/s1 --init-from runs/s0
+    python -m vlas_policy.train.run --stage sqa   --data data --out runs/s2 --init-from runs/s1
+    python -m vlas_policy.train.run --stage robot --data data --out runs/s3 --init-from runs/s2
+    python -m vlas_policy.train.run --stage vla   --data data --out runs/vla --init-from runs/s0
+
+`--data` holds demos/, asr/ and sqa/ as vlas_policy.data.generate writes them;
+`--synthetic N` uses N synthetic episodes instead (smoke runs). The same `--out` again
+resumes. What each stage trains (the paper starts from a pretrained Vicuna; the tiny CPU
+model has none, so stage 0 first teaches the Llama the project's text):
+
+    text   LLM only        next-token on instructions, knowledge, questions, answers
+    asr    speech MLP only transcripts from speech (the LLM frozen)           lr 1e-3
+    sqa    all but frozen encoders, ASR + spoken questions about the scene   lr 3e-4
+    robot  all but frozen encoders, demos, speech_fraction of them spoken    lr 3e-4
+    vla    the same on the same demos with text instructions only
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from vlas_policy.model.checkpoint import build, load_checkpoint
+from vlas_policy.model.config import VLASConfig
+from vlas_policy.model.modeling import Batch, Part
+from vlas_policy.model.processor import MARKERS, NormStats, VLASProcessor
+from vlas_policy.model.speech_encoder import SpeechEncoder, cache_dir
+from vlas_policy.model.tokenizer import TextTokenizer
+from vlas_policy.train.batches import (
+    SpeechStore,
+    StepTable,
+    encoder_tag,
+    robot_batch,
+    speech_text_batch,
+)
+from vlas_policy.train.loop import TrainConfig, train
+
+DEFAULT_LR = {"text": 1e-3, "asr": 1e-3, "sqa": 3e-4, "robot": 3e-4, "vla": 3e-4}
+HELD_OUT = 0.05  # share of episodes / samples kept out of training for the held-out loss
+
+
+class Corpus:
+    """Demo episodes, ASR and SQA samples (lists), from a data directory or synthetic."""
+
+    def __init__(self, episodes: list, asr: list, sqa: list):
+        self.episodes, self.asr, self.sqa = episodes, asr, sqa
+
+    @classmethod
+    def from_dir(cls, root: Path, kinds: set[str]) -> Corpus:
+        from vlas_policy.data.loader import AsrDataset, DemoDataset, SqaDataset
+
+        def load(sub, ds_cls, **kw):
+            return list(ds_cls(root / sub, **kw)) if sub in kinds and (root / sub).is_dir() else []
+
+        return cls(
+            load("demos", DemoDataset, successful_only=True),
+            load("asr", AsrDataset),
+            load("sqa", SqaDataset),
+        )
+
+    @classmethod
+    def synthetic(cls, n: int, seed: int, n_joints: int) -> Corpus:
+        from vlas_policy.train import synthetic
+
+        return cls(
+            synthetic.episodes(n, seed, n_joints=n_joints),
+            synthetic.asr_samples(16),
+            synthetic.sqa_samples(16),
+        )
+
+    def texts(self) -> list[str]:
+        out = [e.instruction for e in self.episodes] + [
+            e.knowledge for e in self.episodes if e.knowledge
+        ]
+        out += [s.text for s in self.asr] + [
+            t for s in self.sqa for t in (s.question, s.answer, s.knowledge) if t
+        ]
+        return out
+
+
+def split(items: list, seed: int) -> tuple[list, list]:
+    """A fixed held-out share (at least one item when there are two or more)."""
+    order = np.random.default_rng(seed).permutation(len(items))
+    n_val = max(1 if len(items) > 1 else 0, int(HELD_OUT * len(items)))
+    return [items[i] for i in order[n_val:]], [items[i] for i in order[:n_val]]
+
+
+def new_model(corpus: Corpus, robot: str, seed: int, vocab: int = 2000):
+    from vlas_description.robots import load_robot
+
+    tok = TextTokenizer.train([*corpus.texts(), *MARKERS], vocab_size=vocab)
+    cfg = VLASConfig(robot=robot, proprio_joints=list(load_robot(robot).joint_names))
+    return build(cfg, tok, NormStats.identity(cfg.proprio_dim), seed=seed)
+
+
+def text_batch(sentences: list[str], proc: VLASProcessor, idx) -> Batch:
+    prompts = [[Part("text", [proc.tok.bos_id])] for _ in idx]
+    return Batch(prompts, [proc.text_targets(sentences[i]) for i in idx], None, None)
+
+
+def trainable_params(model, stage: str) -> list:
+    if stage == "text":
+        return list(model.llm.parameters())
+    if stage == "asr":
+        return list(model.speech_projector.parameters())
+    frozen = set(map(id, model.vision.encoder.parameters())) if model.cfg.vision.path else set()
+    return [p for p in model.parameters() if id(p) not in frozen]
+
+
+def run(
+    cfg: TrainConfig,
+    corpus: Corpus,
+    robot: str = "ur5",
+    speech_store: Path | None = None,
+    progress=True,
+):
+    """Build or load the model, prepare the stage's batches, train; returns the loss log."""
+    if cfg.init_from:
+        model, proc = load_checkpoint(cfg.init_from)
+    else:
+        model, proc = new_model(corpus, robot, cfg.seed)
+    mcfg = model.cfg
+    bs = cfg.batch_size
+    store = None
+    if cfg.stage in ("asr", "sqa", "robot"):
+        store = SpeechStore(
+            speech_store or cache_dir() / "speech_states" / "states.h5", encoder_tag(mcfg.speech)
+        )
+        wavs = [e.speech_wav for e in corpus.episodes] if cfg.stage == "robot" else []
+        wavs += [s.speech_wav for s in corpus.asr + (corpus.sqa if cfg.stage == "sqa" else [])]
+        if any(w and _cid(w) not in store for w in wavs):
+            store.fill(wavs, SpeechEncoder(mcfg.speech, threads=cfg.threads), progress=progress)
+
+    if cfg.stage == "text":
+        train_s, val_s = split(sorted(set(corpus.texts())), cfg.seed)
+
+        def make(step):
+            return text_batch(
+                train_s,
+                proc,
+                np.random.default_rng([cfg.seed, step]).integers(len(train_s), size=bs),
+            )
+
+        evals = [text_batch(val_s, proc, range(len(val_s)))] if val_s else []
+    elif cfg.stage in ("asr", "sqa"):
+        pool = corpus.asr + (corpus.sqa if cfg.stage == "sqa" else [])
+        if not pool:
+            raise ValueError(f"stage {cfg.stage}: the corpus has no ASR/SQA samples")
+        train_s, val_s = split(pool, cfg.seed)
+
+        def make(step):
+            idx = np.random.default_rng([cfg.seed, step]).integers(len(train_s), size=bs)
+            return speech_text_batch([train_s[i] for i in idx], proc, store)
+
+        evals = [
+            speech_text_batch(val_s[i : i + bs], proc, store) for i in range(0, len(val_s), bs)
+        ]
+    else:
+        train_e, val_e = split(corpus.episodes, cfg.seed)
+        table = StepTable.from_episodes(train_e, mcfg.chunk_size, mcfg.robot)
+        proc.stats = NormStats.from_data(table.proprio, table.chunks[:, 0])
+        proc = VLASProcessor(mcfg, proc.tok, proc.stats)
+        frac = cfg.speech_fraction if cfg.stage == "robot" else 0.0
+
+        def make(step):
+            rng = np.random.default_rng([cfg.seed, step])
+            return robot_batch(table, rng.integers(len(table), size=bs), proc, store, frac, rng)
+
+        evals = []
+        if val_e:
+            vt = StepTable.from_episodes(val_e, mcfg.chunk_size, mcfg.robot)
+            rng = np.random.default_rng([cfg.seed, 2**32 - 1])  # its own stream, apart from steps
+            for i in range(0, min(len(vt), 4 * bs), bs):
+                evals.append(
+                    robot_batch(vt, range(i, min(i + bs, len(vt))), proc, store, frac, rng)
+                )
+    return train(cfg, model, proc, trainable_params(model, cfg.stage), make, evals, progress)
+
+
+def _cid(wav: bytes) -> str:
+    from vlas_policy.train.batches import clip_id
+
+    return clip_id(wav)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--stage", required=True, choices=list(DEFAULT_LR))
+    ap.add_argument("--out", required=True)
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("--data", type=Path, help="directory with demos/, asr/, sqa/")
+    src.add_argument("--synthetic", type=int, metavar="N", help="N synthetic episodes instead")
+    ap.add_argument("--init-from", default=None)
+    ap.add_argument("--robot", default="ur5")
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--batch-size", type=int, default=16)
+    ap.add_argument("--lr", type=float, default=None)
+    ap.add_argument("--speech-fraction", type=float, default=0.5)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--ckpt-every", type=int, default=200)
+    ap.add_argument("--eval-every", type=int, default=100)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--speech-store", type=Path, default=None, help="HDF5 cache of Whisper states")
+    a = ap.parse_args(argv)
+    cfg = TrainConfig(
+        stage=a.stage, out_dir=a.out, init_from=a.init_from, steps=a.steps, batch_size=a.batch_size,
+        lr=a.lr or DEFAULT_LR[a.stage], speech_fraction=a.speech_fraction, seed=a.seed,
+        ckpt_every=a.ckpt_every, eval_every=a.eval_every, threads=a.threads,
+    )  # fmt: skip
+    if a.synthetic:
+        from vlas_description.robots import load_robot
+
+        corpus = Corpus.synthetic(a.synthetic, a.seed, len(load_robot(a.robot).joint_names))
+    else:
+        kinds = {"text": {"demos", "asr", "sqa"}, "asr": {"asr"}, "sqa": {"asr", "sqa"}}.get(
+            a.stage, {"demos"}
+        )
+        corpus = Corpus.from_dir(a.data, kinds)
+    log = run(cfg, corpus, a.robot, a.speech_store)
+    last = log[-1] if log else {}
+    print(f"stage {a.stage}: {len(log)} steps, last {last}; checkpoint in {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

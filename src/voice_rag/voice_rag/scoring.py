@@ -1,0 +1,187 @@
+"""Speaker scoring: a linear projection of voiceprint features (LDA, trained on training
+voices only), cosine to each enrolled centroid, symmetric score normalization (s-norm)
+against a cohort of training voices, and one calibrated threshold.
+
+    model = ScoringModel.load()                  # the committed artifact in voice_rag/data
+    centroid = model.centroid(enroll_features)   # (k,) stored per speaker
+    best = model.identify(probe_features, {"alice": c_alice, "bob": c_bob})
+    best.speaker, best.score, best.accepted
+
+Why each step (measured by bench/bench_voice_id.py): cosine on resemblyzer embeddings
+mixes espeak voices that differ in pitch and speed; the projection weights the embedding,
+pitch and spectrum cues by how well they separate training voices; s-norm makes scores of
+different speakers comparable, so one threshold works for every enrolled voice.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+DATA_DIR = Path(__file__).resolve().parent / "data"
+DEFAULT_MODEL = DATA_DIR / "scoring_model.npz"
+
+
+@dataclass(frozen=True)
+class ScoringConfig:
+    """How the artifact was made; saved inside it and checked on load."""
+
+    feature_dim: int
+    out_dim: int = 96
+    within_reg: float = 1e-3  # ridge added to the within-class scatter, relative to its trace
+    cohort_top: int = 100  # adaptive s-norm: mean/std over this many closest cohort voices
+    threshold: float = 3.0  # accept the best speaker when its s-norm score is at least this
+    n_train_voices: int = 0
+    clips_per_voice: int = 0
+    seed: int = 0
+    version: str = "lda-snorm-1"
+
+    def __post_init__(self):
+        if self.feature_dim <= 0:
+            raise ValueError(f"feature_dim must be positive, got {self.feature_dim}")
+        if not 0 < self.out_dim <= self.feature_dim:
+            raise ValueError(f"out_dim must be in 1..feature_dim, got {self.out_dim}")
+        if self.within_reg < 0:
+            raise ValueError(f"within_reg must be >= 0, got {self.within_reg}")
+        if self.cohort_top < 2:
+            raise ValueError(f"cohort_top must be >= 2, got {self.cohort_top}")
+
+
+@dataclass(frozen=True)
+class Match:
+    """The best enrolled speaker for a probe; `accepted` iff score >= threshold."""
+
+    speaker: str
+    score: float  # s-norm score of the best speaker
+    cosine: float  # raw cosine to its centroid in the projected space
+    accepted: bool
+    ranked: tuple[tuple[str, float], ...]  # (speaker, score), best first
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-12)
+
+
+def fit_lda(
+    x: np.ndarray, labels: np.ndarray, out_dim: int, within_reg: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Standardize, then LDA: (mean, scale, W (D, out_dim)) maximizing between/within scatter."""
+    mean = x.mean(axis=0)
+    scale = x.std(axis=0) + 1e-6
+    z = (x - mean) / scale
+    classes = np.unique(labels)
+    mu = np.stack([z[labels == c].mean(axis=0) for c in classes])
+    within = np.zeros((z.shape[1], z.shape[1]))
+    for c, m in zip(classes, mu, strict=True):
+        d = z[labels == c] - m
+        within += d.T @ d
+    within /= len(z)
+    between = np.cov(mu.T, bias=True)
+    within += within_reg * np.trace(within) / len(within) * np.eye(len(within))
+    # Whiten the within-class scatter, then take the top between-class directions.
+    evals, evecs = np.linalg.eigh(within)
+    whiten = evecs / np.sqrt(np.maximum(evals, 1e-12))
+    b = whiten.T @ between @ whiten
+    bvals, bvecs = np.linalg.eigh(b)
+    order = np.argsort(bvals)[::-1][:out_dim]
+    w = whiten @ bvecs[:, order]
+    return mean.astype(np.float32), scale.astype(np.float32), w.astype(np.float32)
+
+
+class ScoringModel:
+    """Projection + cohort + threshold; the only place a score is computed."""
+
+    def __init__(
+        self,
+        config: ScoringConfig,
+        mean: np.ndarray,
+        scale: np.ndarray,
+        w: np.ndarray,
+        cohort: np.ndarray,
+    ):
+        if w.shape != (config.feature_dim, config.out_dim):
+            raise ValueError(f"projection shape {w.shape} does not match config {config}")
+        self.config = config
+        self.mean, self.scale, self.w = mean, scale, w
+        self.cohort = _unit(cohort.astype(np.float32))  # (C, k) training-voice centroids
+
+    @property
+    def threshold(self) -> float:
+        return self.config.threshold
+
+    def project(self, features: np.ndarray) -> np.ndarray:
+        """(N, D) or (D,) features -> unit vectors in the projected space."""
+        f = np.asarray(features, dtype=np.float32)
+        if f.shape[-1] != self.config.feature_dim:
+            raise ValueError(f"features have {f.shape[-1]} dims, model wants {self.config.feature_dim}")
+        return _unit(((f - self.mean) / self.scale) @ self.w)
+
+    def centroid(self, features: np.ndarray) -> np.ndarray:
+        """(k,) speaker model from (N, D) enrollment features."""
+        f = np.atleast_2d(features)
+        if len(f) == 0:
+            raise ValueError("a centroid needs at least one enrollment clip")
+        return _unit(self.project(f).mean(axis=0))
+
+    def _cohort_stats(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(mean, std) of each row's cosines to its `cohort_top` closest cohort voices."""
+        sims = v @ self.cohort.T
+        top = min(self.config.cohort_top, sims.shape[1])
+        best = -np.partition(-sims, top - 1, axis=1)[:, :top]
+        return best.mean(axis=1), best.std(axis=1) + 1e-6
+
+    def scores(self, probes: np.ndarray, centroids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(s-norm scores, raw cosines), each (P, S), of projected probes against centroids."""
+        p = np.atleast_2d(probes)
+        c = np.atleast_2d(centroids)
+        raw = p @ c.T
+        mp, sp = self._cohort_stats(p)
+        mc, sc = self._cohort_stats(c)
+        norm = 0.5 * ((raw - mp[:, None]) / sp[:, None] + (raw - mc[None, :]) / sc[None, :])
+        return norm, raw
+
+    def identify(self, features: np.ndarray, centroids: dict[str, np.ndarray]) -> Match:
+        """Best enrolled speaker for one clip's features; not accepted below the threshold."""
+        if not centroids:
+            return Match("unknown", float("-inf"), float("nan"), False, ())
+        names = list(centroids)
+        norm, raw = self.scores(self.project(features), np.stack([centroids[n] for n in names]))
+        order = np.argsort(-norm[0])
+        ranked = tuple((names[i], float(norm[0, i])) for i in order)
+        i = order[0]
+        score = float(norm[0, i])
+        return Match(names[i], score, float(raw[0, i]), score >= self.threshold, ranked)
+
+    def save(self, path: Path = DEFAULT_MODEL) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(
+            path,
+            config=np.array(json.dumps(asdict(self.config))),
+            mean=self.mean,
+            scale=self.scale,
+            w=self.w,
+            cohort=self.cohort,
+        )
+
+    @classmethod
+    def load(cls, path: Path | str = DEFAULT_MODEL) -> ScoringModel:
+        with np.load(Path(path), allow_pickle=False) as z:
+            config = ScoringConfig(**json.loads(str(z["config"])))
+            return cls(config, z["mean"], z["scale"], z["w"], z["cohort"])
+
+    @classmethod
+    def fit(
+        cls, features: np.ndarray, labels: np.ndarray, config: ScoringConfig
+    ) -> ScoringModel:
+        """LDA on training-voice clips; their per-voice centroids become the s-norm cohort."""
+        mean, scale, w = fit_lda(features, labels, config.out_dim, config.within_reg)
+        model = cls(config, mean, scale, w, np.zeros((1, config.out_dim), np.float32))
+        cohort = np.stack([model.centroid(features[labels == c]) for c in np.unique(labels)])
+        return cls(config, mean, scale, w, cohort)
+
+    def with_threshold(self, threshold: float) -> ScoringModel:
+        config = ScoringConfig(**{**asdict(self.config), "threshold": float(threshold)})
+        return ScoringModel(config, self.mean, self.scale, self.w, self.cohort)
