@@ -27,12 +27,26 @@ from vlas_policy.smoothing import JointStreamer
 from vlas_policy import action_tokens as tok
 
 
-def stats_ms(samples_s) -> str:
-    a = np.asarray(samples_s) * 1e3
-    return (
-        f"median {np.median(a):.3f} ms  p99 {np.percentile(a, 99):.3f} ms  "
-        f"max {a.max():.3f} ms  (n={a.size})"
-    )
+class Timer:
+    """Wall time and this thread's CPU time of each timed block: on a loaded machine the wall
+    tail is other processes preempting this one, the CPU tail is the work itself."""
+
+    def __init__(self):
+        self.wall, self.cpu = [], []
+
+    def __enter__(self):
+        self._w, self._c = time.perf_counter(), time.thread_time()
+
+    def __exit__(self, *exc):
+        self.wall.append(time.perf_counter() - self._w)
+        self.cpu.append(time.thread_time() - self._c)
+
+    def report(self) -> str:
+        w, c = np.asarray(self.wall) * 1e3, np.asarray(self.cpu) * 1e3
+        return (
+            f"median {np.median(w):.3f} ms, p99 {np.percentile(w, 99):.3f} ms wall "
+            f"(cpu median {np.median(c):.3f} ms, p99 {np.percentile(c, 99):.3f} ms; n={w.size})"
+        )
 
 
 def bench_cycle(robot, n: int) -> None:
@@ -42,32 +56,30 @@ def bench_cycle(robot, n: int) -> None:
     q0 = np.append(robot.home, robot.gripper_open)
     streamer.reset(q0)
     names = list(robot.joint_names)
-    times = []
+    timer = Timer()
     for k in range(n):
         if k % 12 == 0:
             streamer.set_target(q0 + rng.uniform(-0.3, 0.3, q0.size) * (lim.upper - lim.lower) / 8)
-        t = time.perf_counter()
-        cmd = streamer.step()
-        msg = JointState()
-        msg.name = names
-        msg.position = cmd.position.tolist()
-        msg.velocity = cmd.velocity.tolist()
-        times.append(time.perf_counter() - t)
-    print(f"control cycle (ruckig update + JointState): {stats_ms(times)}")
+        with timer:
+            cmd = streamer.step()
+            msg = JointState()
+            msg.name = names
+            msg.position = cmd.position.tolist()
+            msg.velocity = cmd.velocity.tolist()
+    print(f"control cycle (ruckig update + JointState): {timer.report()}")
 
     detok = Detokenizer(DetokenizerParams(robot=robot.name))
     detok.set_joint_state(names, q0)
-    times, dt = [], 1.0 / robot.control_rate_hz
+    timer, dt = Timer(), 1.0 / robot.control_rate_hz
     lo, hi = tok.action_token_range(detok.params.vocab_size)
     for k in range(n):
         now = k * dt
         if k % 50 == 0:  # a 5-step chunk every 0.4 s, as the policy sends them
             detok.submit_chunk(rng.integers(lo, hi + 1, 35), (5, 7), now)
-        t = time.perf_counter()
-        cmd = detok.tick(now)
-        times.append(time.perf_counter() - t)
+        with timer:
+            cmd = detok.tick(now)
         detok.set_joint_state(names, cmd.position)
-    print(f"Detokenizer.tick (incl. IK on step cycles):  {stats_ms(times)}")
+    print(f"Detokenizer.tick (with IK on step cycles): {timer.report()}")
 
 
 def bench_ik(robot, n: int) -> None:
@@ -75,17 +87,16 @@ def bench_ik(robot, n: int) -> None:
 
     kin = Kinematics(robot)
     rng = np.random.default_rng(1)
-    times, ok, q = [], 0, robot.home.copy()
+    timer, ok, q = Timer(), 0, robot.home.copy()
     for _ in range(n):
         pose = kin.fk(q)
         action = np.append(rng.choice([-1.0, 1.0], 6), 1.0)
         goal = apply_action(pose, action, robot.workspace)
-        t = time.perf_counter()
-        res = kin.ik(goal, q)
-        times.append(time.perf_counter() - t)
+        with timer:
+            res = kin.ik(goal, q)
         ok += res.success
         q = res.q if res.success else robot.home.copy()
-    print(f"IK solve (one full action step away):       {stats_ms(times)}  success {ok}/{n}")
+    print(f"IK solve (one full action step away): {timer.report()}; converged {ok}/{n}")
 
 
 def bench_loop(seconds: float) -> None:

@@ -35,7 +35,11 @@ def test_driver_stub_filters_forwards_and_watches(ros_graph, ros_client):
     status = ros_client.collect(topics.STATUS, STATUS_QOS)
     pub = ros_client.node.create_publisher(JointState, topics.JOINT_CMD.name, COMMAND_QOS)
     ros_client.wait_for(
-        lambda: len(states) > 5 and pub.get_subscription_count() > 0,
+        lambda: (
+            len(states) > 5
+            and pub.get_subscription_count() > 0
+            and ros_client.node.count_publishers(topics.STATUS.name) >= 1
+        ),
         30.0,
         "/joint_states from the standalone ur5_driver_stub",
     )

@@ -1,5 +1,6 @@
 """Stage I / II corpora, the voice rule, phrasings, and a generator killed mid-run."""
 
+import re
 import signal
 import subprocess
 import sys
@@ -24,9 +25,9 @@ def side(y: float) -> str:
 
 
 def test_sqa_questions_are_answered_from_the_scene_and_the_knowledge(tmp_path):
-    generate(GenConfig(kind="sqa", episodes=8, seed=3, shard_size=4), tmp_path, 2, False)
+    generate(GenConfig(kind="sqa", episodes=12, seed=3, shard_size=6), tmp_path, 2, False)
     ds = SqaDataset(tmp_path)
-    assert len(ds) == 8 and {ds[j].category for j in range(8)} == set(CATEGORIES)
+    assert len(ds) == 12 and {ds[j].category for j in range(12)} == set(CATEGORIES)
     for j in range(len(ds)):
         s = ds[j]
         assert s.static_rgb.shape == s.gripper_rgb.shape == (64, 64, 3) and s.static_rgb.std() > 5
@@ -39,6 +40,16 @@ def test_sqa_questions_are_answered_from_the_scene_and_the_knowledge(tmp_path):
             mine = objects[owned[alias]]
             assert s.answer in (mine["color"], f"the {owned[alias]}", side(mine["pos"][1]))
             assert s.knowledge and s.answer != ""
+        pos = {n: np.asarray(o["pos"][:2]) for n, o in objects.items()}
+        if m := re.fullmatch(r"is the (\w+ \w+) left or right of the (\w+ \w+)", s.question):
+            assert s.answer == side(pos[m[1]][1] - pos[m[2]][1])
+        if m := re.fullmatch(r"is the (\w+ \w+) nearer to or farther .* the (\w+ \w+)", s.question):
+            near = np.linalg.norm(pos[m[1]]) < np.linalg.norm(pos[m[2]])
+            assert s.answer == ("nearer" if near else "farther")
+        if m := re.fullmatch(r"what color is the (left|right)most (\w+)", s.question):
+            ys = {n: p[1] for n, p in pos.items() if objects[n]["kind"] == m[2]}
+            best = (max if m[1] == "left" else min)(ys, key=ys.get)
+            assert s.answer == objects[best]["color"]
         if s.category == "count":
             asked = "left" if "left" in s.question else "right"
             kind = s.question.split()[2].rstrip("s")

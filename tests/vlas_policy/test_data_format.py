@@ -106,3 +106,26 @@ def test_resume_rule_accepts_only_a_complete_shard_of_the_same_config(shard):
     assert not fmt.shard_is_complete(shard, "demos", 3, {"seed": 0})
     assert not fmt.shard_is_complete(shard, "demos", 2, {"seed": 1})
     assert not fmt.shard_is_complete(shard.with_name("demos-00009.h5"), "demos", 2, {"seed": 0})
+
+
+FIXTURE = Path(__file__).parent / "fixtures" / "data_demos"
+
+
+def test_the_committed_fixture_reads_with_the_documented_layout():
+    """Regenerate with scripts/make_data_fixture.py after a format change."""
+    ds = DemoDataset(FIXTURE)
+    assert len(ds) == 2 and ds.stats["episodes"] == 2 and ds.stats["records"] == 2
+    assert [m["family"] for m in ds.metas] == ["lift", "ownership"]
+    for ep in ds.episodes():  # every checksum verifies on read
+        t = ep.n_steps
+        assert ep.static_rgb.dtype == ep.gripper_rgb.dtype == np.uint8
+        assert ep.static_rgb.shape == ep.gripper_rgb.shape == (t, 64, 64, 3)
+        for name, width in (("joints", 7), ("tcp_pose", 6), ("actions", 7)):
+            arr = getattr(ep, name)
+            assert arr.dtype == np.float32 and arr.shape == (t, width), name
+        assert ep.gripper.shape == (t,) and ep.speech_wav[:4] == b"RIFF"
+        assert set(ep.meta) >= {
+            "robot", "family", "task", "instruction", "template", "modality", "voice",
+            "speaker", "knowledge", "success", "seed", "episode", "stage",
+        }  # fmt: skip
+    assert ds[1].knowledge  # the ownership task's speaker knowledge

@@ -68,12 +68,13 @@ def test_round_trip_through_the_loader(demos):
 def test_stats_are_written_beside_the_data(demos):
     out, _ = demos
     stats = json.loads((out / "stats.json").read_text())
-    assert stats["episodes"] == 4 and stats["families"]["two_stage"] == 2
+    assert stats["episodes"] == 3 and stats["records"] == 4
+    assert stats["families"] == {"lift": 1, "two_stage": 1, "push": 1}
     assert len(stats["action"]["q01"]) == len(stats["action"]["q99"]) == 7
     assert all(
         lo <= hi for lo, hi in zip(stats["action"]["q01"], stats["action"]["q99"], strict=True)
     )
-    assert sum(stats["modality"].values()) == 4 and stats["n_voices"] >= 2
+    assert sum(stats["modality"].values()) == 3 and stats["n_voices"] >= 2
 
 
 def test_recorded_actions_replay_to_the_recorded_success(demos):

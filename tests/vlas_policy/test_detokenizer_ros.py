@@ -76,7 +76,13 @@ def test_token_chunks_drive_the_emulated_ur5(ros_graph, ros_client, within_limit
     pub = ros_client.node.create_publisher(Int32MultiArray, topics.ACTION_TOKENS.name, COMMAND_QOS)
     spin_until(
         ros_client,
-        lambda: len(forward) > 20 and pub.get_subscription_count() > 0,
+        lambda: (
+            len(forward) > 20
+            and len(cmds) > 20
+            and len(states) > 20
+            and pub.get_subscription_count() > 0
+            and ros_client.node.count_publishers(topics.STATUS.name) >= 2
+        ),
         STARTUP_S,
         "/forward_position_controller/commands from the stub fed by detokenizer_node",
     )

@@ -85,7 +85,9 @@ class SimCell:
             if attempt:
                 self.scene.reset(seed + attempt * SCENE_REDRAW_STRIDE)
             try:
-                return sample_task(np.random.default_rng(seed + TASK_SEED_OFFSET), self.scene, family)
+                return sample_task(
+                    np.random.default_rng(seed + TASK_SEED_OFFSET), self.scene, family
+                )
             except TaskSamplingError:
                 if attempt == SCENE_REDRAWS:
                     raise

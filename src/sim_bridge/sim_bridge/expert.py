@@ -165,14 +165,13 @@ class ScriptedExpert:
         return float(np.arctan2(rel[1, 0], rel[0, 0]))
 
     def _object_grasp_yaw(self, name: str, tcp: Pose) -> float:
-        """Jaws across two faces of a block (4-fold symmetric), nearest the tool's yaw now."""
-        info = self.cell.scene.objects[name]
+        """Jaws across two faces (block: 4-fold symmetric, octagonal cup: 8-fold), the
+        alignment nearest the tool's yaw now."""
+        folds = 4 if self.cell.scene.objects[name].kind == "block" else 8
         here = self._tool_yaw(tcp)
-        if info.kind != "block":
-            return here
         rot = self.cell.scene.pose(name).rot
         yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
-        return here + wrap(4 * (yaw - here)) / 4  # nearest of yaw + k*pi/2
+        return here + wrap(folds * (yaw - here)) / folds  # nearest of yaw + k * 2pi / folds
 
     def _grasp_pos(self, name: str) -> np.ndarray:
         kind = self.cell.scene.objects[name].kind
@@ -202,12 +201,12 @@ class ScriptedExpert:
             yaw = self._turn_yaw() if stage.primitive == "rotate" else yaw
             return _Waypoint(tcp.pos.copy(), yaw, grip)
         if phase == "carry":
-            dest = self._destination(tcp)
+            dest = self._destination(tcp) + self._held_offset(tcp)
             return _Waypoint(np.array([*dest[:2], CARRY_Z]), yaw, GRIPPER_CLOSE)
         if phase == "lower" and stage.primitive == "rotate":
             return _Waypoint(self._rotate_pos(tcp, 0.003), self._turn_yaw(), GRIPPER_CLOSE)
         if phase == "lower":
-            return _Waypoint(self._destination(tcp), yaw, GRIPPER_CLOSE)
+            return _Waypoint(self._destination(tcp) + self._held_offset(tcp), yaw, GRIPPER_CLOSE)
         if phase == "open":
             yaw = self._turn_yaw() if stage.primitive == "rotate" else yaw
             self._release_z = self._release_z or float(tcp.pos[2])
@@ -224,6 +223,11 @@ class ScriptedExpert:
         if phase in ("pre_push", "descend", "push"):
             return self._push_waypoint(phase, tcp, obj.half_height)
         raise ValueError(f"unknown phase {phase!r}")
+
+    def _held_offset(self, tcp: Pose) -> np.ndarray:
+        """Where the TCP is relative to the held object in xy (it can slide in the jaws)."""
+        obj = self.cell.scene.pose(self.stage.obj).pos
+        return np.array([*(tcp.pos[:2] - obj[:2]), 0.0])
 
     def _rotate_pos(self, tcp: Pose, up: float) -> np.ndarray:
         if self._dest is None:

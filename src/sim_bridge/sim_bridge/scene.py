@@ -43,7 +43,10 @@ BLOCK_MASS = 0.05
 CUP_RADIUS = 0.026
 CUP_HEIGHT = 0.08
 CUP_MASS = 0.06
+CUP_SIDES = 8
+CUP_WALL = 0.005
 OBJECT_FRICTION = 1.0
+OBJECT_SPINNING_FRICTION = 0.03
 OBJECT_ANGULAR_DAMPING = 0.3  # a released cup stops rocking on its rim within ~0.3 s
 TRAY_HALF = (0.08, 0.08, 0.006)  # half extents; a static plate on the table
 TRAY_TOP = 2 * TRAY_HALF[2]
@@ -104,7 +107,7 @@ class Scene:
         for color, xy in zip(blocks, spots[1 : 1 + N_BLOCKS], strict=True):
             self._add(self._make_block(str(color), xy, rng.uniform(-np.pi / 4, np.pi / 4)))
         for color, xy in zip(cups, spots[1 + N_BLOCKS :], strict=True):
-            self._add(self._make_cup(str(color), xy))
+            self._add(self._make_cup(str(color), xy, rng.uniform(-np.pi, np.pi)))
         self.settle()
 
     def settle(self, steps: int = 24) -> None:
@@ -137,28 +140,49 @@ class Scene:
         self._object_dynamics(body)
         return ObjectInfo(f"{color} block", "block", color, body, BLOCK_SIZE / 2, BLOCK_SIZE)
 
-    def _make_cup(self, color: str, xy: np.ndarray) -> ObjectInfo:
+    def _make_cup(self, color: str, xy: np.ndarray, yaw: float) -> ObjectInfo:
+        """A hollow octagonal cup: wall and bottom boxes in one compound body. Flat facets give
+        the jaws box-box contacts, so a held cup does not pivot as a cylinder would."""
         c = self.world.client
-        col = p.createCollisionShape(
-            p.GEOM_CYLINDER, radius=CUP_RADIUS, height=CUP_HEIGHT, physicsClientId=c
-        )
-        vis = p.createVisualShape(
-            p.GEOM_CYLINDER,
-            radius=CUP_RADIUS,
-            length=CUP_HEIGHT,
-            rgbaColor=(*CUP_COLORS[color], 1),
+        apothem = CUP_RADIUS * np.cos(np.pi / CUP_SIDES)
+        side = 2 * CUP_RADIUS * np.sin(np.pi / CUP_SIDES)
+        halves, positions, orientations = [], [], []
+        for k in range(CUP_SIDES):
+            a = 2 * np.pi * k / CUP_SIDES
+            r = apothem - CUP_WALL / 2
+            halves.append((CUP_WALL / 2, side / 2, CUP_HEIGHT / 2))
+            positions.append((r * np.cos(a), r * np.sin(a), 0.0))
+            orientations.append(p.getQuaternionFromEuler((0, 0, a)))
+        halves.append((apothem * 0.8, apothem * 0.8, CUP_WALL / 2))
+        positions.append((0.0, 0.0, -CUP_HEIGHT / 2 + CUP_WALL / 2))
+        orientations.append((0, 0, 0, 1))
+        n = len(halves)
+        col = p.createCollisionShapeArray(
+            [p.GEOM_BOX] * n,
+            halfExtents=halves,
+            collisionFramePositions=positions,
+            collisionFrameOrientations=orientations,
             physicsClientId=c,
         )
-        body = p.createMultiBody(CUP_MASS, col, vis, (*xy, CUP_HEIGHT / 2), physicsClientId=c)
+        vis = p.createVisualShapeArray(
+            [p.GEOM_BOX] * n,
+            halfExtents=halves,
+            visualFramePositions=positions,
+            visualFrameOrientations=orientations,
+            rgbaColors=[(*CUP_COLORS[color], 1)] * n,
+            physicsClientId=c,
+        )
+        quat = p.getQuaternionFromEuler((0, 0, yaw))
+        body = p.createMultiBody(CUP_MASS, col, vis, (*xy, CUP_HEIGHT / 2), quat, physicsClientId=c)
         self._object_dynamics(body)
-        return ObjectInfo(f"{color} cup", "cup", color, body, CUP_HEIGHT / 2, 2 * CUP_RADIUS)
+        return ObjectInfo(f"{color} cup", "cup", color, body, CUP_HEIGHT / 2, 2 * apothem)
 
     def _object_dynamics(self, body: int) -> None:
         p.changeDynamics(
             body,
             -1,
             lateralFriction=OBJECT_FRICTION,
-            spinningFriction=0.002,
+            spinningFriction=OBJECT_SPINNING_FRICTION,
             rollingFriction=0.0005,
             angularDamping=OBJECT_ANGULAR_DAMPING,
             physicsClientId=self.world.client,

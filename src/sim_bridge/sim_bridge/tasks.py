@@ -189,7 +189,9 @@ def _preference(rng, scene):
 def _compound(rng, scene):
     k = _random_knowledge(rng, scene)
     kind = _pick(rng, ["cup", "block"])
-    stage = Stage("place_region", k["owns"][kind], k["prefers_region"], f"put my {kind} where I like")
+    stage = Stage(
+        "place_region", k["owns"][kind], k["prefers_region"], f"put my {kind} where I like"
+    )
     return Task("compound", (stage,), k, ("owns", "prefers_region"))
 
 
@@ -247,7 +249,9 @@ def drop_spot(scene: Scene, obj: str, box, clearance: float = PLACE_CLEARANCE) -
     ok = gaps >= clearance - 0.03
     if not np.any(ok):
         return None
-    score = np.where(ok, np.minimum(gaps, clearance) - 0.3 * np.linalg.norm(grid - middle, axis=1), -np.inf)
+    score = np.where(
+        ok, np.minimum(gaps, clearance) - 0.3 * np.linalg.norm(grid - middle, axis=1), -np.inf
+    )
     return grid[int(np.argmax(score))]
 
 

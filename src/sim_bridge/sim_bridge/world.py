@@ -29,6 +29,7 @@ CAMERAS = ("static", "gripper")
 TABLE_HALF_EXTENTS = (0.55, 0.65, 0.02)  # m; top at z = 0
 TABLE_CENTER_XY = (0.40, 0.0)
 FINGER_FRICTION = 2.0
+FINGER_SPINNING_FRICTION = 1.0  # combined by product: keeps a held cup from pivoting
 # Links the URDFs leave without inertia get 1 kg from pybullet; they are frames, not masses.
 FRAME_LINK_MASS = 1e-3
 ARM_POSITION_GAIN = 0.3
@@ -130,7 +131,7 @@ class World:
                 self.robot_id,
                 j,
                 lateralFriction=FINGER_FRICTION,
-                spinningFriction=0.01,
+                spinningFriction=FINGER_SPINNING_FRICTION,
                 frictionAnchor=True,
                 physicsClientId=c,
             )
@@ -221,9 +222,7 @@ class World:
 
     def touching(self, body_id: int) -> bool:
         """True if any robot link is in contact with `body_id`."""
-        return bool(
-            p.getContactPoints(self.robot_id, body_id, physicsClientId=self.client)
-        )
+        return bool(p.getContactPoints(self.robot_id, body_id, physicsClientId=self.client))
 
     def fingers_touching(self, body_id: int) -> int:
         """How many finger links touch `body_id` (2 = held between the jaws)."""

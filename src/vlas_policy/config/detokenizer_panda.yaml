@@ -5,7 +5,8 @@ detokenizer_node:
     control_rate_hz: 125.0
     action_rate_hz: 10.0        # policy steps per second
     chunk_timeout_s: 1.0
-    vocab_size: 2304            # vlas_policy.action_tokens.DEFAULT_VOCAB_SIZE
+    # vocab_size: defaults to vlas_policy.action_tokens.DEFAULT_VOCAB_SIZE (the model's);
+    # set it only for a checkpoint with another vocabulary (e.g. 32000).
     limit_scale: 1.0
     max_chunk_steps: 64
     max_joint_step_rad: 0.5

@@ -137,7 +137,6 @@ class Detokenizer:
         self.kin = kinematics or Kinematics(self.robot)
         self.n_arm = self.robot.n_arm
         self.joint_names = self.robot.joint_names
-        self._index = {n: i for i, n in enumerate(self.joint_names)}
         self.streamer = JointStreamer(self.robot.limits, params.control_rate_hz, params.limit_scale)
         self.step_period = 1.0 / params.action_rate_hz
         self.queue: deque[np.ndarray] = deque(maxlen=params.max_chunk_steps)
@@ -166,9 +165,9 @@ class Detokenizer:
             if missing:
                 reason = f"missing joints {missing}"
             else:
-                q = np.array([got.get(n, np.nan) for n in self.joint_names], dtype=float)
-                if not np.isfinite(q[-1]):  # no gripper reading: assume it is where we sent it
-                    q[-1] = self._gripper_guess()
+                # No gripper reading: assume it is where it was last sent.
+                gripper = got.get(self.robot.gripper_joint, self._gripper_guess())
+                q = np.array([got[n] for n in self.robot.arm_joints] + [gripper], dtype=float)
                 if not np.all(np.isfinite(q)):
                     reason = "non-finite joint positions"
         if reason is not None:

@@ -157,3 +157,65 @@ class VLASPolicy:
         if not self.queue:
             self.queue.extend(self.predict_chunk(obs).tokens)
         return self.queue.popleft()
+
+
+class ProprioBuilder:
+    """/joint_states (names, positions) -> the checkpoint's proprio vector: the named joints,
+    then (if the config says so) the FK TCP pose, as Episode.proprio(t) stores it."""
+
+    def __init__(self, robot: str, joints: list[str], tcp: bool):
+        from vlas_description.robots import load_robot
+
+        self.joints, self.tcp = list(joints), tcp
+        self.robot = load_robot(robot)
+        self.kin = None
+        if tcp:
+            from vlas_description.kinematics import Kinematics
+
+            self.kin = Kinematics(self.robot)
+
+    def __call__(self, names: list[str], positions: list[float]) -> np.ndarray:
+        """KeyError naming the first missing joint."""
+        by_name = dict(zip(names, positions, strict=False))
+        missing = [j for j in self.joints if j not in by_name]
+        if missing:
+            raise KeyError(f"joint state lacks {missing[0]!r}")
+        q = np.array([by_name[j] for j in self.joints], dtype=np.float64)
+        if self.kin is None:
+            return q.astype(np.float32)
+        arm = np.array([by_name[j] for j in self.robot.arm_joints], dtype=np.float64)
+        return np.concatenate([q, self.kin.fk(arm).as_vector()]).astype(np.float32)
+
+
+class ContextGate:
+    """Matches a spoken instruction with its Voice RAG context by clip_id, or times out.
+
+    Contexts may arrive before or after the clip; the last `keep` are remembered."""
+
+    def __init__(self, timeout_s: float, keep: int = 16):
+        self.timeout_s = timeout_s
+        self.keep = keep
+        self.contexts: dict[str, str] = {}
+        self.pending: str | None = None
+        self.deadline = 0.0
+
+    def offer(self, clip: str, knowledge: str) -> bool:
+        """Store a context; True when it is the one the pending instruction waits for."""
+        self.contexts[clip] = knowledge
+        while len(self.contexts) > self.keep:
+            self.contexts.pop(next(iter(self.contexts)))
+        return clip == self.pending
+
+    def wait(self, clip: str, now: float) -> str | None:
+        """Start waiting for `clip`'s context; returns its knowledge if already here."""
+        if clip in self.contexts:
+            self.pending = None
+            return self.contexts[clip]
+        self.pending, self.deadline = clip, now + self.timeout_s
+        return None
+
+    def expired(self, now: float) -> bool:
+        return self.pending is not None and now >= self.deadline
+
+    def clear(self) -> None:
+        self.pending = None

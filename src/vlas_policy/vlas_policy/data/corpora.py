@@ -100,76 +100,81 @@ def ask(category: str, objects: dict, rng: np.random.Generator, aliases: dict[st
     """(question, answer) of `category` about `objects` {name: {kind, color, pos}}."""
     names = sorted(objects)
     xy = {n: np.asarray(objects[n]["pos"][:2]) for n in names}
+    left = {n: float(xy[n][1]) for n in names}  # +y is the robot's left
+    reach = {n: float(np.linalg.norm(xy[n])) for n in names}  # distance from the robot base
     kind = str(rng.choice(["block", "cup"]))
     of_kind = [n for n in names if objects[n]["kind"] == kind]
     if category == "color":
         mode = int(rng.integers(4))
         if mode == 0:
-            return f"what color is the leftmost {kind}", _pick(of_kind, xy, 1, max)
+            return f"what color is the leftmost {kind}", _color(max(of_kind, key=left.get))
         if mode == 1:
-            return f"what color is the rightmost {kind}", _pick(of_kind, xy, 1, min)
+            return f"what color is the rightmost {kind}", _color(min(of_kind, key=left.get))
         if mode == 2:
-            return f"what color is the {kind} nearest the robot", _pick(of_kind, xy, 0, min)
-        return f"what color is the {kind} farthest from the robot", _pick(of_kind, xy, 0, max)
-    if category == "position":
-        axis = int(rng.integers(2))
-        pairs = [(a, b) for a in names for b in names
-                 if a != b and abs(xy[a][axis] - xy[b][axis]) >= MIN_GAP_M]  # fmt: skip
-        a, b = pairs[int(rng.integers(len(pairs)))]
-        if axis == 1:
-            return f"is the {a} left or right of the {b}", side_of(xy[a][1] - xy[b][1])
-        nearer = xy[a][0] < xy[b][0]
-        return f"is the {a} nearer to or farther from the robot than the {b}", (
-            "nearer" if nearer else "farther"
+            return f"what color is the {kind} nearest the robot", _color(
+                min(of_kind, key=reach.get)
+            )
+        return f"what color is the {kind} farthest from the robot", _color(
+            max(of_kind, key=reach.get)
         )
+    if category == "position":
+        measure = left if rng.random() < 0.5 else reach
+        pairs = [(a, b) for a in names for b in names
+                 if a != b and abs(measure[a] - measure[b]) >= MIN_GAP_M]  # fmt: skip
+        a, b = pairs[int(rng.integers(len(pairs)))]
+        if measure is left:
+            return f"is the {a} left or right of the {b}", side_of(left[a] - left[b])
+        answer = "nearer" if reach[a] < reach[b] else "farther"
+        return f"is the {a} nearer to or farther from the robot than the {b}", answer
     if category == "count":
         side = str(rng.choice(["left", "right"]))
         things = str(rng.choice([kind + "s", "objects"]))
         pool = names if things == "objects" else of_kind
-        n = sum(side_of(xy[o][1]) == side for o in pool)
+        n = sum(side_of(left[o]) == side for o in pool)
         return f"how many {things} are on the {side} side", NUMBER_WORDS[n]
     if category == "ownership":
         kind = str(rng.choice(sorted(owned)))
         mine, alias = owned[kind], aliases[kind]
-        mode = int(rng.integers(3))
+        # Left/right only when the object is clearly on one side.
+        mode = int(rng.integers(3 if abs(left[mine]) >= MIN_GAP_M else 2))
         if mode == 0:
             return f"what color is my {alias}", objects[mine]["color"]
         if mode == 1:
             return f"which {kind} is mine", f"the {mine}"
-        return f"is my {alias} on the left or the right side", side_of(xy[mine][1])
+        return f"is my {alias} on the left or the right side", side_of(left[mine])
     raise ValueError(f"category must be one of {CATEGORIES}, got {category!r}")
 
 
-def _pick(names: list[str], xy: dict, axis: int, how) -> str:
-    best = how(names, key=lambda n: xy[n][axis])
-    return best.split()[0]
+def _color(name: str) -> str:
+    return name.split()[0]
 
 
 class SqaMaker:
-    """Stage II records: both camera views of a random scene, a spoken question, the answer."""
+    """Stage II records: both camera views of a random scene, a spoken question, the answer.
+
+    Each sample gets a fresh world, so it never depends on the samples made before it.
+    """
 
     def __init__(self):
-        self._sims: dict = {}
+        self._world = None
 
-    def _sim(self, robot: str, size: int):
+    def _fresh_scene(self, robot: str, size: int):
         from sim_bridge.scene import Scene
         from sim_bridge.world import World
 
         from vlas_policy.data.record import quiet_native_output
 
-        key = (robot, size)
-        if key not in self._sims:
-            with quiet_native_output():
-                world = World(robot, camera_size=(size, size))
-            self._sims[key] = (world, Scene(world))
-        return self._sims[key]
+        if self._world is not None:
+            self._world.close()
+        with quiet_native_output():
+            self._world = World(robot, camera_size=(size, size))
+        return self._world, Scene(self._world)
 
     def make(self, cfg: GenConfig, g: int) -> list[Record]:
         rng = cfg.rng(g)
         robot = str(rng.choice(cfg.robots))
-        world, scene = self._sim(robot, cfg.image_size)
+        world, scene = self._fresh_scene(robot, cfg.image_size)
         scene_seed = _seed(rng)
-        world.reset_robot()
         scene.reset(scene_seed)
         objects = scene.state()["objects"]
         category = CATEGORIES[g % len(CATEGORIES)]

@@ -122,7 +122,8 @@ def generate(cfg: GenConfig, out: Path, workers: int = 2, progress: bool = True)
             results.append(_make_shard_star(job))
             bar.update(results[-1].n_records)
     else:
-        pool = mp.get_context("fork").Pool(min(workers, len(jobs)))
+        # Each worker starts without the parent's makers (no inherited sim connections).
+        pool = mp.get_context("fork").Pool(min(workers, len(jobs)), initializer=_WORKER.clear)
         try:
             for res in pool.imap_unordered(_make_shard_star, jobs):
                 results.append(res)

@@ -14,7 +14,7 @@ opened per read, so a dataset object is safe to hand to forked DataLoader worker
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -143,9 +143,13 @@ class SqaSample:
 
 
 class ShardedDataset:
-    """Records of one kind across the shards of a directory, in shard then record order."""
+    """Records of one kind across the shards of a directory, in shard then record order.
 
-    kind = "demos"
+    Subclasses set `kind` and `sample` (Record -> the kind's sample object).
+    """
+
+    kind: str
+    sample: Callable[[Record], object]
 
     def __init__(self, root: str | Path, successful_only: bool = False):
         """`successful_only` keeps the demos whose expert reached the goal (others: all)."""
@@ -172,6 +176,14 @@ class ShardedDataset:
     def __len__(self) -> int:
         return len(self._index)
 
+    def __getitem__(self, j: int):
+        """Record j as this kind's sample type (checksum verified)."""
+        return self.sample(self.record(j))
+
+    def __iter__(self):
+        for j in range(len(self)):
+            yield self[j]
+
     def record(self, j: int, names: tuple[str, ...] | None = None) -> Record:
         """Record j; `names` reads only those arrays (no checksum check: it needs them all)."""
         path, i = self._index[j]
@@ -190,13 +202,10 @@ class ShardedDataset:
 
 class DemoDataset(ShardedDataset):
     kind = "demos"
-
-    def __getitem__(self, j: int) -> Episode:
-        return Episode.from_record(self.record(j))
+    sample = staticmethod(Episode.from_record)
 
     def episodes(self) -> Iterator[Episode]:
-        for j in range(len(self)):
-            yield self[j]
+        yield from self
 
     def steps(self) -> Iterator[Step]:
         for ep in self.episodes():
@@ -211,16 +220,16 @@ class DemoDataset(ShardedDataset):
 class AsrDataset(ShardedDataset):
     kind = "asr"
 
-    def __getitem__(self, j: int) -> AsrSample:
-        rec = self.record(j)
+    @staticmethod
+    def sample(rec: Record) -> AsrSample:
         return AsrSample(rec.meta["text"], rec.meta["voice"], rec.speech_wav, rec.meta)
 
 
 class SqaDataset(ShardedDataset):
     kind = "sqa"
 
-    def __getitem__(self, j: int) -> SqaSample:
-        rec = self.record(j)
+    @staticmethod
+    def sample(rec: Record) -> SqaSample:
         m = rec.meta
         return SqaSample(
             m["question"], m["answer"], m["category"], m["knowledge"],

@@ -1,7 +1,7 @@
 """Dataset statistics, written beside the shards as stats.json.
 
-For demos: episodes, steps, success rate, counts per task family and robot, the speech/text
-split, voices and speakers used, and the per-dimension action quantiles q01/q99 (with mean,
+For demos: episodes (a two-stage episode is two records), steps, expert success rate,
+counts per task family and robot, the speech/text split, voices and speakers used, and the per-dimension action quantiles q01/q99 (with mean,
 std, min, max) that normalization and the action tokenizer's range checks read. For ASR and
 SQA: samples, voices, and counts per question category.
 """
@@ -38,15 +38,17 @@ def compute_stats(root: str | Path, kind: str) -> dict:
     out: dict = {"kind": kind, "records": len(ds), "n_voices": len(voices), "voices": dict(voices)}
     if kind == "demos":
         actions = [ds.actions(j) for j in range(len(ds))]
+        episodes = {m["episode"]: m for m in metas}  # a two-stage episode: its last record
         out |= {
-            "episodes": len(ds),
+            "episodes": len(episodes),
             "steps": int(sum(len(a) for a in actions)),
-            "success_rate": float(np.mean([m["success"] for m in metas])),
-            "families": dict(Counter(m["family"] for m in metas)),
-            "robots": dict(Counter(m["robot"] for m in metas)),
-            "modality": dict(Counter(m["modality"] for m in metas)),
-            "templates_used": len({(m["family"], m["template"]) for m in metas}),
-            "speakers": dict(Counter(m["speaker"] for m in metas)),
+            "success_rate": float(np.mean([m["episode_success"] for m in episodes.values()])),
+            "families": dict(Counter(m["family"] for m in episodes.values())),
+            "robots": dict(Counter(m["robot"] for m in episodes.values())),
+            "modality": dict(Counter(m["modality"] for m in episodes.values())),
+            "records_per_family": dict(Counter(m["family"] for m in metas)),
+            "templates_used": len({m["template"] for m in metas}),
+            "speakers": len({m["speaker"] for m in metas}),
             "action": action_stats(np.concatenate(actions)),
         }
     elif kind == "sqa":

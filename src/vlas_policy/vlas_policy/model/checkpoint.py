@@ -66,3 +66,16 @@ def build(cfg: VLASConfig, tokenizer: TextTokenizer, stats: NormStats, seed: int
     torch.manual_seed(seed)
     model = VLASModel(cfg)
     return model, VLASProcessor(cfg, tokenizer, stats)
+
+
+def tiny_checkpoint(path: str | Path, robot: str = "ur5", seed: int = 0, texts=()) -> Path:
+    """A randomly initialised default-size checkpoint (tests, latency benchmarks)."""
+    from vlas_description.robots import load_robot
+
+    from vlas_policy.model.processor import MARKERS
+
+    corpus = [*texts, *MARKERS, "pick up the red block", "open the drawer", "alice owns the cup"]
+    tok = TextTokenizer.train(corpus, vocab_size=300)
+    cfg = VLASConfig(robot=robot, proprio_joints=list(load_robot(robot).joint_names))
+    model, proc = build(cfg, tok, NormStats.identity(cfg.proprio_dim), seed=seed)
+    return save_checkpoint(path, model.eval(), proc)

@@ -1,0 +1,12 @@
+# policy_node parameters (vlas_policy.policy_node.PolicyParams documents each one).
+policy_node:
+  ros__parameters:
+    checkpoint: ""          # '' = share/vlas_policy/checkpoints/default
+    device: cpu
+    chunk_size: 0           # 0 = the checkpoint's trained r (5)
+    control_rate_hz: 10.0   # action steps per second (demos are recorded at 10 Hz)
+    context_timeout_s: 1.5
+    task_timeout_s: 60.0
+    image_timeout_s: 1.0
+    stop_patience: 1
+    threads: 2

@@ -1,0 +1,69 @@
+"""The scripted expert solves seeded episodes of every family on both robots, closed loop,
+through the same one-relative-action-per-step executor the data generator records."""
+
+import numpy as np
+import pybullet as p
+import pytest
+from sim_bridge.cell import SimCell
+from sim_bridge.expert import ScriptedExpert, run_expert_episode
+from sim_bridge.tasks import FAMILIES
+from vlas_description.ee_action import POS_SCALE_M
+from vlas_description.robots import ROBOTS
+
+SEEDS = (1000, 1001)
+
+
+@pytest.fixture(scope="module", params=ROBOTS)
+def cell(request):
+    c = SimCell(request.param)
+    yield c
+    c.close()
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_expert_solves_seeded_episodes(cell, family):
+    for seed in SEEDS:
+        task = cell.reset(seed, family=family)
+        result = run_expert_episode(cell)
+        assert result.success, (cell.robot.name, family, seed, task.instructions, result)
+
+
+def test_one_action_moves_the_tcp_by_the_ee_action_scale(cell):
+    cell.reset(3)
+    before = cell.world.tcp_pose().pos
+    for _ in range(3):
+        cell.step_action(np.array([1.0, 0, 0, 0, 0, 0, 1.0]))
+    cell.step_action(np.array([0, 0, 0, 0, 0, 0, 1.0]))
+    moved = cell.world.tcp_pose().pos - before
+    assert moved[0] == pytest.approx(3 * POS_SCALE_M, abs=0.004)
+    assert np.max(np.abs(moved[1:])) < 0.004
+
+
+def test_expert_recovers_when_the_object_is_moved_mid_episode(cell):
+    task = cell.reset(21, family="place_tray")
+    expert = ScriptedExpert(cell)
+    for _ in range(6):
+        cell.step_action(expert.act())
+    obj = cell.scene.objects[task.stages[0].obj]
+    pos = cell.scene.pose(task.stages[0].obj).pos
+    # Shifted 3 cm and turned: the expert must re-aim from the ground truth it reads now.
+    away = (pos[0] - 0.03, pos[1], pos[2])
+    quat = p.getQuaternionFromEuler((0, 0, 0.5))
+    p.resetBasePositionAndOrientation(obj.body_id, away, quat, physicsClientId=cell.world.client)
+    steps = 0
+    while not expert.done and steps < 300:
+        cell.step_action(expert.act())
+        steps += 1
+    assert cell.success()
+
+
+def test_recorded_episode_has_images_and_proprio(cell):
+    cell.reset(5, family="lift")
+    frames = []
+    run_expert_episode(cell, images=True, on_step=lambda obs, a: frames.append((obs, a)))
+    assert len(frames) > 10
+    obs, action = frames[0]
+    w, h = cell.world.camera_size
+    assert obs.static_rgb.shape == (h, w, 3) and obs.gripper_rgb.shape == (h, w, 3)
+    assert obs.proprio().shape == (7,) and action.shape == (7,)
+    assert np.all(np.abs(np.stack([a for _, a in frames])) <= 1.0)

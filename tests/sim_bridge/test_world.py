@@ -1,0 +1,63 @@
+"""The physical cell: shared FK agrees with pybullet, position control tracks, cameras render."""
+
+import numpy as np
+import pytest
+from sim_bridge.world import World
+from vlas_description.robots import ROBOTS
+
+
+@pytest.fixture(scope="module", params=ROBOTS)
+def world(request):
+    w = World(request.param, camera_size=(64, 48))
+    yield w
+    w.close()
+
+
+def test_shared_fk_agrees_with_pybullet_link_state(world):
+    rng = np.random.default_rng(0)
+    robot = world.robot
+    for _ in range(10):
+        q = robot.home + rng.uniform(-0.5, 0.5, robot.n_arm)
+        q = np.clip(q, world.kin.lower, world.kin.upper)
+        world.reset_robot(q)
+        fk = world.tcp_pose()
+        pb = world.link_pose(robot.ee_link)
+        assert np.linalg.norm(fk.pos - pb.pos) < 1e-5
+        assert np.allclose(fk.rot, pb.rot, atol=1e-5)
+    world.reset_robot()
+
+
+def test_position_control_reaches_joint_and_gripper_targets(world):
+    robot = world.robot
+    world.reset_robot()
+    goal = robot.home + np.array([0.2, -0.15, 0.2, 0.1, -0.2, 0.3, 0.1][: robot.n_arm])
+    world.set_joint_targets(goal, 0.015)
+    t0 = world.time
+    world.step(int(1.5 * world.physics_hz))
+    assert world.time - t0 == pytest.approx(1.5)
+    q = world.joint_positions()
+    assert np.max(np.abs(q[:-1] - goal)) < 5e-3
+    assert q[-1] == pytest.approx(0.015, abs=1e-3)
+    world.reset_robot()
+
+
+def test_both_cameras_render_rgb_at_the_configured_size(world):
+    static = world.render("static")
+    wrist = world.render("gripper")
+    for img in (static, wrist):
+        assert img.shape == (48, 64, 3) and img.dtype == np.uint8
+        assert img.std() > 5.0
+    assert not np.array_equal(static, wrist)
+    assert world.render("static", (32, 32)).shape == (32, 32, 3)
+    fx, fy, cx, cy = world.camera_intrinsics("static")
+    assert fx == fy > 0 and cx == pytest.approx(31.5) and cy == pytest.approx(23.5)
+
+
+def test_gripper_camera_moves_with_the_wrist(world):
+    before = world.render("gripper")
+    q = world.robot.home.copy()
+    q[0] += 0.6
+    world.reset_robot(q)
+    after = world.render("gripper")
+    world.reset_robot()
+    assert np.mean(np.abs(before.astype(int) - after.astype(int))) > 2.0

@@ -1,0 +1,67 @@
+"""The voice bank: a stable, disjoint train/held-out split and real espeak-ng synthesis."""
+
+import hashlib
+
+import pytest
+
+from vlas_speech.frontend import decode_audio
+from vlas_speech.voices import (
+    HELD_OUT_PITCHES,
+    HELD_OUT_SPEEDS,
+    TRAIN_PITCHES,
+    TRAIN_SPEEDS,
+    Voice,
+    VoiceError,
+    held_out_voices,
+    sample_voices,
+    synthesize,
+    training_voices,
+    variant_is_held_out,
+)
+
+
+def test_split_is_disjoint_in_variant_pitch_and_speed():
+    train, held = training_voices(), held_out_voices()
+    assert len(train) > 10000 and len(held) > 2000
+    assert not {v.variant for v in train} & {v.variant for v in held}
+    assert not {v.pitch for v in train} & {v.pitch for v in held}
+    assert not {v.speed for v in train} & {v.speed for v in held}
+    assert {v.pitch for v in held} == set(HELD_OUT_PITCHES)
+    assert {v.speed for v in train} == set(TRAIN_SPEEDS) and set(TRAIN_PITCHES)
+    assert {v.speed for v in held} == set(HELD_OUT_SPEEDS)
+    assert all(v.split == "train" for v in train[::97])
+    assert all(v.split == "held_out" for v in held[::31])
+    assert Voice("en-us", train[0].variant, 55, 160).split == "none"
+
+
+def test_split_rule_is_the_documented_hash():
+    for v in ("m3", "f2", "Annie", "klatt4"):
+        digest = hashlib.sha256(f"vlas-voice-split:{v}".encode()).hexdigest()
+        assert variant_is_held_out(v) == (int(digest[:8], 16) % 4 == 0)
+
+
+def test_sampling_is_deterministic_and_distinct():
+    a = sample_voices("held_out", 60, seed=3)
+    assert a == sample_voices("held_out", 60, seed=3)
+    assert a != sample_voices("held_out", 60, seed=4)
+    assert len(set(a)) == 60 and all(v.split == "held_out" for v in a)
+    with pytest.raises(VoiceError, match="split"):
+        sample_voices("test", 1)
+
+
+def test_keys_round_trip_and_bad_voices_are_rejected():
+    v = held_out_voices()[5]
+    assert Voice.from_key(v.key) == v
+    for bad in ("en-us+m3", "xx+m3:p50:s160", "en-us+nope:p50:s160", "en-us+m3:p120:s160"):
+        with pytest.raises(VoiceError):
+            Voice.from_key(bad)
+
+
+def test_synthesize_gives_speech_that_differs_by_voice():
+    a, b = sample_voices("held_out", 2, seed=0)
+    wa, wb = synthesize("pick up my cup", a), synthesize("pick up my cup", b)
+    sa, ia = decode_audio(wa)
+    assert ia.format == "WAV" and ia.source_rate == 22050 and 0.5 < ia.duration_s < 3
+    assert wa != wb
+    with pytest.raises(VoiceError, match="empty"):
+        synthesize("  ", a)
