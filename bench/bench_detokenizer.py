@@ -2,14 +2,16 @@
 
     source env.sh && python bench/bench_detokenizer.py [--robot ur5] [--loop-seconds 10]
 
+(The nodes' log lines go to stderr; the figures to stdout.)
+
 1. control cycle: one ruckig update (JointStreamer.step) plus building the /joint_cmd
    JointState, while the target changes every 12 cycles (as at 10 Hz policy steps);
    also the whole Detokenizer.tick including the IK of the cycles that take a step.
 2. IK solve: Kinematics.ik for a goal one full relative action (2 cm, 0.05 rad per axis) away,
    seeded from the current joints, as the detokenizer calls it.
-3. loop jitter (UR5): detokenizer_node and ur5_driver_stub (standalone) run as processes for
-   `--loop-seconds` while chunks arrive every 0.4 s; the /joint_cmd header stamps (taken in
-   the timer callback) give the period of the real 125 Hz timer loop.
+3. loop jitter (UR5): the real DetokenizerNode (its 125 Hz timer, subscriptions, /joint_cmd
+   publisher) spins for `--loop-seconds` against ur5_driver_stub (standalone) as a process,
+   with a 5-step chunk every 0.4 s; the period between timer callbacks is measured.
 """
 
 from __future__ import annotations
@@ -99,51 +101,69 @@ def bench_ik(robot, n: int) -> None:
     print(f"IK solve (one full action step away): {timer.report()}; converged {ok}/{n}")
 
 
-def bench_loop(seconds: float) -> None:
+def bench_loop(seconds: float, realtime_priority: int) -> None:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Int32MultiArray, MultiArrayDimension
     from vlas_common.qos import COMMAND_QOS
-    from vlas_common.testing import RosClient, RosGraph
+    from vlas_common.testing import RosGraph
+    from vlas_policy.detokenizer_node import DetokenizerNode
 
     from vlas_common import topics
 
     graph = RosGraph()
-    client = None
+    args = ["bench_detokenizer", "--ros-args", "-p", f"realtime_priority:={realtime_priority}"]
+    rclpy.init(args=args, domain_id=graph.domain_id)
     try:
         graph.start("ur5_driver_stub", "ur5_driver_stub", params={"standalone": True})
-        graph.start("vlas_policy", "detokenizer_node", params={"robot": "ur5"})
-        client = RosClient(graph.domain_id, "bench_client")
-        cmds = client.collect(topics.JOINT_CMD, COMMAND_QOS)
-        pub = client.node.create_publisher(Int32MultiArray, topics.ACTION_TOKENS.name, COMMAND_QOS)
-        client.wait_for(lambda: len(cmds) > 50, 30.0, "/joint_cmd from detokenizer_node")
-        cmds.clear()
+        node = DetokenizerNode()  # the real node: its timer, subscriptions and publisher
+        ticks: list[float] = []
+        cycle = node.timer.callback
+
+        def timed_cycle():
+            ticks.append(time.perf_counter())
+            cycle()
+
+        node.timer.callback = timed_cycle
+        feeder = rclpy.create_node("bench_feeder")
+        pub = feeder.create_publisher(Int32MultiArray, topics.ACTION_TOKENS.name, COMMAND_QOS)
         rng = np.random.default_rng(2)
-        vocab = tok.DEFAULT_VOCAB_SIZE
-        end, next_chunk = time.monotonic() + seconds, 0.0
+
+        def send_chunk():  # what the policy sends: 5 steps every 0.4 s
+            if node.core.measured is None:
+                return  # the stub's /joint_states not there yet
+            ids = tok.encode(rng.uniform(-0.5, 0.5, (5, 7)), node.params.vocab_size)
+            msg = Int32MultiArray(data=ids.reshape(-1).tolist())
+            msg.layout.dim = [
+                MultiArrayDimension(label="step", size=5, stride=35),
+                MultiArrayDimension(label="token", size=7, stride=7),
+            ]
+            pub.publish(msg)
+
+        feeder.create_timer(0.4, send_chunk)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.add_node(feeder)
+        end = time.monotonic() + 3.0 + seconds
         while time.monotonic() < end:
-            if time.monotonic() >= next_chunk:
-                actions = rng.uniform(-0.5, 0.5, (5, 7))
-                msg = Int32MultiArray(data=tok.encode(actions, vocab).reshape(-1).tolist())
-                msg.layout.dim = [
-                    MultiArrayDimension(label="step", size=5, stride=35),
-                    MultiArrayDimension(label="token", size=7, stride=7),
-                ]
-                pub.publish(msg)
-                next_chunk = time.monotonic() + 0.4
-            client.executor.spin_once(timeout_sec=0.002)
-        stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in cmds])
+            executor.spin_once(timeout_sec=0.1)
+        accepted = node.core.counts["chunks"]
+        executor.shutdown()
+        feeder.destroy_node()
+        node.destroy_node()
     finally:
-        if client is not None:
-            client.close()
+        rclpy.try_shutdown()
         graph.close()
-    period = np.diff(stamps)
+    t = np.array(ticks)
+    t = t[t >= t[-1] - seconds]  # the last `seconds`, after start-up
+    period = np.diff(t)
     nominal = 1.0 / 125.0
     jitter = np.abs(period - nominal)
     print(
-        f"loop at 125 Hz for {seconds:.0f} s: {len(stamps)} commands "
-        f"({len(stamps) / (stamps[-1] - stamps[0]):.1f} Hz); period median "
-        f"{np.median(period) * 1e3:.3f} ms; jitter |period - 8 ms| median "
-        f"{np.median(jitter) * 1e3:.3f} ms, p99 {np.percentile(jitter, 99) * 1e3:.3f} ms, "
-        f"max {jitter.max() * 1e3:.3f} ms"
+        f"timer loop at 125 Hz (realtime_priority {realtime_priority}), {seconds:.0f} s: {len(t)} cycles ({len(t) / (t[-1] - t[0]):.1f} Hz),"
+        f" {accepted} chunks executed; period median {np.median(period) * 1e3:.3f} ms; "
+        f"jitter |period - 8 ms| median {np.median(jitter) * 1e3:.3f} ms, "
+        f"p99 {np.percentile(jitter, 99) * 1e3:.3f} ms, max {jitter.max() * 1e3:.3f} ms"
     )
 
 
@@ -153,12 +173,20 @@ def main() -> None:
     ap.add_argument("--cycles", type=int, default=5000)
     ap.add_argument("--ik-solves", type=int, default=1000)
     ap.add_argument("--loop-seconds", type=float, default=10.0)
+    ap.add_argument(
+        "--realtime-priority",
+        type=int,
+        nargs="+",
+        default=[0, 10],
+        help="detokenizer_node realtime_priority values to run the loop with (0: normal)",
+    )
     args = ap.parse_args()
     robot = load_robot(args.robot)
     bench_cycle(robot, args.cycles)
     bench_ik(robot, args.ik_solves)
     if args.loop_seconds > 0:
-        bench_loop(args.loop_seconds)
+        for priority in args.realtime_priority:
+            bench_loop(args.loop_seconds, priority)
 
 
 if __name__ == "__main__":

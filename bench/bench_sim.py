@@ -13,9 +13,10 @@ import argparse
 import time
 from pathlib import Path
 
-from vlas_common import topics
 from vlas_common.qos import SENSOR_QOS
 from vlas_common.testing import RosClient, RosGraph
+
+from vlas_common import topics
 
 
 def _rss_mb(pid: int) -> tuple[float, float]:

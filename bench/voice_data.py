@@ -8,38 +8,53 @@ features. Features are cached on disk by (voice key, text), so reruns are fast.
 from __future__ import annotations
 
 import hashlib
-import random
 import os
+import random
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
-
 from vlas_speech.frontend import decode_audio
 from vlas_speech.voices import ENROLLMENT_SENTENCES, Voice, synthesize, training_voices
 
 # Robot commands spoken at identification time (never used for enrollment).
 _ACTIONS = ("pick up", "push", "lift", "rotate", "put away", "move", "grab", "slide")
-_OBJECTS = ("my cup", "the red block", "the blue cup", "my block", "the green block", "the pink cup")
+_OBJECTS = (
+    "my cup",
+    "the red block",
+    "the blue cup",
+    "my block",
+    "the green block",
+    "the pink cup",
+)
 _PLACES = ("", " to the left", " to the right", " into the drawer", " onto the plate")
 COMMANDS = tuple(
     f"{'please ' if i % 3 == 0 else ''}{a} {o}{p}".strip()
-    for i, (a, o, p) in enumerate(
-        (a, o, p) for a in _ACTIONS for o in _OBJECTS for p in _PLACES
-    )
+    for i, (a, o, p) in enumerate((a, o, p) for a in _ACTIONS for o in _OBJECTS for p in _PLACES)
 )
 DEFAULT_CACHE = Path(os.environ.get("VLAS_VOICE_CACHE", "/tmp/vlas_voice_cache"))
 
 _printer = None
 
 
+def _cue_version() -> str:
+    """Changes whenever voiceprint.py changes, so cached cues never go stale."""
+    import voice_rag.voiceprint as vp
+
+    return hashlib.sha1(Path(vp.__file__).read_bytes()).hexdigest()[:8]
+
+
 def _features(item: tuple[str, str, Path]) -> np.ndarray:
-    """Features of one clip; the resemblyzer embedding (the slow part) is cached on disk."""
+    """Features of one clip; the resemblyzer embedding (the slow part) and the cues are
+    cached on disk separately."""
     global _printer
     from voice_rag.voiceprint import Voiceprinter, cue_features
 
     key, text, path = item
+    cue_path = path.with_suffix(f".cue-{_cue_version()}.npy")
+    if path.exists() and cue_path.exists():
+        return np.concatenate([np.load(path), np.load(cue_path)])
     samples, _ = decode_audio(synthesize(text, Voice.from_key(key)))
     wav = Voiceprinter.preprocess(samples)
     if path.exists():
@@ -49,7 +64,9 @@ def _features(item: tuple[str, str, Path]) -> np.ndarray:
             _printer = Voiceprinter(threads=1)
         emb = _printer.embed_wav(wav)
         np.save(path, emb)
-    return np.concatenate([emb, cue_features(wav)])
+    cues = cue_features(wav)
+    np.save(cue_path, cues)
+    return np.concatenate([emb, cues])
 
 
 def clip_features(

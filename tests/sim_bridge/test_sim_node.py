@@ -9,10 +9,11 @@ import pytest
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
-from vlas_common import topics
 from vlas_common.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS, STATUS_QOS
 from vlas_common.status import decode_event
 from vlas_description.robots import load_robot
+
+from vlas_common import topics
 
 pytestmark = pytest.mark.ros
 UR5 = load_robot("ur5")

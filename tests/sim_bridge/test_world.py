@@ -1,6 +1,7 @@
 """The physical cell: shared FK agrees with pybullet, position control tracks, cameras render."""
 
 import numpy as np
+import pybullet as p
 import pytest
 from sim_bridge.world import World
 from vlas_description.robots import ROBOTS
@@ -30,7 +31,7 @@ def test_shared_fk_agrees_with_pybullet_link_state(world):
 def test_position_control_reaches_joint_and_gripper_targets(world):
     robot = world.robot
     world.reset_robot()
-    goal = robot.home + np.array([0.2, -0.15, 0.2, 0.1, -0.2, 0.3, 0.1][: robot.n_arm])
+    goal = robot.home + np.array([0.2, -0.15, 0.2, 0.1, -0.2, -0.3, 0.1][: robot.n_arm])
     world.set_joint_targets(goal, 0.015)
     t0 = world.time
     world.step(int(1.5 * world.physics_hz))
@@ -53,11 +54,26 @@ def test_both_cameras_render_rgb_at_the_configured_size(world):
     assert fx == fy > 0 and cx == pytest.approx(31.5) and cy == pytest.approx(23.5)
 
 
-def test_gripper_camera_moves_with_the_wrist(world):
-    before = world.render("gripper")
-    q = world.robot.home.copy()
-    q[0] += 0.6
-    world.reset_robot(q)
-    after = world.render("gripper")
+def test_gripper_camera_looks_along_the_tool_axis(world):
+    """A red box right under the TCP fills the wrist view; panning the arm away loses it."""
     world.reset_robot()
-    assert np.mean(np.abs(before.astype(int) - after.astype(int))) > 2.0
+    tcp = world.tcp_pose().pos
+    c = world.client
+    half = (0.1, 0.1, 0.01)
+    col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+    vis = p.createVisualShape(
+        p.GEOM_BOX, halfExtents=half, rgbaColor=(1, 0, 0, 1), physicsClientId=c
+    )
+    box = p.createMultiBody(0, col, vis, (tcp[0], tcp[1], 0.01), physicsClientId=c)
+
+    def red_fraction(img):
+        return np.mean((img[..., 0] > 150) & (img[..., 1] < 80) & (img[..., 2] < 80))
+
+    below = red_fraction(world.render("gripper"))
+    q = world.robot.home.copy()
+    q[0] += 2.0
+    world.reset_robot(q)
+    away = red_fraction(world.render("gripper"))
+    world.reset_robot()
+    p.removeBody(box, physicsClientId=c)
+    assert below > 0.02 and away < below / 3

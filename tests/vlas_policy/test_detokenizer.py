@@ -274,6 +274,8 @@ def test_params_name_the_bad_field():
         DetokenizerParams(robot="kuka")
     with pytest.raises(ValueError, match="vocab_size"):
         DetokenizerParams(vocab_size=100)
+    with pytest.raises(ValueError, match="realtime_priority"):
+        DetokenizerParams(realtime_priority=100)
 
 
 def test_the_node_module_loads_without_torch():
@@ -297,3 +299,33 @@ def test_a_clock_jump_back_flushes_instead_of_stalling():
     assert "queue_flushed" in [e.name for e in detok.drain_events()]
     cmds = drive(detok, 200, {0: chunk([a] * 3)}, t0=1.0)
     assert detok.counts["steps"] >= 3 + 3 and np.all(np.abs(cmds[-1].velocity) < 1e-9)
+
+
+def test_the_trajectory_stays_on_the_clock_when_ticks_are_late_or_early():
+    detok = make()
+    a = np.zeros(7)
+    a[0], a[6] = 1.0, 1.0
+    on_time = make()
+    drive(on_time, 41, {0: chunk([a] * 5)})
+    detok.submit_chunk(*chunk([a] * 5), now=0.0)
+    for k in range(41):
+        if k % 4 == 3:
+            continue  # a missed tick: the next one runs both updates
+        cmd = detok.tick(k * DT)
+        assert detok.command_time == pytest.approx(k * DT)
+    assert detok.tick(40.3 * DT) is None  # early: nothing new is due
+    np.testing.assert_allclose(cmd.position, on_time.streamer.last.position, atol=1e-12)
+    late = detok.tick(100 * DT)  # a long stall: one update, no jump
+    assert np.all(np.abs(late.position - cmd.position) <= detok.robot.limits.velocity * DT)
+
+
+def test_a_chunk_run_to_its_end_finishes_its_last_target_at_the_timeout():
+    detok = make(chunk_timeout_s=0.45)
+    a = np.zeros(7)
+    a[1], a[6] = 1.0, 1.0
+    cmds = drive(detok, 200, {0: chunk([a] * 5)})  # steps at 0.0 .. 0.4 s, timeout at 0.45 s
+    timeout = [e for e in detok.drain_events() if e.name == "chunk_timeout"]
+    assert timeout and timeout[0].details["dropped_steps"] == 0 and timeout[0].level == "info"
+    assert not detok.streamer.braking
+    p0 = detok.kin.fk(detok.robot.home).pos
+    np.testing.assert_allclose(tcp(detok, cmds[-1]) - p0, [0, 5 * POS_SCALE_M, 0], atol=1e-3)

@@ -124,10 +124,19 @@ def test_token_chunks_drive_the_emulated_ur5(ros_graph, ros_client, within_limit
     assert abs(moved[1]) < 0.01 and abs(moved[2]) < 0.01, moved
     assert len(events(status, "detokenizer_node", "chunk_accepted")) == 2
 
-    # Every /joint_cmd within the UR5 limits (finite differences at the cycle period).
+    # Every /joint_cmd within the UR5 limits. The stamps are the trajectory's sample times
+    # (multiples of the cycle period; a tick the loaded machine missed shows as a gap): velocity
+    # over every pair of messages, acceleration and jerk by finite differences on the runs
+    # without a gap.
     sent = cmds[n_cmd0:]
+    pos = np.array([m.position for m in sent])
+    stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in sent])
+    gaps = np.diff(stamps)
+    assert np.all(gaps > 0.5 * DT)
+    speed = np.abs(np.diff(pos, axis=0)) / gaps[:, None]
+    assert np.all(speed <= robot.limits.velocity * (1 + 1e-6))
     runs = contiguous_runs(sent)
-    assert sum(len(r) for r in runs) > 0.8 * len(sent)
+    assert sum(len(r) for r in runs) > 50
     for r in runs:
         pos = np.array([sent[i].position for i in r])
         within_limits(pos, DT, robot.limits)

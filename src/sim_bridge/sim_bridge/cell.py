@@ -15,13 +15,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from vlas_description.ee_action import DEFAULT_ACTION_RATE_HZ, check_action, gripper_open
+from vlas_description.kinematics import IkResult
+from vlas_description.pose import Pose
 
 from sim_bridge.scene import Scene
 from sim_bridge.tasks import Task, TaskMonitor, TaskSamplingError, sample_task
 from sim_bridge.world import World
-from vlas_description.ee_action import DEFAULT_ACTION_RATE_HZ, check_action, gripper_open
-from vlas_description.kinematics import IkResult
-from vlas_description.pose import Pose
 
 TASK_SEED_OFFSET = 1_000_003  # the task rng of a seed differs from its scene rng
 SCENE_REDRAWS = 5

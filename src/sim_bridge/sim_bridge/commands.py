@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from vlas_description.robots import RobotDescription
 
 LIMIT_TOL = 1e-6

@@ -17,12 +17,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from vlas_description.ee_action import GRIPPER_CLOSE, GRIPPER_OPEN, action_toward
+from vlas_description.pose import Pose
 
 from sim_bridge.cell import Observation, SimCell
 from sim_bridge.scene import REGIONS, TRAY_TOP
 from sim_bridge.tasks import PUSH_TRAVEL, Stage, drop_spot
-from vlas_description.ee_action import GRIPPER_CLOSE, GRIPPER_OPEN, action_toward
-from vlas_description.pose import Pose
 
 POS_TOL = 0.007  # m: waypoint reached
 YAW_TOL = 0.05  # rad

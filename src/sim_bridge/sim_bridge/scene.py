@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import pybullet as p
+from vlas_description.pose import Pose
 
 from sim_bridge.world import World, quat_to_rot
-from vlas_description.pose import Pose
 
 BLOCK_COLORS = {
     "red": (0.85, 0.12, 0.10),

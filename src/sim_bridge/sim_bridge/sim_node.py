@@ -10,26 +10,25 @@ import json
 import math
 from dataclasses import dataclass
 
-import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
+from vlas_common.params import declare_params, param
+from vlas_common.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
+from vlas_common.ros import StatusPublisher, run_node
 
 from sim_bridge.cell import SimCell
 from sim_bridge.commands import CommandRejected, merge_joint_command
 from sim_bridge.tasks import FAMILIES, Task, TaskSamplingError
 from vlas_common import topics
-from vlas_common.params import declare_params, param
-from vlas_common.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
-from vlas_common.ros import StatusPublisher, run_node
 
 RESET_SERVICE = "/vlas/sim/reset"
 RESET_REQUEST_TOPIC = "/vlas/sim/reset_request"
 SUCCESS_SERVICE = "/vlas/sim/task_success"
-MAX_CATCH_UP_S = 0.1  # never simulate more than this per tick (after a stall, fall behind)
+MAX_CATCH_UP_S = 0.5  # catch up at most this much sim time per tick; a longer stall is dropped
 
 
 @dataclass(frozen=True)

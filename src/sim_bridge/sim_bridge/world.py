@@ -12,15 +12,17 @@ Rendering is on demand only, so stepping the physics stays cheap.
 
 from __future__ import annotations
 
+import os
 import re
+import sys
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
 import numpy as np
 import pybullet as p
-
 from vlas_description.kinematics import Kinematics
 from vlas_description.pose import Pose
 from vlas_description.robots import load_robot
@@ -100,12 +102,13 @@ class World:
 
     def _load_robot(self) -> None:
         c = self.client
-        self.robot_id = p.loadURDF(
-            str(light_visual_urdf(self.robot.urdf_path)),
-            useFixedBase=True,
-            flags=p.URDF_USE_INERTIA_FROM_FILE,
-            physicsClientId=c,
-        )
+        with _quiet_stdout():  # pybullet prints a warning per frame link without inertia
+            self.robot_id = p.loadURDF(
+                str(light_visual_urdf(self.robot.urdf_path)),
+                useFixedBase=True,
+                flags=p.URDF_USE_INERTIA_FROM_FILE,
+                physicsClientId=c,
+            )
         joints, links = {}, {}
         for j in range(p.getNumJoints(self.robot_id, physicsClientId=c)):
             info = p.getJointInfo(self.robot_id, j, physicsClientId=c)
@@ -263,6 +266,21 @@ class World:
     def close(self) -> None:
         if p.isConnected(self.client):
             p.disconnect(self.client)
+
+
+@contextmanager
+def _quiet_stdout():
+    """Silence C-level writes to stdout (file descriptor 1) for the duration."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
 
 
 @cache

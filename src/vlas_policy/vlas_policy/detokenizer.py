@@ -3,16 +3,18 @@
     detok = Detokenizer(DetokenizerParams(robot="ur5"))
     detok.set_joint_state(names, positions)        # every /joint_states message
     detok.submit_chunk(ids, dims=(5, 7), now=t)    # every /vlas/action_tokens message
-    cmd = detok.tick(now=t)                        # every control cycle -> /joint_cmd
+    cmd = detok.tick(now=t)                        # every control cycle -> /joint_cmd,
+                                                   # stamped detok.command_time (None: skip)
     for event in detok.drain_events(): ...         # -> /vlas/status
 
 A chunk is r steps of 7 token ids; it replaces whatever was left of the previous one (the
 streamer's state carries over, so the command does not jump). Steps are consumed at the policy
 rate: each decodes to a CALVIN-scaled relative action that advances a target TCP pose (anchored
 at the measured pose, kept in the workspace box), solved by IK, and streamed by ruckig at the
-control rate. No chunk within `chunk_timeout_s`, or `reset()` (a new instruction): the queue is
-dropped and the arm decelerates to a stop and holds. Bad chunks, bad joint states and IK
-failures are rejected with an event; the arm keeps its last good target.
+control rate. No chunk within `chunk_timeout_s`: the steps left are dropped and the arm
+decelerates to a stop and holds (a chunk run to its end just finishes its last target, at
+rest). `reset()` (a new instruction) drops the queue and decelerates to a stop. Bad chunks, bad
+joint states and IK failures are rejected with an event; the arm keeps its last good target.
 """
 
 from __future__ import annotations
@@ -29,6 +31,10 @@ from vlas_description.robots import ROBOTS, RobotDescription, load_robot
 
 from vlas_policy import action_tokens
 from vlas_policy.smoothing import JointCommand, JointStreamer
+
+# A tick later than this many control periods does not catch up: the trajectory falls behind
+# the clock instead of jumping.
+MAX_CATCH_UP_CYCLES = 5
 
 
 @dataclass(frozen=True)
@@ -56,6 +62,9 @@ class DetokenizerParams:
     resync_threshold_rad: float = param(
         0.05, "at rest, measured joints this far from the command re-anchor the stream"
     )
+    realtime_priority: int = param(
+        0, "SCHED_FIFO priority 1..99 of the control loop thread (needs CAP_SYS_NICE); 0: off"
+    )
 
     def __post_init__(self):
         checks = (
@@ -72,6 +81,7 @@ class DetokenizerParams:
             ("max_chunk_steps", self.max_chunk_steps >= 1, ">= 1"),
             ("max_joint_step_rad", self.max_joint_step_rad > 0, "> 0"),
             ("resync_threshold_rad", self.resync_threshold_rad > 0, "> 0"),
+            ("realtime_priority", 0 <= self.realtime_priority <= 99, "in 0..99"),
         )
         for name, ok, want in checks:
             if not ok:
@@ -147,6 +157,7 @@ class Detokenizer:
         self._last_chunk_t = -np.inf
         self._next_step_t = -np.inf
         self._last_now = -np.inf
+        self.command_time: float | None = None
         self._bad_state = False
         self._events: list[Event] = []
         self._clamps_seen = 0
@@ -210,12 +221,28 @@ class Detokenizer:
     # -- the control cycle ----------------------------------------------------------------
 
     def tick(self, now: float) -> JointCommand | None:
-        """One control cycle: maybe consume a step, then one ruckig update. None: no state yet."""
+        """One control cycle: maybe consume a step, then the ruckig updates due by `now`.
+
+        The trajectory is kept on the clock: each update advances it by one control period,
+        and a late tick (a loaded machine, a sim clock coarser than the loop) runs the updates
+        it missed, up to MAX_CATCH_UP_CYCLES; `command_time` is the time the returned command
+        is for (the /joint_cmd stamp). None: no joint state yet, or nothing due yet.
+        """
         if self.measured is None:
             return None
         if now < self._last_now:  # the clock jumped back (a sim reset): old schedules are void
             self.reset("clock jumped back")
+            self.command_time = None
         self._last_now = now
+        dt = self.streamer.dt
+        if self.command_time is None or now - self.command_time > MAX_CATCH_UP_CYCLES * dt:
+            self.command_time = now - dt  # (re)start: one update due now; a stall falls behind
+        updates = 0
+        while self.command_time + dt <= now + dt / 2 and updates < MAX_CATCH_UP_CYCLES:
+            self.command_time += dt
+            updates += 1
+        if not updates:
+            return None
         if not self.streamer.initialized:
             self._start_at_measured()
         elif not self.active and self.streamer.at_rest:
@@ -224,13 +251,18 @@ class Detokenizer:
                 self._emit("resynced", "info", drift_rad=float(drift))
                 self._start_at_measured()
         if self.active and now - self._last_chunk_t > self.params.chunk_timeout_s:
-            self._emit("chunk_timeout", "warn", timeout_s=self.params.chunk_timeout_s)
-            self._stop()
+            # Warn only when steps were cut off; an executed chunk going quiet is the normal end.
+            dropped = len(self.queue)
+            level = "warn" if dropped else "info"
+            timeout = self.params.chunk_timeout_s
+            self._emit("chunk_timeout", level, timeout_s=timeout, dropped_steps=dropped)
+            self._stop(brake=bool(dropped))
         if self.queue and now >= self._next_step_t:
             self._apply(self.queue.popleft())
             # Keep the step schedule, unless the loop fell more than a step behind.
             self._next_step_t = max(self._next_step_t + self.step_period, now)
-        cmd = self.streamer.step()
+        for _ in range(updates):
+            cmd = self.streamer.step()
         if self.streamer.clamps != self._clamps_seen:
             self._clamps_seen = self.streamer.clamps
             self._emit("command_clamped", "warn", total=self.streamer.clamps)
@@ -247,13 +279,15 @@ class Detokenizer:
         self.joint_target = self.streamer.last.position.copy()
         self.target_pose = None
 
-    def _stop(self) -> None:
+    def _stop(self, brake: bool = True) -> None:
+        """Drop the queue; the next chunk re-anchors at the measured pose. Without `brake` the
+        arm still arrives at its last target (where it comes to rest anyway)."""
         self.queue.clear()
         self.active = False
         self.target_pose = None
-        if self.streamer.initialized:
+        self.joint_target = None
+        if brake and self.streamer.initialized:
             self.streamer.brake()
-            self.joint_target = None
 
     def _gripper_guess(self) -> float:
         if self.streamer.initialized:

@@ -10,8 +10,11 @@ measured pose.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from rclpy.node import Node
+from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from vlas_common.params import declare_params
 from vlas_common.qos import COMMAND_QOS, SENSOR_QOS, SPEECH_QOS
@@ -41,6 +44,8 @@ class DetokenizerNode(Node):
             topics.SPEECH_CMD.msg_class(), topics.SPEECH_CMD.name, self.on_instruction, SPEECH_QOS
         )
         self.timer = self.create_timer(1.0 / self.params.control_rate_hz, self.on_control_cycle)
+        if self.params.realtime_priority:
+            self._set_realtime(self.params.realtime_priority)
         self.status(
             "ready",
             robot=self.params.robot,
@@ -48,6 +53,13 @@ class DetokenizerNode(Node):
             action_rate_hz=self.params.action_rate_hz,
             vocab_size=self.params.vocab_size,
         )
+
+    def _set_realtime(self, priority: int) -> None:
+        """Run this (the executor's) thread under SCHED_FIFO, as robot drivers run their loop."""
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (PermissionError, OSError) as err:
+            self.status("realtime_priority_denied", "warn", priority=priority, reason=str(err))
 
     def now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -72,7 +84,8 @@ class DetokenizerNode(Node):
         cmd = self.core.tick(self.now_s())
         if cmd is not None:
             msg = JointState()
-            msg.header.stamp = self.get_clock().now().to_msg()
+            # The time this sample of the trajectory is for (within half a cycle of now).
+            msg.header.stamp = Time(nanoseconds=round(self.core.command_time * 1e9)).to_msg()
             msg.name = list(self.core.joint_names)
             msg.position = cmd.position.tolist()
             msg.velocity = cmd.velocity.tolist()

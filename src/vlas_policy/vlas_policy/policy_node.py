@@ -21,6 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Int32MultiArray, MultiArrayDimension, String
@@ -80,20 +82,25 @@ class PolicyNode(Node):
         self.hold_reason: str | None = None
         self.pending: dict | None = None  # a spoken instruction waiting for its context
         self.scene_success = False
+        self.bad_image = ""  # why the last rejected frame was rejected
         self._load()
+        # Instructions and the control timer share one exclusive group (they touch the task);
+        # sensors have their own, so frames keep arriving while a chunk is being computed.
+        task_group, sensor_group = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
         self.pub = self.create_publisher(Int32MultiArray, topics.ACTION_TOKENS.name, COMMAND_QOS)
-        self.create_subscription(String, topics.TEXT_CMD.name, self.on_text, COMMAND_QOS)
-        self.create_subscription(
-            topics.SPEECH_CMD.msg_class(), topics.SPEECH_CMD.name, self.on_speech, SPEECH_QOS
-        )
-        self.create_subscription(String, topics.CONTEXT.name, self.on_context, COMMAND_QOS)
-        self.create_subscription(String, topics.SCENE_STATE.name, self.on_scene_state, LATCHED_QOS)
+        sub = self.create_subscription
+        sub(String, topics.TEXT_CMD.name, self.on_text, COMMAND_QOS, callback_group=task_group)
+        sub(topics.SPEECH_CMD.msg_class(), topics.SPEECH_CMD.name, self.on_speech, SPEECH_QOS,
+            callback_group=task_group)  # fmt: skip
+        sub(String, topics.CONTEXT.name, self.on_context, COMMAND_QOS, callback_group=task_group)
+        sub(String, topics.SCENE_STATE.name, self.on_scene_state, LATCHED_QOS, callback_group=task_group)
         for key, topic in (("static", topics.CAMERA_STATIC), ("gripper", topics.CAMERA_GRIPPER)):
-            self.create_subscription(Image, topic.name, lambda m, k=key: self.on_image(k, m), SENSOR_QOS)
-        self.create_subscription(JointState, topics.JOINT_STATES.name, self.on_joints, SENSOR_QOS)
+            sub(Image, topic.name, lambda m, k=key: self.on_image(k, m), SENSOR_QOS,
+                callback_group=sensor_group)  # fmt: skip
+        sub(JointState, topics.JOINT_STATES.name, self.on_joints, SENSOR_QOS, callback_group=sensor_group)
         r = self.policy.r if self.policy else max(1, self.params.chunk_size)
         self.period_s = r / self.params.control_rate_hz
-        self.create_timer(min(0.05, self.period_s), self.on_tick)
+        self.create_timer(min(0.05, self.period_s), self.on_tick, callback_group=task_group)
 
     def _load(self) -> None:
         from vlas_policy.policy import ContextGate
@@ -205,7 +212,7 @@ class PolicyNode(Node):
             self.images[key] = (image_to_rgb(msg), time.monotonic())
         except ValueError as exc:
             self.images.pop(key, None)
-            self._hold("bad_image", camera=key, error=str(exc))
+            self.bad_image = f"{key}: {exc}"
 
     def on_joints(self, msg: JointState) -> None:
         self.joints = (list(msg.name), list(msg.position))
@@ -222,7 +229,7 @@ class PolicyNode(Node):
         now = time.monotonic()
         for key in ("static", "gripper"):
             if key not in self.images:
-                return self._hold("missing_camera", camera=key)
+                return self._hold("missing_camera", camera=key, last_error=self.bad_image)
             age = now - self.images[key][1]
             if age > self.params.image_timeout_s:
                 return self._hold("stale_images", camera=key, age_s=round(age, 2))
@@ -264,8 +271,19 @@ class PolicyNode(Node):
             self._end("model_stop")
 
 
+class _TwoThreads:
+    """run_node's executor slot; the MultiThreadedExecutor needs rclpy initialised first."""
+
+    def add_node(self, node: Node) -> None:
+        self.executor = MultiThreadedExecutor(num_threads=2)
+        self.executor.add_node(node)
+
+    def spin(self) -> None:
+        self.executor.spin()
+
+
 def main(args=None) -> None:
-    run_node(PolicyNode, args)
+    run_node(PolicyNode, args, executor=_TwoThreads())
 
 
 if __name__ == "__main__":

@@ -34,8 +34,8 @@ class StoreError(ValueError):
 
 
 def _v1(db: sqlite3.Connection) -> None:
-    db.executescript(
-        """
+    # one statement at a time: executescript would commit the migration's transaction
+    script = """
         CREATE TABLE speakers (
             id INTEGER PRIMARY KEY,
             name TEXT NOT NULL UNIQUE,
@@ -59,7 +59,9 @@ def _v1(db: sqlite3.Connection) -> None:
             created REAL NOT NULL
         );
         """
-    )
+    for statement in script.split(";"):
+        if statement.strip():
+            db.execute(statement)
 
 
 def _v2(db: sqlite3.Connection) -> None:

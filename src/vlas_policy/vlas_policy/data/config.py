@@ -47,6 +47,16 @@ class GenConfig:
             0.0 <= self.speech_fraction <= 1.0, "speech_fraction", self.speech_fraction, "in [0, 1]"
         )
         _check(self.max_steps >= 0, "max_steps", self.max_steps, "must be >= 0")
+        if self.families:
+            from sim_bridge.tasks import FAMILIES
+
+            _check(self.kind == "demos", "families", self.families, "only for kind 'demos'")
+            _check(
+                set(self.families) <= set(FAMILIES),
+                "families",
+                self.families,
+                f"must be among {FAMILIES}",
+            )
         object.__setattr__(self, "robots", tuple(self.robots))
         object.__setattr__(self, "families", tuple(self.families))
 

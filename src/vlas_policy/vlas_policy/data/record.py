@@ -42,14 +42,6 @@ SCENE_TRIES = 20  # scenes drawn until one admits a feasible task of the family
 KNOWLEDGE_ON_BASIC = 0.5  # share of CALVIN-like episodes whose speaker has (unneeded) knowledge
 
 
-def families_of(cfg: GenConfig) -> tuple[str, ...]:
-    fams = cfg.families or FAMILIES
-    unknown = set(fams) - set(FAMILIES)
-    if unknown:
-        raise ValueError(f"families {sorted(unknown)} are not sim task families {FAMILIES}")
-    return tuple(fams)
-
-
 def task_knowledge(task: Task, rng: np.random.Generator, names: list[str]):
     """(Knowledge, alias per owned kind) for the task's speaker, drawn at random.
 
@@ -131,7 +123,7 @@ class EpisodeRecorder:
 
     def make(self, cfg: GenConfig, g: int) -> list[Record]:
         rng = cfg.rng(g)
-        families = families_of(cfg)
+        families = cfg.families or FAMILIES
         family = families[g % len(families)]
         robot = str(rng.choice(cfg.robots))
         for _ in range(SCENE_TRIES):

@@ -36,6 +36,7 @@ class SpeechConfig:
     n_mels: int = 80
     reduction: int = 5
     trim_to_utterance: bool = True
+    window_margin_s: float = 1.0  # silence after the clip in the encoder window (ct2, trimmed)
     max_seconds: float = 30.0
 
     def __post_init__(self):
@@ -51,6 +52,7 @@ class SpeechConfig:
         )
         _check(self.reduction >= 1, "speech.reduction", self.reduction, "must be >= 1")
         _check(0 < self.max_seconds <= 30.0, "speech.max_seconds", self.max_seconds, "in (0, 30]")
+        _check(0 <= self.window_margin_s <= 30.0, "speech.window_margin_s", self.window_margin_s, "in [0, 30]")
 
 
 @dataclass

@@ -8,9 +8,10 @@ Two backends with one call, `encode(samples) -> np.ndarray (T, D) float32`:
 Trimming: Whisper gives one state per 2 mel frames (1500 for a 30 s window). With
 `trim_to_utterance` only the states covering the clip are kept, rounded up to a multiple of
 the reduction factor, so a 2.5 s command gives 125 states -> 25 LLM tokens instead of 300.
-The CTranslate2 backend then also runs the encoder on the utterance window only (about
-0.05 s instead of 0.8 s on 2 cores for a 3 s clip); states over the speech stay close to the
-full-window ones (DESIGN.md: mean cosine 0.95-0.97) and training uses the same procedure.
+The CTranslate2 backend then also runs the encoder on the utterance plus `window_margin_s`
+of silence only: on a 2.9 s espeak-ng command, 0.13 s instead of 3.5 s for the 30 s window
+(2 busy cores), with the states over the speech at mean cosine 0.956 to the full-window ones
+(0.915 with no margin, 0.979 with a 10 s window). Training uses the same procedure.
 The transformers encoder only accepts the full 3000-frame window, so it trims the output.
 """
 

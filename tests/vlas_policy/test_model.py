@@ -1,0 +1,196 @@
+"""The VLAS network and its processing: configs, tokenizer, speech/vision paths, decoding."""
+
+from __future__ import annotations
+
+import subprocess
+
+import numpy as np
+import pytest
+import torch
+
+from vlas_policy.action_tokens import action_token_range, decode
+from vlas_policy.model.checkpoint import build, load_checkpoint, save_checkpoint
+from vlas_policy.model.config import LLMConfig, SpeechConfig, VisionConfig, VLASConfig
+from vlas_policy.model.modeling import Batch, SpeechProjector
+from vlas_policy.model.processor import MARKERS, NormStats
+from vlas_policy.model.speech_encoder import SpeechEncoder, n_states
+from vlas_policy.model.tokenizer import TextTokenizer
+from vlas_policy.model.vision import stack_views
+from vlas_speech.frontend import decode_audio
+
+JOINTS = [f"j{i}" for i in range(7)]
+TEXTS = ["pick up the red block", "open the drawer", "alice owns the blue cup", *MARKERS]
+
+
+def tiny_cfg(**kw) -> VLASConfig:
+    return VLASConfig(
+        llm=LLMConfig(hidden_size=64, num_layers=2, num_heads=2, intermediate_size=128),
+        vision=VisionConfig(hidden_size=32, num_layers=1, num_heads=2, intermediate_size=64),
+        proprio_joints=JOINTS,
+        **kw,
+    )
+
+
+@pytest.fixture(scope="module")
+def tok():
+    return TextTokenizer.train(TEXTS, vocab_size=200)
+
+
+def tiny_model(tok, seed=0, **kw):
+    cfg = tiny_cfg(**kw)
+    return build(cfg, tok, NormStats.identity(cfg.proprio_dim), seed=seed)
+
+
+def views(rng):
+    return [rng.integers(0, 255, (64, 64, 3), dtype=np.uint8) for _ in range(2)]
+
+
+def robot_batch(proc, rng, n=4, speech=True):
+    prompts, targets, pix, prop = [], [], [], []
+    for i in range(n):
+        states = rng.standard_normal((50, 512)).astype(np.float32) if speech and i % 2 else None
+        prompts.append(proc.prefix("open the drawer", states, "alice owns the blue cup") + proc.suffix(i, i))
+        chunk = np.full((5, 7), -0.5 + 0.25 * i, np.float32)
+        targets.append(proc.action_targets(chunk, done=i == 0))
+        pix.append(proc.pixels(*views(rng)))
+        prop.append(proc.proprio(rng.standard_normal(13)))
+    return Batch(prompts, targets, torch.stack(pix), torch.stack(prop))
+
+
+def test_config_errors_name_the_field_and_value(tmp_path):
+    with pytest.raises(ValueError, match=r"vision.patch_size=7"):
+        VisionConfig(patch_size=7)
+    with pytest.raises(ValueError, match=r"speech.backend='onnx'"):
+        SpeechConfig(backend="onnx")
+    with pytest.raises(ValueError, match=r"chunk_size=0"):
+        tiny_cfg(chunk_size=0)
+    cfg = tiny_cfg(chunk_size=3)
+    cfg.save(tmp_path / "config.json")
+    back = VLASConfig.load(tmp_path / "config.json")
+    assert back == cfg and isinstance(back.llm, LLMConfig) and back.proprio_dim == 13
+
+
+def test_tokenizer_spells_unseen_words_and_round_trips(tok, tmp_path):
+    ids = tok.encode("Pick up the zebra")
+    assert tok.token_id("<unk>") not in ids
+    assert tok.decode(ids) == "pick up the zebra"
+    tok.save(tmp_path / "tokenizer.json")
+    assert TextTokenizer.load(tmp_path / "tokenizer.json").encode("open the drawer") == tok.encode("open the drawer")
+
+
+def test_speech_trim_counts_and_reshape():
+    assert n_states(16000, 5) == 50  # 1 s: 100 mel frames -> 50 states
+    assert n_states(16000 * 2 + 1, 5) == 105  # rounded up to a multiple of 5
+    assert n_states(16000 * 40, 5) == 1500
+    proj = SpeechProjector(512, 5, 64)
+    assert proj(torch.zeros(50, 512)).shape == (10, 64)
+
+
+def test_whisper_base_encoder_trimmed_and_full():
+    wav = subprocess.run(["espeak-ng", "-v", "en-us", "--stdout", "pick up the red block"],
+                         check=True, capture_output=True).stdout  # fmt: skip
+    samples, _ = decode_audio(wav)
+    keep = n_states(len(samples), 5)
+    trimmed = SpeechEncoder(SpeechConfig()).encode(samples)
+    assert trimmed.shape == (keep, 512) and keep < 300 and np.isfinite(trimmed).all()
+    full = SpeechEncoder(SpeechConfig(trim_to_utterance=False)).encode(samples)
+    assert full.shape == (1500, 512)
+    ref = full[:keep]
+    cos = np.sum(trimmed * ref, 1) / np.linalg.norm(trimmed, axis=1) / np.linalg.norm(ref, axis=1)
+    assert cos.mean() > 0.8  # the short window keeps the states over the speech close
+
+
+def test_stack_views_puts_static_on_top():
+    red = np.zeros((64, 64, 3), np.uint8)
+    red[..., 0] = 255
+    blue = np.zeros((64, 64, 3), np.uint8)
+    blue[..., 2] = 255
+    img = stack_views(red, blue, 64)
+    assert img.shape == (3, 64, 64)
+    assert img[0, :32].mean() > img[0, 32:].mean() and img[2, 32:].mean() > img[2, :32].mean()
+
+
+def test_training_steps_fit_a_batch(tok):
+    torch.manual_seed(0)
+    model, proc = tiny_model(tok)
+    batch = robot_batch(proc, np.random.default_rng(0))
+    opt = torch.optim.AdamW(model.parameters(), lr=5e-3)
+    first = None
+    for _ in range(25):
+        out = model(batch)
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+        first = first if first is not None else float(out["loss"].detach())
+    assert float(out["loss"].detach()) < 0.3 * first
+    assert float(out["action_acc"]) > 0.9
+
+
+def test_decode_chunk_in_range_and_prefix_cache_is_exact(tok):
+    model, proc = tiny_model(tok, seed=1)
+    model.eval()
+    rng = np.random.default_rng(1)
+    prefix = proc.prefix(None, rng.standard_normal((50, 512)).astype(np.float32), "alice owns the blue cup")
+    cache, n = model.prefill(prefix)
+    lo, hi = action_token_range(model.cfg.vocab_size)
+    for _ in range(2):  # the second chunk reuses the cropped cache
+        pix, prop = proc.pixels(*views(rng)), proc.proprio(rng.standard_normal(13))
+        cached, stop_c = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, cache, n)
+        fresh, stop_f = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, prefix=prefix)
+        assert cached.shape == (5, 7) and ((cached >= lo) & (cached <= hi)).all()
+        np.testing.assert_array_equal(cached, fresh)
+        assert stop_c == stop_f
+        assert cache.get_seq_length() == n + len(proc.suffix()[0].value) + 16 + 1 + len(proc.suffix()[3].value) + 35
+
+
+def test_checkpoint_round_trip_gives_the_same_chunk(tok, tmp_path):
+    model, proc = tiny_model(tok, seed=2)
+    model.eval()
+    rng = np.random.default_rng(2)
+    prefix = proc.prefix("open the drawer")
+    pix, prop = proc.pixels(*views(rng)), proc.proprio(rng.standard_normal(13))
+    before, _ = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, prefix=prefix)
+    save_checkpoint(tmp_path / "ck", model, proc)
+    model2, proc2 = load_checkpoint(tmp_path / "ck")
+    after, _ = model2.decode_chunk(proc2.suffix(), pix, prop, 5, proc2.status_ids, prefix=proc2.prefix("open the drawer"))
+    np.testing.assert_array_equal(before, after)
+    assert np.all(np.abs(decode(after, model2.cfg.vocab_size)) <= 1)
+
+
+def test_real_scale_path_loads_local_hf_checkpoints(tok, tmp_path):
+    """The same classes as Whisper large-v2 / CLIP ViT-L / Llama-7B, randomly initialised tiny."""
+    from transformers import (
+        CLIPVisionConfig, CLIPVisionModel, LlamaConfig, LlamaForCausalLM, WhisperConfig, WhisperModel,
+    )  # fmt: skip
+
+    torch.manual_seed(0)
+    LlamaForCausalLM(LlamaConfig(vocab_size=1024, hidden_size=64, num_hidden_layers=2, num_attention_heads=2,
+                                 intermediate_size=128)).save_pretrained(tmp_path / "llama")  # fmt: skip
+    CLIPVisionModel(CLIPVisionConfig(image_size=56, patch_size=14, hidden_size=32, num_hidden_layers=1,
+                                     num_attention_heads=2, intermediate_size=64)).save_pretrained(tmp_path / "clip")  # fmt: skip
+    WhisperModel(WhisperConfig(d_model=32, encoder_layers=1, decoder_layers=1, encoder_attention_heads=2,
+                               decoder_attention_heads=2, encoder_ffn_dim=64,
+                               decoder_ffn_dim=64)).save_pretrained(tmp_path / "whisper")  # fmt: skip
+    cfg = VLASConfig(
+        speech=SpeechConfig(backend="hf", path=str(tmp_path / "whisper"), hidden_size=32),
+        vision=VisionConfig(path=str(tmp_path / "clip"), image_size=56, patch_size=14, token_pool=1, hidden_size=32),
+        llm=LLMConfig(path=str(tmp_path / "llama")),
+        proprio_joints=JOINTS,
+    )
+    model, proc = build(cfg, tok, NormStats.identity(13))
+    assert model.cfg.vocab_size == 1024 and model.cfg.llm.hidden_size == 64  # the checkpoint's
+    assert action_token_range(1024) == (768, 1023)
+    states = SpeechEncoder(cfg.speech).encode(np.random.default_rng(0).uniform(-0.3, 0.3, 24000).astype(np.float32))
+    assert states.shape == (75, 32)  # full 30 s window, trimmed to the 1.5 s clip
+    rng = np.random.default_rng(3)
+    batch = Batch([proc.prefix(None, states, "alice owns the blue cup") + proc.suffix()],
+                  [proc.action_targets(np.zeros((5, 7)), False)],
+                  torch.stack([proc.pixels(*views(rng))]), torch.stack([proc.proprio(np.zeros(13))]))  # fmt: skip
+    assert torch.isfinite(model(batch)["loss"])
+    save_checkpoint(tmp_path / "ck", model.eval(), proc)
+    model2, proc2 = load_checkpoint(tmp_path / "ck")
+    args = (proc.suffix(), batch.pixels[0], batch.proprio[0], 5, proc.status_ids)
+    a, _ = model.decode_chunk(*args, prefix=batch.prompts[0][:3])
+    b, _ = model2.decode_chunk(*args, prefix=batch.prompts[0][:3])
+    np.testing.assert_array_equal(a, b)
+    assert ((a >= 768) & (a <= 1023)).all()
