@@ -24,9 +24,10 @@ import sys
 import time
 from pathlib import Path
 
-from vlas_common import topics
 from vlas_common.supervisor import NodeSpec, Supervisor
 from vlas_common.testing import find_executable
+
+from vlas_common import topics
 
 READY_TIMEOUT_S = 60.0
 
@@ -124,7 +125,6 @@ class GraphWatch:
     def __init__(self):
         import rclpy
         from std_msgs.msg import String
-
         from vlas_common.qos import COMMAND_QOS
 
         rclpy.init()

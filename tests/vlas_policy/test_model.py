@@ -7,7 +7,6 @@ import subprocess
 import numpy as np
 import pytest
 import torch
-
 from vlas_policy.action_tokens import action_token_range, decode
 from vlas_policy.model.checkpoint import build, load_checkpoint, save_checkpoint
 from vlas_policy.model.config import LLMConfig, SpeechConfig, VisionConfig, VLASConfig
@@ -49,7 +48,9 @@ def robot_batch(proc, rng, n=4, speech=True):
     prompts, targets, pix, prop = [], [], [], []
     for i in range(n):
         states = rng.standard_normal((50, 512)).astype(np.float32) if speech and i % 2 else None
-        prompts.append(proc.prefix("open the drawer", states, "alice owns the blue cup") + proc.suffix(i, i))
+        prompts.append(
+            proc.prefix("open the drawer", states, "alice owns the blue cup") + proc.suffix(i, i)
+        )
         chunk = np.full((5, 7), -0.5 + 0.25 * i, np.float32)
         targets.append(proc.action_targets(chunk, done=i == 0))
         pix.append(proc.pixels(*views(rng)))
@@ -75,7 +76,9 @@ def test_tokenizer_spells_unseen_words_and_round_trips(tok, tmp_path):
     assert tok.token_id("<unk>") not in ids
     assert tok.decode(ids) == "pick up the zebra"
     tok.save(tmp_path / "tokenizer.json")
-    assert TextTokenizer.load(tmp_path / "tokenizer.json").encode("open the drawer") == tok.encode("open the drawer")
+    assert TextTokenizer.load(tmp_path / "tokenizer.json").encode("open the drawer") == tok.encode(
+        "open the drawer"
+    )
 
 
 def test_speech_trim_counts_and_reshape():
@@ -130,17 +133,24 @@ def test_decode_chunk_in_range_and_prefix_cache_is_exact(tok):
     model, proc = tiny_model(tok, seed=1)
     model.eval()
     rng = np.random.default_rng(1)
-    prefix = proc.prefix(None, rng.standard_normal((50, 512)).astype(np.float32), "alice owns the blue cup")
+    prefix = proc.prefix(
+        None, rng.standard_normal((50, 512)).astype(np.float32), "alice owns the blue cup"
+    )
     cache, n = model.prefill(prefix)
     lo, hi = action_token_range(model.cfg.vocab_size)
     for _ in range(2):  # the second chunk reuses the cropped cache
         pix, prop = proc.pixels(*views(rng)), proc.proprio(rng.standard_normal(13))
         cached, stop_c = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, cache, n)
-        fresh, stop_f = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, prefix=prefix)
+        fresh, stop_f = model.decode_chunk(
+            proc.suffix(), pix, prop, 5, proc.status_ids, prefix=prefix
+        )
         assert cached.shape == (5, 7) and ((cached >= lo) & (cached <= hi)).all()
         np.testing.assert_array_equal(cached, fresh)
         assert stop_c == stop_f
-        assert cache.get_seq_length() == n + len(proc.suffix()[0].value) + 16 + 1 + len(proc.suffix()[3].value) + 35
+        assert (
+            cache.get_seq_length()
+            == n + len(proc.suffix()[0].value) + 16 + 1 + len(proc.suffix()[3].value) + 35
+        )
 
 
 def test_checkpoint_round_trip_gives_the_same_chunk(tok, tmp_path):
@@ -152,7 +162,9 @@ def test_checkpoint_round_trip_gives_the_same_chunk(tok, tmp_path):
     before, _ = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, prefix=prefix)
     save_checkpoint(tmp_path / "ck", model, proc)
     model2, proc2 = load_checkpoint(tmp_path / "ck")
-    after, _ = model2.decode_chunk(proc2.suffix(), pix, prop, 5, proc2.status_ids, prefix=proc2.prefix("open the drawer"))
+    after, _ = model2.decode_chunk(
+        proc2.suffix(), pix, prop, 5, proc2.status_ids, prefix=proc2.prefix("open the drawer")
+    )
     np.testing.assert_array_equal(before, after)
     assert np.all(np.abs(decode(after, model2.cfg.vocab_size)) <= 1)
 
@@ -160,7 +172,12 @@ def test_checkpoint_round_trip_gives_the_same_chunk(tok, tmp_path):
 def test_real_scale_path_loads_local_hf_checkpoints(tok, tmp_path):
     """The same classes as Whisper large-v2 / CLIP ViT-L / Llama-7B, randomly initialised tiny."""
     from transformers import (
-        CLIPVisionConfig, CLIPVisionModel, LlamaConfig, LlamaForCausalLM, WhisperConfig, WhisperModel,
+        CLIPVisionConfig,
+        CLIPVisionModel,
+        LlamaConfig,
+        LlamaForCausalLM,
+        WhisperConfig,
+        WhisperModel,
     )  # fmt: skip
 
     torch.manual_seed(0)
@@ -173,14 +190,18 @@ def test_real_scale_path_loads_local_hf_checkpoints(tok, tmp_path):
                                decoder_ffn_dim=64)).save_pretrained(tmp_path / "whisper")  # fmt: skip
     cfg = VLASConfig(
         speech=SpeechConfig(backend="hf", path=str(tmp_path / "whisper"), hidden_size=32),
-        vision=VisionConfig(path=str(tmp_path / "clip"), image_size=56, patch_size=14, token_pool=1, hidden_size=32),
+        vision=VisionConfig(
+            path=str(tmp_path / "clip"), image_size=56, patch_size=14, token_pool=1, hidden_size=32
+        ),
         llm=LLMConfig(path=str(tmp_path / "llama")),
         proprio_joints=JOINTS,
     )
     model, proc = build(cfg, tok, NormStats.identity(13))
     assert model.cfg.vocab_size == 1024 and model.cfg.llm.hidden_size == 64  # the checkpoint's
     assert action_token_range(1024) == (768, 1023)
-    states = SpeechEncoder(cfg.speech).encode(np.random.default_rng(0).uniform(-0.3, 0.3, 24000).astype(np.float32))
+    states = SpeechEncoder(cfg.speech).encode(
+        np.random.default_rng(0).uniform(-0.3, 0.3, 24000).astype(np.float32)
+    )
     assert states.shape == (75, 32)  # full 30 s window, trimmed to the 1.5 s clip
     rng = np.random.default_rng(3)
     batch = Batch([proc.prefix(None, states, "alice owns the blue cup") + proc.suffix()],

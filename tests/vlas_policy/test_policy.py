@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from vlas_policy.action_tokens import action_token_range
 from vlas_policy.model.checkpoint import tiny_checkpoint
 from vlas_policy.policy import ContextGate, Observation, ProprioBuilder, VLASPolicy

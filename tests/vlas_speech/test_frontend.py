@@ -6,7 +6,6 @@ import io
 import numpy as np
 import pytest
 import soundfile as sf
-
 from vlas_speech.frontend import (
     SAMPLE_RATE,
     AudioDecodeError,

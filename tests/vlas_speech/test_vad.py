@@ -3,7 +3,6 @@ silences and noise, fed in odd chunk sizes through webrtcvad."""
 
 import numpy as np
 import pytest
-
 from vlas_speech.frontend import SAMPLE_RATE, decode_audio
 from vlas_speech.sources import segment_stream
 from vlas_speech.vad import Segmenter, SegmenterConfig
@@ -13,7 +12,9 @@ from vlas_speech.voices import Voice, synthesize
 @pytest.fixture(scope="module")
 def speech():
     v = Voice("en-us", "m3", 50, 160)
-    return [decode_audio(synthesize(t, v))[0] for t in ("pick up my cup", "push the red block left")]
+    return [
+        decode_audio(synthesize(t, v))[0] for t in ("pick up my cup", "push the red block left")
+    ]
 
 
 def silence(seconds, rng, level=1e-3):

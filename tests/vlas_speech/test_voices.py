@@ -3,7 +3,6 @@
 import hashlib
 
 import pytest
-
 from vlas_speech.frontend import decode_audio
 from vlas_speech.voices import (
     HELD_OUT_PITCHES,

@@ -11,7 +11,6 @@ import textwrap
 
 import numpy as np
 import pytest
-
 from voice_rag.knowledge import Ownership, Preference, render_knowledge
 from voice_rag.store import SCHEMA_VERSION, ProfileStore, StoreError, _v1
 
@@ -130,7 +129,9 @@ def test_two_processes_enroll_while_a_third_reads(tmp_path):
     path = str(tmp_path / "p.db")
     ProfileStore(path).close()
     writers = [
-        subprocess.Popen([sys.executable, "-c", WRITER, path, "60", str(k), "0"], stdout=subprocess.PIPE)
+        subprocess.Popen(
+            [sys.executable, "-c", WRITER, path, "60", str(k), "0"], stdout=subprocess.PIPE
+        )
         for k in range(2)
     ]
     reads = 0

@@ -37,13 +37,19 @@ DEFAULT_CHECKPOINT = "checkpoints/default"  # under share/vlas_policy
 
 @dataclass(frozen=True)
 class PolicyParams:
-    checkpoint: str = param("", "VLAS checkpoint directory; '' = share/vlas_policy/checkpoints/default")
+    checkpoint: str = param(
+        "", "VLAS checkpoint directory; '' = share/vlas_policy/checkpoints/default"
+    )
     device: str = param("cpu", "torch device for the model and the Whisper encoder: cpu or cuda")
     chunk_size: int = param(0, "r, action steps per inference; 0 = the checkpoint's trained r")
-    control_rate_hz: float = param(10.0, "action steps per second: a chunk goes out every r / rate s")
+    control_rate_hz: float = param(
+        10.0, "action steps per second: a chunk goes out every r / rate s"
+    )
     context_timeout_s: float = param(1.5, "how long a spoken command waits for its /vlas/context")
     task_timeout_s: float = param(60.0, "a task that has not ended by itself stops after this")
-    image_timeout_s: float = param(1.0, "camera images older than this are stale and the task holds")
+    image_timeout_s: float = param(
+        1.0, "camera images older than this are stale and the task holds"
+    )
     stop_patience: int = param(1, "consecutive chunks ending in <stop> that end the task")
     threads: int = param(2, "CPU threads for torch and the Whisper encoder")
 
@@ -86,18 +92,33 @@ class PolicyNode(Node):
         self._load()
         # Instructions and the control timer share one exclusive group (they touch the task);
         # sensors have their own, so frames keep arriving while a chunk is being computed.
-        task_group, sensor_group = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
+        task_group, sensor_group = (
+            MutuallyExclusiveCallbackGroup(),
+            MutuallyExclusiveCallbackGroup(),
+        )
         self.pub = self.create_publisher(Int32MultiArray, topics.ACTION_TOKENS.name, COMMAND_QOS)
         sub = self.create_subscription
         sub(String, topics.TEXT_CMD.name, self.on_text, COMMAND_QOS, callback_group=task_group)
         sub(topics.SPEECH_CMD.msg_class(), topics.SPEECH_CMD.name, self.on_speech, SPEECH_QOS,
             callback_group=task_group)  # fmt: skip
         sub(String, topics.CONTEXT.name, self.on_context, COMMAND_QOS, callback_group=task_group)
-        sub(String, topics.SCENE_STATE.name, self.on_scene_state, LATCHED_QOS, callback_group=task_group)
+        sub(
+            String,
+            topics.SCENE_STATE.name,
+            self.on_scene_state,
+            LATCHED_QOS,
+            callback_group=task_group,
+        )
         for key, topic in (("static", topics.CAMERA_STATIC), ("gripper", topics.CAMERA_GRIPPER)):
             sub(Image, topic.name, lambda m, k=key: self.on_image(k, m), SENSOR_QOS,
                 callback_group=sensor_group)  # fmt: skip
-        sub(JointState, topics.JOINT_STATES.name, self.on_joints, SENSOR_QOS, callback_group=sensor_group)
+        sub(
+            JointState,
+            topics.JOINT_STATES.name,
+            self.on_joints,
+            SENSOR_QOS,
+            callback_group=sensor_group,
+        )
         r = self.policy.r if self.policy else max(1, self.params.chunk_size)
         self.period_s = r / self.params.control_rate_hz
         self.create_timer(min(0.05, self.period_s), self.on_tick, callback_group=task_group)
@@ -108,7 +129,9 @@ class PolicyNode(Node):
         self.gate = ContextGate(self.params.context_timeout_s)
         path = resolve_checkpoint(self.params.checkpoint)
         if self.params.control_rate_hz <= 0:
-            self.status("bad_parameter", "error", name="control_rate_hz", value=self.params.control_rate_hz)
+            self.status(
+                "bad_parameter", "error", name="control_rate_hz", value=self.params.control_rate_hz
+            )
             return
         try:
             import torch
@@ -116,14 +139,18 @@ class PolicyNode(Node):
             from vlas_policy.policy import ProprioBuilder, VLASPolicy
 
             torch.set_num_threads(self.params.threads)
-            self.policy = VLASPolicy.from_checkpoint(path, self.params.device, self.params.chunk_size or None)
+            self.policy = VLASPolicy.from_checkpoint(
+                path, self.params.device, self.params.chunk_size or None
+            )
             cfg = self.policy.model.cfg
             self.proprio = ProprioBuilder(cfg.robot, cfg.proprio_joints, cfg.proprio_tcp)
         except Exception as exc:  # a missing or broken checkpoint must not kill the node
             self.policy = None
             self.status("checkpoint_missing", "error", path=str(path), error=str(exc))
             return
-        self.status("ready", checkpoint=str(path), r=self.policy.r, vocab_size=self.policy.vocab_size)
+        self.status(
+            "ready", checkpoint=str(path), r=self.policy.r, vocab_size=self.policy.vocab_size
+        )
 
     # ---- instructions ----------------------------------------------------------------
     def on_text(self, msg: String) -> None:

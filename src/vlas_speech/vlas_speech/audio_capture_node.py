@@ -19,11 +19,11 @@ from pathlib import Path
 
 from rclpy.node import Node
 from std_msgs.msg import UInt8MultiArray
-
-from vlas_common import topics
 from vlas_common.params import declare_params, param
 from vlas_common.qos import SPEECH_QOS
 from vlas_common.ros import StatusPublisher, run_node
+
+from vlas_common import topics
 from vlas_speech import sources
 from vlas_speech.frontend import AudioDecodeError, clip_id, encode_wav
 from vlas_speech.vad import Segmenter, SegmenterConfig
@@ -117,7 +117,10 @@ class AudioCaptureNode(Node):
     def on_tick(self) -> None:
         if self.done.is_set():
             return
-        if self.pub.get_subscription_count() == 0 and self._waited < self.params.wait_for_subscribers_s:
+        if (
+            self.pub.get_subscription_count() == 0
+            and self._waited < self.params.wait_for_subscribers_s
+        ):
             self._waited += self.params.interval_s
             return
         try:

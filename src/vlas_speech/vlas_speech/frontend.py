@@ -71,7 +71,13 @@ def decode_audio(data: bytes, max_seconds: float = MAX_SECONDS) -> tuple[np.ndar
         raise AudioDecodeError("empty clip: 0 bytes")
     try:
         with sf.SoundFile(io.BytesIO(data)) as f:
-            rate, channels, fmt, subtype, n = f.samplerate, f.channels, f.format, f.subtype, f.frames
+            rate, channels, fmt, subtype, n = (
+                f.samplerate,
+                f.channels,
+                f.format,
+                f.subtype,
+                f.frames,
+            )
             if not MIN_RATE <= rate <= MAX_RATE:
                 raise AudioDecodeError(f"sample rate {rate} Hz outside {MIN_RATE}..{MAX_RATE}")
             if n > max_seconds * rate + 1:  # check before reading a huge clip

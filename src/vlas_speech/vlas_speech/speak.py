@@ -36,9 +36,9 @@ def publish(data: bytes, wait_s: float, ros_args: list[str]) -> bool:
     """Publish one clip on /speech_cmd; True if a subscriber was there to take it."""
     import rclpy
     from std_msgs.msg import UInt8MultiArray
+    from vlas_common.qos import SPEECH_QOS
 
     from vlas_common import topics
-    from vlas_common.qos import SPEECH_QOS
 
     rclpy.init(args=ros_args)
     node = rclpy.create_node("speak")

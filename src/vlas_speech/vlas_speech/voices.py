@@ -157,7 +157,9 @@ def _voices(split: str) -> tuple[Voice, ...]:
     speeds = HELD_OUT_SPEEDS if held else TRAIN_SPEEDS
     variants = [v for v in VARIANTS if variant_is_held_out(v) == held]
     return tuple(
-        sorted(Voice(a, v, p, s) for a in ACCENTS for v in variants for p in pitches for s in speeds)
+        sorted(
+            Voice(a, v, p, s) for a in ACCENTS for v in variants for p in pitches for s in speeds
+        )
     )
 
 

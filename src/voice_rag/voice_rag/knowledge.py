@@ -96,7 +96,9 @@ class Knowledge:
             raise KnowledgeError(f"unknown knowledge fields {sorted(unknown)}")
         try:
             return cls(
-                ownership=[Ownership(d["object"], d.get("alias", "")) for d in data.get("ownership", [])],
+                ownership=[
+                    Ownership(d["object"], d.get("alias", "")) for d in data.get("ownership", [])
+                ],
                 preferences=[Preference(d["key"], d["value"]) for d in data.get("preferences", [])],
                 notes=[_clean(n, "note") for n in data.get("notes", [])],
             )

@@ -116,7 +116,9 @@ class ScoringModel:
         """(N, D) or (D,) features -> unit vectors in the projected space."""
         f = np.asarray(features, dtype=np.float32)
         if f.shape[-1] != self.config.feature_dim:
-            raise ValueError(f"features have {f.shape[-1]} dims, model wants {self.config.feature_dim}")
+            raise ValueError(
+                f"features have {f.shape[-1]} dims, model wants {self.config.feature_dim}"
+            )
         return _unit(((f - self.mean) / self.scale) @ self.w)
 
     def centroid(self, features: np.ndarray) -> np.ndarray:
@@ -173,9 +175,7 @@ class ScoringModel:
             return cls(config, z["mean"], z["scale"], z["w"], z["cohort"])
 
     @classmethod
-    def fit(
-        cls, features: np.ndarray, labels: np.ndarray, config: ScoringConfig
-    ) -> ScoringModel:
+    def fit(cls, features: np.ndarray, labels: np.ndarray, config: ScoringConfig) -> ScoringModel:
         """LDA on training-voice clips; their per-voice centroids become the s-norm cohort."""
         mean, scale, w = fit_lda(features, labels, config.out_dim, config.within_reg)
         model = cls(config, mean, scale, w, np.zeros((1, config.out_dim), np.float32))

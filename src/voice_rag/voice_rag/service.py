@@ -14,8 +14,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from vlas_speech.frontend import AudioDecodeError, AudioInfo, clip_id, decode_audio
+
 from voice_rag.knowledge import render_knowledge
 from voice_rag.scoring import DEFAULT_MODEL, ScoringModel
 from voice_rag.store import ProfileStore

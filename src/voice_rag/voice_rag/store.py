@@ -199,7 +199,10 @@ class ProfileStore:
             self.db.executemany(
                 "INSERT OR IGNORE INTO enrollments(speaker_id, features, dim, clip_id, created) "
                 "VALUES (?, ?, ?, ?, ?)",
-                [(sid, f.tobytes(), f.shape[0], cid, now) for f, cid in zip(feats, ids, strict=True)],
+                [
+                    (sid, f.tobytes(), f.shape[0], cid, now)
+                    for f, cid in zip(feats, ids, strict=True)
+                ],
             )
             everything = self._features(sid)
             centroid = np.asarray(centroid_fn(everything), dtype=np.float32)
@@ -213,7 +216,11 @@ class ProfileStore:
         rows = self.db.execute(
             "SELECT features FROM enrollments WHERE speaker_id=? ORDER BY id", (sid,)
         ).fetchall()
-        return np.stack([np.frombuffer(r[0], dtype=np.float32) for r in rows]) if rows else np.zeros((0, 0), np.float32)
+        return (
+            np.stack([np.frombuffer(r[0], dtype=np.float32) for r in rows])
+            if rows
+            else np.zeros((0, 0), np.float32)
+        )
 
     def features(self, name: str) -> np.ndarray:
         return self._features(self._speaker_id(name))

@@ -21,12 +21,12 @@ from dataclasses import dataclass
 
 from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
-
-from vlas_common import topics
 from vlas_common.params import declare_params, param
 from vlas_common.qos import COMMAND_QOS, LATCHED_QOS, SPEECH_QOS
 from vlas_common.ros import StatusPublisher, run_node
 from vlas_common.topics import Topic
+
+from vlas_common import topics
 from voice_rag.knowledge import Knowledge
 from voice_rag.scoring import DEFAULT_MODEL, ScoringModel
 from voice_rag.service import ClipError, VoiceRag
@@ -48,7 +48,9 @@ KNOWLEDGE = Topic(
 @dataclass(frozen=True)
 class VoiceRagParams:
     db_path: str = param(DEFAULT_DB, "SQLite profile store (created if missing)")
-    model_path: str = param("", "scoring model .npz; empty: the calibrated one shipped in voice_rag")
+    model_path: str = param(
+        "", "scoring model .npz; empty: the calibrated one shipped in voice_rag"
+    )
     threshold: float = param(
         float("nan"), "accept score (s-norm); NaN keeps the model's calibrated threshold"
     )
@@ -82,11 +84,15 @@ class VoiceRagNode(Node):
         try:
             ctx = self.rag.context(bytes(msg.data))
         except ClipError as exc:
-            self.status("bad_clip", "error", reason=exc.reason, clip_id=exc.clip_id, message=str(exc))
+            self.status(
+                "bad_clip", "error", reason=exc.reason, clip_id=exc.clip_id, message=str(exc)
+            )
             return
         self.context_pub.publish(String(data=json.dumps(ctx)))
         if ctx["clipped_fraction"] > 0.01:
-            self.status("clip_clipping", "warn", clip_id=ctx["clip_id"], fraction=ctx["clipped_fraction"])
+            self.status(
+                "clip_clipping", "warn", clip_id=ctx["clip_id"], fraction=ctx["clipped_fraction"]
+            )
         self.get_logger().info(
             f"clip {ctx['clip_id']}: {ctx['speaker']} (score {ctx['score']}, {ctx['latency_s']} s)"
         )

@@ -17,7 +17,6 @@ librosa call, see tests), which keeps librosa's first-call compile and memory ou
 from __future__ import annotations
 
 import numpy as np
-
 from vlas_speech.frontend import SAMPLE_RATE, mel_filters, power_spectrogram
 
 EMBED_DIM = 256
@@ -99,7 +98,12 @@ def rhythm_stats(mel: np.ndarray) -> np.ndarray:
     power = np.abs(np.fft.rfft(env * np.hanning(len(env)), n=n)) ** 2
     freqs = np.fft.rfftfreq(n, d=1.0 / FRAME_RATE)
     edges = np.geomspace(1.0, 16.0, N_MOD + 1)
-    bands = np.array([power[(freqs >= lo) & (freqs < hi)].sum() for lo, hi in zip(edges[:-1], edges[1:], strict=True)])
+    bands = np.array(
+        [
+            power[(freqs >= lo) & (freqs < hi)].sum()
+            for lo, hi in zip(edges[:-1], edges[1:], strict=True)
+        ]
+    )
     bands = bands / max(bands.sum(), 1e-12)
     logm = np.log10(mel + 1e-10)
     flux = np.abs(np.diff(logm, axis=0)).mean() if len(logm) > 1 else 0.0

@@ -52,7 +52,12 @@ class SpeechConfig:
         )
         _check(self.reduction >= 1, "speech.reduction", self.reduction, "must be >= 1")
         _check(0 < self.max_seconds <= 30.0, "speech.max_seconds", self.max_seconds, "in (0, 30]")
-        _check(0 <= self.window_margin_s <= 30.0, "speech.window_margin_s", self.window_margin_s, "in [0, 30]")
+        _check(
+            0 <= self.window_margin_s <= 30.0,
+            "speech.window_margin_s",
+            self.window_margin_s,
+            "in [0, 30]",
+        )
 
 
 @dataclass

@@ -27,6 +27,7 @@ import h5py
 import numpy as np
 import torch
 from tqdm import tqdm
+
 from vlas_policy.model.modeling import Batch
 from vlas_policy.model.processor import VLASProcessor
 

@@ -9,9 +9,9 @@ the training loop learns and resumes; it says nothing about the real tasks.
 from __future__ import annotations
 
 import numpy as np
+from vlas_speech.frontend import SAMPLE_RATE, encode_wav
 
 from vlas_policy.data.loader import AsrSample, Episode, SqaSample
-from vlas_speech.frontend import SAMPLE_RATE, encode_wav
 
 INSTRUCTIONS = ("move left", "move right", "move forward", "move back")
 KNOWLEDGE = ("", "alice owns the red block", "bob likes the left side")
