@@ -34,6 +34,7 @@ from vlas_policy.data.format import (
 from vlas_policy.data.stats import write_stats
 
 DEFAULT_ROOT = Path("data")  # relative to where it runs: the repository root (git-ignored)
+SUMMARY_FILE = "summary.txt"  # the printed summary of the latest run, beside the shards
 
 
 @dataclass
@@ -220,7 +221,9 @@ def main(argv=None) -> int:
     except (ValueError, DataFormatError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(format_summary(summary))
+    text = format_summary(summary)
+    print(text)
+    (out / SUMMARY_FILE).write_text(text + "\n")
     return 0
 
 

@@ -1,7 +1,8 @@
 """Dataset statistics, written beside the shards as stats.json.
 
 For demos: episodes (a two-stage episode is two records), steps, expert success rate,
-counts per task family and robot, the speech/text split, voices and speakers used, and the per-dimension action quantiles q01/q99 (with mean,
+counts per task family and robot, the speech/text split, voices and speakers used (each
+checked to be a training voice), and the per-dimension action quantiles q01/q99 (with mean,
 std, min, max) that normalization and the action tokenizer's range checks read. For ASR and
 SQA: samples, voices, and counts per question category.
 """
@@ -13,8 +14,10 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+from vlas_speech.voices import Voice
 
 from vlas_policy.data.loader import STATS_FILE, open_dataset
+from vlas_policy.data.speakers import HeldOutVoiceError
 
 
 def action_stats(actions: np.ndarray) -> dict:
@@ -30,11 +33,19 @@ def action_stats(actions: np.ndarray) -> dict:
     }
 
 
+def check_training_voices(keys, root) -> None:
+    """Refuse a dataset holding any voice outside the bank's training split."""
+    bad = sorted(k for k in keys if Voice.from_key(k).split != "train")
+    if bad:
+        raise HeldOutVoiceError(f"{root}: voices outside the training split: {bad[:5]}")
+
+
 def compute_stats(root: str | Path, kind: str) -> dict:
     """Statistics of the dataset in `root` (reads meta and actions, not images)."""
     ds = open_dataset(root, kind)
     metas = [ds.meta(j) for j in range(len(ds))]
     voices = Counter(m["voice"] for m in metas)
+    check_training_voices(voices, root)
     out: dict = {"kind": kind, "records": len(ds), "n_voices": len(voices), "voices": dict(voices)}
     if kind == "demos":
         actions = [ds.actions(j) for j in range(len(ds))]
