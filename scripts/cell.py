@@ -6,7 +6,7 @@
     python scripts/cell.py --no-sim             # the UR5 driver stub instead of the sim
     python scripts/cell.py --mic                # plus audio_capture on the microphone
     python scripts/cell.py --text "lift the red block"   # send one text instruction
-    python scripts/cell.py --demo --out out/demo         # the scripted voice demo (make demo)
+    python scripts/cell.py --demo --out out/demo         # the voice demo (make demo)
 
 Every node runs from its installed executable (install/<pkg>/lib/<pkg>/<exe>, as `ros2 run`)
 with its params file from share/<pkg>/config. The orchestrator waits until each node
@@ -89,9 +89,15 @@ def build_graph(args) -> list[NodeSpec]:
             f"detokenizer_{robot}.yaml",
         )
     )
+    rag_params = {"db_path": args.profiles} if args.profiles else {}
     specs.append(
         node_spec(
-            "voice_rag_node", "voice_rag", "voice_rag_node", (topics.CONTEXT,), "voice_rag.yaml"
+            "voice_rag_node",
+            "voice_rag",
+            "voice_rag_node",
+            (topics.CONTEXT,),
+            "voice_rag.yaml",
+            rag_params,
         )
     )
     policy_params = {"checkpoint": args.checkpoint} if args.checkpoint else {}
@@ -180,7 +186,18 @@ def parse_args(argv=None):
     p.add_argument("--log-dir", default="log/cell", help="one log file per node")
     p.add_argument("--ready-timeout", type=float, default=READY_TIMEOUT_S)
     p.add_argument("--duration", type=float, default=0.0, help="stop after this long (0: never)")
-    return p.parse_args(argv)
+    p.add_argument("--profiles", help="voice profile store (default: voice_rag's; --demo: OUT/)")
+    d = p.add_argument_group("demo")
+    d.add_argument("--demo", action="store_true", help="run the voice demo, then stop")
+    d.add_argument("--out", default="out/demo", help="demo videos, clips and results")
+    d.add_argument("--trials", type=int, default=4, help="demo trials")
+    d.add_argument("--trial-timeout", type=float, default=60.0, help="seconds per demo trial")
+    args = p.parse_args(argv)
+    if args.demo and not args.profiles:
+        args.profiles = str(Path(args.out) / "voice_profiles.db")
+    if args.demo and args.no_sim:
+        p.error("--demo needs the sim (it judges each trial by the sim's success signal)")
+    return args
 
 
 def main(argv=None) -> int:
@@ -205,6 +222,18 @@ def main(argv=None) -> int:
         print(f"[cell] graph ready in {ready_s:.1f} s", flush=True)
         if args.text:
             watch.send_text(args.text)
+        if args.demo:
+            from cell_demo import run_demo
+
+            def spin(seconds: float) -> None:
+                sup.poll()  # a crashed node is restarted while the demo waits
+                watch.spin(seconds)
+
+            results = run_demo(
+                watch.node, spin, args.profiles, Path(args.out), args.trials, args.seed,
+                args.trial_timeout,
+            )  # fmt: skip
+            return 0 if results else 1
         while not stop["now"]:
             if sup.poll() and not sup.running:
                 return 1

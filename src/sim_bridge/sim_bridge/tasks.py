@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from voice_rag.knowledge import Knowledge, Ownership, Preference, render_knowledge
 
 from sim_bridge.scene import BLOCK_SIZE, REGIONS, TRAY_TOP, Scene, region_contains
 
@@ -47,6 +48,7 @@ REST_SPEED = 0.05  # m/s: slower than this counts as resting
 # Geometry the expert needs and the sampler checks.
 PUSH_TRAVEL = 0.10  # how far the jaws travel past the object's start, m
 PLACE_CLEARANCE = 0.075  # free radius around a drop spot, m
+DROP_MARGIN = 0.025  # drop spot inside the region's edges (thin regions: their midline), m
 
 
 @dataclass(frozen=True)
@@ -101,12 +103,20 @@ class Task:
         )
 
 
+def task_knowledge(knowledge: dict) -> Knowledge:
+    """A task's knowledge as a speaker's profile holds it: each owned object called by its
+    kind ("my cup is the pink cup."), the preferred region as the place preference."""
+    owns = knowledge.get("owns", {})
+    prefs = (
+        [Preference("place", knowledge["prefers_region"])] if "prefers_region" in knowledge else []
+    )
+    return Knowledge([Ownership(obj, kind) for kind, obj in sorted(owns.items())], prefs)
+
+
 def knowledge_text(knowledge: dict) -> str:
-    """The knowledge as the sentences a profile store would retrieve ("My cup is the ...")."""
-    parts = [f"My {kind} is the {obj}." for kind, obj in sorted(knowledge.get("owns", {}).items())]
-    if "prefers_region" in knowledge:
-        parts.append(f"I like things put {REGION_PHRASES[knowledge['prefers_region']]}.")
-    return " ".join(parts)
+    """The task's knowledge as the policy sees it: voice_rag.knowledge renders it (the one
+    renderer)."""
+    return render_knowledge(task_knowledge(knowledge))
 
 
 # --- sampling ---------------------------------------------------------------------------
@@ -238,8 +248,9 @@ def _feasible(scene: Scene, stage: Stage) -> bool:
 def drop_spot(scene: Scene, obj: str, box, clearance: float = PLACE_CLEARANCE) -> np.ndarray | None:
     """The point of `box` (x0, y0, x1, y1) farthest from everything else, if clear enough."""
     x0, y0, x1, y1 = box
-    xs = np.linspace(x0 + 0.01, x1 - 0.01, 7)
-    ys = np.linspace(y0 + 0.01, y1 - 0.01, 7)
+    mx, my = min(DROP_MARGIN, (x1 - x0) / 2), min(DROP_MARGIN, (y1 - y0) / 2)
+    xs = np.linspace(x0 + mx, x1 - mx, 7)
+    ys = np.linspace(y0 + my, y1 - my, 7)
     grid = np.array([(x, y) for x in xs for y in ys])
     gaps = np.full(len(grid), np.inf)
     for center, radius in scene.obstacles_xy(exclude=(obj,)):

@@ -60,6 +60,21 @@ STATUS = Topic("/vlas/status", "std_msgs/msg/String", "JSON events and errors of
 SCENE_STATE = Topic(
     "/vlas/scene_state", "std_msgs/msg/String", "JSON ground-truth object poses and task state"
 )
+SIM_RESET_REQUEST = Topic(
+    "/vlas/sim/reset_request",
+    "std_msgs/msg/String",
+    'JSON {"seed": int, "task": family name or task dict}: new scene and task in sim_node',
+)
+VOICE_ENROLL = Topic(
+    "/voice_rag/enroll",
+    "std_msgs/msg/UInt8MultiArray",
+    "one enrollment clip (encoded audio file); speaker name in layout.dim[0].label",
+)
+VOICE_KNOWLEDGE = Topic(
+    "/voice_rag/knowledge",
+    "std_msgs/msg/String",
+    'JSON {"speaker", "knowledge": {ownership, preferences, notes}, "replace"}',
+)
 
 ALL_TOPICS = (
     SPEECH_CMD,
@@ -76,4 +91,7 @@ ALL_TOPICS = (
     FORWARD_POSITION_COMMANDS,
     STATUS,
     SCENE_STATE,
+    SIM_RESET_REQUEST,
+    VOICE_ENROLL,
+    VOICE_KNOWLEDGE,
 )
