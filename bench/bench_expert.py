@@ -45,13 +45,19 @@ def main() -> None:
     ap.add_argument(
         "--episodes", type=int, default=100, help="seeded episodes per family and robot"
     )
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds first..first+episodes-1")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--robots", nargs="+", default=list(ROBOTS), choices=ROBOTS)
     ap.add_argument("--families", nargs="+", default=list(FAMILIES), choices=FAMILIES)
     ap.add_argument("--no-images", action="store_true", help="skip rendering the two views")
     args = ap.parse_args()
 
-    jobs = [(r, f, s) for r in args.robots for f in args.families for s in range(args.episodes)]
+    jobs = [
+        (r, f, s)
+        for r in args.robots
+        for f in args.families
+        for s in range(args.first_seed, args.first_seed + args.episodes)
+    ]
     results = []
     t0 = time.monotonic()
     with Pool(args.workers, initializer=_init, initargs=(not args.no_images,)) as pool:
@@ -59,8 +65,10 @@ def main() -> None:
             results.append(res)
     wall = time.monotonic() - t0
 
+    last = args.first_seed + args.episodes - 1
     print(
-        f"\nexpert success over {args.episodes} seeded episodes per family (seeds 0..{args.episodes - 1})"
+        f"\nexpert success over {args.episodes} seeded episodes per family "
+        f"(seeds {args.first_seed}..{last})"
     )
     print("| family | " + " | ".join(args.robots) + " |")
     print("|---|" + "---|" * len(args.robots))

@@ -37,6 +37,7 @@ FRAME_LINK_MASS = 1e-3
 ARM_POSITION_GAIN = 0.3
 ARM_VELOCITY_GAIN = 1.0
 GRIPPER_FORCE_N = 25.0
+FINGER_GEAR_FORCE_N = 50.0
 
 
 @dataclass(frozen=True)
@@ -139,6 +140,30 @@ class World:
                 physicsClientId=c,
             )
         self.link_index = links
+        self._couple_fingers()
+
+    def _couple_fingers(self) -> None:
+        """Gear the two jaws together (the real grippers are one mechanism). With two
+        independent fingers both saturate at their force limit on a grasped object, which
+        then floats along the jaw axis and slides out of place whenever the arm accelerates."""
+        if len(self._finger_idx) != 2:
+            return
+        c = self.client
+        left, right = self._finger_idx
+        gear = p.createConstraint(
+            self.robot_id,
+            left,
+            self.robot_id,
+            right,
+            jointType=p.JOINT_GEAR,
+            jointAxis=(1, 0, 0),
+            parentFramePosition=(0, 0, 0),
+            childFramePosition=(0, 0, 0),
+            physicsClientId=c,
+        )
+        p.changeConstraint(
+            gear, gearRatio=-1, erp=0.1, maxForce=FINGER_GEAR_FORCE_N, physicsClientId=c
+        )
 
     # --- robot state and control --------------------------------------------------------
     def reset_robot(self, q_arm: np.ndarray | None = None, gripper: float | None = None) -> None:
