@@ -1,8 +1,9 @@
 """Regenerate the committed demonstration fixture (tests/vlas_policy/fixtures/data_demos/).
 
-Two real expert episodes (a lift and a personal ownership task) in one version-1 shard,
-64 px views, with its stats.json: what tests and other components load to check that they
-read the format. Run after a format change:
+Three real expert episodes (a lift, a personal ownership task and a two-stage personal task,
+stored as two records) in one version-1 shard, 64 px views, with its stats.json: what tests
+load to check that they read the format and that stored actions replay to the recorded
+success in today's sim. Run after a change to the format, the sim's physics or the tasks:
 
     python scripts/make_data_fixture.py
 """
@@ -16,8 +17,10 @@ from vlas_policy.data.config import GenConfig
 from vlas_policy.data.generate import format_summary, generate
 
 OUT = Path(__file__).resolve().parents[1] / "tests" / "vlas_policy" / "fixtures" / "data_demos"
-CONFIG = GenConfig(kind="demos", episodes=2, seed=7, shard_size=2, families=("lift", "ownership"))
-MAX_BYTES = 1_000_000
+CONFIG = GenConfig(
+    kind="demos", episodes=3, seed=7, shard_size=3, families=("lift", "ownership", "two_stage")
+)
+MAX_BYTES = 1_500_000
 
 
 def main() -> None:

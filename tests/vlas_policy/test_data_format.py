@@ -1,5 +1,6 @@
 """The shard format: round trip, and every kind of damage caught with a clear error."""
 
+import dataclasses
 from pathlib import Path
 
 import h5py
@@ -7,6 +8,7 @@ import numpy as np
 import pytest
 from vlas_policy.data import format as fmt
 from vlas_policy.data.loader import DemoDataset
+from vlas_policy.data.record import replay
 
 T = 12
 
@@ -114,8 +116,8 @@ FIXTURE = Path(__file__).parent / "fixtures" / "data_demos"
 def test_the_committed_fixture_reads_with_the_documented_layout():
     """Regenerate with scripts/make_data_fixture.py after a format change."""
     ds = DemoDataset(FIXTURE)
-    assert len(ds) == 2 and ds.stats["episodes"] == 2 and ds.stats["records"] == 2
-    assert [m["family"] for m in ds.metas] == ["lift", "ownership"]
+    assert len(ds) == 4 and ds.stats["episodes"] == 3 and ds.stats["records"] == 4
+    assert [m["family"] for m in ds.metas] == ["lift", "ownership", "two_stage", "two_stage"]
     for ep in ds.episodes():  # every checksum verifies on read
         t = ep.n_steps
         assert ep.static_rgb.dtype == ep.gripper_rgb.dtype == np.uint8
@@ -129,3 +131,26 @@ def test_the_committed_fixture_reads_with_the_documented_layout():
             "speaker", "knowledge", "success", "seed", "episode", "stage",
         }  # fmt: skip
     assert ds[1].knowledge  # the ownership task's speaker knowledge
+
+
+def test_the_committed_fixture_replays_to_its_recorded_success():
+    """Stored episodes, replayed action by action through today's sim, reach the stage and
+    task success recorded with them. A failure means the sim's physics, the task library or
+    the action semantics changed since the data was made: regenerate the data (and this
+    fixture with scripts/make_data_fixture.py)."""
+    ds = DemoDataset(FIXTURE)
+    episodes: dict[int, list] = {}
+    for j in range(len(ds)):
+        episodes.setdefault(ds.metas[j]["episode"], []).append(ds[j])
+    assert len(episodes) == 3
+    for parts in episodes.values():
+        passed, success = replay(parts)
+        assert passed == [ep.success for ep in parts], parts[0].family
+        assert success == parts[0].meta["episode_success"], parts[0].family
+    assert sum(parts[0].meta["episode_success"] for parts in episodes.values()) >= 2
+    # The check can fail: the lift with its gripper never closing does not succeed.
+    lift = episodes[0][0]
+    assert lift.family == "lift" and lift.success
+    open_hand = lift.actions.copy()
+    open_hand[:, 6] = 1.0
+    assert replay([dataclasses.replace(lift, actions=open_hand)]) == ([False], False)

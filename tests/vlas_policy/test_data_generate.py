@@ -4,14 +4,12 @@ import json
 
 import numpy as np
 import pytest
-from sim_bridge.cell import SimCell
-from sim_bridge.tasks import Task
 from vlas_policy.data import paraphrases
 from vlas_policy.data.config import GenConfig
 from vlas_policy.data.format import DataFormatError, checksum, open_shard, read_record
 from vlas_policy.data.generate import generate
 from vlas_policy.data.loader import DemoDataset
-from vlas_policy.data.record import quiet_native_output
+from vlas_policy.data.record import replay
 from vlas_speech.frontend import decode_audio
 from voice_rag.knowledge import render_knowledge
 
@@ -26,6 +24,14 @@ def demos(tmp_path_factory):
     out = tmp_path_factory.mktemp("demos")
     summary = generate(CFG, out, workers=2, progress=False)
     return out, summary
+
+
+def by_episode(ds) -> dict[int, list]:
+    """Episode index -> its records (stages) in order."""
+    episodes: dict[int, list] = {}
+    for j in range(len(ds)):
+        episodes.setdefault(ds.metas[j]["episode"], []).append(ds[j])
+    return episodes
 
 
 def _checksums(path):
@@ -80,23 +86,11 @@ def test_stats_are_written_beside_the_data(demos):
 def test_recorded_actions_replay_to_the_recorded_success(demos):
     """The stored actions, stepped through a fresh sim from the stored seed, succeed alike."""
     out, _ = demos
-    ds = DemoDataset(out)
-    episodes = {}
-    for j in range(len(ds)):
-        episodes.setdefault(ds.metas[j]["episode"], []).append(ds[j])
+    episodes = by_episode(DemoDataset(out))
     for parts in episodes.values():
-        meta = parts[0].meta
-        with quiet_native_output():
-            cell = SimCell(meta["robot"], camera_size=(CFG.image_size,) * 2)
-        try:
-            cell.reset(seed=meta["seed"], task=Task.from_dict(meta["task"]))
-            for ep in parts:
-                for action in ep.actions:
-                    cell.step_action(action.astype(np.float64))
-                assert (cell.monitor.stage_index > ep.meta["stage"]) == ep.success
-            assert cell.success() == meta["episode_success"]
-        finally:
-            cell.close()
+        passed, success = replay(parts)
+        assert passed == [ep.success for ep in parts]
+        assert success == parts[0].meta["episode_success"]
     assert any(ep.success for parts in episodes.values() for ep in parts)
 
 

@@ -186,6 +186,26 @@ def run_and_record(cell: SimCell, max_steps: int) -> tuple[list[tuple[int, dict,
     return segments, success
 
 
+def replay(parts: list) -> tuple[list[bool], bool]:
+    """Step the stored actions of one episode (its records in stage order: loader Episodes)
+    through a fresh cell from the stored robot, seed and task; returns (whether each record's
+    stage was passed at its end, whether the task succeeded): equal to the recorded flags
+    when the data still matches the sim."""
+    meta = parts[0].meta
+    with quiet_native_output():
+        cell = SimCell(meta["robot"], camera_size=(meta["image_size"],) * 2)
+    try:
+        cell.reset(seed=meta["seed"], task=Task.from_dict(meta["task"]))
+        passed = []
+        for ep in parts:
+            for action in ep.actions:
+                cell.step_action(action.astype(np.float64))
+            passed.append(cell.monitor.stage_index > ep.meta["stage"])
+        return passed, cell.success()
+    finally:
+        cell.close()
+
+
 def _arrays(steps: list[tuple]) -> dict[str, np.ndarray]:
     obs = [o for o, _ in steps]
     return {
