@@ -1,0 +1,226 @@
+#!/usr/bin/env python3
+"""The whole graph as a user starts it: time to ready, resident memory, speech to motion.
+
+    python bench/bench_graph.py --out out/bench/graph.json [--trials 3]
+
+Starts `scripts/cell.py` as its own process (a fresh ROS_DOMAIN_ID), takes the time from its
+start to its "graph ready" line (target <= 30 s), sums the resident memory of every node
+process under it (target <= 4 GB), then, as an independent client, speaks an instruction in
+a held-out voice on /speech_cmd and times the first /vlas/context, the first
+/vlas/action_tokens chunk and the first /joint_cmd that moves the arm; the same for the text
+of the instruction on /text_cmd. Prints one table and writes the JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+MOVE_RAD = 1e-3  # a /joint_cmd this far from the first one counts as motion
+
+
+def descendants(pid: int) -> list[int]:
+    """Every live process under `pid` (from /proc)."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+        children.setdefault(ppid, []).append(int(entry.name))
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        for c in children.get(p, []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+def rss_mb(pid: int) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return 0.0
+
+
+def cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+class Probe:
+    """An independent rclpy client: sends instructions, times what comes back."""
+
+    def __init__(self):
+        import rclpy
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Int32MultiArray, String, UInt8MultiArray
+        from vlas_common.qos import COMMAND_QOS, SPEECH_QOS
+
+        from vlas_common import topics
+
+        rclpy.init()
+        self.rclpy = rclpy
+        self.node = rclpy.create_node("bench_graph")
+        self.String, self.UInt8MultiArray = String, UInt8MultiArray
+        self.speech = self.node.create_publisher(
+            UInt8MultiArray, topics.SPEECH_CMD.name, SPEECH_QOS
+        )
+        self.text = self.node.create_publisher(String, topics.TEXT_CMD.name, COMMAND_QOS)
+        self.reset = self.node.create_publisher(String, topics.SIM_RESET_REQUEST.name, COMMAND_QOS)
+        self.t: dict[str, float] = {}
+        self.first_cmd = None
+        self.node.create_subscription(
+            String, topics.CONTEXT.name, lambda m: self._mark("context"), COMMAND_QOS
+        )
+        self.node.create_subscription(
+            Int32MultiArray, topics.ACTION_TOKENS.name, lambda m: self._mark("tokens"), COMMAND_QOS
+        )
+        self.node.create_subscription(JointState, topics.JOINT_CMD.name, self._on_cmd, COMMAND_QOS)
+
+    def _mark(self, what: str) -> None:
+        self.t.setdefault(what, time.monotonic())
+
+    def _on_cmd(self, msg) -> None:
+        pos = np.asarray(msg.position)
+        if self.first_cmd is None or len(pos) != len(self.first_cmd):
+            self.first_cmd = pos
+        elif np.max(np.abs(pos - self.first_cmd)) > MOVE_RAD:
+            self._mark("motion")
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.rclpy.spin_once(self.node, timeout_sec=0.01)
+
+    def trial(self, seed: int, send, timeout_s: float) -> dict:
+        """Reset the scene, send an instruction, time the first reply of each kind."""
+        self.reset.publish(self.String(data=json.dumps({"seed": seed, "task": "lift"})))
+        self.spin(3.0)  # the arm settles at home; the detokenizer resyncs
+        self.t, self.first_cmd = {}, None
+        self.spin(0.5)
+        t0 = time.monotonic()
+        send()
+        while time.monotonic() - t0 < timeout_s and "motion" not in self.t:
+            self.spin(0.02)
+        return {k: round(v - t0, 3) for k, v in self.t.items()}
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.rclpy.try_shutdown()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", type=Path, default=Path("out/bench/graph.json"))
+    ap.add_argument("--trials", type=int, default=3)
+    ap.add_argument("--timeout", type=float, default=20.0, help="seconds to first motion")
+    ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "91")))
+    args = ap.parse_args(argv)
+    os.environ["ROS_DOMAIN_ID"] = str(args.domain)
+
+    from vlas_speech.voices import held_out_voices, synthesize
+
+    log_dir = args.out.parent / "graph_logs"
+    t_start = time.monotonic()
+    cell = subprocess.Popen(
+        [sys.executable, str(ROOT / "scripts/cell.py"), "--log-dir", str(log_dir)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+    )  # fmt: skip
+    ready_s = None
+    try:
+        for line in cell.stdout:
+            print(line, end="")
+            if "graph ready" in line:
+                ready_s = time.monotonic() - t_start
+                break
+        if ready_s is None:
+            print("the graph did not come up", file=sys.stderr)
+            return 1
+        probe = Probe()
+        probe.spin(2.0)
+        procs = {p: cmdline(p) for p in descendants(cell.pid)}
+        rss = {p: rss_mb(p) for p in procs}
+        voice = held_out_voices()[0]
+        instruction = "lift the red block"
+        wav = synthesize(instruction, voice)
+        rows = {"speech": [], "text": []}
+        for i in range(args.trials):
+            rows["speech"].append(
+                probe.trial(
+                    100 + i,
+                    lambda: probe.speech.publish(probe.UInt8MultiArray(data=wav)),
+                    args.timeout,
+                )
+            )
+            rows["text"].append(
+                probe.trial(
+                    200 + i,
+                    lambda: probe.text.publish(probe.String(data=instruction)),
+                    args.timeout,
+                )
+            )
+        rss_after = {p: rss_mb(p) for p in procs}
+        probe.close()
+    finally:
+        os.killpg(cell.pid, signal.SIGINT)
+        try:
+            cell.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(cell.pid, signal.SIGKILL)
+    left = [p for p in procs if Path(f"/proc/{p}").exists()]
+
+    def med(kind, key):
+        vals = [r[key] for r in rows[kind] if key in r]
+        return round(float(np.median(vals)), 3) if vals else None
+
+    nodes = {
+        next((a.rsplit("/", 1)[-1] for a in cmd.split() if "/lib/" in a), cmd[:40]): round(
+            max(rss[p], rss_after[p]), 1
+        )
+        for p, cmd in procs.items()
+    }
+    report = {
+        "machine": f"{os.cpu_count()} CPU cores",
+        "date": time.strftime("%Y-%m-%d"),
+        "ready_s": round(ready_s, 2),
+        "rss_mb_total": round(sum(nodes.values()), 1),
+        "rss_mb_per_process": nodes,
+        "trials": rows,
+        "median_s": {
+            k: {key: med(k, key) for key in ("context", "tokens", "motion")} for k in rows
+        },
+        "processes_left": len(left),
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2))
+    print(f"graph ready after {report['ready_s']} s (target <= 30 s)")
+    print(f"resident memory, all nodes: {report['rss_mb_total']:.0f} MB (target <= 4096 MB)")
+    for name, mb in sorted(nodes.items()):
+        print(f"  {name:<24} {mb:8.1f} MB")
+    print(f"{'instruction':<12} {'context s':>10} {'1st chunk s':>12} {'1st motion s':>13}")
+    for k, m in report["median_s"].items():
+        print(f"{k:<12} {m['context']!s:>10} {m['tokens']!s:>12} {m['motion']!s:>13}")
+    print(f"processes left after stop: {len(left)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
