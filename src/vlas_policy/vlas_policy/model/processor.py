@@ -26,7 +26,7 @@ from vlas_policy.action_tokens import encode as encode_actions
 from vlas_policy.model.config import VLASConfig
 from vlas_policy.model.modeling import Part
 from vlas_policy.model.tokenizer import TextTokenizer
-from vlas_policy.model.vision import stack_views
+from vlas_policy.model.vision import normalize_image, stack_views, stacked_image
 
 MARKERS = (
     "instruction:",
@@ -152,6 +152,14 @@ class VLASProcessor:
     # ---- observations ----------------------------------------------------------------
     def pixels(self, static_rgb: np.ndarray, gripper_rgb: np.ndarray) -> torch.Tensor:
         return stack_views(static_rgb, gripper_rgb, self.cfg.vision.image_size)
+
+    def image(self, static_rgb: np.ndarray, gripper_rgb: np.ndarray) -> np.ndarray:
+        """The stacked uint8 image `pixels` normalizes (training stores these)."""
+        return stacked_image(static_rgb, gripper_rgb, self.cfg.vision.image_size)
+
+    @staticmethod
+    def pixels_from_image(image: np.ndarray) -> torch.Tensor:
+        return normalize_image(image)
 
     def proprio(self, joints: np.ndarray) -> torch.Tensor:
         q = torch.as_tensor(np.asarray(joints, dtype=np.float32).reshape(-1))

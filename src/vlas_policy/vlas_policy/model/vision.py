@@ -19,22 +19,41 @@ CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
 
 
-def stack_views(static_rgb: np.ndarray, gripper_rgb: np.ndarray, size: int) -> torch.Tensor:
-    """Two (H, W, 3) uint8 views -> (3, size, size) float32, CLIP-normalized, static on top."""
+def stacked_image(static_rgb: np.ndarray, gripper_rgb: np.ndarray, size: int) -> np.ndarray:
+    """Two (H, W, 3) uint8 views -> one (size, size, 3) uint8 image, static view on top.
+
+    Kept as uint8 so training can store every demo step at the model's resolution; inference
+    goes through the same function, so both see exactly the same pixels."""
     halves = []
     for name, view in (("static_rgb", static_rgb), ("gripper_rgb", gripper_rgb)):
         view = np.asarray(view)
         if view.ndim != 3 or view.shape[2] != 3 or view.dtype != np.uint8:
             raise ValueError(f"{name}: expected (H, W, 3) uint8, got {view.shape} {view.dtype}")
-        x = torch.from_numpy(np.ascontiguousarray(view)).permute(2, 0, 1)[None].float() / 255.0
+        if view.shape[:2] == (size // 2, size):
+            halves.append(torch.from_numpy(np.ascontiguousarray(view)).permute(2, 0, 1).float())
+            continue
+        x = torch.from_numpy(np.ascontiguousarray(view)).permute(2, 0, 1)[None].float()
         x = F.interpolate(
             x, size=(size // 2, size), mode="bilinear", antialias=True, align_corners=False
         )
         halves.append(x[0])
-    img = torch.cat(halves, dim=1)  # (3, size, size)
-    mean = torch.tensor(CLIP_MEAN).view(3, 1, 1)
-    std = torch.tensor(CLIP_STD).view(3, 1, 1)
-    return (img - mean) / std
+    img = torch.cat(halves, dim=1).round().clamp(0, 255).to(torch.uint8)  # (3, size, size)
+    return img.permute(1, 2, 0).numpy()
+
+
+_MEAN = torch.tensor(CLIP_MEAN).view(3, 1, 1)
+_STD = torch.tensor(CLIP_STD).view(3, 1, 1)
+
+
+def normalize_image(image: np.ndarray) -> torch.Tensor:
+    """(S, S, 3) uint8 -> (3, S, S) float32, CLIP-normalized."""
+    x = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float() / 255.0
+    return (x - _MEAN) / _STD
+
+
+def stack_views(static_rgb: np.ndarray, gripper_rgb: np.ndarray, size: int) -> torch.Tensor:
+    """Two (H, W, 3) uint8 views -> (3, size, size) float32, CLIP-normalized, static on top."""
+    return normalize_image(stacked_image(static_rgb, gripper_rgb, size))
 
 
 class VisionTower(nn.Module):

@@ -93,8 +93,7 @@ def encoder_tag(speech_cfg) -> str:
 class StepTable:
     """Every demo step flattened: arrays indexed by global step, texts per episode."""
 
-    static_rgb: np.ndarray  # (N, H, W, 3) uint8
-    gripper_rgb: np.ndarray  # (N, H, W, 3) uint8
+    image: np.ndarray  # (N, S, S, 3) uint8: both views stacked at the model's resolution
     proprio: np.ndarray  # (N, P) float32
     chunks: np.ndarray  # (N, r, 7) float32
     done: np.ndarray  # (N,) bool
@@ -102,15 +101,21 @@ class StepTable:
     instruction: list[str]
     knowledge: list[str]
     clip: list[str | None]  # clip_id of the spoken instruction
+    wavs: dict[str, bytes]  # clip_id -> the WAV (to fill the SpeechStore)
 
     def __len__(self) -> int:
         return len(self.done)
 
     @classmethod
-    def from_episodes(cls, episodes: Iterable, r: int, robot: str | None = None) -> StepTable:
-        """Episodes of `robot` only (the proprio layout is per robot); None keeps all."""
-        cols: dict[str, list] = {k: [] for k in ("s", "g", "p", "c", "d", "e")}
-        instr, know, clips = [], [], []
+    def from_episodes(
+        cls, episodes: Iterable, r: int, proc: VLASProcessor, robot: str | None = None
+    ) -> StepTable:
+        """Episodes of `robot` only (the proprio layout is per robot); None keeps all.
+
+        `episodes` may be a lazy iterable: each episode's views are stacked at the model's
+        resolution (`proc.image`) as it is read, so the raw frames are never all in memory."""
+        cols: dict[str, list] = {k: [] for k in ("i", "p", "c", "d", "e")}
+        instr, know, clips, wavs = [], [], [], {}
         for ep in episodes:
             if robot is not None and ep.meta.get("robot", robot) != robot:
                 continue
@@ -118,8 +123,11 @@ class StepTable:
             instr.append(ep.instruction)
             know.append(ep.knowledge or "")
             clips.append(clip_id(ep.speech_wav) if ep.speech_wav else None)
-            cols["s"].append(ep.static_rgb)
-            cols["g"].append(ep.gripper_rgb)
+            if ep.speech_wav:
+                wavs[clips[-1]] = bytes(ep.speech_wav)
+            cols["i"].append(
+                np.stack([proc.image(ep.static_rgb[t], ep.gripper_rgb[t]) for t in range(n)])
+            )
             cols["p"].append(np.stack([ep.proprio(t) for t in range(n)]))
             cols["c"].append(np.stack([ep.action_chunk(t, r) for t in range(n)]))
             cols["d"].append(np.arange(n) + r >= n)
@@ -128,8 +136,8 @@ class StepTable:
             raise ValueError(f"no demo episodes (robot={robot!r})")
         cat = {k: np.concatenate(v) for k, v in cols.items()}
         return cls(
-            cat["s"], cat["g"], cat["p"].astype(np.float32), cat["c"].astype(np.float32),
-            cat["d"].astype(bool), cat["e"], instr, know, clips,
+            cat["i"], cat["p"].astype(np.float32), cat["c"].astype(np.float32),
+            cat["d"].astype(bool), cat["e"], instr, know, clips, wavs,
         )  # fmt: skip
 
 
@@ -156,7 +164,7 @@ def robot_batch(
         text = None if speak else table.instruction[e]
         prompts.append(proc.prefix(text, states, table.knowledge[e]) + proc.suffix(i, i))
         targets.append(proc.action_targets(table.chunks[j], bool(table.done[j])))
-        pixels.append(proc.pixels(table.static_rgb[j], table.gripper_rgb[j]))
+        pixels.append(proc.pixels_from_image(table.image[j]))
         proprio.append(proc.proprio(table.proprio[j]))
     return Batch(prompts, targets, torch.stack(pixels), torch.stack(proprio))
 

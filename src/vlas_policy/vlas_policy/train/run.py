@@ -6,7 +6,8 @@
     python -m vlas_policy.train.run --stage robot --data data --out runs/s3 --init-from runs/s2
     python -m vlas_policy.train.run --stage vla   --data data --out runs/vla --init-from runs/s0
 
-`--data` holds demos/, asr/ and sqa/ as vlas_policy.data.generate writes them;
+`--data` holds demos/, asr/ and sqa/ as vlas_policy.data.generate writes them (stages I
+and II also use the demos' spoken instructions as ASR pairs, so they run before asr/ exists);
 `--synthetic N` uses N synthetic episodes instead (smoke runs). The same `--out` again
 resumes. What each stage trains (the paper starts from a pretrained Vicuna; the tiny CPU
 model has none, so stage 0 first teaches the Llama the project's text):
@@ -23,6 +24,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -58,9 +60,22 @@ class Corpus:
         def load(sub, ds_cls, **kw):
             return list(ds_cls(root / sub, **kw)) if sub in kinds and (root / sub).is_dir() else []
 
+        asr = load("asr", AsrDataset)
+        if "demo_speech" in kinds and (root / "demos").is_dir():
+            asr += demo_asr_samples(root / "demos")
+        if "demo_text" in kinds:  # the text stage reads only what the demos say
+            demos = DemoDataset(root / "demos").metas if (root / "demos").is_dir() else []
+            episodes = [SimpleNamespace(instruction=m["instruction"], knowledge=m["knowledge"],
+                                        speech_wav=b"") for m in demos]  # fmt: skip
+        else:
+            episodes = (  # read lazily, one episode at a time (StepTable keeps what it needs)
+                DemoDataset(root / "demos", successful_only=True)
+                if "demos" in kinds and (root / "demos").is_dir()
+                else []
+            )
         return cls(
-            load("demos", DemoDataset, successful_only=True),
-            load("asr", AsrDataset),
+            episodes,
+            asr,
             load("sqa", SqaDataset),
         )
 
@@ -82,6 +97,21 @@ class Corpus:
             t for s in self.sqa for t in (s.question, s.answer, s.knowledge) if t
         ]
         return out
+
+
+def demo_asr_samples(root: Path) -> list:
+    """The demos' spoken instructions as ASR pairs (training voices only, as the demos).
+
+    Stage I can then run before (or without) the separate ASR corpus; only the clip and
+    its meta are read, not the images."""
+    from vlas_policy.data.loader import AsrSample, DemoDataset
+
+    ds = DemoDataset(root)
+    out = []
+    for j, meta in enumerate(ds.metas):
+        wav = ds.record(j, names=("speech_wav",)).speech_wav
+        out.append(AsrSample(meta["instruction"], meta["voice"], wav, meta))
+    return out
 
 
 def split(items: list, seed: int) -> tuple[list, list]:
@@ -132,10 +162,9 @@ def run(
         store = SpeechStore(
             speech_store or cache_dir() / "speech_states" / "states.h5", encoder_tag(mcfg.speech)
         )
-        wavs = [e.speech_wav for e in corpus.episodes] if cfg.stage == "robot" else []
-        wavs += [s.speech_wav for s in corpus.asr + (corpus.sqa if cfg.stage == "sqa" else [])]
-        if any(w and _cid(w) not in store for w in wavs):
-            store.fill(wavs, SpeechEncoder(mcfg.speech, threads=cfg.threads), progress=progress)
+    if cfg.stage in ("asr", "sqa"):
+        wavs = [s.speech_wav for s in corpus.asr + (corpus.sqa if cfg.stage == "sqa" else [])]
+        _fill(store, wavs, mcfg, cfg, progress)
 
     if cfg.stage == "text":
         train_s, val_s = split(sorted(set(corpus.texts())), cfg.seed)
@@ -162,8 +191,15 @@ def run(
             speech_text_batch(val_s[i : i + bs], proc, store) for i in range(0, len(val_s), bs)
         ]
     else:
-        train_e, val_e = split(corpus.episodes, cfg.seed)
-        table = StepTable.from_episodes(train_e, mcfg.chunk_size, mcfg.robot)
+        train_i, val_i = split(list(range(len(corpus.episodes))), cfg.seed)
+        eps, r = corpus.episodes, mcfg.chunk_size
+        table = StepTable.from_episodes((eps[i] for i in train_i), r, proc, mcfg.robot)
+        vt = (
+            StepTable.from_episodes((eps[i] for i in val_i), r, proc, mcfg.robot) if val_i else None
+        )
+        if store is not None:
+            _fill(store, [*table.wavs.values(), *(vt.wavs.values() if vt else [])], mcfg, cfg,
+                  progress)  # fmt: skip
         proc.stats = NormStats.from_data(table.proprio, table.chunks[:, 0])
         proc = VLASProcessor(mcfg, proc.tok, proc.stats)
         frac = cfg.speech_fraction if cfg.stage == "robot" else 0.0
@@ -173,20 +209,20 @@ def run(
             return robot_batch(table, rng.integers(len(table), size=bs), proc, store, frac, rng)
 
         evals = []
-        if val_e:
-            vt = StepTable.from_episodes(val_e, mcfg.chunk_size, mcfg.robot)
+        if vt is not None:
             rng = np.random.default_rng([cfg.seed, 2**32 - 1])  # its own stream, apart from steps
-            for i in range(0, min(len(vt), 4 * bs), bs):
-                evals.append(
-                    robot_batch(vt, range(i, min(i + bs, len(vt))), proc, store, frac, rng)
-                )
+            idx = np.sort(rng.choice(len(vt), min(len(vt), 8 * bs), replace=False))
+            for i in range(0, len(idx), bs):
+                evals.append(robot_batch(vt, idx[i : i + bs], proc, store, frac, rng))
     return train(cfg, model, proc, trainable_params(model, cfg.stage), make, evals, progress)
 
 
-def _cid(wav: bytes) -> str:
+def _fill(store: SpeechStore, wavs: list[bytes], mcfg: VLASConfig, cfg: TrainConfig, progress):
+    """Encode the clips the store lacks (the frozen Whisper runs once per clip, ever)."""
     from vlas_policy.train.batches import clip_id
 
-    return clip_id(wav)
+    if any(w and clip_id(w) not in store for w in wavs):
+        store.fill(wavs, SpeechEncoder(mcfg.speech, threads=cfg.threads), progress=progress)
 
 
 def main(argv=None) -> int:
@@ -220,9 +256,11 @@ def main(argv=None) -> int:
 
         corpus = Corpus.synthetic(a.synthetic, a.seed, len(load_robot(a.robot).joint_names))
     else:
-        kinds = {"text": {"demos", "asr", "sqa"}, "asr": {"asr"}, "sqa": {"asr", "sqa"}}.get(
-            a.stage, {"demos"}
-        )
+        kinds = {
+            "text": {"demo_text", "asr", "sqa"},
+            "asr": {"asr", "demo_speech"},
+            "sqa": {"asr", "sqa", "demo_speech"},
+        }.get(a.stage, {"demos"})
         corpus = Corpus.from_dir(a.data, kinds)
     log = run(cfg, corpus, a.robot, a.speech_store)
     last = log[-1] if log else {}
