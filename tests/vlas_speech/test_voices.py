@@ -5,6 +5,7 @@ import hashlib
 import pytest
 from vlas_speech.frontend import decode_audio
 from vlas_speech.voices import (
+    ACCENTS,
     HELD_OUT_PITCHES,
     HELD_OUT_SPEEDS,
     TRAIN_PITCHES,
@@ -64,3 +65,10 @@ def test_synthesize_gives_speech_that_differs_by_voice():
     assert wa != wb
     with pytest.raises(VoiceError, match="empty"):
         synthesize("  ", a)
+
+
+@pytest.mark.parametrize("accent", ACCENTS)
+def test_every_accent_honours_the_variant(accent):
+    # espeak-ng drops the variant of "en-gb+<variant>": the bank must not speak it that way
+    a, b = (Voice(accent, variant, 45, 160) for variant in ("m3", "f2"))
+    assert synthesize("pick up my cup", a) != synthesize("pick up my cup", b)

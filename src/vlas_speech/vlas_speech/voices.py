@@ -57,6 +57,10 @@ HELD_OUT_PITCHES = (25, 35, 45, 55, 65, 75)
 TRAIN_SPEEDS = (130, 150, 170, 190)
 HELD_OUT_SPEEDS = (140, 160, 180)
 SPLITS = ("train", "held_out")
+# espeak-ng 1.51 resolves "en-gb+<variant>" to the mbrola-style "en-uk" entry and silently
+# drops the variant (every en-gb voice of one pitch and speed gave the same audio); "en" is
+# the same British voice (gmw/en) and honours the variant.
+ESPEAK_LANGUAGE = {"en-gb": "en"}
 
 # Phonetically varied sentences for enrolling a voice (not robot commands, so enrollment
 # and the commands a person later speaks are different texts).
@@ -126,7 +130,8 @@ class Voice:
         return "none"
 
     def espeak_args(self) -> list[str]:
-        return ["-v", f"{self.accent}+{self.variant}", "-p", str(self.pitch), "-s", str(self.speed)]
+        language = ESPEAK_LANGUAGE.get(self.accent, self.accent)
+        return ["-v", f"{language}+{self.variant}", "-p", str(self.pitch), "-s", str(self.speed)]
 
     @classmethod
     def from_key(cls, key: str) -> Voice:
