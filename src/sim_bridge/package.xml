@@ -14,6 +14,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>vlas_common</exec_depend>
   <exec_depend>vlas_description</exec_depend>
+  <exec_depend>voice_rag</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -93,7 +93,7 @@ def test_personal_knowledge_is_randomized_so_it_decides_the_answer(cell):
     assert len(owned & set(cell.scene.object_names("cup"))) == N_CUPS
     assert len(regions) >= 4
     assert texts == {"pick up my cup", "pick up my block"}
-    assert "My cup is the" in knowledge_text(own.knowledge)
+    assert f"my cup is the {own.knowledge['owns']['cup']}." in knowledge_text(own.knowledge)
     for family in PERSONAL_FAMILIES:
         assert sample_task(rng, cell.scene, family).needs
 
