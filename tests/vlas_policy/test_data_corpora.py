@@ -12,10 +12,11 @@ from sim_bridge.tasks import DIRECTIONS, REGION_PHRASES, Stage, Task
 from vlas_policy.data import paraphrases, speakers
 from vlas_policy.data.config import GenConfig
 from vlas_policy.data.corpora import CATEGORIES, AsrMaker
-from vlas_policy.data.format import DataFormatError
+from vlas_policy.data.format import DataFormatError, Record, shard_name, wav_array, write_shard
 from vlas_policy.data.generate import generate
 from vlas_policy.data.loader import AsrDataset, SqaDataset
 from vlas_policy.data.record import phrasing_key, stage_values
+from vlas_policy.data.stats import write_stats
 from vlas_speech.frontend import decode_audio
 from vlas_speech.voices import Voice, held_out_voices
 
@@ -78,6 +79,25 @@ def test_held_out_voices_never_reach_training_data(monkeypatch):
     monkeypatch.setattr(speakers, "training_voices", held_out_voices)
     with pytest.raises(speakers.HeldOutVoiceError):
         AsrMaker().make(GenConfig(kind="asr", episodes=1), 0)
+
+
+def test_a_dataset_holding_a_held_out_voice_is_refused(tmp_path):
+    """The dataset-level check (stats.json is written only for clean data): a shard made
+    outside the generator, with one held-out voice among training ones, is refused."""
+    voices = [speakers.draw_voice(np.random.default_rng(1)), held_out_voices()[0]]
+    records = [
+        Record(
+            {"text": "lift the red block", "voice": v.key, "record": i},
+            {"speech_wav": wav_array(b"RIFF")},
+        )
+        for i, v in enumerate(voices)
+    ]
+    write_shard(tmp_path / shard_name("asr", 0), "asr", 0, records, {}, len(records))
+    with pytest.raises(speakers.HeldOutVoiceError, match=re.escape(held_out_voices()[0].key)):
+        write_stats(tmp_path, "asr")
+    assert not (tmp_path / "stats.json").exists()
+    write_shard(tmp_path / shard_name("asr", 0), "asr", 0, records[:1], {}, 1)
+    assert write_stats(tmp_path, "asr")["n_voices"] == 1
 
 
 def test_phrasings_are_varied_split_and_start_with_the_task_librarys_own():
