@@ -284,7 +284,11 @@ class PolicyNode(Node):
         if obs is None:
             return
         self.hold_reason = None
-        chunk = self.policy.predict_chunk(obs)
+        try:
+            chunk = self.policy.predict_chunk(obs)
+        except (ValueError, RuntimeError) as exc:  # e.g. a frame or proprio of the wrong shape
+            self.status("inference_error", "error", error=str(exc))
+            return self._end("inference_error")
         msg = Int32MultiArray()
         r = chunk.tokens.shape[0]
         msg.layout.dim = [MultiArrayDimension(label="steps", size=r, stride=r * 7),

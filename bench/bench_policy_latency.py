@@ -1,0 +1,173 @@
+"""Policy latency per chunk and actions/s at r = 1, 5, 12, 20; what the caches save; node memory.
+
+    source env.sh && python bench/bench_policy_latency.py [--checkpoint DIR] [--chunks 10]
+
+For each r, `VLASPolicy.predict_chunk` on a spoken instruction (a held-out voice, espeak-ng)
+with knowledge, on 64x64 camera frames, timed over --chunks chunks after one warm-up, in
+three set-ups side by side:
+    cached     speech states computed once per instruction, prefix KV cache reused
+    no_prefix  speech states cached, the prefix (speech + knowledge) run again every chunk
+    none       neither: Whisper and the prefix run again every chunk
+actions/s = r / chunk latency (the rate the policy alone could sustain). The model was
+trained at r = 5; other r measure speed only (positions past 35 tokens were never trained).
+Then policy_node is started as a process with the checkpoint, given a text instruction,
+camera frames and joint states until it publishes a chunk, and its resident memory (VmRSS)
+is read. Wall times on this shared 2-core machine; the load average is printed with them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+RS = (1, 5, 12, 20)
+SETUPS = {"cached": (True, True), "no_prefix": (False, True), "none": (False, False)}
+
+
+def chunk_latencies(base, r, setup, samples, knowledge, frames, n) -> list[float]:
+    from vlas_policy.policy import Observation, VLASPolicy
+
+    prefix_cache, speech_cache = SETUPS[setup]
+    pol = VLASPolicy(base.model, base.proc, base.speech_encoder, r=r,
+                     prefix_cache=prefix_cache, speech_cache=speech_cache)  # fmt: skip
+    pol.set_instruction(speech_samples=samples, knowledge=knowledge)
+    prop = np.zeros(pol.model.cfg.proprio_dim, np.float32)
+    out = []
+    for i in range(n + 1):
+        obs = Observation(frames[i % len(frames)][0], frames[i % len(frames)][1], prop)
+        t0 = time.perf_counter()
+        pol.predict_chunk(obs)
+        if i:  # the first chunk of an instruction also pays Whisper and the prefix: warm-up
+            out.append(time.perf_counter() - t0)
+    return out
+
+
+def first_chunk(pol, samples, knowledge, frames) -> dict:
+    """The once-per-instruction costs: Whisper encode, prefix prefill, first chunk."""
+    from vlas_policy.policy import Observation
+
+    pol.speech_encoder.encode(samples)  # warm-up (first call allocates)
+    t0 = time.perf_counter()
+    states = pol.speech_encoder.encode(samples)
+    t1 = time.perf_counter()
+    pol.set_instruction(speech_states=states, knowledge=knowledge)
+    prop = np.zeros(pol.model.cfg.proprio_dim, np.float32)
+    pol.predict_chunk(Observation(frames[0][0], frames[0][1], prop))
+    t2 = time.perf_counter()
+    return {"whisper_ms": 1000 * (t1 - t0), "first_chunk_ms": 1000 * (t2 - t1),
+            "speech_tokens": len(states) // pol.model.cfg.speech.reduction}  # fmt: skip
+
+
+def node_rss(ckpt: str, timeout_s: float = 120.0) -> dict:
+    """policy_node as a process: ready, one text task, one published chunk, then VmRSS."""
+    from sensor_msgs.msg import Image, JointState
+    from std_msgs.msg import String
+    from vlas_common.qos import COMMAND_QOS, SENSOR_QOS, STATUS_QOS
+    from vlas_common.status import decode_event
+    from vlas_common.testing import RosClient, RosGraph
+    from vlas_description.robots import load_robot
+
+    from vlas_common import topics
+
+    graph = RosGraph()
+    client = RosClient(graph.domain_id, "bench_client")
+    try:
+        node = graph.start("vlas_policy", "policy_node", params={"checkpoint": ckpt})
+        status = client.collect(topics.STATUS, STATUS_QOS)
+        chunks = client.collect(topics.ACTION_TOKENS, COMMAND_QOS)
+        t0 = time.monotonic()
+        client.wait_for(lambda: any(decode_event(m.data)["event"] in ("ready", "checkpoint_missing")
+                                    for m in status), timeout_s, "policy_node ready")  # fmt: skip
+        ready_s = time.monotonic() - t0
+        rss_ready = _rss_mb(node.proc.pid)
+        pubs = {k: client.node.create_publisher(Image, t.name, SENSOR_QOS)
+                for k, t in (("s", topics.CAMERA_STATIC), ("g", topics.CAMERA_GRIPPER))}  # fmt: skip
+        jpub = client.node.create_publisher(JointState, topics.JOINT_STATES.name, SENSOR_QOS)
+        tpub = client.node.create_publisher(String, topics.TEXT_CMD.name, COMMAND_QOS)
+        robot = load_robot("ur5")
+        img = Image(height=64, width=64, encoding="rgb8", step=192, data=bytes(64 * 64 * 3))
+        js = JointState(name=list(robot.joint_names), position=[*robot.home, 0.02])
+        client.spin_for(1.0)
+        tpub.publish(String(data="pick up the red block"))
+        deadline = time.monotonic() + timeout_s
+        while len(chunks) < 3 and time.monotonic() < deadline:
+            for p in pubs.values():
+                p.publish(img)
+            jpub.publish(js)
+            client.spin_for(0.05)
+        return {"ready_s": round(ready_s, 1), "rss_ready_mb": rss_ready,
+                "rss_running_mb": _rss_mb(node.proc.pid), "chunks_received": len(chunks)}  # fmt: skip
+    finally:
+        client.close()
+        graph.close()
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return round(int(line.split()[1]) / 1024, 1)
+    return float("nan")
+
+
+def main(argv=None) -> int:
+    from vlas_policy.policy_node import resolve_checkpoint
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--checkpoint", default="", help="default: the shipped checkpoint")
+    ap.add_argument("--chunks", type=int, default=10)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--no-node", action="store_true")
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args(argv)
+    import torch
+    from vlas_speech.frontend import decode_audio
+    from vlas_speech.voices import held_out_voices, synthesize
+
+    torch.set_num_threads(a.threads)
+    ckpt = str(resolve_checkpoint(a.checkpoint))
+    samples, info = decode_audio(synthesize("please pick up my cup", held_out_voices()[0]))
+    knowledge = "my cup is the blue cup. i like things put on the left."
+    rng = np.random.default_rng(0)
+    frames = [tuple(rng.integers(0, 255, (64, 64, 3), dtype=np.uint8) for _ in range(2))
+              for _ in range(4)]  # fmt: skip
+    print(f"checkpoint {ckpt}; clip {info.duration_s:.2f} s; threads {a.threads}; "
+          f"load average {os.getloadavg()[0]:.1f}")  # fmt: skip
+    from vlas_policy.policy import VLASPolicy
+
+    base = VLASPolicy.from_checkpoint(ckpt)
+    once = first_chunk(base, samples, knowledge, frames)
+    print(f"per instruction: Whisper-base encode {once['whisper_ms']:.0f} ms "
+          f"({once['speech_tokens']} speech tokens), first chunk {once['first_chunk_ms']:.0f} ms")  # fmt: skip
+    rows = {}
+    print(f"{'r':>3} " + "".join(f"{s + ' ms/chunk':>20}{'act/s':>8}" for s in SETUPS))
+    for r in RS:
+        row = {}
+        for setup in SETUPS:
+            lat = chunk_latencies(base, r, setup, samples, knowledge, frames, a.chunks)
+            med = statistics.median(lat)
+            row[setup] = {"median_ms": round(1000 * med, 1), "actions_per_s": round(r / med, 1),
+                          "p90_ms": round(1000 * float(np.quantile(lat, 0.9)), 1)}  # fmt: skip
+        rows[r] = row
+        print(f"{r:>3} " + "".join(f"{row[s]['median_ms']:>20.1f}{row[s]['actions_per_s']:>8.1f}"
+                                   for s in SETUPS))  # fmt: skip
+    report = {"checkpoint": ckpt, "load_average": os.getloadavg()[0], "per_instruction": once,
+              "chunks": rows}  # fmt: skip
+    if not a.no_node:
+        report["policy_node"] = node_rss(ckpt)
+        n = report["policy_node"]
+        print(f"policy_node: ready in {n['ready_s']} s, VmRSS {n['rss_ready_mb']} MB at ready, "
+              f"{n['rss_running_mb']} MB while running ({n['chunks_received']} chunks)")  # fmt: skip
+    if a.json:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps(report, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,88 @@
+"""Success rates of VLAS and the VLA baseline on the in-process sim, held-out voices, unseen seeds.
+
+    python bench/eval_policy.py --vlas src/vlas_policy/checkpoints/default --vla runs/default/vla \
+        --episodes 10 --out out/eval
+
+Prints one table (basic families: VLAS with text and with speech; personal families: VLAS
+with RAG, VLAS without RAG, the VLA with text, the VLA with RAG), writes results.json (every
+episode and the summary) and success.png to --out. See vlas_policy.evaluation for the
+protocol. --episodes is per family; every condition of a family runs the same episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+
+def main(argv=None) -> int:
+    from sim_bridge.tasks import CALVIN_FAMILIES, PERSONAL_FAMILIES
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--vlas", required=True, help="VLAS checkpoint directory")
+    ap.add_argument("--vla", default=None, help="VLA baseline checkpoint (personal rows)")
+    ap.add_argument("--episodes", type=int, default=10, help="episodes per family")
+    ap.add_argument("--families", nargs="*", default=[*CALVIN_FAMILIES, *PERSONAL_FAMILIES])
+    ap.add_argument("--conditions", nargs="*", default=None, help="default: all that apply")
+    ap.add_argument("--phrasings", choices=("held_out", "train"), default="held_out")
+    ap.add_argument("--stop-patience", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--out", type=Path, default=Path("out/eval"))
+    a = ap.parse_args(argv)
+    os.environ.setdefault("OMP_NUM_THREADS", str(a.threads))
+
+    import torch
+    from sim_bridge.cell import SimCell
+    from vlas_policy.data.record import quiet_native_output
+    from vlas_policy.policy import VLASPolicy
+
+    from vlas_policy import evaluation as ev
+
+    torch.set_num_threads(a.threads)
+    policies = {"vlas": VLASPolicy.from_checkpoint(a.vlas)}
+    if a.vla:
+        policies["vla"] = VLASPolicy.from_checkpoint(a.vla)
+    cfg = policies["vlas"].model.cfg
+    with quiet_native_output():
+        cell = SimCell(cfg.robot, camera_size=(64, 64))
+    a.out.mkdir(parents=True, exist_ok=True)
+    results, skipped = [], {}
+    t0 = time.monotonic()
+    jobs = [(f, i) for f in a.families for i in range(a.episodes)]
+    for family, i in tqdm(jobs, desc="episodes"):
+        conds = [c for c in ev.conditions_for(family)
+                 if c.policy in policies and (a.conditions is None or c.name in a.conditions)]  # fmt: skip
+        if not conds:
+            continue
+        speech = any(c.modality == "speech" for c in conds)
+        encoder = policies["vlas"].speech_encoder if speech else None
+        spec = ev.make_spec(cell, family, i, a.phrasings, encoder)
+        if spec is None:
+            skipped[family] = skipped.get(family, 0) + 1
+            continue
+        for c in conds:
+            results.append(ev.run_episode(cell, policies[c.policy], spec, c, a.stop_patience))
+    summary = ev.summarize(results)
+    report = {
+        "vlas": a.vlas, "vla": a.vla, "episodes_per_family": a.episodes,
+        "phrasings": a.phrasings, "voices": "held_out", "stop_patience": a.stop_patience,
+        "skipped_expert_failed": skipped, "wall_s": round(time.monotonic() - t0, 1),
+        "summary": summary, "averages": ev.averages(summary),
+        "episodes": ev.result_dicts(results),
+    }  # fmt: skip
+    (a.out / "results.json").write_text(json.dumps(report, indent=1) + "\n")
+    ev.plot(summary, a.out / "success.png")
+    print(ev.table(summary))
+    print(json.dumps(report["averages"], indent=1))
+    print(f"skipped (expert failed): {skipped}; wall {report['wall_s']} s; -> {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

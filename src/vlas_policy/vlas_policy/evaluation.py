@@ -1,0 +1,269 @@
+"""Closed-loop evaluation of the policy core on the in-process sim (no ROS), as the cell runs it.
+
+Each episode: a scene from an unseen seed, a task of the family, the speaker a HELD-OUT
+voice of the voice bank saying a (by default held-out) phrasing of the instruction, and the
+speaker's knowledge drawn as the data generator draws it and rendered by voice_rag. The
+policy (`VLASPolicy`, the class policy_node wraps) gets the clip's Whisper states or the
+text, the knowledge (or none), and both camera views plus /joint_states-ordered proprio
+through `ProprioBuilder`; its token chunks are decoded with the shared token scheme and
+executed step by step with `SimCell.step_action` (the detokenizer's action semantics).
+
+An episode ends as policy_node ends a task: the sim's success signal, the model's learned
+<stop> (`stop_patience` chunks in a row), or the step cap (twice the scripted expert's steps
+on the same scene, plus 20). A two-stage task gets its second instruction (a new clip in the
+same voice) once the first stage succeeds; it succeeds when both have. Seeds where the
+expert itself fails are skipped (counted). Every condition of a family sees the same scenes,
+voices, phrasings and knowledge, so the rows are paired.
+
+Conditions (policy, instruction modality, knowledge):
+    basic families:    text (VLAS, text + RAG), speech (VLAS, speech + RAG)
+    personal families: vlas_rag (speech + RAG), vlas_no_rag (speech, no knowledge),
+                       vla (VLA baseline, text, no knowledge), vla_rag (VLA, text + RAG)
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from sim_bridge.cell import SimCell
+from sim_bridge.expert import run_expert_episode
+from sim_bridge.tasks import CALVIN_FAMILIES, PERSONAL_FAMILIES, Task, TaskSamplingError
+from vlas_speech.frontend import decode_audio
+from vlas_speech.voices import Voice, held_out_voices, synthesize
+from voice_rag.knowledge import render_knowledge
+
+from vlas_policy.action_tokens import decode
+from vlas_policy.data import paraphrases
+from vlas_policy.data.record import phrasing_key, stage_values, task_knowledge
+from vlas_policy.policy import Observation, ProprioBuilder, VLASPolicy
+
+EVAL_SEED_BASE = 3_000_000_000  # scene seeds above every seed the generator draws (< 2**31)
+
+
+@dataclass(frozen=True)
+class Condition:
+    name: str
+    policy: str  # "vlas" or "vla"
+    modality: str  # "speech" or "text"
+    knowledge: bool  # the Voice RAG knowledge in the prompt
+
+
+BASIC_CONDITIONS = (
+    Condition("text", "vlas", "text", True),
+    Condition("speech", "vlas", "speech", True),
+)
+PERSONAL_CONDITIONS = (
+    Condition("vlas_rag", "vlas", "speech", True),
+    Condition("vlas_no_rag", "vlas", "speech", False),
+    Condition("vla", "vla", "text", False),
+    Condition("vla_rag", "vla", "text", True),
+)
+
+
+def conditions_for(family: str) -> tuple[Condition, ...]:
+    return PERSONAL_CONDITIONS if family in PERSONAL_FAMILIES else BASIC_CONDITIONS
+
+
+@dataclass
+class EpisodeSpec:
+    """Everything one evaluation episode needs, fixed before any policy runs."""
+
+    family: str
+    index: int
+    seed: int
+    task: Task
+    voice: Voice
+    instructions: list[str]
+    knowledge: str
+    max_steps: int
+    speech_states: list[np.ndarray] = field(default_factory=list)  # one per stage
+
+
+@dataclass
+class EpisodeResult:
+    family: str
+    condition: str
+    seed: int
+    voice: str
+    instructions: list[str]
+    success: bool
+    stages_done: int
+    steps: int
+    ended_by: str  # success | model_stop | step_cap
+    chunks: int
+    chunk_ms_mean: float
+
+
+def make_spec(
+    cell: SimCell, family: str, index: int, phrasings: str, speech_encoder
+) -> EpisodeSpec | None:
+    """The episode `index` of `family`; None when the scripted expert fails on its scene."""
+    seed = EVAL_SEED_BASE + 1000 * index + _family_id(family)
+    rng = np.random.default_rng([seed, 7])
+    try:
+        task = cell.reset(seed=seed, family=family)
+    except TaskSamplingError:
+        return None
+    expert = run_expert_episode(cell, images=False)
+    if not expert.success:
+        return None
+    knowledge, aliases = task_knowledge(task, rng, cell.scene.object_names())
+    instructions = [
+        paraphrases.render(phrasing_key(task, i), stage_values(task, i, aliases), rng, phrasings)[0]
+        for i in range(len(task.stages))
+    ]
+    voices = held_out_voices()
+    voice = voices[int(rng.integers(len(voices)))]
+    states = []
+    if speech_encoder is not None:
+        for text in instructions:
+            samples, _ = decode_audio(synthesize(text, voice))
+            states.append(speech_encoder.encode(samples))
+    return EpisodeSpec(
+        family, index, seed, task, voice, instructions, render_knowledge(knowledge),
+        2 * expert.steps + 20, states,
+    )  # fmt: skip
+
+
+def _family_id(family: str) -> int:
+    return (CALVIN_FAMILIES + PERSONAL_FAMILIES).index(family)
+
+
+def run_episode(
+    cell: SimCell, policy: VLASPolicy, spec: EpisodeSpec, cond: Condition, stop_patience: int = 1
+) -> EpisodeResult:
+    cell.reset(seed=spec.seed, task=spec.task)
+    cfg = policy.model.cfg
+    proprio = ProprioBuilder(cfg.robot, cfg.proprio_joints, cfg.proprio_tcp)
+    names = list(cell.robot.joint_names)
+    knowledge = spec.knowledge if cond.knowledge else ""
+    steps = chunks = stops = 0
+    stage = -1
+    ended_by = "step_cap"
+    chunk_s = []
+    while steps < spec.max_steps:
+        if cell.monitor.stage_index != stage:  # start, or a stage just succeeded
+            stage = cell.monitor.stage_index
+            if cell.monitor.done:
+                ended_by = "success"
+                break
+            if cond.modality == "speech":
+                policy.set_instruction(speech_states=spec.speech_states[stage], knowledge=knowledge)
+            else:
+                policy.set_instruction(text=spec.instructions[stage], knowledge=knowledge)
+            stops = 0
+        obs = cell.observe(images=True)
+        t0 = time.perf_counter()
+        chunk = policy.predict_chunk(
+            Observation(obs.static_rgb, obs.gripper_rgb, proprio(names, obs.joints))
+        )
+        chunk_s.append(time.perf_counter() - t0)
+        chunks += 1
+        for action in decode(chunk.tokens, policy.vocab_size):
+            cell.step_action(np.asarray(action, dtype=np.float64))
+            steps += 1
+            if cell.monitor.stage_index != stage or steps >= spec.max_steps:
+                break
+        if cell.monitor.stage_index == stage:
+            stops = stops + 1 if chunk.stop else 0
+            if stops >= stop_patience:
+                ended_by = "model_stop"
+                break
+    if ended_by == "step_cap" and cell.monitor.done:
+        ended_by = "success"
+    return EpisodeResult(
+        spec.family, cond.name, spec.seed, spec.voice.key, spec.instructions, cell.monitor.done,
+        cell.monitor.stage_index, steps, ended_by, chunks,
+        round(1000 * float(np.mean(chunk_s)) if chunk_s else 0.0, 1),
+    )  # fmt: skip
+
+
+def summarize(results: list[EpisodeResult]) -> dict:
+    """family -> condition -> {n, success, rate, stage1_rate (two-stage), ended_by counts}."""
+    out: dict[str, dict] = {}
+    for r in results:
+        cell = out.setdefault(r.family, {}).setdefault(
+            r.condition, {"n": 0, "success": 0, "stage1": 0, "ended_by": {}}
+        )
+        cell["n"] += 1
+        cell["success"] += int(r.success)
+        cell["stage1"] += int(r.stages_done >= 1)
+        cell["ended_by"][r.ended_by] = cell["ended_by"].get(r.ended_by, 0) + 1
+    for fam in out.values():
+        for cell in fam.values():
+            cell["rate"] = cell["success"] / cell["n"]
+            cell["stage1_rate"] = cell["stage1"] / cell["n"]
+    return out
+
+
+def averages(summary: dict) -> dict:
+    """Mean success over the basic families per condition and over the personal ones."""
+    avg = {}
+    for group, fams in (("basic", CALVIN_FAMILIES), ("personal", PERSONAL_FAMILIES)):
+        conds = {c for f in fams if f in summary for c in summary[f]}
+        for c in sorted(conds):
+            rates = [summary[f][c]["rate"] for f in fams if f in summary and c in summary[f]]
+            avg[f"{group}/{c}"] = float(np.mean(rates))
+    return avg
+
+
+def table(summary: dict) -> str:
+    """A plain-text table: one row per condition, one column per family (success %)."""
+    lines = []
+    for group, fams, conds in (
+        ("basic", CALVIN_FAMILIES, BASIC_CONDITIONS),
+        ("personal", PERSONAL_FAMILIES, PERSONAL_CONDITIONS),
+    ):
+        fams = [f for f in fams if f in summary]
+        if not fams:
+            continue
+        head = f"{group:<12}" + "".join(f"{f[:12]:>13}" for f in fams) + f"{'average':>10}"
+        lines.append(head)
+        for c in conds:
+            cells = [summary[f].get(c.name) for f in fams]
+            if not any(cells):
+                continue
+            row = f"{c.name:<12}"
+            for cell in cells:
+                row += (
+                    f"{'-':>13}"
+                    if cell is None
+                    else (f"{100 * cell['rate']:>7.1f}% n={cell['n']:<3}")
+                )
+            rates = [cell["rate"] for cell in cells if cell]
+            lines.append(row + f"{100 * np.mean(rates):>9.1f}%")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def plot(summary: dict, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fams = [f for f in (*CALVIN_FAMILIES, *PERSONAL_FAMILIES) if f in summary]
+    conds = [c.name for c in (*BASIC_CONDITIONS, *PERSONAL_CONDITIONS)]
+    fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(fams)), 4))
+    width = 0.8 / 4
+    for k, c in enumerate(conds):
+        xs = [i for i, f in enumerate(fams) if c in summary[f]]
+        if not xs:
+            continue
+        slot = k if k < 2 else k - 2  # basic conditions and personal ones share slots
+        ax.bar([x + (slot - 1.5) * width for x in xs],
+               [100 * summary[fams[x]][c]["rate"] for x in xs], width, label=c)  # fmt: skip
+    ax.set_xticks(range(len(fams)), fams, rotation=30, ha="right")
+    ax.set_ylabel("success %")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=7, ncol=3)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def result_dicts(results: list[EpisodeResult]) -> list[dict]:
+    return [asdict(r) for r in results]
