@@ -63,6 +63,8 @@ def main() -> None:
     with Pool(args.workers, initializer=_init, initargs=(not args.no_images,)) as pool:
         for res in tqdm(pool.imap_unordered(_episode, jobs), total=len(jobs), desc="episodes"):
             results.append(res)
+            if not res[3]:
+                tqdm.write(f"failed: {res[0]} {res[1]} seed {res[2]} after {res[4]} steps")
     wall = time.monotonic() - t0
 
     last = args.first_seed + args.episodes - 1

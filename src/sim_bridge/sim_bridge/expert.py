@@ -1,5 +1,8 @@
 """The scripted expert: one 7-D relative action per step (vlas_description.ee_action) from
-ground truth, closed loop (every action is computed from the measured TCP pose now).
+ground truth, closed loop: every waypoint comes from the object poses and the measured TCP
+pose now, and the step toward it from the commanded target pose the actions accumulate on
+(stepping from the measured pose would wind the target up whenever the arm lags, and a
+lagging arm then overshoots and oscillates).
 
 Each stage is a list of waypoint phases (approach above, descend, close, lift, move, lower,
 open, retreat, ...); a phase ends when the TCP is within tolerance of its waypoint (or after
@@ -115,7 +118,8 @@ class ScriptedExpert:
 
     # --- the loop -----------------------------------------------------------------------
     def act(self) -> np.ndarray:
-        """The next relative action, from the measured TCP pose and the ground truth now."""
+        """The next relative action: waypoint from the ground truth and the measured TCP pose,
+        step from the commanded target."""
         tcp = self.cell.world.tcp_pose()
         if self.done:
             return np.array([0, 0, 0, 0, 0, 0, GRIPPER_OPEN], dtype=float)
@@ -128,7 +132,7 @@ class ScriptedExpert:
                 return np.array([0, 0, 0, 0, 0, 0, wp.gripper], dtype=float)
         self.phase_steps += 1
         goal = Pose(wp.pos, rot_z(wp.yaw) @ self.r0)
-        return action_toward(tcp, goal, wp.gripper)
+        return action_toward(self.cell.target, goal, wp.gripper)
 
     def _phase_finished(self, wp: _Waypoint, tcp: Pose) -> bool:
         if self.phase in WAIT_PHASES:
