@@ -29,7 +29,12 @@ def main(argv=None) -> int:
     ap.add_argument("--vla", default=None, help="VLA baseline checkpoint (personal rows)")
     ap.add_argument("--episodes", type=int, default=10, help="episodes per family")
     ap.add_argument("--families", nargs="*", default=[*CALVIN_FAMILIES, *PERSONAL_FAMILIES])
-    ap.add_argument("--conditions", nargs="*", default=None, help="default: all that apply")
+    ap.add_argument(
+        "--conditions",
+        nargs="*",
+        default=None,
+        help="default: all that apply but the ASR cascade (vla_asr_rag)",
+    )
     ap.add_argument("--phrasings", choices=("held_out", "train"), default="held_out")
     ap.add_argument("--stop-patience", type=int, default=1)
     ap.add_argument("--threads", type=int, default=1)
@@ -39,6 +44,7 @@ def main(argv=None) -> int:
 
     import torch
     from sim_bridge.cell import SimCell
+    from vlas_policy.asr import WhisperAsr
     from vlas_policy.data.record import quiet_native_output
     from vlas_policy.policy import VLASPolicy
 
@@ -53,16 +59,20 @@ def main(argv=None) -> int:
         cell = SimCell(cfg.robot, camera_size=(64, 64))
     a.out.mkdir(parents=True, exist_ok=True)
     results, skipped = [], {}
+    asr = None
     t0 = time.monotonic()
     jobs = [(f, i) for f in a.families for i in range(a.episodes)]
     for family, i in tqdm(jobs, desc="episodes"):
         conds = [c for c in ev.conditions_for(family)
-                 if c.policy in policies and (a.conditions is None or c.name in a.conditions)]  # fmt: skip
+                 if c.policy in policies and (c.name in a.conditions if a.conditions
+                                              else c.modality != "asr")]  # fmt: skip
         if not conds:
             continue
         speech = any(c.modality == "speech" for c in conds)
         encoder = policies["vlas"].speech_encoder if speech else None
-        spec = ev.make_spec(cell, family, i, a.phrasings, encoder)
+        if any(c.modality == "asr" for c in conds) and asr is None:
+            asr = WhisperAsr(threads=a.threads)
+        spec = ev.make_spec(cell, family, i, a.phrasings, encoder, asr)
         if spec is None:
             skipped[family] = skipped.get(family, 0) + 1
             continue

@@ -18,7 +18,9 @@ voices, phrasings and knowledge, so the rows are paired.
 Conditions (policy, instruction modality, knowledge):
     basic families:    text (VLAS, text + RAG), speech (VLAS, speech + RAG)
     personal families: vlas_rag (speech + RAG), vlas_no_rag (speech, no knowledge),
-                       vla (VLA baseline, text, no knowledge), vla_rag (VLA, text + RAG)
+                       vla (VLA baseline, text, no knowledge), vla_rag (VLA, text + RAG),
+                       vla_asr_rag (the ASR cascade: the clip transcribed by faster-whisper
+                       on the same Whisper-base, then the VLA with text + RAG; optional)
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ PERSONAL_CONDITIONS = (
     Condition("vlas_no_rag", "vlas", "speech", False),
     Condition("vla", "vla", "text", False),
     Condition("vla_rag", "vla", "text", True),
+    Condition("vla_asr_rag", "vla", "asr", True),
 )
 
 
@@ -79,6 +82,7 @@ class EpisodeSpec:
     knowledge: str
     max_steps: int
     speech_states: list[np.ndarray] = field(default_factory=list)  # one per stage
+    transcripts: list[str] = field(default_factory=list)  # ASR of each stage's clip
 
 
 @dataclass
@@ -97,7 +101,7 @@ class EpisodeResult:
 
 
 def make_spec(
-    cell: SimCell, family: str, index: int, phrasings: str, speech_encoder
+    cell: SimCell, family: str, index: int, phrasings: str, speech_encoder, asr=None
 ) -> EpisodeSpec | None:
     """The episode `index` of `family`; None when the scripted expert fails on its scene."""
     seed = EVAL_SEED_BASE + 1000 * index + _family_id(family)
@@ -116,14 +120,17 @@ def make_spec(
     ]
     voices = held_out_voices()
     voice = voices[int(rng.integers(len(voices)))]
-    states = []
-    if speech_encoder is not None:
+    states, transcripts = [], []
+    if speech_encoder is not None or asr is not None:
         for text in instructions:
             samples, _ = decode_audio(synthesize(text, voice))
-            states.append(speech_encoder.encode(samples))
+            if speech_encoder is not None:
+                states.append(speech_encoder.encode(samples))
+            if asr is not None:
+                transcripts.append(asr.transcribe(samples))
     return EpisodeSpec(
         family, index, seed, task, voice, instructions, render_knowledge(knowledge),
-        2 * expert.steps + 20, states,
+        2 * expert.steps + 20, states, transcripts,
     )  # fmt: skip
 
 
@@ -151,6 +158,8 @@ def run_episode(
                 break
             if cond.modality == "speech":
                 policy.set_instruction(speech_states=spec.speech_states[stage], knowledge=knowledge)
+            elif cond.modality == "asr":
+                policy.set_instruction(text=spec.transcripts[stage], knowledge=knowledge)
             else:
                 policy.set_instruction(text=spec.instructions[stage], knowledge=knowledge)
             stops = 0
@@ -247,13 +256,14 @@ def plot(summary: dict, path) -> None:
     fams = [f for f in (*CALVIN_FAMILIES, *PERSONAL_FAMILIES) if f in summary]
     conds = [c.name for c in (*BASIC_CONDITIONS, *PERSONAL_CONDITIONS)]
     fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(fams)), 4))
-    width = 0.8 / 4
+    n_slots = len(PERSONAL_CONDITIONS)
+    width = 0.8 / n_slots
     for k, c in enumerate(conds):
         xs = [i for i, f in enumerate(fams) if c in summary[f]]
         if not xs:
             continue
-        slot = k if k < 2 else k - 2  # basic conditions and personal ones share slots
-        ax.bar([x + (slot - 1.5) * width for x in xs],
+        slot = k if k < len(BASIC_CONDITIONS) else k - len(BASIC_CONDITIONS)  # shared slots
+        ax.bar([x + (slot - (n_slots - 1) / 2) * width for x in xs],
                [100 * summary[fams[x]][c]["rate"] for x in xs], width, label=c)  # fmt: skip
     ax.set_xticks(range(len(fams)), fams, rotation=30, ha="right")
     ax.set_ylabel("success %")
