@@ -16,15 +16,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from cell_process import CellProcess
 
-ROOT = Path(__file__).resolve().parents[1]
 MOVE_RAD = 1e-3  # a /joint_cmd this far from the first one counts as motion
 
 
@@ -139,18 +137,9 @@ def main(argv=None) -> int:
     from vlas_speech.voices import held_out_voices, synthesize
 
     log_dir = args.out.parent / "graph_logs"
-    t_start = time.monotonic()
-    cell = subprocess.Popen(
-        [sys.executable, str(ROOT / "scripts/cell.py"), "--log-dir", str(log_dir)],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
-    )  # fmt: skip
-    ready_s = None
+    cell = CellProcess("--log-dir", str(log_dir))
     try:
-        for line in cell.stdout:
-            print(line, end="")
-            if "graph ready" in line:
-                ready_s = time.monotonic() - t_start
-                break
+        ready_s = cell.wait_ready()
         if ready_s is None:
             print("the graph did not come up", file=sys.stderr)
             return 1
@@ -180,11 +169,7 @@ def main(argv=None) -> int:
         rss_after = {p: rss_mb(p) for p in procs}
         probe.close()
     finally:
-        os.killpg(cell.pid, signal.SIGINT)
-        try:
-            cell.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(cell.pid, signal.SIGKILL)
+        cell.stop()
     left = [p for p in procs if Path(f"/proc/{p}").exists()]
 
     def med(kind, key):

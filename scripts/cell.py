@@ -223,7 +223,7 @@ def main(argv=None) -> int:
         if args.text:
             watch.send_text(args.text)
         if args.demo:
-            from cell_demo import run_demo
+            from vlas_policy.cell_trials import run_demo
 
             def spin(seconds: float) -> None:
                 sup.poll()  # a crashed node is restarted while the demo waits

@@ -48,7 +48,7 @@ REST_SPEED = 0.05  # m/s: slower than this counts as resting
 # Geometry the expert needs and the sampler checks.
 PUSH_TRAVEL = 0.10  # how far the jaws travel past the object's start, m
 PLACE_CLEARANCE = 0.075  # free radius around a drop spot, m
-DROP_MARGIN = 0.025  # drop spot inside the region's edges (thin regions: their midline), m
+DROP_MARGIN = 0.025  # drop spots are preferred this far inside the region's edges, m
 
 
 @dataclass(frozen=True)
@@ -103,7 +103,7 @@ class Task:
         )
 
 
-def task_knowledge(knowledge: dict) -> Knowledge:
+def canonical_knowledge(knowledge: dict) -> Knowledge:
     """A task's knowledge as a speaker's profile holds it: each owned object called by its
     kind ("my cup is the pink cup."), the preferred region as the place preference."""
     owns = knowledge.get("owns", {})
@@ -116,7 +116,7 @@ def task_knowledge(knowledge: dict) -> Knowledge:
 def knowledge_text(knowledge: dict) -> str:
     """The task's knowledge as the policy sees it: voice_rag.knowledge renders it (the one
     renderer)."""
-    return render_knowledge(task_knowledge(knowledge))
+    return render_knowledge(canonical_knowledge(knowledge))
 
 
 # --- sampling ---------------------------------------------------------------------------
@@ -246,24 +246,28 @@ def _feasible(scene: Scene, stage: Stage) -> bool:
 
 
 def drop_spot(scene: Scene, obj: str, box, clearance: float = PLACE_CLEARANCE) -> np.ndarray | None:
-    """The point of `box` (x0, y0, x1, y1) farthest from everything else, if clear enough."""
+    """The point of `box` (x0, y0, x1, y1) farthest from everything else, if clear enough;
+    among clear points the middle of the box, and points DROP_MARGIN inside its edges."""
     x0, y0, x1, y1 = box
-    mx, my = min(DROP_MARGIN, (x1 - x0) / 2), min(DROP_MARGIN, (y1 - y0) / 2)
-    xs = np.linspace(x0 + mx, x1 - mx, 7)
-    ys = np.linspace(y0 + my, y1 - my, 7)
+    xs = np.linspace(x0 + 0.01, x1 - 0.01, 7)
+    ys = np.linspace(y0 + 0.01, y1 - 0.01, 7)
     grid = np.array([(x, y) for x in xs for y in ys])
     gaps = np.full(len(grid), np.inf)
     for center, radius in scene.obstacles_xy(exclude=(obj,)):
         gaps = np.minimum(gaps, np.linalg.norm(grid - center, axis=1) - radius)
-    # Prefer the middle of the box among spots that are clear.
-    middle = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
     ok = gaps >= clearance - 0.03
     if not np.any(ok):
         return None
-    score = np.where(
-        ok, np.minimum(gaps, clearance) - 0.3 * np.linalg.norm(grid - middle, axis=1), -np.inf
+    middle = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+    edge = np.minimum(grid - [x0, y0], [x1, y1] - grid).min(axis=1)
+    # Thin regions (6 cm) cannot keep the margin: their midline is as far in as it gets.
+    margin = min(DROP_MARGIN, (x1 - x0) / 2 - 0.01, (y1 - y0) / 2 - 0.01)
+    score = (
+        np.minimum(gaps, clearance)
+        - 0.3 * np.linalg.norm(grid - middle, axis=1)
+        - np.maximum(0.0, margin - edge)
     )
-    return grid[int(np.argmax(score))]
+    return grid[int(np.argmax(np.where(ok, score, -np.inf)))]
 
 
 def push_path_clear(scene: Scene, obj: str, direction: str) -> bool:

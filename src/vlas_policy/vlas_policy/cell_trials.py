@@ -1,4 +1,5 @@
-"""The voice demo of scripts/cell.py (`--demo`): people talk to the running cell.
+"""Trials against the running cell over its topics: the voice demo of scripts/cell.py
+(`--demo`) and the evaluation through the ROS graph (bench/eval_graph.py).
 
 Everything goes over the graph's own topics, as any client would do it:
 1. enroll the demo people over /voice_rag/enroll (synthesized enrollment sentences in their
@@ -20,7 +21,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from sim_bridge.tasks import task_knowledge
+from sim_bridge.tasks import canonical_knowledge
 from vlas_common.qos import COMMAND_QOS, SENSOR_QOS, SPEECH_QOS
 from vlas_speech.voices import ENROLLMENT_SENTENCES, Voice, held_out_voices, synthesize
 from voice_rag.store import ProfileStore
@@ -167,23 +168,37 @@ class VideoRecorder:
 
 
 def run_trial(
-    client: DemoClient, person: str, voice: Voice, family: str, seed: int, out: Path, timeout_s
+    client: DemoClient,
+    person: str,
+    voice: Voice,
+    task_request: str | dict,
+    seed: int,
+    out: Path,
+    timeout_s: float,
+    instructions: list[str] | None = None,
+    profile: dict | None = None,
 ) -> TrialResult:
+    """One trial: reset to `task_request` (a family, or a task dict), give `person` the
+    `profile` knowledge (default: the task's own, each object called by its kind), speak
+    `instructions` (default: the task's canonical ones) in `voice`, wait for the end."""
     since = len(client.events)
-    client.reset.publish(client.String(data=json.dumps({"seed": seed, "task": family})))
+    request = {"seed": seed, "task": task_request}
+    client.reset.publish(client.String(data=json.dumps(request)))
     reset = client.wait_event("sim_reset", since, 20.0, seed=seed)
     if reset is None or not reset.get("task"):
-        raise RuntimeError(f"sim_node did not reset to a {family} task (seed {seed})")
+        raise RuntimeError(f"sim_node did not reset to the task {task_request} (seed {seed})")
     task = reset["task"]
+    family = task["family"]
     client.scene = {}
     while not client.scene:  # the scene state of the new task (sim_node latches it)
         client.spin(0.05)
-    know = task_knowledge(task.get("knowledge", {}))
+    if profile is None:
+        profile = canonical_knowledge(task.get("knowledge", {})).to_dict()
     since = len(client.events)
-    req = {"speaker": person, "knowledge": know.to_dict(), "replace": True}
+    req = {"speaker": person, "knowledge": profile, "replace": True}
     client.knowledge.publish(client.String(data=json.dumps(req)))
     ev = client.wait_event("knowledge_updated", since, 10.0, speaker=person)
-    instructions = [s["instruction"] for s in task["stages"]]
+    instructions = instructions or [s["instruction"] for s in task["stages"]]
     video = VideoRecorder(out / f"trial_{seed}_{person}_{family}.mp4")
     t0 = time.monotonic()
     heard, ended_by, success = "", "timeout", False

@@ -1,0 +1,48 @@
+"""scripts/cell.py as a user starts it, for the benchmarks that measure the whole graph."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class CellProcess:
+    """Start the orchestrator in its own session; `wait_ready()`; `stop()` (SIGINT, then kill)."""
+
+    def __init__(self, *args: str, echo: bool = True):
+        self.t_start = time.monotonic()
+        self.echo = echo
+        self.proc = subprocess.Popen(
+            [sys.executable, str(ROOT / "scripts/cell.py"), *args],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+        )  # fmt: skip
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def wait_ready(self) -> float | None:
+        """Seconds from start to the "graph ready" line; None if the orchestrator gave up."""
+        for line in self.proc.stdout:
+            if self.echo:
+                print(line, end="", flush=True)
+            if "graph ready" in line:
+                return time.monotonic() - self.t_start
+        return None
+
+    def stop(self, timeout_s: float = 30.0) -> int:
+        try:
+            os.killpg(self.proc.pid, signal.SIGINT)
+            self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
+        except ProcessLookupError:
+            pass
+        return self.proc.returncode

@@ -1,0 +1,265 @@
+#!/usr/bin/env python3
+"""The benchmark report: run every benchmark, then write docs/BENCHMARKS.md with its plots.
+
+    python bench/report.py                      # everything (about an hour on 2 cores)
+    python bench/report.py --episodes 5 --chains 10 --only eval chains
+    python bench/report.py --render-only        # rewrite the report from out/report/*
+
+Each part runs as its own process (its own script, which can also be run alone) and leaves
+its JSON and PNGs in out/report/<part>/; the report takes every number from those files and
+copies the plots to docs/img/. A part that was not run is reported as such.
+
+    eval     bench/eval_policy.py   customization and basic families, in-process sim
+    chains   bench/eval_chains.py   CALVIN-style chains of 5, text and speech; r = 1, 5, 12, 20
+    latency  bench/bench_policy_latency.py   chunk latency, actions/s, caches, policy_node memory
+    voice    bench/bench_voice_id.py          speaker identification, false accepts, latency
+    graph    bench/bench_graph.py             the whole ROS graph: ready time, memory, latency
+    ros_eval bench/eval_graph.py              a part of the evaluation through the ROS graph
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "out" / "report"
+DOC = ROOT / "docs" / "BENCHMARKS.md"
+IMG = ROOT / "docs" / "img"
+DEFAULT_VLAS = "src/vlas_policy/checkpoints/default"
+DEFAULT_VLA = "src/vlas_policy/checkpoints/vla"
+PARTS = ("eval", "chains", "latency", "voice", "graph", "ros_eval")
+PERSONAL = ("ownership", "preference", "compound", "two_stage")
+ROWS = (  # customization table rows: (condition, label)
+    ("vlas_rag", "VLAS (speech + Voice RAG)"),
+    ("vlas_no_rag", "VLAS without RAG"),
+    ("vla", "VLA (text)"),
+    ("vla_rag", "VLA + RAG (text)"),
+    ("vla_asr_rag", "VLA + ASR + RAG (faster-whisper)"),
+)
+
+
+def commands(a) -> dict[str, list[str]]:
+    py = sys.executable
+    return {
+        "eval": [py, "bench/eval_policy.py", "--vlas", a.vlas, "--vla", a.vla, "--episodes",
+                 str(a.episodes), "--conditions", "text", "speech", *(c for c, _ in ROWS),
+                 "--threads", "2", "--out", str(OUT / "eval")],
+        "chains": [py, "bench/eval_chains.py", "--vlas", a.vlas, "--chains", str(a.chains),
+                   "--r", "1", "5", "12", "20", "--out", str(OUT / "chains")],
+        "latency": [py, "bench/bench_policy_latency.py", "--checkpoint", a.vlas,
+                    "--json", str(OUT / "latency" / "latency.json")],
+        "voice": [py, "bench/bench_voice_id.py", "--json", str(OUT / "voice" / "voice.json")],
+        "graph": [py, "bench/bench_graph.py", "--out", str(OUT / "graph" / "graph.json")],
+        "ros_eval": [py, "bench/eval_graph.py", "--episodes", str(a.ros_episodes),
+                     "--out", str(OUT / "ros_eval")],
+    }  # fmt: skip
+
+
+def run_parts(a) -> None:
+    env = dict(os.environ, OMP_NUM_THREADS="2")
+    for part in a.only or PARTS:
+        (OUT / part).mkdir(parents=True, exist_ok=True)
+        cmd = commands(a)[part]
+        print(f"[report] {part}: {' '.join(cmd)}", flush=True)
+        t0 = time.monotonic()
+        with open(OUT / part / "log.txt", "w") as log:
+            rc = subprocess.call(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+        took = round(time.monotonic() - t0, 1)
+        (OUT / part / "run.json").write_text(json.dumps({"cmd": cmd, "rc": rc, "wall_s": took}))
+        print(f"[report] {part}: exit {rc} after {took} s (log: {OUT / part / 'log.txt'})")
+
+
+def load(part: str, name: str) -> dict | None:
+    path = OUT / part / name
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def ran(part: str) -> str:
+    info = load(part, "run.json")
+    if not info:
+        return ""
+    cmd = " ".join(Path(c).name if i == 0 else c for i, c in enumerate(info["cmd"]))
+    return f"`{cmd.replace(str(OUT), 'out/report')}` ({info['wall_s'] / 60:.0f} min, exit {info['rc']})"
+
+
+def pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def copy_plot(part: str, name: str) -> str:
+    src = OUT / part / name
+    if not src.exists():
+        return ""
+    IMG.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(src, IMG / f"{part}_{name}")
+    return f"\n![{part} {name}](img/{part}_{name})\n"
+
+
+def machine() -> str:
+    cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                if ln.startswith("model name")), platform.processor())  # fmt: skip
+    mem = int(Path("/proc/meminfo").read_text().split()[1]) / 2**20
+    return f"{os.cpu_count()} cores ({cpu}), {mem:.0f} GiB RAM, no GPU, {platform.platform()}"
+
+
+def section_eval() -> list[str]:
+    r = load("eval", "results.json")
+    if not r:
+        return ["## Customization and basic families", "", "Not run.", ""]
+    s = r["summary"]
+    voices = {e["voice"] for e in r["episodes"] if e["family"] in PERSONAL}
+    out = ["## Customization benchmark (held-out voices, unseen scenes)", "",
+           f"{len(voices)} held-out voices, {r['episodes_per_family']} episodes per family "
+           f"(skipped where the scripted expert fails the scene: {r['skipped_expert_failed']}); "
+           f"held-out phrasings. {ran('eval')}", "",
+           "| | ownership | preference | compound | multistage 1 | multistage 2 | average |",
+           "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for cond, label in ROWS:
+        cells = [s.get(f, {}).get(cond) for f in PERSONAL]
+        if not any(cells):
+            continue
+        vals = [c["rate"] if c else None for c in cells[:3]]
+        two = cells[3]
+        vals += [two["stage1_rate"] if two else None, two["rate"] if two else None]
+        known = [v for v in vals if v is not None]
+        avg = sum(known) / len(known) if known else None
+        out.append(f"| {label} | " + " | ".join(pct(v) for v in vals) + f" | {pct(avg)} |")
+    out += ["", "Paper (VLAS, 7B, 39 voices): VLAS 94.7 / 84.6 / 100 / 100 / 66.7, average 86.5;"
+            " VLA 19.2; VLAS without RAG 16.0; VLA + RAG 82.0.", ""]  # fmt: skip
+    basic = [f for f in ("lift", "place_tray", "place_region", "push", "stack", "rotate") if f in s]
+    if basic:
+        out += ["### Basic families (VLAS, text and speech instructions)", "",
+                "| | " + " | ".join(basic) + " | average |", "|---" * (len(basic) + 2) + "|"]  # fmt: skip
+        for cond in ("text", "speech"):
+            vals = [s[f].get(cond, {}).get("rate") for f in basic]
+            known = [v for v in vals if v is not None]
+            avg = sum(known) / len(known) if known else None
+            out.append(f"| {cond} | " + " | ".join(pct(v) for v in vals) + f" | {pct(avg)} |")
+        out.append("")
+    out.append(copy_plot("eval", "success.png"))
+    return out
+
+
+def section_chains() -> list[str]:
+    r = load("chains", "chains.json")
+    if not r:
+        return ["## CALVIN-style chains", "", "Not run.", ""]
+    out = ["## CALVIN-style chains of 5 subtasks", "", ran("chains"), "",
+           "| row | 1 | 2 | 3 | 4 | 5 | Len | chains | ms/chunk |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for name, s in r["rows"].items():
+        out.append(f"| {name} | " + " | ".join(pct(v) for v in s["success_in_a_row"])
+                   + f" | {s['len']:.2f} | {s['n']} | {s['chunk_ms_mean']} |")  # fmt: skip
+    return [*out, "", "Paper (r = 1, 5, 12, 20): Len 2.02, 3.70, 3.35, 0.70.",
+            copy_plot("chains", "chains.png")]  # fmt: skip
+
+
+def section_latency() -> list[str]:
+    r = load("latency", "latency.json")
+    if not r:
+        return ["## Policy efficiency", "", "Not run.", ""]
+    out = ["## Policy efficiency", "", ran("latency"), "",
+           "| r | cached ms/chunk | actions/s | no prefix cache ms | actions/s | no caches ms | actions/s |",
+           "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for rr, row in r["chunks"].items():
+        out.append(f"| {rr} | " + " | ".join(f"{row[k]['median_ms']} | {row[k]['actions_per_s']}"
+                                             for k in ("cached", "no_prefix", "none")) + " |")  # fmt: skip
+    once, full = r["per_instruction"], r["per_instruction_untrimmed"]
+    out += ["", f"Per instruction: Whisper-base {once['whisper_ms']:.0f} ms for "
+            f"{once['speech_tokens']} speech tokens trimmed to the clip, against "
+            f"{full['whisper_ms']:.0f} ms for {full['speech_tokens']} with the full 30 s window.",
+            f"Load average during the run: {r['load_average']:.1f}."]  # fmt: skip
+    if "policy_node" in r:
+        n = r["policy_node"]
+        out.append(f"policy_node with the default checkpoint: {n['rss_running_mb']} MB resident "
+                   f"while running (target <= 1536 MB), ready in {n['ready_s']} s.")  # fmt: skip
+    return [*out, ""]
+
+
+def section_voice() -> list[str]:
+    r = load("voice", "voice.json")
+    if not r:
+        return ["## Speaker identification", "", "Not run.", ""]
+    out = ["## Speaker identification (held-out voices)", "", ran("voice"), "",
+           "| step | threshold | top-1 | open-set correct | false accept | false reject |",
+           "|---|---|---|---|---|---|"]  # fmt: skip
+    for s in r["steps"]:
+        out.append(f"| {s['step']} | {s['threshold']:.2f} | {pct(s['top1'])} | "
+                   f"{pct(s['open_set_correct'])} | {pct(s['false_accept'])} | {pct(s['false_reject'])} |")  # fmt: skip
+    out += ["", f"Latency per clip: {r.get('latency')}; voice_rag_node memory: "
+            f"{r.get('node_memory')}.", ""]  # fmt: skip
+    return out
+
+
+def section_graph() -> list[str]:
+    r = load("graph", "graph.json")
+    if not r:
+        return ["## The whole graph", "", "Not run.", ""]
+    m = r["median_s"]
+    out = ["## The whole graph (scripts/cell.py)", "", ran("graph"), "",
+           f"Ready {r['ready_s']} s after start (target <= 30 s); all nodes together "
+           f"{r['rss_mb_total']:.0f} MB resident (target <= 4096 MB); "
+           f"{r['processes_left']} processes left after SIGINT.", "",
+           "| node | resident MB |", "|---|---|"]  # fmt: skip
+    out += [f"| {k} | {v} |" for k, v in sorted(r["rss_mb_per_process"].items())]
+    out += ["", "Instruction to the graph's first reaction (median seconds, independent client):",
+            "", "| path | /vlas/context | first chunk | first motion on /joint_cmd |",
+            "|---|---|---|---|"]  # fmt: skip
+    for k, v in m.items():
+        out.append(f"| {k} | {v.get('context')} | {v.get('tokens')} | {v.get('motion')} |")
+    return [*out, ""]
+
+
+def section_ros_eval() -> list[str]:
+    r = load("ros_eval", "ros_eval.json")
+    if not r:
+        return ["## Through the ROS graph", "", "Not run.", ""]
+    out = ["## A part of the benchmark through the full ROS graph", "", ran("ros_eval"), "",
+           "| family | episodes | ROS graph success | in-process success (same episodes) |",
+           "|---|---|---|---|"]  # fmt: skip
+    for fam, row in r["families"].items():
+        out.append(
+            f"| {fam} | {row['n']} | {pct(row['graph_rate'])} | {pct(row['inprocess_rate'])} |"
+        )
+    return [*out, ""]
+
+
+def render() -> str:
+    parts = [
+        "# Benchmarks", "",
+        f"Generated by `python bench/report.py` on {time.strftime('%Y-%m-%d')}; machine: "
+        f"{machine()}. Every number below comes from out/report/<part>/ of that run.", "",
+    ]  # fmt: skip
+    for fn in (section_eval, section_chains, section_latency, section_voice, section_graph,
+               section_ros_eval):  # fmt: skip
+        parts += fn()
+    return "\n".join(parts).rstrip() + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--vlas", default=DEFAULT_VLAS)
+    ap.add_argument("--vla", default=DEFAULT_VLA)
+    ap.add_argument("--episodes", type=int, default=10, help="per family (eval)")
+    ap.add_argument("--chains", type=int, default=20)
+    ap.add_argument("--ros-episodes", type=int, default=8)
+    ap.add_argument("--only", nargs="*", choices=PARTS, help="run only these parts")
+    ap.add_argument("--render-only", action="store_true")
+    a = ap.parse_args(argv)
+    if not a.render_only:
+        run_parts(a)
+    DOC.parent.mkdir(parents=True, exist_ok=True)
+    DOC.write_text(render())
+    print(f"[report] wrote {DOC}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
