@@ -132,10 +132,12 @@ class GraphWatch:
         import rclpy
         from std_msgs.msg import String
         from vlas_common.qos import COMMAND_QOS
+        from vlas_common.ros import StatusPublisher
 
         rclpy.init()
         self.rclpy = rclpy
         self.node = rclpy.create_node("vlas_cell")
+        self.status = StatusPublisher(self.node)  # node_started / node_crashed / node_down
         self.text_pub = self.node.create_publisher(String, topics.TEXT_CMD.name, COMMAND_QOS)
         self.status: list[dict] = []
         self.node.create_subscription(
@@ -210,11 +212,14 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
+    watch = GraphWatch()
+    levels = {"crashed": "error", "down": "error"}
+
     def on_event(name, event, info):
         print(f"[cell] {name} {event} {json.dumps(info)}", flush=True)
+        watch.status(f"node_{event}", levels.get(event, "info"), name=name, **info)
 
     sup = Supervisor(build_graph(args), dict(os.environ), Path(args.log_dir), on_event)
-    watch = GraphWatch()
     t0 = time.monotonic()
     try:
         sup.start_all()
