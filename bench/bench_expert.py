@@ -2,6 +2,10 @@
 
     python bench/bench_expert.py                 # 100 episodes per family and robot
     python bench/bench_expert.py --episodes 5    # quick look
+    python bench/bench_expert.py --first-seed 7000 --episodes 20   # seeds no test uses
+
+Ctrl-C (SIGINT) stops early and prints the table of the episodes finished so far; episodes
+run seed by seed across every robot and family, so that table stays balanced.
 
 Each episode: a new scene from its seed (0..N-1), a task of the family sampled for it, the
 expert acting through SimCell.step_action at 10 Hz until it is done; success is the task
@@ -12,6 +16,7 @@ generator records them) unless --no-images, so the CPU time per episode is the r
 from __future__ import annotations
 
 import argparse
+import signal
 import time
 from multiprocessing import Pool
 
@@ -28,6 +33,7 @@ _images = True
 def _init(images: bool) -> None:
     global _images
     _images = images
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the parent, which reports
 
 
 def _episode(job: tuple[str, str, int]) -> tuple[str, str, int, bool, int, float]:
@@ -52,25 +58,32 @@ def main() -> None:
     ap.add_argument("--no-images", action="store_true", help="skip rendering the two views")
     args = ap.parse_args()
 
+    # Seed-major order, so a run stopped early (Ctrl-C) still covers every family and robot.
     jobs = [
         (r, f, s)
+        for s in range(args.first_seed, args.first_seed + args.episodes)
         for r in args.robots
         for f in args.families
-        for s in range(args.first_seed, args.first_seed + args.episodes)
     ]
     results = []
     t0 = time.monotonic()
-    with Pool(args.workers, initializer=_init, initargs=(not args.no_images,)) as pool:
+    pool = Pool(args.workers, initializer=_init, initargs=(not args.no_images,))
+    try:
         for res in tqdm(pool.imap_unordered(_episode, jobs), total=len(jobs), desc="episodes"):
             results.append(res)
             if not res[3]:
                 tqdm.write(f"failed: {res[0]} {res[1]} seed {res[2]} after {res[4]} steps")
+    except KeyboardInterrupt:
+        tqdm.write(f"stopped: the table covers the {len(results)} episodes finished so far")
+    finally:
+        pool.terminate()
+        pool.join()
     wall = time.monotonic() - t0
 
     last = args.first_seed + args.episodes - 1
     print(
-        f"\nexpert success over {args.episodes} seeded episodes per family "
-        f"(seeds {args.first_seed}..{last})"
+        f"\nexpert success over seeded episodes per family (seeds {args.first_seed}..{last}; "
+        f"{len(results)} of {len(jobs)} episodes run)"
     )
     print("| family | " + " | ".join(args.robots) + " |")
     print("|---|" + "---|" * len(args.robots))
@@ -78,10 +91,13 @@ def main() -> None:
         cells = []
         for robot in args.robots:
             ok = [r[3] for r in results if r[0] == robot and r[1] == family]
-            cells.append(f"{100.0 * sum(ok) / len(ok):.0f}% ({sum(ok)}/{len(ok)})")
+            rate = f"{100.0 * sum(ok) / len(ok):.0f}%" if ok else "-"
+            cells.append(f"{rate} ({sum(ok)}/{len(ok)})")
         print(f"| {family} | " + " | ".join(cells) + " |")
     for robot in args.robots:
         mine = [r for r in results if r[0] == robot]
+        if not mine:
+            continue
         failed = sorted((r[1], r[2]) for r in mine if not r[3])
         cpu = sum(r[5] for r in mine) / len(mine)
         steps = sum(r[4] for r in mine) / len(mine)

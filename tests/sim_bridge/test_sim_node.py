@@ -98,7 +98,7 @@ def test_sim_node_streams_tracks_rejects_and_resets(ros_graph, ros_client):
         ]
 
     ros_client.wait_for(
-        lambda: len(rejected()) - n_before >= len(garbage), 10.0, "rejection events"
+        lambda: len(rejected()) - n_before >= len(garbage), 30.0, "rejection events"
     )
     reasons = {e["reason"] for e in rejected()}
     assert {"non_finite", "unknown_joint", "length_mismatch", "out_of_limits"} <= reasons

@@ -26,7 +26,6 @@ from sim_bridge.tasks import FAMILIES, Task, TaskSamplingError
 from vlas_common import topics
 
 RESET_SERVICE = "/vlas/sim/reset"
-RESET_REQUEST_TOPIC = "/vlas/sim/reset_request"
 SUCCESS_SERVICE = "/vlas/sim/task_success"
 MAX_CATCH_UP_S = 0.5  # catch up at most this much sim time per tick; a longer stall is dropped
 
@@ -99,7 +98,9 @@ class SimNode(Node):
         }
         self.pub_scene = self.create_publisher(String, topics.SCENE_STATE.name, LATCHED_QOS)
         self.create_subscription(JointState, topics.JOINT_CMD.name, self.on_joint_cmd, COMMAND_QOS)
-        self.create_subscription(String, RESET_REQUEST_TOPIC, self.on_reset_request, COMMAND_QOS)
+        self.create_subscription(
+            String, topics.SIM_RESET_REQUEST.name, self.on_reset_request, COMMAND_QOS
+        )
         self.create_service(Trigger, RESET_SERVICE, self.on_reset_service)
         self.create_service(Trigger, SUCCESS_SERVICE, self.on_success_service)
         self.targets = self.world.joint_positions()
