@@ -34,7 +34,7 @@ from vlas_policy.data.format import (
 from vlas_policy.data.stats import write_stats
 
 DEFAULT_ROOT = Path("data")  # relative to where it runs: the repository root (git-ignored)
-SUMMARY_FILE = "summary.txt"  # the printed summary of the latest run, beside the shards
+SUMMARY_FILE = "summary.txt"  # the printed summary of the latest run that made records
 
 
 @dataclass
@@ -159,6 +159,7 @@ def summarize(cfg, out, results, n_todo, wall, cpu, stats) -> dict:
         "episodes_made": made,
         "shards_made": n_todo,
         "shards_skipped": cfg.n_shards - n_todo,
+        "successes_made": sum(r.successes for r in results),
         "success_rate_made": (sum(r.successes for r in results) / made) if made else None,
         "per_family_made": dict(sorted(families.items())),
         "voices_total": stats["n_voices"],
@@ -179,12 +180,13 @@ def format_summary(s: dict) -> str:
         f"  wall time: {s['wall_s']} s, {s['episodes_per_min']} {what}/min; "
         f"CPU {s['cpu_s']} s ({s['cpu_s_per_episode']} s per {what[:-1]})",
     ]
-    if s["episodes_per_min"]:
+    if s["episodes_per_min"] and s["kind"] == "demos":
         lines.append(
             f"  at this rate 2000 {what} take {2000 / s['episodes_per_min']:.1f} min of wall time"
         )
     if s["success_rate_made"] is not None and s["kind"] == "demos":
-        lines.append(f"  expert success (made this run): {100 * s['success_rate_made']:.1f}%")
+        ok, made = s["successes_made"], s["episodes_made"]
+        lines.append(f"  expert success (made this run): {ok}/{made} ({100 * ok / made:.2f}%)")
     lines.append(f"  per family/category (made): {s['per_family_made']}")
     for key, value in s["dataset"].items():
         lines.append(f"  dataset {key}: {value}")
@@ -223,7 +225,8 @@ def main(argv=None) -> int:
         return 2
     text = format_summary(summary)
     print(text)
-    (out / SUMMARY_FILE).write_text(text + "\n")
+    if summary["episodes_made"]:  # a rerun with nothing left to make keeps the last summary
+        (out / SUMMARY_FILE).write_text(text + "\n")
     return 0
 
 
