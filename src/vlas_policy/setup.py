@@ -15,6 +15,8 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        # The shipped default checkpoint (policy_node's default `checkpoint`).
+        (f"share/{PACKAGE}/checkpoints/default", glob("checkpoints/default/*")),
     ],
     install_requires=["setuptools"],
     zip_safe=False,

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 from transformers import DynamicCache, LlamaConfig, LlamaForCausalLM
 
@@ -146,17 +147,22 @@ class VLASModel(nn.Module):
         mask = torch.zeros(len(seqs), n, dtype=torch.long, device=self.device)
         for i, (s, y) in enumerate(zip(seqs, labels, strict=True)):
             emb[i, : len(s)], lab[i, : len(s)], mask[i, : len(s)] = s, y, 1
-        out = self.llm(inputs_embeds=emb, attention_mask=mask, labels=lab)
+        # The LM head runs only where a target is predicted (a third of the positions).
+        hidden = self.llm.model(inputs_embeds=emb, attention_mask=mask).last_hidden_state
+        gold = lab[:, 1:]
+        where = gold != IGNORE
+        logits = self.llm.lm_head(hidden[:, :-1][where])  # (n_targets, vocab)
+        gold = gold[where]
+        loss = F.cross_entropy(logits.float(), gold)
         with torch.no_grad():
-            pred = out.logits[:, :-1].argmax(-1)
-            gold = lab[:, 1:]
+            pred = logits.argmax(-1)
             is_act = (gold >= self.action_lo) & (gold <= self.action_hi)
             acc = (
                 (pred[is_act] == gold[is_act]).float().mean()
                 if is_act.any()
                 else torch.tensor(float("nan"))
             )
-        return {"loss": out.loss, "action_acc": acc}
+        return {"loss": loss, "action_acc": acc}
 
     # ---- inference -------------------------------------------------------------------
     @torch.no_grad()

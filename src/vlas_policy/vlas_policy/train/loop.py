@@ -4,8 +4,9 @@ Batches are drawn by a function of the step number alone (its own seeded generat
 resumed run sees exactly the batches the uninterrupted one would have. Every `ckpt_every`
 steps the model, the optimizer and the loss log are written to `<out>/resume/` (a temp
 directory renamed into place, so a kill never leaves a half-written state); a new run with
-the same `out_dir` continues from there. At the end the checkpoint files, the train config,
-`loss.csv` and `loss.png` are written to `<out>`.
+the same `out_dir` continues from there. The checkpoint files and `loss.png` in `<out>` are
+rewritten at every one of those points too (so a cut-off run still leaves a usable
+checkpoint), and at the end with the train config and `loss.csv`.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ class TrainConfig:
     ckpt_every: int = 200
     eval_every: int = 100
     threads: int = 2
+    bf16: bool = False  # bfloat16 autocast for the forward pass (about 25% faster on AVX512-BF16)
 
     def __post_init__(self):
         def check(ok, name, why):
@@ -133,8 +135,11 @@ def train(
     make_batch: Callable[[int], Batch],
     eval_batches: list[Batch] | None = None,
     progress: bool = True,
+    stop_after: int | None = None,
 ) -> list[dict]:
-    """Run (or resume) `cfg.steps` steps of AdamW on `trainable`; returns the loss log."""
+    """Run (or resume) `cfg.steps` steps of AdamW on `trainable`; returns the loss log.
+
+    `stop_after` ends the run early at that step (as a kill would, after its resume point)."""
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     out = Path(cfg.out_dir)
@@ -157,7 +162,8 @@ def train(
     for step in bar:
         for group in opt.param_groups:
             group["lr"] = lr_at(step, cfg)
-        out_ = model(make_batch(step))
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+            out_ = model(make_batch(step))
         opt.zero_grad(set_to_none=True)
         out_["loss"].backward()
         torch.nn.utils.clip_grad_norm_(trainable, cfg.grad_clip)
@@ -176,6 +182,10 @@ def train(
         bar.set_postfix(loss=f"{rec['loss']:.3f}")
         if (step + 1) % cfg.ckpt_every == 0 or step + 1 == cfg.steps:
             _save_resume(out, model, opt, log, step + 1)
+            save_checkpoint(out, model, proc)  # a usable checkpoint even if the run is cut off
+            plot_losses(log, out / "loss.png", f"stage {cfg.stage}")
+        if stop_after is not None and step + 1 >= stop_after:
+            break
     model.eval()
     save_checkpoint(out, model, proc)
     _write_log(log, out / "loss.csv")

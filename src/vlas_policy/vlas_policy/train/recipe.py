@@ -3,10 +3,15 @@
     python -m vlas_policy.train.recipe --data data --out runs/default \
         --export src/vlas_policy/checkpoints/default
 
-    text (shared) --+--> asr (I) --> [sqa (II), if data/sqa exists] --> robot (III)  = VLAS
-                    +--> vla (the text-only baseline, same steps, batch and lr as robot)
+    text (0) ----------------------------------> vla (the text-only baseline)
+    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III)      = VLAS
 
-The two branches run at the same time as two processes (one thread each, 2 cores). Each
+The VLA trains with the same steps, batch and lr as the robot stage. The two branches run
+at the same time as two processes (one thread each, 2 cores); the prefill encodes every
+demo clip with the frozen Whisper once, beside the text stage. With --demo-only (the
+default, for the 2-core budget) stages 0 and I read only the demos' texts and clips and
+stage II is left out; --no-demo-only adds data/asr to stage I and runs stage II on
+data/asr + data/sqa. Each
 stage is `python -m vlas_policy.train.run` in `<out>/<stage>/` with its log in
 `<out>/<stage>.log`; a stage already finished is skipped and one cut off resumes, so the
 same command again continues where it stopped. `recipe.json` and `timings.json` in `<out>`
@@ -39,9 +44,13 @@ class RecipeConfig:
     speech_fraction: float = 0.5
     seed: int = 0
     threads: int = 1  # per branch
+    bf16: bool = True  # bfloat16 autocast in training
+    ckpt_every: int = 100  # steps between resume points (and rewritten checkpoints)
+    demo_only: bool = True  # stage 0/I on the demos' texts and clips only, no stage II (CPU)
 
     def __post_init__(self):
-        for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "batch_size"):
+        for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "batch_size",
+                     "ckpt_every"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)}: must be >= 0")
 
@@ -58,18 +67,38 @@ def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None) -
     cmd = [sys.executable, "-m", "vlas_policy.train.run", "--stage", stage, "--data", str(data),
            "--out", str(out), "--steps", str(steps), "--batch-size", str(rc.batch_size),
            "--seed", str(rc.seed), "--threads", str(rc.threads), "--speech-store", str(store),
-           "--speech-fraction", str(rc.speech_fraction)]  # fmt: skip
+           "--speech-fraction", str(rc.speech_fraction), "--ckpt-every", str(rc.ckpt_every),
+           "--eval-every", str(rc.ckpt_every)]  # fmt: skip
     if init:
         cmd += ["--init-from", str(init)]
     if lr:
         cmd += ["--lr", str(lr)]
+    if rc.bf16:
+        cmd.append("--bf16")
+    if rc.demo_only:
+        cmd.append("--demo-only")
     return cmd
 
 
-class Branch:
-    """A chain of stages run one after another in a child process each."""
+@dataclass
+class Stage:
+    name: str
+    cmd: list[str]
+    out: Path | None  # None: no resume state (always run; cheap when nothing is left)
+    steps: int = 0
+    after: tuple[Path, int] | None = None  # wait until this stage dir has finished
 
-    def __init__(self, name: str, stages: list[tuple[str, list[str], Path, int]], root: Path):
+    def done(self) -> bool:
+        return self.out is not None and finished(self.out, self.steps)
+
+    def ready(self) -> bool:
+        return self.after is None or finished(*self.after)
+
+
+class Branch:
+    """A chain of stages run one after another, each in a child process."""
+
+    def __init__(self, name: str, stages: list[Stage], root: Path):
         self.name, self.stages, self.root = name, stages, root
         self.proc: subprocess.Popen | None = None
         self.i = -1
@@ -85,60 +114,63 @@ class Branch:
             rc = self.proc.poll()
             if rc is None:
                 return True
-            stage = self.stages[self.i][0]
-            self.timings[stage] = round(time.monotonic() - self.t0, 1)
+            name = self.stages[self.i].name
+            self.timings[name] = round(time.monotonic() - self.t0, 1)
             if rc != 0:
-                self.failed = f"{stage} exited {rc} (see {self.root / stage}.log)"
+                self.failed = f"{name} exited {rc} (see {self.root / name}.log)"
                 return False
             self.proc = None
         while self.i + 1 < len(self.stages):
-            self.i += 1
-            stage, cmd, out, steps = self.stages[self.i]
-            if finished(out, steps):
-                print(f"[{self.name}] {stage}: already finished, skipped", flush=True)
+            st = self.stages[self.i + 1]
+            if st.done():
+                print(f"[{self.name}] {st.name}: already finished, skipped", flush=True)
+                self.i += 1
                 continue
-            print(f"[{self.name}] {stage}: {' '.join(cmd[2:])}", flush=True)
-            log = open(self.root / f"{stage}.log", "a")  # noqa: SIM115 (closed with the process)
+            if not st.ready():
+                return True  # waiting for the stage it starts from
+            self.i += 1
+            print(f"[{self.name}] {st.name}: {' '.join(st.cmd[2:])}", flush=True)
+            log = open(self.root / f"{st.name}.log", "a")  # noqa: SIM115 (closed with the process)
             self.t0 = time.monotonic()
-            self.proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+            self.proc = subprocess.Popen(st.cmd, stdout=log, stderr=subprocess.STDOUT)
             log.close()
             return True
         return False
 
 
 def run_recipe(rc: RecipeConfig, data: Path, out: Path) -> dict:
+    """text -> vla in one branch; speech prefill -> asr -> [sqa] -> robot in the other."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "recipe.json").write_text(json.dumps(asdict(rc), indent=2) + "\n")
     store = out / "speech_states.h5"
-    text = ("text", out / "text")
-    stage = lambda name, init, steps, lr=None: (  # noqa: E731
-        name,
-        stage_cmd(name, rc, data, out / name, init, store, steps, lr),
-        out / name,
-        steps,
-    )
-    first = Branch("text", [stage("text", None, rc.text_steps)], out)
-    vlas = [stage("asr", text[1], rc.asr_steps)]
+
+    def stage(name, init, steps, lr=None, after=None) -> Stage:
+        cmd = stage_cmd(name, rc, data, out / name, init, store, steps, lr)
+        return Stage(name, cmd, out / name, steps, after)
+
+    text = (out / "text", rc.text_steps)
+    prefill = Stage("prefill", [sys.executable, "-m", "vlas_policy.train.prefill", "--data",
+                                str(data), "--store", str(store)], None)  # fmt: skip
+    vlas = [prefill, stage("asr", text[0], rc.asr_steps, after=text)]
     prev = out / "asr"
-    if (data / "sqa").is_dir() and rc.sqa_steps:
+    if (data / "sqa").is_dir() and rc.sqa_steps and not rc.demo_only:
         vlas.append(stage("sqa", prev, rc.sqa_steps))
         prev = out / "sqa"
     vlas.append(stage("robot", prev, rc.robot_steps, rc.robot_lr))
-    branches = [Branch("vlas", vlas, out),
-                Branch("vla", [stage("vla", text[1], rc.robot_steps, rc.robot_lr)], out)]  # fmt: skip
+    vla = [stage("text", None, rc.text_steps),
+           stage("vla", text[0], rc.robot_steps, rc.robot_lr)]  # fmt: skip
+    branches = [Branch("vla", vla, out), Branch("vlas", vlas, out)]
     start = time.monotonic()
-    for group in ([first], branches):
-        while any([b.poll() for b in group]):  # a list: every branch advances each pass
-            time.sleep(2.0)
-        failed = [b.failed for b in group if b.failed]
-        if failed:
-            raise RuntimeError("; ".join(failed))
-    timings = {k: v for b in (first, *branches) for k, v in b.timings.items()}
+    while any([b.poll() for b in branches]):  # a list: every branch advances each pass
+        time.sleep(2.0)
+    failed = [b.failed for b in branches if b.failed]
+    if failed:
+        raise RuntimeError("; ".join(failed))
+    timings = {k: v for b in branches for k, v in b.timings.items()}
     timings["total_wall_s"] = round(time.monotonic() - start, 1)
     old = json.loads((out / "timings.json").read_text()) if (out / "timings.json").exists() else {}
-    (out / "timings.json").write_text(
-        json.dumps({"runs": [*old.get("runs", []), timings]}, indent=2)
-    )
+    runs = [*old.get("runs", []), timings]
+    (out / "timings.json").write_text(json.dumps({"runs": runs}, indent=2) + "\n")
     return timings
 
 
@@ -158,7 +190,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--export", type=Path, default=None)
     for f in RecipeConfig.__dataclass_fields__.values():
-        ap.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default)
+        flag = f"--{f.name.replace('_', '-')}"
+        if isinstance(f.default, bool):
+            ap.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default)
+        else:
+            ap.add_argument(flag, type=type(f.default), default=f.default)
     a = ap.parse_args(argv)
     rc = RecipeConfig(**{k: getattr(a, k) for k in RecipeConfig.__dataclass_fields__})
     timings = run_recipe(rc, a.data, a.out)

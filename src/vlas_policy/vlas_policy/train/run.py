@@ -149,6 +149,7 @@ def run(
     robot: str = "ur5",
     speech_store: Path | None = None,
     progress=True,
+    stop_after: int | None = None,
 ):
     """Build or load the model, prepare the stage's batches, train; returns the loss log."""
     if cfg.init_from:
@@ -214,7 +215,8 @@ def run(
             idx = np.sort(rng.choice(len(vt), min(len(vt), 8 * bs), replace=False))
             for i in range(0, len(idx), bs):
                 evals.append(robot_batch(vt, idx[i : i + bs], proc, store, frac, rng))
-    return train(cfg, model, proc, trainable_params(model, cfg.stage), make, evals, progress)
+    params = trainable_params(model, cfg.stage)
+    return train(cfg, model, proc, params, make, evals, progress, stop_after)
 
 
 def _fill(store: SpeechStore, wavs: list[bytes], mcfg: VLASConfig, cfg: TrainConfig, progress):
@@ -244,12 +246,15 @@ def main(argv=None) -> int:
     ap.add_argument("--ckpt-every", type=int, default=200)
     ap.add_argument("--eval-every", type=int, default=100)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--demo-only", action="store_true",
+                    help="only the demos: their texts (text stage) and clips (asr stage)")  # fmt: skip
+    ap.add_argument("--bf16", action="store_true", help="bfloat16 autocast (CPU AVX512-BF16)")
     ap.add_argument("--speech-store", type=Path, default=None, help="HDF5 cache of Whisper states")
     a = ap.parse_args(argv)
     cfg = TrainConfig(
         stage=a.stage, out_dir=a.out, init_from=a.init_from, steps=a.steps, batch_size=a.batch_size,
         lr=a.lr or DEFAULT_LR[a.stage], speech_fraction=a.speech_fraction, seed=a.seed,
-        ckpt_every=a.ckpt_every, eval_every=a.eval_every, threads=a.threads,
+        ckpt_every=a.ckpt_every, eval_every=a.eval_every, threads=a.threads, bf16=a.bf16,
     )  # fmt: skip
     if a.synthetic:
         from vlas_description.robots import load_robot
@@ -261,6 +266,8 @@ def main(argv=None) -> int:
             "asr": {"asr", "demo_speech"},
             "sqa": {"asr", "sqa", "demo_speech"},
         }.get(a.stage, {"demos"})
+        if a.demo_only:
+            kinds -= {"asr", "sqa"}
         corpus = Corpus.from_dir(a.data, kinds)
     log = run(cfg, corpus, a.robot, a.speech_store)
     last = log[-1] if log else {}

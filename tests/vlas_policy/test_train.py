@@ -1,0 +1,64 @@
+"""Training stages on the synthetic corpus: every stage runs, writes what it must, and resumes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from safetensors.numpy import load_file
+from vlas_policy.model.checkpoint import FILES, load_checkpoint
+from vlas_policy.train.loop import TrainConfig
+from vlas_policy.train.run import Corpus, run
+
+N_JOINTS = 7  # ur5: six arm joints and the gripper
+
+
+@pytest.fixture(scope="module")
+def corpus():
+    return Corpus.synthetic(6, seed=0, n_joints=N_JOINTS)
+
+
+def cfg(out, stage="robot", steps=4, **kw):
+    return TrainConfig(stage=stage, out_dir=str(out), steps=steps, batch_size=4, threads=1,
+                       ckpt_every=2, eval_every=2, **kw)  # fmt: skip
+
+
+def test_every_stage_chains_and_writes_its_files(corpus, tmp_path):
+    store = tmp_path / "states.h5"
+    prev = None
+    for stage in ("text", "asr", "sqa", "robot"):
+        log = run(cfg(tmp_path / stage, stage, steps=2, init_from=prev), corpus,
+                  speech_store=store, progress=False)  # fmt: skip
+        assert len(log) == 2 and np.isfinite(log[-1]["loss"]) and "val_loss" in log[-1]
+        for name in (*FILES, "train_config.json", "loss.csv", "loss.png"):
+            assert (tmp_path / stage / name).is_file(), (stage, name)
+        prev = str(tmp_path / stage)
+    saved = json.loads((tmp_path / "robot" / "train_config.json").read_text())
+    assert saved["stage"] == "robot" and saved["init_from"] == str(tmp_path / "sqa")
+    model, proc = load_checkpoint(tmp_path / "robot")
+    assert proc.stats.n_steps > 0  # normalization from the demos, saved with the checkpoint
+
+
+def test_asr_stage_trains_only_the_speech_projector(corpus, tmp_path):
+    run(cfg(tmp_path / "text", "text", steps=1), corpus, progress=False)
+    run(cfg(tmp_path / "asr", "asr", steps=2, init_from=str(tmp_path / "text")), corpus,
+        speech_store=tmp_path / "s.h5", progress=False)  # fmt: skip
+    before = load_file(str(tmp_path / "text" / "model.safetensors"))
+    after = load_file(str(tmp_path / "asr" / "model.safetensors"))
+    changed = {k for k in before if not np.array_equal(before[k], after[k])}
+    assert changed and all(k.startswith("speech_projector.") for k in changed)
+
+
+def test_resumed_run_equals_an_uninterrupted_one(corpus, tmp_path):
+    store = tmp_path / "states.h5"
+    run(cfg(tmp_path / "straight", bf16=True), corpus, speech_store=store, progress=False)
+    run(cfg(tmp_path / "cut", steps=4, bf16=True), corpus, speech_store=store, progress=False,
+        stop_after=2)  # fmt: skip
+    progress = json.loads((tmp_path / "cut" / "resume" / "progress.json").read_text())
+    assert progress["step"] == 2
+    run(cfg(tmp_path / "cut", bf16=True), corpus, speech_store=store, progress=False)
+    a = load_file(str(tmp_path / "straight" / "model.safetensors"))
+    b = load_file(str(tmp_path / "cut" / "model.safetensors"))
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
