@@ -37,6 +37,7 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--phrasings", choices=("held_out", "train"), default="held_out")
     ap.add_argument("--stop-patience", type=int, default=1)
+    ap.add_argument("--cap-factor", type=float, default=1.5, help="step cap / expert steps")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", type=Path, default=Path("out/eval"))
     a = ap.parse_args(argv)
@@ -72,7 +73,7 @@ def main(argv=None) -> int:
         encoder = policies["vlas"].speech_encoder if speech else None
         if any(c.modality == "asr" for c in conds) and asr is None:
             asr = WhisperAsr(threads=a.threads)
-        spec = ev.make_spec(cell, family, i, a.phrasings, encoder, asr)
+        spec = ev.make_spec(cell, family, i, a.phrasings, encoder, asr, a.cap_factor)
         if spec is None:
             skipped[family] = skipped.get(family, 0) + 1
             continue
@@ -82,6 +83,7 @@ def main(argv=None) -> int:
     report = {
         "vlas": a.vlas, "vla": a.vla, "episodes_per_family": a.episodes,
         "phrasings": a.phrasings, "voices": "held_out", "stop_patience": a.stop_patience,
+        "cap_factor": a.cap_factor,
         "skipped_expert_failed": skipped, "wall_s": round(time.monotonic() - t0, 1),
         "summary": summary, "averages": ev.averages(summary),
         "episodes": ev.result_dicts(results),

@@ -9,8 +9,8 @@ through `ProprioBuilder`; its token chunks are decoded with the shared token sch
 executed step by step with `SimCell.step_action` (the detokenizer's action semantics).
 
 An episode ends as policy_node ends a task: the sim's success signal, the model's learned
-<stop> (`stop_patience` chunks in a row), or the step cap (twice the scripted expert's steps
-on the same scene, plus 20). A two-stage task gets its second instruction (a new clip in the
+<stop> (`stop_patience` chunks in a row), or the step cap (`cap_factor` times the scripted
+expert's steps on the same scene, plus 20). A two-stage task gets its second instruction (a new clip in the
 same voice) once the first stage succeeds; it succeeds when both have. Seeds where the
 expert itself fails are skipped (counted). Every condition of a family sees the same scenes,
 voices, phrasings and knowledge, so the rows are paired.
@@ -83,6 +83,7 @@ class EpisodeSpec:
     max_steps: int
     speech_states: list[np.ndarray] = field(default_factory=list)  # one per stage
     transcripts: list[str] = field(default_factory=list)  # ASR of each stage's clip
+    profile: dict = field(default_factory=dict)  # the knowledge as a profile stores it
 
 
 @dataclass
@@ -101,7 +102,13 @@ class EpisodeResult:
 
 
 def make_spec(
-    cell: SimCell, family: str, index: int, phrasings: str, speech_encoder, asr=None
+    cell: SimCell,
+    family: str,
+    index: int,
+    phrasings: str,
+    speech_encoder,
+    asr=None,
+    cap_factor: float = 1.5,
 ) -> EpisodeSpec | None:
     """The episode `index` of `family`; None when the scripted expert fails on its scene."""
     seed = EVAL_SEED_BASE + 1000 * index + _family_id(family)
@@ -130,7 +137,7 @@ def make_spec(
                 transcripts.append(asr.transcribe(samples))
     return EpisodeSpec(
         family, index, seed, task, voice, instructions, render_knowledge(knowledge),
-        2 * expert.steps + 20, states, transcripts,
+        int(cap_factor * expert.steps) + 20, states, transcripts, knowledge.to_dict(),
     )  # fmt: skip
 
 
