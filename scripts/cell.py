@@ -126,7 +126,8 @@ def build_graph(args) -> list[NodeSpec]:
 
 
 class GraphWatch:
-    """An rclpy participant of the orchestrator: readiness checks and instructions."""
+    """An rclpy participant of the orchestrator: readiness checks, instructions, and the
+    supervisor's node events on /vlas/status."""
 
     def __init__(self):
         import rclpy
@@ -137,12 +138,8 @@ class GraphWatch:
         rclpy.init()
         self.rclpy = rclpy
         self.node = rclpy.create_node("vlas_cell")
-        self.status = StatusPublisher(self.node)  # node_started / node_crashed / node_down
+        self.report = StatusPublisher(self.node)  # node_started / node_crashed / node_down
         self.text_pub = self.node.create_publisher(String, topics.TEXT_CMD.name, COMMAND_QOS)
-        self.status: list[dict] = []
-        self.node.create_subscription(
-            String, topics.STATUS.name, lambda m: self.status.append(json.loads(m.data)), 50
-        )
 
     def ready(self, spec: NodeSpec) -> bool:
         return all(self.node.count_publishers(t) > 0 for t in spec.ready_topics)
@@ -217,7 +214,7 @@ def main(argv=None) -> int:
 
     def on_event(name, event, info):
         print(f"[cell] {name} {event} {json.dumps(info)}", flush=True)
-        watch.status(f"node_{event}", levels.get(event, "info"), name=name, **info)
+        watch.report(f"node_{event}", levels.get(event, "info"), name=name, **info)
 
     sup = Supervisor(build_graph(args), dict(os.environ), Path(args.log_dir), on_event)
     t0 = time.monotonic()
