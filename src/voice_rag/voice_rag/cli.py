@@ -28,7 +28,10 @@ def _rag(store: ProfileStore, args):
     from voice_rag.scoring import DEFAULT_MODEL, ScoringModel
     from voice_rag.service import VoiceRag
 
-    return VoiceRag(store, ScoringModel.load(args.model or DEFAULT_MODEL))
+    model = ScoringModel.load(args.model or DEFAULT_MODEL)
+    if args.threshold is not None:
+        model = model.with_threshold(args.threshold)
+    return VoiceRag(store, model)
 
 
 def cmd_enroll(store: ProfileStore, args) -> int:
@@ -90,13 +93,16 @@ def cmd_import(store: ProfileStore, args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="voice_profiles", description=__doc__.split("\n")[0])
     p.add_argument("--db", default=DEFAULT_DB, help="profile store (SQLite)")
-    p.add_argument("--model", default="", help="scoring model .npz (default: the shipped one)")
+    p.add_argument("--model", default="", help="scoring model (default: the shipped one)")
+    p.add_argument(
+        "--threshold", type=float, default=None, help="accept score (default: the calibrated one)"
+    )
     sub = p.add_subparsers(dest="cmd", required=True)
     e = sub.add_parser("enroll", help="enroll audio files or synthesized utterances")
     e.add_argument("name")
     e.add_argument("files", nargs="*")
     e.add_argument("--voice", help="voice bank key, e.g. en-us+m3:p50:s160")
-    e.add_argument("--n", type=int, default=12, help="synthesized utterances with --voice")
+    e.add_argument("--n", type=int, default=20, help="synthesized utterances with --voice")
     e.set_defaults(fn=cmd_enroll)
     o = sub.add_parser("own", help="the speaker owns an object")
     o.add_argument("name")

@@ -1,20 +1,22 @@
-"""Speaker scoring: a linear projection of voiceprint features (LDA, trained on training
+"""Speaker scoring: a linear projection of voiceprint features (LDA, fitted on training
 voices only), cosine to each enrolled centroid, symmetric score normalization (s-norm)
-against a cohort of training voices, and one calibrated threshold.
+against a cohort of training-voice centroids, and one calibrated threshold.
 
     model = ScoringModel.load()                  # the committed artifact in voice_rag/data
     centroid = model.centroid(enroll_features)   # (k,) stored per speaker
     best = model.identify(probe_features, {"alice": c_alice, "bob": c_bob})
     best.speaker, best.score, best.accepted
 
-Why each step (measured by bench/bench_voice_id.py): cosine on resemblyzer embeddings
-mixes espeak voices that differ in pitch and speed; the projection weights the embedding,
-pitch and spectrum cues by how well they separate training voices; s-norm makes scores of
-different speakers comparable, so one threshold works for every enrolled voice.
+Why each step (bench/bench_voice_id.py measures each): cosine on resemblyzer embeddings
+confuses espeak-ng voices that differ in pitch, speed or accent; the projection weights the
+embedding and the pitch, spectrum and rhythm cues by how well they separate training voices;
+s-norm makes the scores of different enrolled speakers comparable, so one threshold serves
+every speaker. The artifact is made by bench/train_voice_scoring.py.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -22,7 +24,8 @@ from pathlib import Path
 import numpy as np
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
-DEFAULT_MODEL = DATA_DIR / "scoring_model.npz"
+DEFAULT_MODEL = DATA_DIR / "voice_scoring.safetensors"
+PROJECTIONS = ("lda", "identity")
 
 
 @dataclass(frozen=True)
@@ -31,23 +34,30 @@ class ScoringConfig:
 
     feature_dim: int
     out_dim: int = 96
+    projection: str = "lda"  # "identity": the first out_dim features as they are
     within_reg: float = 1e-3  # ridge added to the within-class scatter, relative to its trace
+    snorm: bool = True
     cohort_top: int = 100  # adaptive s-norm: mean/std over this many closest cohort voices
-    threshold: float = 3.0  # accept the best speaker when its s-norm score is at least this
+    threshold: float = 3.0  # accept the best speaker when its score is at least this
+    target_fa: float = 0.01  # false-accept rate the threshold was calibrated for
     n_train_voices: int = 0
     clips_per_voice: int = 0
     seed: int = 0
-    version: str = "lda-snorm-1"
+    version: str = "lda-snorm-2"
 
     def __post_init__(self):
         if self.feature_dim <= 0:
             raise ValueError(f"feature_dim must be positive, got {self.feature_dim}")
         if not 0 < self.out_dim <= self.feature_dim:
             raise ValueError(f"out_dim must be in 1..feature_dim, got {self.out_dim}")
+        if self.projection not in PROJECTIONS:
+            raise ValueError(f"projection must be one of {PROJECTIONS}, got {self.projection!r}")
         if self.within_reg < 0:
             raise ValueError(f"within_reg must be >= 0, got {self.within_reg}")
         if self.cohort_top < 2:
             raise ValueError(f"cohort_top must be >= 2, got {self.cohort_top}")
+        if not 0 < self.target_fa < 1:
+            raise ValueError(f"target_fa must be in (0, 1), got {self.target_fa}")
 
 
 @dataclass(frozen=True)
@@ -55,7 +65,7 @@ class Match:
     """The best enrolled speaker for a probe; `accepted` iff score >= threshold."""
 
     speaker: str
-    score: float  # s-norm score of the best speaker
+    score: float  # score of the best speaker (s-norm or cosine, as the model scores)
     cosine: float  # raw cosine to its centroid in the projected space
     accepted: bool
     ranked: tuple[tuple[str, float], ...]  # (speaker, score), best first
@@ -104,13 +114,22 @@ class ScoringModel:
     ):
         if w.shape != (config.feature_dim, config.out_dim):
             raise ValueError(f"projection shape {w.shape} does not match config {config}")
+        if cohort.ndim != 2 or cohort.shape[1] != config.out_dim:
+            raise ValueError(f"cohort shape {cohort.shape} does not match out_dim")
         self.config = config
-        self.mean, self.scale, self.w = mean, scale, w
-        self.cohort = _unit(cohort.astype(np.float32))  # (C, k) training-voice centroids
+        self.mean, self.scale, self.w = (np.asarray(a, np.float32) for a in (mean, scale, w))
+        self.cohort = _unit(np.asarray(cohort, np.float32))  # (C, k) training-voice centroids
 
     @property
     def threshold(self) -> float:
         return self.config.threshold
+
+    @property
+    def version(self) -> str:
+        """Names the projection: stored centroids made by another one are recomputed."""
+        c = self.config
+        digest = hashlib.sha1(self.w.tobytes() + self.mean.tobytes()).hexdigest()[:8]
+        return f"{c.version}:{c.projection}:{c.feature_dim}x{c.out_dim}:{digest}"
 
     def project(self, features: np.ndarray) -> np.ndarray:
         """(N, D) or (D,) features -> unit vectors in the projected space."""
@@ -136,10 +155,12 @@ class ScoringModel:
         return best.mean(axis=1), best.std(axis=1) + 1e-6
 
     def scores(self, probes: np.ndarray, centroids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(s-norm scores, raw cosines), each (P, S), of projected probes against centroids."""
+        """(scores, raw cosines), each (P, S), of projected probes against centroids."""
         p = np.atleast_2d(probes)
         c = np.atleast_2d(centroids)
         raw = p @ c.T
+        if not self.config.snorm:
+            return raw, raw
         mp, sp = self._cohort_stats(p)
         mc, sc = self._cohort_stats(c)
         norm = 0.5 * ((raw - mp[:, None]) / sp[:, None] + (raw - mc[None, :]) / sc[None, :])
@@ -157,27 +178,46 @@ class ScoringModel:
         score = float(norm[0, i])
         return Match(names[i], score, float(raw[0, i]), score >= self.threshold, ranked)
 
-    def save(self, path: Path = DEFAULT_MODEL) -> None:
+    def save(self, path: Path | str = DEFAULT_MODEL, extra: dict | None = None) -> None:
+        """safetensors (the arrays, the config in its metadata) plus a JSON beside: the config
+        and `extra` (how it was trained and calibrated)."""
+        from safetensors.numpy import save_file
+
+        path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(
-            path,
-            config=np.array(json.dumps(asdict(self.config))),
-            mean=self.mean,
-            scale=self.scale,
-            w=self.w,
-            cohort=self.cohort,
+        tensors = {"mean": self.mean, "scale": self.scale, "w": self.w, "cohort": self.cohort}
+        config = json.dumps(asdict(self.config), sort_keys=True)
+        save_file(
+            {k: np.ascontiguousarray(v) for k, v in tensors.items()}, str(path), {"config": config}
         )
+        record = {"config": asdict(self.config), **(extra or {})}
+        path.with_suffix(".json").write_text(json.dumps(record, indent=1) + "\n")
 
     @classmethod
     def load(cls, path: Path | str = DEFAULT_MODEL) -> ScoringModel:
-        with np.load(Path(path), allow_pickle=False) as z:
-            config = ScoringConfig(**json.loads(str(z["config"])))
-            return cls(config, z["mean"], z["scale"], z["w"], z["cohort"])
+        from safetensors import safe_open
+
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(
+                f"scoring model {path} missing; bench/train_voice_scoring.py makes it"
+            )
+        with safe_open(str(path), framework="numpy") as f:
+            config = ScoringConfig(**json.loads(f.metadata()["config"]))
+            t = {k: f.get_tensor(k) for k in ("mean", "scale", "w", "cohort")}
+        return cls(config, t["mean"], t["scale"], t["w"], t["cohort"])
 
     @classmethod
     def fit(cls, features: np.ndarray, labels: np.ndarray, config: ScoringConfig) -> ScoringModel:
-        """LDA on training-voice clips; their per-voice centroids become the s-norm cohort."""
-        mean, scale, w = fit_lda(features, labels, config.out_dim, config.within_reg)
+        """Fit the projection on training-voice clips; their per-voice centroids become the
+        s-norm cohort."""
+        labels = np.asarray(labels)
+        if config.projection == "lda":
+            mean, scale, w = fit_lda(features, labels, config.out_dim, config.within_reg)
+        else:
+            d = config.feature_dim
+            mean, scale = np.zeros(d, np.float32), np.ones(d, np.float32)
+            w = np.eye(d, config.out_dim, dtype=np.float32)
         model = cls(config, mean, scale, w, np.zeros((1, config.out_dim), np.float32))
         cohort = np.stack([model.centroid(features[labels == c]) for c in np.unique(labels)])
         return cls(config, mean, scale, w, cohort)
@@ -185,3 +225,15 @@ class ScoringModel:
     def with_threshold(self, threshold: float) -> ScoringModel:
         config = ScoringConfig(**{**asdict(self.config), "threshold": float(threshold)})
         return ScoringModel(config, self.mean, self.scale, self.w, self.cohort)
+
+
+def calibrate_threshold(impostor_scores: np.ndarray, target_fa: float) -> float:
+    """The lowest threshold whose false-accept rate on `impostor_scores` is <= target_fa
+    (ties count together: identical clips give identical scores)."""
+    a = np.sort(np.asarray(impostor_scores, dtype=np.float64))
+    if len(a) == 0:
+        raise ValueError("calibration needs impostor scores")
+    allowed = int(np.floor(target_fa * len(a) + 1e-9))  # this many may be accepted
+    above = len(a) - np.searchsorted(a, a, side="right")  # scores strictly above each
+    top = np.float32(a[np.argmax(above <= allowed)])
+    return float(np.nextafter(top, np.float32(np.inf)))  # above it also in float32 scores

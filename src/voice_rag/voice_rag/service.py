@@ -50,8 +50,7 @@ class VoiceRag:
 
     @property
     def model_version(self) -> str:
-        c = self.model.config
-        return f"{c.version}:{c.feature_dim}x{c.out_dim}:{c.seed}"
+        return self.model.version
 
     def refresh(self, force: bool = False) -> None:
         """Reload centroids when another connection committed (PRAGMA data_version)."""

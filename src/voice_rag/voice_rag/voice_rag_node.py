@@ -17,6 +17,7 @@ Bad clips give an error event on /vlas/status (with a per-reason count) and noth
 from __future__ import annotations
 
 import json
+import sqlite3
 from dataclasses import dataclass
 
 from rclpy.node import Node
@@ -24,7 +25,7 @@ from std_msgs.msg import String, UInt8MultiArray
 from vlas_common.params import declare_params, param
 from vlas_common.qos import COMMAND_QOS, LATCHED_QOS, SPEECH_QOS
 from vlas_common.ros import StatusPublisher, run_node
-from vlas_common.topics import Topic
+from vlas_speech.frontend import clip_id
 
 from vlas_common import topics
 from voice_rag.knowledge import Knowledge
@@ -33,23 +34,12 @@ from voice_rag.service import ClipError, VoiceRag
 from voice_rag.store import DEFAULT_DB, ProfileStore, StoreError
 from voice_rag.voiceprint import Voiceprinter
 
-ENROLL = Topic(
-    "/voice_rag/enroll",
-    "std_msgs/msg/UInt8MultiArray",
-    "one enrollment clip (encoded audio file); speaker name in layout.dim[0].label",
-)
-KNOWLEDGE = Topic(
-    "/voice_rag/knowledge",
-    "std_msgs/msg/String",
-    'JSON {"speaker", "knowledge": {ownership, preferences, notes}, "replace"}',
-)
-
 
 @dataclass(frozen=True)
 class VoiceRagParams:
     db_path: str = param(DEFAULT_DB, "SQLite profile store (created if missing)")
     model_path: str = param(
-        "", "scoring model .npz; empty: the calibrated one shipped in voice_rag"
+        "", "scoring model .safetensors; empty: the calibrated one shipped in voice_rag"
     )
     threshold: float = param(
         float("nan"), "accept score (s-norm); NaN keeps the model's calibrated threshold"
@@ -71,8 +61,12 @@ class VoiceRagNode(Node):
         self.create_subscription(
             topics.SPEECH_CMD.msg_class(), topics.SPEECH_CMD.name, self.on_speech, SPEECH_QOS
         )
-        self.create_subscription(UInt8MultiArray, ENROLL.name, self.on_enroll, SPEECH_QOS)
-        self.create_subscription(String, KNOWLEDGE.name, self.on_knowledge, COMMAND_QOS)
+        self.create_subscription(
+            UInt8MultiArray, topics.VOICE_ENROLL.name, self.on_enroll, SPEECH_QOS
+        )
+        self.create_subscription(
+            String, topics.VOICE_KNOWLEDGE.name, self.on_knowledge, COMMAND_QOS
+        )
         self.status(
             "ready",
             speakers=self.store.speakers(),
@@ -81,12 +75,16 @@ class VoiceRagNode(Node):
         )
 
     def on_speech(self, msg: UInt8MultiArray) -> None:
+        data = bytes(msg.data)
         try:
-            ctx = self.rag.context(bytes(msg.data))
+            ctx = self.rag.context(data)
         except ClipError as exc:
             self.status(
                 "bad_clip", "error", reason=exc.reason, clip_id=exc.clip_id, message=str(exc)
             )
+            return
+        except Exception as exc:  # noqa: BLE001 - a clip must never take the node down
+            self.status("context_failed", "error", clip_id=clip_id(data), message=repr(exc))
             return
         self.context_pub.publish(String(data=json.dumps(ctx)))
         if ctx["clipped_fraction"] > 0.01:
@@ -101,7 +99,7 @@ class VoiceRagNode(Node):
         name = msg.layout.dim[0].label if msg.layout.dim else ""
         try:
             n = self.rag.enroll(name, [bytes(msg.data)])
-        except (ClipError, StoreError) as exc:
+        except (ClipError, StoreError, sqlite3.Error) as exc:
             reason = getattr(exc, "reason", "bad_request")
             self.status("enroll_failed", "error", speaker=name, reason=reason, message=str(exc))
             return
@@ -116,7 +114,7 @@ class VoiceRagNode(Node):
                 self.store.remove_knowledge(name, "all")
             for item in [*knowledge.ownership, *knowledge.preferences, *knowledge.notes]:
                 self.store.add_knowledge(name, item)
-        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        except (ValueError, KeyError, TypeError, AttributeError, sqlite3.Error) as exc:
             # json, Knowledge and Store errors are ValueErrors
             self.status("knowledge_rejected", "error", message=repr(exc))
             return

@@ -1,0 +1,156 @@
+"""Voice-ID benchmark on HELD-OUT voices: what each scoring step gains, latency, node memory.
+
+    OMP_NUM_THREADS=1 python bench/bench_voice_id.py [--seed 0] [--json out.json] [--no-node]
+
+Voices: `sample_voices("held_out", 60, seed)`; the first 40 are enrolled with enrollment
+sentences, the last 20 are strangers never enrolled. Probes are robot commands (texts never
+used for enrollment): 6 per enrolled voice, 10 per stranger. Held-out voices share no
+variant, pitch or speed value with the training voices the projection was fitted on.
+Every step's threshold is calibrated on TRAINING voices (bench/voice_eval.py) for a 2%
+false-accept rate; the last row is the shipped artifact with its stored threshold.
+Latency: VoiceRag.context() per clip (decode 22.05 kHz espeak-ng WAV, features, scoring,
+knowledge). Memory: resident set of a real voice_rag_node after it answered 10 clips.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import voice_data as vd
+import voice_eval as ve
+from train_voice_scoring import TrainConfig, scoring_config
+from vlas_speech.voices import sample_voices, synthesize
+from voice_rag.knowledge import Ownership
+from voice_rag.scoring import ScoringModel
+from voice_rag.service import VoiceRag
+from voice_rag.store import ProfileStore
+
+N_ENROLLED, N_STRANGERS = 40, 20
+STEPS = (  # (label, projection, s-norm, enrollment clips)
+    ("resemblyzer cosine, 8 enrollment clips", "identity", False, 8),
+    ("resemblyzer cosine, 20 enrollment clips", "identity", False, 20),
+    ("+ s-norm against training-voice cohort", "identity", True, 20),
+    ("LDA(embedding + pitch/spectrum/rhythm cues)", "lda", False, 20),
+    ("LDA + s-norm", "lda", True, 20),
+)
+
+
+def step_rows(t: TrainConfig, held: ve.TrialSet) -> list[dict]:
+    feats, labels = ve.fit_data(t.per_variant, t.n_sentences, t.n_commands)
+    cal = ve.calibration_trials(t.per_variant, t.cal_voices, 20)
+    rows = []
+    for label, projection, snorm, n_enroll in STEPS:
+        config = scoring_config(t, projection, snorm, int(labels.max()) + 1)
+        model, cal_rates = ve.fit_and_calibrate(config, feats, labels, cal, n_enroll)
+        rates = ve.evaluate(ve.trial_scores(model, held, n_enroll), model.threshold)
+        rows.append({"step": label, "threshold": model.threshold, **rates, "cal": cal_rates})
+    shipped = ScoringModel.load()
+    rates = ve.evaluate(ve.trial_scores(shipped, held, t.n_enroll), shipped.threshold)
+    rows.append(
+        {"step": "shipped voice_scoring.safetensors", "threshold": shipped.threshold, **rates}
+    )
+    return rows
+
+
+def enroll_store(path: Path, model: ScoringModel, held: ve.TrialSet, n_enroll: int) -> None:
+    """The enrolled held-out voices in a profile store, each owning a differently named cup."""
+    per = held.enroll.reshape(len(held.enrolled), held.max_enroll, -1)[:, :n_enroll]
+    with ProfileStore(path) as store:
+        for i, f in enumerate(per):
+            store.add_features(f"voice{i:02d}", f, model.centroid, model.version)
+            store.add_knowledge(f"voice{i:02d}", Ownership(f"cup number {i}", "cup"))
+
+
+def latency(db: Path, held: ve.TrialSet, n_clips: int) -> dict:
+    rag = VoiceRag(ProfileStore(db))
+    clips = [synthesize(t, v) for v, t in vd.command_clips(held.enrolled, 1, 300)[:n_clips]]
+    rag.context(clips[0])  # first call warms torch
+    times, right = [], 0
+    for i, data in enumerate(clips):
+        t0 = time.perf_counter()
+        ctx = rag.context(data)
+        times.append(time.perf_counter() - t0)
+        right += ctx["speaker"] == f"voice{i:02d}"
+    t = np.array(times) * 1000
+    return {
+        "clips": len(t),
+        "median_ms": round(float(np.median(t)), 1),
+        "p95_ms": round(float(np.percentile(t, 95)), 1),
+        "max_ms": round(float(t.max()), 1),
+        "accepted_as_right_speaker": right,
+    }
+
+
+def node_memory(db: Path, held: ve.TrialSet, n_clips: int = 10) -> dict:
+    """Start voice_rag_node, publish `n_clips` clips, read its VmRSS / VmHWM."""
+    from std_msgs.msg import UInt8MultiArray
+    from vlas_common.qos import LATCHED_QOS, SPEECH_QOS
+    from vlas_common.testing import RosClient, RosGraph
+
+    from vlas_common import topics
+
+    graph = RosGraph()
+    try:
+        node = graph.start("voice_rag", "voice_rag_node", params={"db_path": str(db)})
+        client = RosClient(graph.domain_id, "bench_voice_id")
+        try:
+            got = client.collect(topics.CONTEXT, LATCHED_QOS)
+            pub = client.node.create_publisher(UInt8MultiArray, topics.SPEECH_CMD.name, SPEECH_QOS)
+            client.wait_for(lambda: pub.get_subscription_count() > 0, 60, "voice_rag_node")
+            for v, t in vd.command_clips(held.enrolled[:n_clips], 1, 400):
+                pub.publish(UInt8MultiArray(data=synthesize(t, v)))
+                n = len(got)
+                client.wait_for(lambda n=n: len(got) > n, 30, "a /vlas/context answer")
+            status = Path(f"/proc/{node.proc.pid}/status").read_text()
+        finally:
+            client.close()
+    finally:
+        graph.close()
+    kb = {line.split(":")[0]: int(line.split()[1]) for line in status.splitlines() if "kB" in line}
+    return {"answered": n_clips, "rss_mb": kb["VmRSS"] // 1024, "peak_rss_mb": kb["VmHWM"] // 1024}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--seed", type=int, default=0, help="which held-out voices")
+    p.add_argument("--json", default="", help="also write the results here")
+    p.add_argument("--no-node", action="store_true", help="skip the node memory measurement")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    t = TrainConfig()
+    voices = sample_voices("held_out", N_ENROLLED + N_STRANGERS, seed=args.seed)
+    held = ve.TrialSet.build(voices[:N_ENROLLED], voices[N_ENROLLED:], 20, 6, 10, 200, "held-out")
+    rows = step_rows(t, held)
+    print(f"\nheld-out voices (seed {args.seed}): {N_ENROLLED} enrolled, {N_STRANGERS} strangers")
+    print(f"{'step':46s} {'thr':>6s} {'top1':>6s} {'open':>6s} {'FA':>6s} {'FR':>6s}")
+    for r in rows:
+        print(
+            f"{r['step']:46s} {r['threshold']:6.2f} {r['top1']:6.1%} {r['open_set_correct']:6.1%}"
+            f" {r['false_accept']:6.1%} {r['false_reject']:6.1%}"
+        )
+    n = rows[-1]
+    print(
+        f"({n['n_genuine']} genuine probes, {n['n_stranger']} stranger probes; thresholds "
+        f"calibrated on training voices for {t.target_fa:.0%} false accepts)"
+    )
+    result = {"seed": args.seed, "steps": rows}
+    with tempfile.TemporaryDirectory() as tmp:
+        db = Path(tmp) / "profiles.db"
+        enroll_store(db, ScoringModel.load(), held, t.n_enroll)
+        result["latency"] = latency(db, held, N_ENROLLED)
+        print(f"latency per clip: {result['latency']}")
+        if not args.no_node:
+            result["node_memory"] = node_memory(db, held)
+            print(f"voice_rag_node memory: {result['node_memory']}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,80 @@
+"""Make the shipped voice scoring model from TRAINING voices of the bank only.
+
+    OMP_NUM_THREADS=1 python bench/train_voice_scoring.py
+    # -> src/voice_rag/voice_rag/data/voice_scoring.safetensors (+ .json: config, calibration)
+
+1. Voiceprint features (resemblyzer embedding + pitch/spectrum/rhythm cues) of `per_variant`
+   training voices of every training variant, each reading `n_sentences` enrollment
+   sentences and `n_commands` robot commands.
+2. LDA on those clips (standardized features -> `out_dim`); the per-voice centroids of the
+   same clips are the s-norm cohort.
+3. The threshold: on `cal_voices` other training voices (2/3 enrolled with `n_enroll`
+   clips, 1/3 strangers), the lowest score whose false-accept rate is <= `target_fa`.
+Held-out voices are never touched here; bench/bench_voice_id.py evaluates on them.
+Features are cached (bench/voice_data.py), so a rerun with other settings is fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import asdict, dataclass
+
+import torch
+import voice_eval as ve
+from voice_rag.scoring import DEFAULT_MODEL, ScoringConfig
+from voice_rag.voiceprint import FEATURE_DIM
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    per_variant: int = 4
+    n_sentences: int = 6
+    n_commands: int = 6
+    cal_voices: int = 60
+    n_enroll: int = 20
+    out_dim: int = 96
+    within_reg: float = 1e-3
+    cohort_top: int = 100
+    target_fa: float = 0.02
+
+    def __post_init__(self):
+        for name in ("per_variant", "n_sentences", "n_commands", "cal_voices", "n_enroll"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+
+def scoring_config(t: TrainConfig, projection: str, snorm: bool, n_voices: int) -> ScoringConfig:
+    lda = projection == "lda"
+    return ScoringConfig(
+        feature_dim=FEATURE_DIM,
+        out_dim=t.out_dim if lda else 256,
+        projection=projection,
+        within_reg=t.within_reg,
+        snorm=snorm,
+        cohort_top=t.cohort_top,
+        target_fa=t.target_fa,
+        n_train_voices=n_voices,
+        clips_per_voice=t.n_sentences + t.n_commands,
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    for name, default in asdict(TrainConfig()).items():
+        p.add_argument(f"--{name.replace('_', '-')}", type=type(default), default=default)
+    p.add_argument("--out", default=str(DEFAULT_MODEL))
+    args = vars(p.parse_args())
+    out = args.pop("out")
+    t = TrainConfig(**args)
+    torch.set_num_threads(1)
+    feats, labels = ve.fit_data(t.per_variant, t.n_sentences, t.n_commands)
+    cal = ve.calibration_trials(t.per_variant, t.cal_voices, t.n_enroll)
+    config = scoring_config(t, "lda", True, int(labels.max()) + 1)
+    model, rates = ve.fit_and_calibrate(config, feats, labels, cal, t.n_enroll)
+    model.save(out, extra={"train": asdict(t), "calibration_on_training_voices": rates})
+    print(json.dumps({"out": out, "threshold": model.threshold, "calibration": rates}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

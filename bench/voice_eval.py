@@ -1,0 +1,129 @@
+"""Open-set speaker identification trials shared by the scoring training and the benchmark.
+
+A trial set is enrolled voices (enrollment sentences), probes of those voices (robot
+commands, never used for enrollment) and probes of never-enrolled strangers. The threshold
+is calibrated on the strangers' best scores: the false-accept rate is theirs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import voice_data as vd
+from vlas_speech.voices import Voice
+from voice_rag.scoring import ScoringModel
+
+
+@dataclass
+class TrialSet:
+    """Features of one trial set; `n_enroll` caps the enrollment clips used per voice."""
+
+    enrolled: list[Voice]
+    strangers: list[Voice]
+    enroll: np.ndarray  # (E * max_enroll, D)
+    probe: np.ndarray  # (E * n_probe, D)
+    stranger: np.ndarray  # (S * n_stranger_probe, D)
+    max_enroll: int
+    n_probe: int
+    n_stranger_probe: int
+
+    @classmethod
+    def build(
+        cls,
+        enrolled: list[Voice],
+        strangers: list[Voice],
+        max_enroll: int,
+        n_probe: int,
+        n_stranger_probe: int,
+        offset: int,
+        desc: str,
+    ) -> TrialSet:
+        e, p, s = vd.trial_clips(enrolled, strangers, max_enroll, n_probe, n_stranger_probe, offset)
+        feats = vd.clip_features(e + p + s, desc=desc)
+        ne, npr = len(e), len(p)
+        return cls(
+            enrolled,
+            strangers,
+            feats[:ne],
+            feats[ne : ne + npr],
+            feats[ne + npr :],
+            max_enroll,
+            n_probe,
+            n_stranger_probe,
+        )
+
+    def probe_labels(self) -> np.ndarray:
+        return np.repeat(np.arange(len(self.enrolled)), self.n_probe)
+
+    def centroids(self, model: ScoringModel, n_enroll: int) -> np.ndarray:
+        if n_enroll > self.max_enroll:
+            raise ValueError(f"trial set has {self.max_enroll} enrollment clips, asked {n_enroll}")
+        per = self.enroll.reshape(len(self.enrolled), self.max_enroll, -1)[:, :n_enroll]
+        return np.stack([model.centroid(f) for f in per])
+
+
+def trial_scores(model: ScoringModel, trials: TrialSet, n_enroll: int) -> dict:
+    """Genuine, best-other and stranger-best scores, and closed-set top-1 hits."""
+    cents = trials.centroids(model, n_enroll)
+    sp, _ = model.scores(model.project(trials.probe), cents)
+    ss, _ = model.scores(model.project(trials.stranger), cents)
+    lab = trials.probe_labels()
+    rows = np.arange(len(lab))
+    genuine = sp[rows, lab]
+    others = sp.copy()
+    others[rows, lab] = -np.inf
+    return {
+        "genuine": genuine,
+        "best_other": others.max(axis=1),
+        "stranger_best": ss.max(axis=1),
+        "top1_hit": sp.argmax(axis=1) == lab,
+    }
+
+
+def impostor_scores(scores: dict) -> np.ndarray:
+    """What the threshold must keep out: never-enrolled voices' best scores. (A known
+    person taken for another is a top-1 error, measured as such.)"""
+    return scores["stranger_best"]
+
+
+def evaluate(scores: dict, threshold: float) -> dict:
+    """Rates at `threshold`: closed-set top-1, open-set correct (right and accepted),
+    false accepts of strangers, false rejects of enrolled speakers."""
+    hit = scores["top1_hit"]
+    accepted = np.maximum(scores["genuine"], scores["best_other"]) >= threshold
+    return {
+        "top1": float(hit.mean()),
+        "open_set_correct": float(np.mean(hit & accepted)),
+        "false_accept": float(np.mean(scores["stranger_best"] >= threshold)),
+        "false_reject": float(np.mean(~accepted)),
+        "n_genuine": int(len(hit)),
+        "n_stranger": int(len(scores["stranger_best"])),
+    }
+
+
+def fit_data(per_variant: int, n_sentences: int, n_commands: int) -> tuple[np.ndarray, np.ndarray]:
+    """(features, voice labels) of the projection's training clips: training voices only."""
+    voices = vd.fit_voices(per_variant)
+    items = vd.enrollment_clips(voices, n_sentences) + vd.command_clips(voices, n_commands)
+    index = {v: i for i, v in enumerate(voices)}
+    return vd.clip_features(items, desc="fit"), np.array([index[v] for v, _ in items])
+
+
+def calibration_trials(per_variant: int, n_voices: int, max_enroll: int) -> TrialSet:
+    """Training voices outside the fit set: 2/3 enrolled, 1/3 strangers."""
+    voices = vd.calibration_voices(n_voices, vd.fit_voices(per_variant))
+    k = 2 * n_voices // 3
+    return TrialSet.build(voices[:k], voices[k:], max_enroll, 6, 10, 100, "calibration")
+
+
+def fit_and_calibrate(
+    config, fit_features: np.ndarray, fit_labels: np.ndarray, cal: TrialSet, n_enroll: int
+) -> tuple[ScoringModel, dict]:
+    """Fit on training voices, then set the threshold for config.target_fa on `cal`."""
+    from voice_rag.scoring import calibrate_threshold
+
+    model = ScoringModel.fit(fit_features, fit_labels, config)
+    scores = trial_scores(model, cal, n_enroll)
+    threshold = calibrate_threshold(impostor_scores(scores), config.target_fa)
+    return model.with_threshold(threshold), evaluate(scores, threshold)

@@ -1,0 +1,95 @@
+"""Scoring: LDA separates classes that raw cosine mixes, s-norm, threshold calibration, the
+safetensors round trip and the shipped artifact."""
+
+import numpy as np
+import pytest
+from voice_rag.scoring import (
+    DEFAULT_MODEL,
+    ScoringConfig,
+    ScoringModel,
+    calibrate_threshold,
+)
+from voice_rag.voiceprint import FEATURE_DIM
+
+
+def blobs(n_classes, per_class, seed, dim=20, noise_dims=16):
+    """Classes apart in 4 low-variance dims, drowned by 16 high-variance nuisance dims."""
+    rng = np.random.default_rng(seed)
+    means = np.concatenate(
+        [rng.normal(0, 1, (n_classes, dim - noise_dims)), np.zeros((n_classes, noise_dims))], axis=1
+    )
+    x = np.repeat(means, per_class, axis=0)
+    x[:, : dim - noise_dims] += rng.normal(0, 0.1, (len(x), dim - noise_dims))
+    x[:, dim - noise_dims :] += rng.normal(0, 3.0, (len(x), noise_dims))
+    return x.astype(np.float32), np.repeat(np.arange(n_classes), per_class)
+
+
+def top1(model, x, y, n_classes):
+    cents = np.stack([model.centroid(x[y == c][:5]) for c in range(n_classes)])
+    s, _ = model.scores(model.project(x[5::1]), cents)
+    return np.mean(s.argmax(1) == y[5:])
+
+
+def test_lda_learns_the_discriminative_directions_from_other_classes():
+    train_x, train_y = blobs(60, 10, seed=0)
+    # new classes, never seen in fitting: the projection must generalize
+    test_x, test_y = blobs(30, 12, seed=1)
+    lda = ScoringModel.fit(train_x, train_y, ScoringConfig(feature_dim=20, out_dim=6))
+    raw = ScoringModel.fit(
+        train_x, train_y, ScoringConfig(feature_dim=20, out_dim=20, projection="identity")
+    )
+    assert top1(lda, test_x, test_y, 30) > 0.95
+    assert top1(raw, test_x, test_y, 30) < 0.6
+
+
+def test_snorm_scores_and_identify():
+    x, y = blobs(40, 10, seed=2)
+    model = ScoringModel.fit(x, y, ScoringConfig(feature_dim=20, out_dim=6, cohort_top=10))
+    assert model.cohort.shape == (40, 6)
+    cents = {f"s{c}": model.centroid(x[y == c]) for c in range(3)}
+    m = model.with_threshold(1.0).identify(x[y == 1][0], cents)
+    assert m.speaker == "s1" and m.accepted and m.ranked[0][0] == "s1" and len(m.ranked) == 3
+    assert m.score > m.ranked[1][1]
+    assert not model.with_threshold(1e9).identify(x[0], cents).accepted
+    empty = model.identify(x[0], {})
+    assert empty.speaker == "unknown" and not empty.accepted
+
+
+def test_calibrated_threshold_meets_the_false_accept_target():
+    imp = np.random.default_rng(0).normal(size=1000)
+    thr = calibrate_threshold(imp, 0.01)
+    assert np.mean(imp >= thr) <= 0.01
+    assert np.mean(imp >= np.nextafter(np.sort(imp)[-11], -np.inf)) > 0.01  # tight
+    assert calibrate_threshold([0.5], 0.01) > 0.5
+
+
+def test_save_load_round_trip(tmp_path):
+    x, y = blobs(12, 6, seed=3)
+    model = ScoringModel.fit(x, y, ScoringConfig(feature_dim=20, out_dim=5)).with_threshold(1.5)
+    path = tmp_path / "m.safetensors"
+    model.save(path, extra={"note": "test"})
+    back = ScoringModel.load(path)
+    assert back.config == model.config and back.version == model.version
+    np.testing.assert_array_equal(back.project(x[:3]), model.project(x[:3]))
+    assert '"note": "test"' in path.with_suffix(".json").read_text()
+    with pytest.raises(FileNotFoundError, match="train_voice_scoring"):
+        ScoringModel.load(tmp_path / "missing.safetensors")
+
+
+def test_bad_configs_name_the_field():
+    for kwargs, field in (
+        ({"feature_dim": 0}, "feature_dim"),
+        ({"feature_dim": 4, "out_dim": 5}, "out_dim"),
+        ({"feature_dim": 4, "out_dim": 2, "projection": "pca"}, "projection"),
+        ({"feature_dim": 4, "out_dim": 2, "target_fa": 0}, "target_fa"),
+    ):
+        with pytest.raises(ValueError, match=field):
+            ScoringConfig(**kwargs)
+
+
+def test_shipped_model_fits_the_voiceprint_features():
+    model = ScoringModel.load(DEFAULT_MODEL)
+    assert model.config.feature_dim == FEATURE_DIM
+    assert model.config.projection == "lda" and model.config.snorm
+    assert np.isfinite(model.threshold) and len(model.cohort) >= 100
+    assert DEFAULT_MODEL.stat().st_size < 1_000_000  # small enough to commit
