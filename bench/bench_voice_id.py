@@ -2,8 +2,12 @@
 
     OMP_NUM_THREADS=1 python bench/bench_voice_id.py [--seed 0] [--json out.json] [--no-node]
 
-Voices: `sample_voices("held_out", 60, seed)`; the first 40 are enrolled with enrollment
-sentences, the last 20 are strangers never enrolled. Probes are robot commands (texts never
+Two populations of 60 voices each; the first 40 are enrolled with enrollment sentences, the
+last 20 are strangers never enrolled:
+- held_out: `sample_voices("held_out", 60, seed)`: variants, pitches and speeds the scoring
+  model never saw (only 22 held-out variants, so many voices share a timbre);
+- train: training-bank voices (74 variants) outside the fit and calibration voices: unseen
+  voices, but of timbres the projection was fitted on. Probes are robot commands (texts never
 used for enrollment): 6 per enrolled voice, 10 per stranger. Held-out voices share no
 variant, pitch or speed value with the training voices the projection was fitted on.
 Every step's threshold is calibrated on TRAINING voices (bench/voice_eval.py) for a 2%
@@ -39,6 +43,31 @@ STEPS = (  # (label, projection, s-norm, enrollment clips)
     ("LDA(embedding + pitch/spectrum/rhythm cues)", "lda", False, 20),
     ("LDA + s-norm", "lda", True, 20),
 )
+
+
+def trial_set(population: str, seed: int, t: TrainConfig) -> ve.TrialSet:
+    n = N_ENROLLED + N_STRANGERS
+    if population == "held_out":
+        voices = sample_voices("held_out", n, seed=seed)
+    else:
+        fit = vd.fit_voices(t.per_variant)
+        voices = vd.unseen_training_voices(n, fit + vd.calibration_voices(t.cal_voices, fit), seed)
+    return ve.TrialSet.build(voices[:N_ENROLLED], voices[N_ENROLLED:], 20, 6, 10, 200, population)
+
+
+def print_rows(population: str, seed: int, rows: list[dict], t: TrainConfig) -> None:
+    print(f"\n{population} voices (seed {seed}): {N_ENROLLED} enrolled, {N_STRANGERS} strangers")
+    print(f"{'step':46s} {'thr':>6s} {'top1':>6s} {'open':>6s} {'FA':>6s} {'FR':>6s}")
+    for r in rows:
+        print(
+            f"{r['step']:46s} {r['threshold']:6.2f} {r['top1']:6.1%} {r['open_set_correct']:6.1%}"
+            f" {r['false_accept']:6.1%} {r['false_reject']:6.1%}"
+        )
+    n = rows[-1]
+    print(
+        f"({n['n_genuine']} genuine probes, {n['n_stranger']} stranger probes; thresholds "
+        f"calibrated on training voices for {t.target_fa:.0%} false accepts)"
+    )
 
 
 def step_rows(t: TrainConfig, held: ve.TrialSet) -> list[dict]:
@@ -118,28 +147,21 @@ def node_memory(db: Path, held: ve.TrialSet, n_clips: int = 10) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--seed", type=int, default=0, help="which held-out voices")
+    p.add_argument("--seed", type=int, default=0, help="which voices of each population")
+    p.add_argument("--population", choices=("held_out", "train", "both"), default="both")
     p.add_argument("--json", default="", help="also write the results here")
     p.add_argument("--no-node", action="store_true", help="skip the node memory measurement")
     args = p.parse_args()
     torch.set_num_threads(1)
     t = TrainConfig()
-    voices = sample_voices("held_out", N_ENROLLED + N_STRANGERS, seed=args.seed)
-    held = ve.TrialSet.build(voices[:N_ENROLLED], voices[N_ENROLLED:], 20, 6, 10, 200, "held-out")
-    rows = step_rows(t, held)
-    print(f"\nheld-out voices (seed {args.seed}): {N_ENROLLED} enrolled, {N_STRANGERS} strangers")
-    print(f"{'step':46s} {'thr':>6s} {'top1':>6s} {'open':>6s} {'FA':>6s} {'FR':>6s}")
-    for r in rows:
-        print(
-            f"{r['step']:46s} {r['threshold']:6.2f} {r['top1']:6.1%} {r['open_set_correct']:6.1%}"
-            f" {r['false_accept']:6.1%} {r['false_reject']:6.1%}"
-        )
-    n = rows[-1]
-    print(
-        f"({n['n_genuine']} genuine probes, {n['n_stranger']} stranger probes; thresholds "
-        f"calibrated on training voices for {t.target_fa:.0%} false accepts)"
-    )
-    result = {"seed": args.seed, "steps": rows}
+    populations = ("held_out", "train") if args.population == "both" else (args.population,)
+    result, sets = {"seed": args.seed}, {}
+    for population in populations:
+        sets[population] = trial_set(population, args.seed, t)
+        rows = step_rows(t, sets[population])
+        print_rows(population, args.seed, rows, t)
+        result[population] = rows
+    held = sets[populations[0]]  # latency and memory: the first population's enrolled voices
     with tempfile.TemporaryDirectory() as tmp:
         db = Path(tmp) / "profiles.db"
         enroll_store(db, ScoringModel.load(), held, t.n_enroll)

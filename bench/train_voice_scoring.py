@@ -6,8 +6,9 @@
 1. Voiceprint features (resemblyzer embedding + pitch/spectrum/rhythm cues) of `per_variant`
    training voices of every training variant, each reading `n_sentences` enrollment
    sentences and `n_commands` robot commands.
-2. LDA on those clips (standardized features -> `out_dim`); the per-voice centroids of the
-   same clips are the s-norm cohort.
+2. LDA on those clips (standardized features -> `out_dim`), cosine to centroids; the
+   per-voice centroids of the same clips are the s-norm cohort (s-norm off by default: it
+   lost on the calibration voices, see src/voice_rag/README.md).
 3. The threshold: on `cal_voices` other training voices (2/3 enrolled with `n_enroll`
    clips, 1/3 strangers), the lowest score whose false-accept rate is <= `target_fa`.
 Held-out voices are never touched here; bench/bench_voice_id.py evaluates on them.
@@ -35,6 +36,7 @@ class TrainConfig:
     n_enroll: int = 20
     out_dim: int = 96
     within_reg: float = 1e-3
+    snorm: bool = False  # LDA alone beat LDA + s-norm on the calibration voices (README)
     cohort_top: int = 100
     target_fa: float = 0.02
 
@@ -59,10 +61,15 @@ def scoring_config(t: TrainConfig, projection: str, snorm: bool, n_voices: int) 
     )
 
 
+def _flag(text: str) -> bool:
+    return text.lower() in ("1", "true", "yes")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     for name, default in asdict(TrainConfig()).items():
-        p.add_argument(f"--{name.replace('_', '-')}", type=type(default), default=default)
+        kind = _flag if isinstance(default, bool) else type(default)
+        p.add_argument(f"--{name.replace('_', '-')}", type=kind, default=default)
     p.add_argument("--out", default=str(DEFAULT_MODEL))
     args = vars(p.parse_args())
     out = args.pop("out")
@@ -70,7 +77,7 @@ def main() -> None:
     torch.set_num_threads(1)
     feats, labels = ve.fit_data(t.per_variant, t.n_sentences, t.n_commands)
     cal = ve.calibration_trials(t.per_variant, t.cal_voices, t.n_enroll)
-    config = scoring_config(t, "lda", True, int(labels.max()) + 1)
+    config = scoring_config(t, "lda", t.snorm, int(labels.max()) + 1)
     model, rates = ve.fit_and_calibrate(config, feats, labels, cal, t.n_enroll)
     model.save(out, extra={"train": asdict(t), "calibration_on_training_voices": rates})
     print(json.dumps({"out": out, "threshold": model.threshold, "calibration": rates}, indent=1))

@@ -156,6 +156,13 @@ def calibration_voices(n: int, fit: list[Voice], seed: int = 1) -> list[Voice]:
     return random.Random(f"calibration:{seed}").sample(pool, n)
 
 
+def unseen_training_voices(n: int, exclude: list[Voice], seed: int = 2) -> list[Voice]:
+    """`n` training-bank voices outside `exclude` (the fit and calibration voices)."""
+    taken = set(exclude)
+    pool = [v for v in training_voices() if v not in taken]
+    return random.Random(f"unseen-train:{seed}").sample(pool, n)
+
+
 def trial_clips(
     enrolled: list[Voice],
     strangers: list[Voice],

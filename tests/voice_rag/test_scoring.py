@@ -1,6 +1,9 @@
 """Scoring: LDA separates classes that raw cosine mixes, s-norm, threshold calibration, the
 safetensors round trip and the shipped artifact."""
 
+import json
+from dataclasses import asdict
+
 import numpy as np
 import pytest
 from voice_rag.scoring import (
@@ -89,7 +92,8 @@ def test_bad_configs_name_the_field():
 
 def test_shipped_model_fits_the_voiceprint_features():
     model = ScoringModel.load(DEFAULT_MODEL)
-    assert model.config.feature_dim == FEATURE_DIM
-    assert model.config.projection == "lda" and model.config.snorm
+    assert model.config.feature_dim == FEATURE_DIM and model.config.projection == "lda"
+    record = json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())
+    assert record["config"] == asdict(model.config)  # the JSON beside is this artifact's
     assert np.isfinite(model.threshold) and len(model.cohort) >= 100
     assert DEFAULT_MODEL.stat().st_size < 1_000_000  # small enough to commit

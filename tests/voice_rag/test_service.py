@@ -16,9 +16,10 @@ ALICE = Voice.from_key("en-us+f2:p65:s160")
 BOB = Voice.from_key("en-029+boris:p35:s140")
 STRANGER = Voice.from_key("en-gb-scotland+m4:p45:s180")
 N_ENROLL = 8
-# The shipped threshold is calibrated for 2% false accepts and rejects most genuine clips of
-# held-out voices (bench/bench_voice_id.py); these tests check the plumbing at a lower one.
-THRESHOLD = 1.5
+# The shipped threshold is calibrated for 2% false accepts and rejects a share of genuine
+# clips (bench/bench_voice_id.py: bob's are rejected); these tests check the plumbing at a
+# lower one, and the stranger stays unknown at both.
+THRESHOLD = 0.6
 
 
 @pytest.fixture(scope="module")
@@ -57,6 +58,14 @@ def test_context_names_the_speaker_and_only_their_knowledge(rag, voice, speaker,
         assert (ctx["speaker"], ctx["knowledge"]) == (speaker, knowledge), ctx
         assert (ctx["score"] >= ctx["threshold"]) == (speaker != UNKNOWN)
         assert 0 < ctx["latency_s"] < 5 and ctx["candidates"]
+
+
+def test_the_shipped_threshold_keeps_the_stranger_out(rag):
+    shipped = ScoringModel.load()
+    assert shipped.threshold > THRESHOLD
+    feats, _, _ = rag.clip_features(synthesize("please pick up my cup", STRANGER))
+    rag.refresh()
+    assert not shipped.identify(feats, rag.centroids).accepted
 
 
 def test_other_rates_stereo_and_clipping_are_converted(rag):

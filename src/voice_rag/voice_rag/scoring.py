@@ -43,7 +43,7 @@ class ScoringConfig:
     n_train_voices: int = 0
     clips_per_voice: int = 0
     seed: int = 0
-    version: str = "lda-snorm-2"
+    version: str = "voice-scoring-2"
 
     def __post_init__(self):
         if self.feature_dim <= 0:

@@ -64,6 +64,11 @@ class VoiceRag:
         self._centroids = {n: c for n, (c, _) in cents.items()}
         self._seen_version = self.store.data_version()
 
+    @property
+    def centroids(self) -> dict[str, np.ndarray]:
+        """The enrolled speakers' centroids as last loaded from the store."""
+        return dict(self._centroids)
+
     def clip_features(self, data: bytes) -> tuple[np.ndarray, AudioInfo, str]:
         """Decode and featurize one clip; ClipError names what was wrong."""
         cid = clip_id(data)
