@@ -4,7 +4,7 @@
     python bench/bench_expert.py --episodes 5    # quick look
     python bench/bench_expert.py --first-seed 7000 --episodes 20   # seeds no test uses
 
-Ctrl-C (SIGINT) stops early and prints the table of the episodes finished so far; episodes
+Ctrl-C (SIGINT) or SIGTERM stops early and prints the table of the episodes finished so far; episodes
 run seed by seed across every robot and family, so that table stays balanced.
 
 Each episode: a new scene from its seed (0..N-1), a task of the family sampled for it, the
@@ -34,6 +34,7 @@ def _init(images: bool) -> None:
     global _images
     _images = images
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the parent, which reports
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # and terminates the workers
 
 
 def _episode(job: tuple[str, str, int]) -> tuple[str, str, int, bool, int, float]:
@@ -67,6 +68,9 @@ def main() -> None:
     ]
     results = []
     t0 = time.monotonic()
+    # Stop early on Ctrl-C or SIGTERM, also when started in the background (SIGINT ignored).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     pool = Pool(args.workers, initializer=_init, initargs=(not args.no_images,))
     try:
         for res in tqdm(pool.imap_unordered(_episode, jobs), total=len(jobs), desc="episodes"):
@@ -106,7 +110,7 @@ def main() -> None:
             f"({'with' if not args.no_images else 'without'} 2x64x64 images per step); "
             f"failed (family, seed): {failed}"
         )
-    print(f"wall {wall:.0f} s with {args.workers} workers for {len(jobs)} episodes")
+    print(f"wall {wall:.0f} s with {args.workers} workers for {len(results)} episodes")
 
 
 if __name__ == "__main__":

@@ -4,7 +4,8 @@
 
 Starts sim_node as a real process on a private ROS domain, listens to /clock and both camera
 topics from an independent client, and prints sim-time advance / wall time, the camera
-rates and the node's peak and final RSS (/proc VmHWM, VmRSS).
+rates, the node's CPU time per simulated second (what one free core needs for real time,
+independent of other load) and its peak and final RSS (/proc VmHWM, VmRSS).
 """
 
 from __future__ import annotations
@@ -82,6 +83,8 @@ def main() -> None:
     print(f"| static camera rate (wall) | {(len(static) - n_static) / wall:.1f} Hz | 10 |")
     print(f"| gripper camera rate (wall) | {(len(gripper) - n_gripper) / wall:.1f} Hz | 10 |")
     print(f"| sim_node CPU | {100 * cpu / wall:.0f} % of one core | |")
+    # Load-independent: the real-time factor one free core would give is sim / cpu.
+    print(f"| sim_node CPU per simulated second | {cpu / sim:.3f} s | < 1.0 |")
     print(f"| sim_node RSS now / peak | {rss:.0f} MB / {hwm:.0f} MB | <= 500 MB |")
 
 
