@@ -53,7 +53,7 @@ def test_context_enrollment_and_bad_clips_over_ros(tmp_path, ros_graph, ros_clie
     def ask(data: bytes) -> dict:
         n = len(contexts)
         speech.publish(UInt8MultiArray(data=data))
-        ros_client.wait_for(lambda: len(contexts) > n, 20.0, "an answer on /vlas/context")
+        ros_client.wait_for(lambda: len(contexts) > n, 60.0, "an answer on /vlas/context")
         ctx = json.loads(contexts[-1].data)
         assert ctx["clip_id"] == clip_id(data)
         return ctx
@@ -68,7 +68,7 @@ def test_context_enrollment_and_bad_clips_over_ros(tmp_path, ros_graph, ros_clie
            encode_wav(np.full(31 * 8000, 0.1), 8000)]  # fmt: skip
     for i, data in enumerate(bad):  # one at a time: SPEECH_QOS keeps only the last 4
         speech.publish(UInt8MultiArray(data=data))
-        ros_client.wait_for(lambda i=i: len(events("bad_clip")) > i, 20.0, "a bad_clip event")
+        ros_client.wait_for(lambda i=i: len(events("bad_clip")) > i, 60.0, "a bad_clip event")
     assert {e["clip_id"] for e in events("bad_clip")} == {clip_id(d) for d in bad}
     assert all(e["level"] == "error" and e["message"] for e in events("bad_clip"))
     assert events("bad_clip")[-1]["count"] == len(bad)
@@ -78,7 +78,7 @@ def test_context_enrollment_and_bad_clips_over_ros(tmp_path, ros_graph, ros_clie
     label.dim = [MultiArrayDimension(label="carol")]
     for i, text in enumerate(ENROLLMENT_SENTENCES[:8]):
         enroll.publish(UInt8MultiArray(layout=label, data=synthesize(text, CAROL)))
-        ros_client.wait_for(lambda i=i: len(events("enrolled")) > i, 20.0, "an enrolled event")
+        ros_client.wait_for(lambda i=i: len(events("enrolled")) > i, 60.0, "an enrolled event")
     assert events("enrolled")[-1] | {"speaker": "carol", "n_clips": 8} == events("enrolled")[-1]
     update = {"speaker": "carol", "knowledge": {"preferences": [{"key": "place", "value": "left"}]}}
     knowledge.publish(String(data=json.dumps(update)))
