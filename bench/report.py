@@ -77,6 +77,29 @@ def run_parts(a) -> None:
         print(f"[report] {part}: exit {rc} after {took} s (log: {OUT / part / 'log.txt'})")
 
 
+def import_eval(dirs: list[Path]) -> None:
+    """Merge results.json of separate eval_policy.py runs (disjoint families) as the eval part."""
+    merged: dict = {"summary": {}, "episodes": [], "skipped_expert_failed": {}, "cmds": []}
+    for d in dirs:
+        r = json.loads((d / "results.json").read_text())
+        merged["summary"].update(r["summary"])
+        merged["episodes"] += r["episodes"]
+        merged["skipped_expert_failed"].update(r["skipped_expert_failed"])
+        merged["episodes_per_family"] = r["episodes_per_family"]
+        merged["wall_s"] = merged.get("wall_s", 0) + r["wall_s"]
+        vla = f" --vla {r['vla']}" if r.get("vla") else ""
+        merged["cmds"].append(
+            f"bench/eval_policy.py --vlas {r['vlas']}{vla} --episodes {r['episodes_per_family']}"
+            f" --families {' '.join(r['summary'])} --out {d}"
+        )
+        for png in d.glob("*.png"):
+            shutil.copyfile(png, OUT / "eval" / f"{d.name}_{png.name}")
+    (OUT / "eval" / "results.json").write_text(json.dumps(merged, indent=1))
+    run = {"text": " and ".join(f"`python {c}`" for c in merged["cmds"]), "rc": 0,
+           "wall_s": merged["wall_s"]}  # fmt: skip
+    (OUT / "eval" / "run.json").write_text(json.dumps(run))
+
+
 def load(part: str, name: str) -> dict | None:
     path = OUT / part / name
     return json.loads(path.read_text()) if path.exists() else None
@@ -86,6 +109,8 @@ def ran(part: str) -> str:
     info = load(part, "run.json")
     if not info:
         return ""
+    if "text" in info:
+        return f"{info['text']} ({info['wall_s'] / 60:.0f} min)"
     cmd = " ".join(Path(c).name if i == 0 else c for i, c in enumerate(info["cmd"]))
     return f"`{cmd.replace(str(OUT), 'out/report')}` ({info['wall_s'] / 60:.0f} min, exit {info['rc']})"
 
@@ -252,7 +277,12 @@ def main(argv=None) -> int:
     ap.add_argument("--ros-episodes", type=int, default=8)
     ap.add_argument("--only", nargs="*", choices=PARTS, help="run only these parts")
     ap.add_argument("--render-only", action="store_true")
+    ap.add_argument("--import-eval", nargs="*", type=Path, default=[],
+                    help="use these eval_policy.py --out directories as the eval part")  # fmt: skip
     a = ap.parse_args(argv)
+    if a.import_eval:
+        (OUT / "eval").mkdir(parents=True, exist_ok=True)
+        import_eval(a.import_eval)
     if not a.render_only:
         run_parts(a)
     DOC.parent.mkdir(parents=True, exist_ok=True)
