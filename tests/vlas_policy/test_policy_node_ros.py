@@ -20,7 +20,7 @@ from vlas_common import topics
 
 pytestmark = pytest.mark.ros
 
-STARTUP_S = 60.0
+STARTUP_S = 120.0  # a loaded 2-core machine can take a minute to import torch + Whisper
 
 
 def events(status, name):
