@@ -64,6 +64,18 @@ def first_chunk(pol, samples, knowledge, frames) -> dict:
             "speech_tokens": len(states) // pol.model.cfg.speech.reduction}  # fmt: skip
 
 
+def untrimmed(base, samples, knowledge, frames) -> dict:
+    """The same with the full 30 s window and all 1500 states (300 speech tokens)."""
+    import dataclasses
+
+    from vlas_policy.model.speech_encoder import SpeechEncoder
+    from vlas_policy.policy import VLASPolicy
+
+    cfg = dataclasses.replace(base.model.cfg.speech, trim_to_utterance=False)
+    pol = VLASPolicy(base.model, base.proc, SpeechEncoder(cfg))
+    return first_chunk(pol, samples, knowledge, frames)
+
+
 def node_rss(ckpt: str, timeout_s: float = 120.0) -> dict:
     """policy_node as a process: ready, one text task, one published chunk, then VmRSS."""
     from sensor_msgs.msg import Image, JointState
@@ -142,8 +154,11 @@ def main(argv=None) -> int:
 
     base = VLASPolicy.from_checkpoint(ckpt)
     once = first_chunk(base, samples, knowledge, frames)
-    print(f"per instruction: Whisper-base encode {once['whisper_ms']:.0f} ms "
+    print(f"per instruction, trimmed to the clip: Whisper-base encode {once['whisper_ms']:.0f} ms "
           f"({once['speech_tokens']} speech tokens), first chunk {once['first_chunk_ms']:.0f} ms")  # fmt: skip
+    full = untrimmed(base, samples, knowledge, frames)
+    print(f"per instruction, full 30 s window: Whisper-base encode {full['whisper_ms']:.0f} ms "
+          f"({full['speech_tokens']} speech tokens), first chunk {full['first_chunk_ms']:.0f} ms")  # fmt: skip
     rows = {}
     print(f"{'r':>3} " + "".join(f"{s + ' ms/chunk':>20}{'act/s':>8}" for s in SETUPS))
     for r in RS:
@@ -157,6 +172,7 @@ def main(argv=None) -> int:
         print(f"{r:>3} " + "".join(f"{row[s]['median_ms']:>20.1f}{row[s]['actions_per_s']:>8.1f}"
                                    for s in SETUPS))  # fmt: skip
     report = {"checkpoint": ckpt, "load_average": os.getloadavg()[0], "per_instruction": once,
+              "per_instruction_untrimmed": full,
               "chunks": rows}  # fmt: skip
     if not a.no_node:
         report["policy_node"] = node_rss(ckpt)
