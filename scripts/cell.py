@@ -135,7 +135,10 @@ class GraphWatch:
         from vlas_common.qos import COMMAND_QOS
         from vlas_common.ros import StatusPublisher
 
-        rclpy.init()
+        from rclpy.signals import SignalHandlerOptions
+
+        # The orchestrator handles SIGINT/SIGTERM itself: it must still report and stop nodes.
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         self.rclpy = rclpy
         self.node = rclpy.create_node("vlas_cell")
         self.report = StatusPublisher(self.node)  # node_started / node_crashed / node_down
