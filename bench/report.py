@@ -56,7 +56,7 @@ def commands(a) -> dict[str, list[str]]:
         "open_loop": [py, "bench/eval_open_loop.py", "--vlas", a.vlas,
                       "--json", str(OUT / "open_loop" / "open_loop.json")],
         "chains": [py, "bench/eval_chains.py", "--vlas", a.vlas, "--chains", str(a.chains),
-                   "--r", "1", "5", "12", "20", "--out", str(OUT / "chains")],
+                   "--r", *map(str, a.chain_r), "--out", str(OUT / "chains")],
         "latency": [py, "bench/bench_policy_latency.py", "--checkpoint", a.vlas,
                     "--json", str(OUT / "latency" / "latency.json")],
         "voice": [py, "bench/bench_voice_id.py", "--json", str(OUT / "voice" / "voice.json")],
@@ -291,7 +291,8 @@ def main(argv=None) -> int:
     ap.add_argument("--vla", default=DEFAULT_VLA)
     ap.add_argument("--episodes", type=int, default=10, help="per family (eval)")
     ap.add_argument("--chains", type=int, default=20)
-    ap.add_argument("--ros-episodes", type=int, default=8)
+    ap.add_argument("--chain-r", type=int, nargs="*", default=[1, 5, 12, 20])
+    ap.add_argument("--ros-episodes", type=int, default=8, help="per family (ros_eval)")
     ap.add_argument("--only", nargs="*", choices=PARTS, help="run only these parts")
     ap.add_argument("--render-only", action="store_true")
     ap.add_argument("--import-eval", nargs="*", type=Path, default=[],
