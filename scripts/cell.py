@@ -6,7 +6,7 @@
     python scripts/cell.py --no-sim             # the UR5 driver stub instead of the sim
     python scripts/cell.py --mic                # plus audio_capture on the microphone
     python scripts/cell.py --text "lift the red block"   # send one text instruction
-    python scripts/cell.py --demo --out out/demo         # the voice demo (make demo)
+    python scripts/cell.py --demo --out out/demo_cell    # the voice demo (make demo-cell)
 
 Every node runs from its installed executable (install/<pkg>/lib/<pkg>/<exe>, as `ros2 run`)
 with its params file from share/<pkg>/config. The orchestrator waits until each node
@@ -131,11 +131,10 @@ class GraphWatch:
 
     def __init__(self):
         import rclpy
+        from rclpy.signals import SignalHandlerOptions
         from std_msgs.msg import String
         from vlas_common.qos import COMMAND_QOS
         from vlas_common.ros import StatusPublisher
-
-        from rclpy.signals import SignalHandlerOptions
 
         # The orchestrator handles SIGINT/SIGTERM itself: it must still report and stop nodes.
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
@@ -191,7 +190,7 @@ def parse_args(argv=None):
     p.add_argument("--profiles", help="voice profile store (default: voice_rag's; --demo: OUT/)")
     d = p.add_argument_group("demo")
     d.add_argument("--demo", action="store_true", help="run the voice demo, then stop")
-    d.add_argument("--out", default="out/demo", help="demo videos, clips and results")
+    d.add_argument("--out", default="out/demo_cell", help="demo videos, clips and results")
     d.add_argument("--trials", type=int, default=4, help="demo trials")
     d.add_argument("--trial-timeout", type=float, default=60.0, help="seconds per demo trial")
     args = p.parse_args(argv)
