@@ -7,8 +7,10 @@ Starts `scripts/cell.py` as its own process (a fresh ROS_DOMAIN_ID), takes the t
 start to its "graph ready" line (target <= 30 s), sums the resident memory of every node
 process under it (target <= 4 GB), then, as an independent client, speaks an instruction in
 a held-out voice on /speech_cmd and times the first /vlas/context, the first
-/vlas/action_tokens chunk and the first /joint_cmd that moves the arm; the same for the text
-of the instruction on /text_cmd. Prints one table and writes the JSON.
+/vlas/action_tokens chunk and the first /joint_cmd that moves the arm after the policy
+started the task; the same for the ASR cascade (faster-whisper on the same Whisper-base
+transcribes the clip, the transcript goes on /text_cmd; its transcription time counts) and for
+the text itself, side by side in one run. Prints one table and writes the JSON.
 """
 
 from __future__ import annotations
@@ -92,12 +94,22 @@ class Probe:
             Int32MultiArray, topics.ACTION_TOKENS.name, lambda m: self._mark("tokens"), COMMAND_QOS
         )
         self.node.create_subscription(JointState, topics.JOINT_CMD.name, self._on_cmd, COMMAND_QOS)
+        self.node.create_subscription(String, topics.STATUS.name, self._on_status, 100)
 
     def _mark(self, what: str) -> None:
-        self.t.setdefault(what, time.monotonic())
+        """Chunks and motion count from the new task's start (the last task may still run)."""
+        if what == "context" or "started" in self.t:
+            self.t.setdefault(what, time.monotonic())
+
+    def _on_status(self, msg) -> None:
+        if '"task_started"' in msg.data and "started" not in self.t:
+            self.t["started"] = time.monotonic()
+            self.first_cmd = None
 
     def _on_cmd(self, msg) -> None:
         pos = np.asarray(msg.position)
+        if "started" not in self.t:
+            return
         if self.first_cmd is None or len(pos) != len(self.first_cmd):
             self.first_cmd = pos
         elif np.max(np.abs(pos - self.first_cmd)) > MOVE_RAD:
@@ -115,7 +127,7 @@ class Probe:
         self.t, self.first_cmd = {}, None
         self.spin(0.5)
         t0 = time.monotonic()
-        send()
+        send()  # the ASR cascade transcribes inside send(): its time counts
         while time.monotonic() - t0 < timeout_s and "motion" not in self.t:
             self.spin(0.02)
         return {k: round(v - t0, 3) for k, v in self.t.items()}
@@ -134,6 +146,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     os.environ["ROS_DOMAIN_ID"] = str(args.domain)
 
+    from vlas_policy.asr import WhisperAsr
+    from vlas_speech.frontend import decode_audio
     from vlas_speech.voices import held_out_voices, synthesize
 
     log_dir = args.out.parent / "graph_logs"
@@ -150,22 +164,20 @@ def main(argv=None) -> int:
         voice = held_out_voices()[0]
         instruction = "lift the red block"
         wav = synthesize(instruction, voice)
-        rows = {"speech": [], "text": []}
+        asr = WhisperAsr(threads=2)
+        samples, _ = decode_audio(wav)
+        sends = {
+            "speech (VLAS)": lambda: probe.speech.publish(probe.UInt8MultiArray(data=wav)),
+            "ASR cascade": lambda: probe.text.publish(
+                probe.String(data=asr.transcribe(decode_audio(wav)[0]))
+            ),
+            "text": lambda: probe.text.publish(probe.String(data=instruction)),
+        }
+        asr.transcribe(samples)  # warm-up, as a running cascade would be
+        rows = {k: [] for k in sends}
         for i in range(args.trials):
-            rows["speech"].append(
-                probe.trial(
-                    100 + i,
-                    lambda: probe.speech.publish(probe.UInt8MultiArray(data=wav)),
-                    args.timeout,
-                )
-            )
-            rows["text"].append(
-                probe.trial(
-                    200 + i,
-                    lambda: probe.text.publish(probe.String(data=instruction)),
-                    args.timeout,
-                )
-            )
+            for k, (name, send) in enumerate(sends.items()):
+                rows[name].append(probe.trial(100 * (k + 1) + i, send, args.timeout))
         rss_after = {p: rss_mb(p) for p in procs}
         probe.close()
     finally:
@@ -190,7 +202,8 @@ def main(argv=None) -> int:
         "rss_mb_per_process": nodes,
         "trials": rows,
         "median_s": {
-            k: {key: med(k, key) for key in ("context", "tokens", "motion")} for k in rows
+            k: {key: med(k, key) for key in ("context", "started", "tokens", "motion")}
+            for k in rows
         },
         "processes_left": len(left),
     }
@@ -200,9 +213,11 @@ def main(argv=None) -> int:
     print(f"resident memory, all nodes: {report['rss_mb_total']:.0f} MB (target <= 4096 MB)")
     for name, mb in sorted(nodes.items()):
         print(f"  {name:<24} {mb:8.1f} MB")
-    print(f"{'instruction':<12} {'context s':>10} {'1st chunk s':>12} {'1st motion s':>13}")
+    print(f"{'instruction':<14} {'context s':>10} {'task start s':>13} {'1st chunk s':>12} "
+          f"{'1st motion s':>13}")  # fmt: skip
     for k, m in report["median_s"].items():
-        print(f"{k:<12} {m['context']!s:>10} {m['tokens']!s:>12} {m['motion']!s:>13}")
+        print(f"{k:<14} {m['context']!s:>10} {m['started']!s:>13} {m['tokens']!s:>12} "
+              f"{m['motion']!s:>13}")  # fmt: skip
     print(f"processes left after stop: {len(left)}")
     return 0
 

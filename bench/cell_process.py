@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -28,13 +29,19 @@ class CellProcess:
         return self.proc.pid
 
     def wait_ready(self) -> float | None:
-        """Seconds from start to the "graph ready" line; None if the orchestrator gave up."""
+        """Seconds from start to the "graph ready" line; None if the orchestrator gave up.
+        Its output is drained from then on (a full pipe would stall every node's logging)."""
         for line in self.proc.stdout:
             if self.echo:
                 print(line, end="", flush=True)
             if "graph ready" in line:
+                threading.Thread(target=self._drain, daemon=True).start()
                 return time.monotonic() - self.t_start
         return None
+
+    def _drain(self) -> None:
+        for _ in self.proc.stdout:
+            pass
 
     def stop(self, timeout_s: float = 30.0) -> int:
         try:

@@ -252,10 +252,11 @@ def section_graph() -> list[str]:
            "| node | resident MB |", "|---|---|"]  # fmt: skip
     out += [f"| {k} | {v} |" for k, v in sorted(r["rss_mb_per_process"].items())]
     out += ["", "Instruction to the graph's first reaction (median seconds, independent client):",
-            "", "| path | /vlas/context | first chunk | first motion on /joint_cmd |",
-            "|---|---|---|---|"]  # fmt: skip
+            "", "| path | /vlas/context | task started | first chunk | first motion on /joint_cmd |",
+            "|---|---|---|---|---|"]  # fmt: skip
     for k, v in m.items():
-        out.append(f"| {k} | {v.get('context')} | {v.get('tokens')} | {v.get('motion')} |")
+        out.append(f"| {k} | {v.get('context')} | {v.get('started')} | {v.get('tokens')} | "
+                   f"{v.get('motion')} |")  # fmt: skip
     return [*out, ""]
 
 
