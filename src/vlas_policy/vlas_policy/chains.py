@@ -12,7 +12,6 @@ share of chains that completed 1..5 subtasks in a row, and Len, the mean number 
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,10 +20,10 @@ from sim_bridge.tasks import CALVIN_FAMILIES, TaskSamplingError, sample_task
 from vlas_speech.frontend import decode_audio
 from vlas_speech.voices import Voice, held_out_voices, synthesize
 
-from vlas_policy.action_tokens import decode
 from vlas_policy.data import paraphrases
 from vlas_policy.data.record import phrasing_key, stage_values
-from vlas_policy.policy import Observation, ProprioBuilder, VLASPolicy
+from vlas_policy.evaluation import run_stage
+from vlas_policy.policy import VLASPolicy
 
 CHAIN_LENGTH = 5
 CHAIN_SEED_BASE = 4_000_000_000  # apart from training seeds and the single-task evaluation
@@ -40,40 +39,6 @@ class ChainResult:
     families: list[str] = field(default_factory=list)
     completed: int = 0
     chunk_ms: list[float] = field(default_factory=list)
-
-
-def run_stage(
-    cell: SimCell,
-    policy: VLASPolicy,
-    max_steps: int,
-    stop_patience: int = 1,
-) -> tuple[bool, int, str, list[float]]:
-    """Run the policy on the cell's current task stage until it passes, the model stops, or
-    `max_steps`; returns (passed, steps, ended_by, chunk seconds)."""
-    cfg = policy.model.cfg
-    proprio = ProprioBuilder(cfg.robot, cfg.proprio_joints, cfg.proprio_tcp)
-    names = list(cell.robot.joint_names)
-    stage = cell.monitor.stage_index
-    steps = stops = 0
-    chunk_s = []
-    while steps < max_steps:
-        obs = cell.observe(images=True)
-        t0 = time.perf_counter()
-        chunk = policy.predict_chunk(
-            Observation(obs.static_rgb, obs.gripper_rgb, proprio(names, obs.joints))
-        )
-        chunk_s.append(time.perf_counter() - t0)
-        for action in decode(chunk.tokens, policy.vocab_size):
-            cell.step_action(np.asarray(action, dtype=np.float64))
-            steps += 1
-            if cell.monitor.stage_index != stage or steps >= max_steps:
-                break
-        if cell.monitor.stage_index != stage or cell.monitor.done:
-            return True, steps, "success", chunk_s
-        stops = stops + 1 if chunk.stop else 0
-        if stops >= stop_patience:
-            return False, steps, "model_stop", chunk_s
-    return False, steps, "step_cap", chunk_s
 
 
 def run_chain(

@@ -145,53 +145,64 @@ def _family_id(family: str) -> int:
     return (CALVIN_FAMILIES + PERSONAL_FAMILIES).index(family)
 
 
-def run_episode(
-    cell: SimCell, policy: VLASPolicy, spec: EpisodeSpec, cond: Condition, stop_patience: int = 1
-) -> EpisodeResult:
-    cell.reset(seed=spec.seed, task=spec.task)
+def run_stage(
+    cell: SimCell, policy: VLASPolicy, max_steps: int, stop_patience: int = 1
+) -> tuple[bool, int, str, list[float]]:
+    """Run the policy (its instruction already set) on the cell's current task stage until
+    the stage passes, the model stops `stop_patience` chunks in a row, or `max_steps`;
+    returns (passed, steps, ended_by, seconds per chunk). The loop policy_node runs, in-process."""
     cfg = policy.model.cfg
     proprio = ProprioBuilder(cfg.robot, cfg.proprio_joints, cfg.proprio_tcp)
     names = list(cell.robot.joint_names)
-    knowledge = spec.knowledge if cond.knowledge else ""
-    steps = chunks = stops = 0
-    stage = -1
-    ended_by = "step_cap"
+    stage = cell.monitor.stage_index
+    steps = stops = 0
     chunk_s = []
-    while steps < spec.max_steps:
-        if cell.monitor.stage_index != stage:  # start, or a stage just succeeded
-            stage = cell.monitor.stage_index
-            if cell.monitor.done:
-                ended_by = "success"
-                break
-            if cond.modality == "speech":
-                policy.set_instruction(speech_states=spec.speech_states[stage], knowledge=knowledge)
-            elif cond.modality == "asr":
-                policy.set_instruction(text=spec.transcripts[stage], knowledge=knowledge)
-            else:
-                policy.set_instruction(text=spec.instructions[stage], knowledge=knowledge)
-            stops = 0
+    while steps < max_steps:
         obs = cell.observe(images=True)
         t0 = time.perf_counter()
         chunk = policy.predict_chunk(
             Observation(obs.static_rgb, obs.gripper_rgb, proprio(names, obs.joints))
         )
         chunk_s.append(time.perf_counter() - t0)
-        chunks += 1
         for action in decode(chunk.tokens, policy.vocab_size):
             cell.step_action(np.asarray(action, dtype=np.float64))
             steps += 1
-            if cell.monitor.stage_index != stage or steps >= spec.max_steps:
+            if cell.monitor.stage_index != stage or steps >= max_steps:
                 break
-        if cell.monitor.stage_index == stage:
-            stops = stops + 1 if chunk.stop else 0
-            if stops >= stop_patience:
-                ended_by = "model_stop"
-                break
-    if ended_by == "step_cap" and cell.monitor.done:
+        if cell.monitor.stage_index != stage or cell.monitor.done:
+            return True, steps, "success", chunk_s
+        stops = stops + 1 if chunk.stop else 0
+        if stops >= stop_patience:
+            return False, steps, "model_stop", chunk_s
+    return False, steps, "step_cap", chunk_s
+
+
+def run_episode(
+    cell: SimCell, policy: VLASPolicy, spec: EpisodeSpec, cond: Condition, stop_patience: int = 1
+) -> EpisodeResult:
+    """One episode of `spec` under `cond`: each stage gets its instruction, the step cap is
+    shared by the stages."""
+    cell.reset(seed=spec.seed, task=spec.task)
+    knowledge = spec.knowledge if cond.knowledge else ""
+    steps, ended_by, chunk_s = 0, "step_cap", []
+    while not cell.monitor.done and steps < spec.max_steps:
+        stage = cell.monitor.stage_index
+        if cond.modality == "speech":
+            policy.set_instruction(speech_states=spec.speech_states[stage], knowledge=knowledge)
+        elif cond.modality == "asr":
+            policy.set_instruction(text=spec.transcripts[stage], knowledge=knowledge)
+        else:
+            policy.set_instruction(text=spec.instructions[stage], knowledge=knowledge)
+        passed, n, ended_by, secs = run_stage(cell, policy, spec.max_steps - steps, stop_patience)
+        steps += n
+        chunk_s += secs
+        if not passed:
+            break
+    if cell.monitor.done:
         ended_by = "success"
     return EpisodeResult(
         spec.family, cond.name, spec.seed, spec.voice.key, spec.instructions, cell.monitor.done,
-        cell.monitor.stage_index, steps, ended_by, chunks,
+        cell.monitor.stage_index, steps, ended_by, len(chunk_s),
         round(1000 * float(np.mean(chunk_s)) if chunk_s else 0.0, 1),
     )  # fmt: skip
 

@@ -1,0 +1,30 @@
+"""The in-process evaluation: episodes fixed before any policy runs, the shared step cap."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from sim_bridge.cell import SimCell
+from vlas_policy.model.checkpoint import tiny_checkpoint
+from vlas_policy.policy import VLASPolicy
+
+from vlas_policy import evaluation as ev
+
+
+def test_an_episode_is_fixed_by_its_index_and_capped(tmp_path):
+    policy = VLASPolicy.from_checkpoint(tiny_checkpoint(tmp_path / "tiny", robot="ur5", seed=0))
+    cell = SimCell("ur5", camera_size=(64, 64))
+    try:
+        a = ev.make_spec(cell, "ownership", 2, "held_out", None)
+        b = ev.make_spec(cell, "ownership", 2, "held_out", None)
+        assert a is not None and (a.seed, a.instructions, a.knowledge) == (
+            b.seed, b.instructions, b.knowledge,
+        )  # fmt: skip
+        assert a.voice.split == "held_out" and a.profile["ownership"]
+        spec = dataclasses.replace(a, max_steps=12)
+        cond = next(c for c in ev.PERSONAL_CONDITIONS if c.name == "vla_rag")
+        r = ev.run_episode(cell, policy, spec, cond, stop_patience=100)
+    finally:
+        cell.close()
+    assert not r.success and r.ended_by == "step_cap" and r.steps == 12
+    assert r.chunks == -(-12 // policy.r) and r.chunk_ms_mean > 0
