@@ -77,7 +77,7 @@ def main(argv=None) -> int:
                 rclpy.spin_once(node, timeout_sec=0.01)
 
         client = DemoClient(node, spin)
-        spin(1.0)
+        client.wait_subscribers()
         people = {f"speaker{k}": s.voice for k, s in enumerate(specs)}
         enroll_missing(client, str(db), people)
         for k, spec in enumerate(specs):

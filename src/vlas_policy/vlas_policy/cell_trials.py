@@ -99,6 +99,16 @@ class DemoClient:
             msg.height, msg.width, 3
         )
 
+    def wait_subscribers(self, timeout_s: float = 20.0) -> None:
+        """Until every publisher has matched its node (a message sent before is lost)."""
+        pubs = (self.speech, self.enroll, self.knowledge, self.reset)
+        end = time.monotonic() + timeout_s
+        while not all(p.get_subscription_count() > 0 for p in pubs):
+            if time.monotonic() > end:
+                missing = [p.topic_name for p in pubs if p.get_subscription_count() == 0]
+                raise RuntimeError(f"no subscriber on {missing} after {timeout_s:.0f} s")
+            self.spin(0.05)
+
     def wait_event(self, name: str, since: int, timeout_s: float, **match) -> dict | None:
         """The first /vlas/status event `name` after index `since` whose fields match."""
         end = time.monotonic() + timeout_s
@@ -241,7 +251,7 @@ def run_demo(node, spin, db_path: str, out: Path, trials: int, seed: int, timeou
     out.mkdir(parents=True, exist_ok=True)
     client = DemoClient(node, spin)
     voices = demo_voices()
-    spin(1.0)  # let the subscriptions match
+    client.wait_subscribers()
     enroll_missing(client, db_path, voices)
     results = []
     for i in range(trials):
