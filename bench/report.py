@@ -229,14 +229,23 @@ def section_voice() -> list[str]:
     r = load("voice", "voice.json")
     if not r:
         return ["## Speaker identification", "", "Not run.", ""]
-    out = ["## Speaker identification (held-out voices)", "", ran("voice"), "",
-           "| step | threshold | top-1 | open-set correct | false accept | false reject |",
-           "|---|---|---|---|---|---|"]  # fmt: skip
-    for s in r["steps"]:
-        out.append(f"| {s['step']} | {s['threshold']:.2f} | {pct(s['top1'])} | "
-                   f"{pct(s['open_set_correct'])} | {pct(s['false_accept'])} | {pct(s['false_reject'])} |")  # fmt: skip
-    out += ["", f"Latency per clip: {r.get('latency')}; voice_rag_node memory: "
-            f"{r.get('node_memory')}.", ""]  # fmt: skip
+    out = ["## Speaker identification", "", ran("voice"), "",
+           "40 enrolled voices (probe commands never used for enrollment) and 20 strangers per "
+           "split; each step's threshold calibrated on other training voices for 2% false "
+           "accepts. Targets: top-1 >= 98%, false accepts <= 2%.", ""]  # fmt: skip
+    for split in ("held_out", "train"):
+        out += [f"**{split.replace('_', '-')} voices**", "",
+                "| step | threshold | top-1 | open-set correct | false accept | false reject |",
+                "|---|---|---|---|---|---|"]  # fmt: skip
+        for st in r.get(split, []):
+            out.append(f"| {st['step']} | {st['threshold']:.2f} | {pct(st['top1'])} | "
+                       f"{pct(st['open_set_correct'])} | {pct(st['false_accept'])} | "
+                       f"{pct(st['false_reject'])} |")  # fmt: skip
+        out.append("")
+    lat, mem = r.get("latency", {}), r.get("node_memory", {})
+    out += [f"Identification latency per clip: median {lat.get('median_ms')} ms, p95 "
+            f"{lat.get('p95_ms')} ms (target <= 150 ms); voice_rag_node resident "
+            f"{mem.get('rss_mb')} MB after {mem.get('answered')} clips (target <= 600 MB).", ""]  # fmt: skip
     return out
 
 
