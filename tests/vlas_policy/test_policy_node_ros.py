@@ -74,7 +74,13 @@ def test_policy_node_runs_tasks_and_survives_bad_input(ros_graph, ros_client, tm
     context = node.create_publisher(String, topics.CONTEXT.name, COMMAND_QOS)
     scene = node.create_publisher(String, topics.SCENE_STATE.name, LATCHED_QOS)
     sensors = Sensors(ros_client)
-    ros_client.wait_for(lambda: events(status, "ready"), STARTUP_S, "policy_node ready")
+    # Readiness by discovery (the chunk publisher comes after the checkpoint loaded): a
+    # volatile "ready" event sent before our subscription matched would be lost.
+    ros_client.wait_for(
+        lambda: node.count_publishers(topics.ACTION_TOKENS.name) > 0,
+        STARTUP_S,
+        "policy_node's /vlas/action_tokens publisher",
+    )
     pubs = (text, speech, context, scene)
     ros_client.wait_for(lambda: all(p.get_subscription_count() for p in pubs), 10.0, "discovery")
     lo, hi = action_token_range(DEFAULT_VOCAB_SIZE)

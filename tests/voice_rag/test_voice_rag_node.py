@@ -39,15 +39,17 @@ def test_context_enrollment_and_bad_clips_over_ros(tmp_path, ros_graph, ros_clie
     def events(name):
         return [e for e in map(lambda m: decode_event(m.data), status) if e["event"] == name]
 
-    ros_client.wait_for(lambda: events("ready"), 60.0, "voice_rag_node ready on /vlas/status")
+    # Readiness by discovery: a volatile "ready" event sent before our subscription matched
+    # would be lost.
     ros_client.wait_for(
         lambda: (
-            speech.get_subscription_count()
+            ros_client.node.count_publishers(topics.CONTEXT.name)
+            and speech.get_subscription_count()
             and enroll.get_subscription_count()
             and knowledge.get_subscription_count()
         ),
-        10.0,
-        "voice_rag_node subscriptions",
+        60.0,
+        "voice_rag_node's /vlas/context publisher and subscriptions",
     )
 
     def ask(data: bytes) -> dict:
