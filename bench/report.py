@@ -139,18 +139,24 @@ def machine() -> str:
     return f"{os.cpu_count()} cores ({cpu}), {mem:.0f} GiB RAM, no GPU, {platform.platform()}"
 
 
-def section_eval() -> list[str]:
-    r = load("eval", "results.json")
-    if not r:
-        return ["## Customization and basic families", "", "Not run.", ""]
+def md_table(head: list[str], rows: list[list]) -> list[str]:
+    """Markdown table lines: the header, its rule, one line per row."""
+
+    def line(cells) -> str:
+        return "|" + "|".join(f" {c} " if str(c) else " " for c in cells) + "|"
+
+    return [line(head), "|---" * len(head) + "|", *map(line, rows)]
+
+
+def mean_known(vals: list) -> float | None:
+    known = [v for v in vals if v is not None]
+    return sum(known) / len(known) if known else None
+
+
+def section_eval(r: dict) -> list[str]:
     s = r["summary"]
     voices = {e["voice"] for e in r["episodes"] if e["family"] in PERSONAL}
-    out = ["## Customization benchmark (held-out voices, unseen scenes)", "",
-           f"{len(voices)} held-out voices, {r['episodes_per_family']} episodes per family "
-           f"(skipped where the scripted expert fails the scene: {r['skipped_expert_failed'] or 'none'}); "
-           f"held-out phrasings. {ran('eval')}", "",
-           "| | ownership | preference | compound | multistage 1 | multistage 2 | average |",
-           "|---|---|---|---|---|---|---|"]  # fmt: skip
+    rows = []
     for cond, label in ROWS:
         cells = [s.get(f, {}).get(cond) for f in PERSONAL]
         if not any(cells):
@@ -158,67 +164,57 @@ def section_eval() -> list[str]:
         vals = [c["rate"] if c else None for c in cells[:3]]
         two = cells[3]
         vals += [two["stage1_rate"] if two else None, two["rate"] if two else None]
-        known = [v for v in vals if v is not None]
-        avg = sum(known) / len(known) if known else None
-        out.append(f"| {label} | " + " | ".join(pct(v) for v in vals) + f" | {pct(avg)} |")
-    out += ["", "Paper (VLAS, 7B, 39 voices): VLAS 94.7 / 84.6 / 100 / 100 / 66.7, average 86.5;"
-            " VLA 19.2; VLAS without RAG 16.0; VLA + RAG 82.0.", ""]  # fmt: skip
+        rows.append([label, *map(pct, vals), pct(mean_known(vals))])
+    out = [f"{len(voices)} held-out voices, {r['episodes_per_family']} episodes per family "
+           f"(skipped where the scripted expert fails the scene: {r['skipped_expert_failed'] or 'none'}); "
+           f"held-out phrasings. {ran('eval')}", "",
+           *md_table(["", "ownership", "preference", "compound", "multistage 1", "multistage 2",
+                      "average"], rows),
+           "", "Paper (VLAS, 7B, 39 voices): VLAS 94.7 / 84.6 / 100 / 100 / 66.7, average 86.5;"
+           " VLA 19.2; VLAS without RAG 16.0; VLA + RAG 82.0.", ""]  # fmt: skip
     basic = [f for f in ("lift", "place_tray", "place_region", "push", "stack", "rotate") if f in s]
     if basic:
-        out += ["### Basic families (VLAS, text and speech instructions)", "",
-                "| | " + " | ".join(basic) + " | average |", "|---" * (len(basic) + 2) + "|"]  # fmt: skip
+        rows = []
         for cond in ("text", "speech"):
             vals = [s[f].get(cond, {}).get("rate") for f in basic]
-            known = [v for v in vals if v is not None]
-            avg = sum(known) / len(known) if known else None
-            out.append(f"| {cond} | " + " | ".join(pct(v) for v in vals) + f" | {pct(avg)} |")
-        out.append("")
+            rows.append([cond, *map(pct, vals), pct(mean_known(vals))])
+        out += ["### Basic families (VLAS, text and speech instructions)", "",
+                *md_table(["", *basic, "average"], rows), ""]  # fmt: skip
     out += [copy_plot("eval", png.name) for png in sorted((OUT / "eval").glob("*.png"))]
     return out
 
 
-def section_open_loop() -> list[str]:
-    r = load("open_loop", "open_loop.json")
-    if not r:
-        return ["## Open-loop action error", "", "Not run.", ""]
+def section_open_loop(r: dict) -> list[str]:
     dims = list(r["policy"])
-    out = ["## Open-loop action error on stored demonstrations", "", ran("open_loop"), "",
-           f"Mean absolute error of the first chunk against the expert's next actions, "
-           f"{r['n']} observations (actions in [-1, 1]):", "",
-           "| | " + " | ".join(dims) + " |", "|---" * (len(dims) + 1) + "|",
-           "| policy | " + " | ".join(f"{r['policy'][d]:.3f}" for d in dims) + " |",
-           "| always 0 | " + " | ".join(f"{r['zero'][d]:.3f}" for d in dims) + " |", ""]  # fmt: skip
-    return out
+    rows = [[name, *(f"{r[key][d]:.3f}" for d in dims)]
+            for name, key in (("policy", "policy"), ("always 0", "zero"))]  # fmt: skip
+    return [ran("open_loop"), "",
+            f"Mean absolute error of the first chunk against the expert's next actions, "
+            f"{r['n']} observations (actions in [-1, 1]):", "",
+            *md_table(["", *dims], rows), ""]  # fmt: skip
 
 
-def section_chains() -> list[str]:
-    r = load("chains", "chains.json")
-    if not r:
-        return ["## CALVIN-style chains", "", "Not run.", ""]
-    out = ["## CALVIN-style chains of 5 subtasks", "", ran("chains"), "",
-           "| row | 1 | 2 | 3 | 4 | 5 | Len | chains | ms/chunk |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for name, s in r["rows"].items():
-        out.append(f"| {name} | " + " | ".join(pct(v) for v in s["success_in_a_row"])
-                   + f" | {s['len']:.2f} | {s['n']} | {s['chunk_ms_mean']} |")  # fmt: skip
-    return [*out, "", "Paper (r = 1, 5, 12, 20): Len 2.02, 3.70, 3.35, 0.70.",
+def section_chains(r: dict) -> list[str]:
+    rows = [[name, *map(pct, s["success_in_a_row"]), f"{s['len']:.2f}", s["n"], s["chunk_ms_mean"]]
+            for name, s in r["rows"].items()]  # fmt: skip
+    return [ran("chains"), "",
+            *md_table(["row", 1, 2, 3, 4, 5, "Len", "chains", "ms/chunk"], rows),
+            "", "Paper (r = 1, 5, 12, 20): Len 2.02, 3.70, 3.35, 0.70.",
             copy_plot("chains", "chains.png")]  # fmt: skip
 
 
-def section_latency() -> list[str]:
-    r = load("latency", "latency.json")
-    if not r:
-        return ["## Policy efficiency", "", "Not run.", ""]
-    out = ["## Policy efficiency", "", ran("latency"), "",
-           "| r | cached ms/chunk | actions/s | no prefix cache ms | actions/s | no caches ms | actions/s |",
-           "|---|---|---|---|---|---|---|"]  # fmt: skip
-    for rr, row in r["chunks"].items():
-        out.append(f"| {rr} | " + " | ".join(f"{row[k]['median_ms']} | {row[k]['actions_per_s']}"
-                                             for k in ("cached", "no_prefix", "none")) + " |")  # fmt: skip
+def section_latency(r: dict) -> list[str]:
+    setups = ("cached", "no_prefix", "none")
+    rows = [[rr, *(v for k in setups for v in (row[k]["median_ms"], row[k]["actions_per_s"]))]
+            for rr, row in r["chunks"].items()]  # fmt: skip
     once, full = r["per_instruction"], r["per_instruction_untrimmed"]
-    out += ["", f"Per instruction: Whisper-base {once['whisper_ms']:.0f} ms for "
-            f"{once['speech_tokens']} speech tokens trimmed to the clip, against "
-            f"{full['whisper_ms']:.0f} ms for {full['speech_tokens']} with the full 30 s window.",
-            f"Load average during the run: {r['load_average']:.1f}."]  # fmt: skip
+    out = [ran("latency"), "",
+           *md_table(["r", "cached ms/chunk", "actions/s", "no prefix cache ms", "actions/s",
+                      "no caches ms", "actions/s"], rows),
+           "", f"Per instruction: Whisper-base {once['whisper_ms']:.0f} ms for "
+           f"{once['speech_tokens']} speech tokens trimmed to the clip, against "
+           f"{full['whisper_ms']:.0f} ms for {full['speech_tokens']} with the full 30 s window.",
+           f"Load average during the run: {r['load_average']:.1f}."]  # fmt: skip
     if "policy_node" in r:
         n = r["policy_node"]
         out.append(f"policy_node with the default checkpoint: {n['rss_running_mb']} MB resident "
@@ -226,23 +222,17 @@ def section_latency() -> list[str]:
     return [*out, ""]
 
 
-def section_voice() -> list[str]:
-    r = load("voice", "voice.json")
-    if not r:
-        return ["## Speaker identification", "", "Not run.", ""]
-    out = ["## Speaker identification", "", ran("voice"), "",
+def section_voice(r: dict) -> list[str]:
+    out = [ran("voice"), "",
            "40 enrolled voices (probe commands never used for enrollment) and 20 strangers per "
            "split; each step's threshold calibrated on other training voices for 2% false "
            "accepts. Targets: top-1 >= 98%, false accepts <= 2%.", ""]  # fmt: skip
+    head = ["step", "threshold", "top-1", "open-set correct", "false accept", "false reject"]
     for split in ("held_out", "train"):
-        out += [f"**{split.replace('_', '-')} voices**", "",
-                "| step | threshold | top-1 | open-set correct | false accept | false reject |",
-                "|---|---|---|---|---|---|"]  # fmt: skip
-        for st in r.get(split, []):
-            out.append(f"| {st['step']} | {st['threshold']:.2f} | {pct(st['top1'])} | "
-                       f"{pct(st['open_set_correct'])} | {pct(st['false_accept'])} | "
-                       f"{pct(st['false_reject'])} |")  # fmt: skip
-        out.append("")
+        rows = [[st["step"], f"{st['threshold']:.2f}",
+                 *(pct(st[k]) for k in ("top1", "open_set_correct", "false_accept", "false_reject"))]
+                for st in r.get(split, [])]  # fmt: skip
+        out += [f"**{split.replace('_', '-')} voices**", "", *md_table(head, rows), ""]
     lat, mem = r.get("latency", {}), r.get("node_memory", {})
     out += [f"Identification latency per clip: median {lat.get('median_ms')} ms, p95 "
             f"{lat.get('p95_ms')} ms (target <= 150 ms); voice_rag_node resident "
@@ -250,37 +240,26 @@ def section_voice() -> list[str]:
     return out
 
 
-def section_graph() -> list[str]:
-    r = load("graph", "graph.json")
-    if not r:
-        return ["## The whole graph", "", "Not run.", ""]
-    m = r["median_s"]
-    out = ["## The whole graph (scripts/cell.py)", "", ran("graph"), "",
-           f"Ready {r['ready_s']} s after start (target <= 30 s); all nodes together "
-           f"{r['rss_mb_total']:.0f} MB resident (target <= 4096 MB); "
-           f"{r['processes_left']} processes left after SIGINT.", "",
-           "| node | resident MB |", "|---|---|"]  # fmt: skip
-    out += [f"| {k} | {v} |" for k, v in sorted(r["rss_mb_per_process"].items())]
-    out += ["", "Instruction to the graph's first reaction (median seconds, independent client):",
-            "", "| path | /vlas/context | task started | first chunk | first motion on /joint_cmd |",
-            "|---|---|---|---|---|"]  # fmt: skip
-    for k, v in m.items():
-        out.append(f"| {k} | {v.get('context')} | {v.get('started')} | {v.get('tokens')} | "
-                   f"{v.get('motion')} |")  # fmt: skip
-    return [*out, ""]
+def section_graph(r: dict) -> list[str]:
+    nodes = [[k, v] for k, v in sorted(r["rss_mb_per_process"].items())]
+    paths = [[k, *(v.get(key) for key in ("context", "started", "tokens", "motion"))]
+             for k, v in r["median_s"].items()]  # fmt: skip
+    return [ran("graph"), "",
+            f"Ready {r['ready_s']} s after start (target <= 30 s); all nodes together "
+            f"{r['rss_mb_total']:.0f} MB resident (target <= 4096 MB); "
+            f"{r['processes_left']} processes left after SIGINT.", "",
+            *md_table(["node", "resident MB"], nodes),
+            "", "Instruction to the graph's first reaction (median seconds, independent client):",
+            "", *md_table(["path", "/vlas/context", "task started", "first chunk",
+                           "first motion on /joint_cmd"], paths), ""]  # fmt: skip
 
 
-def section_ros_eval() -> list[str]:
-    r = load("ros_eval", "ros_eval.json")
-    if not r:
-        return ["## Through the ROS graph", "", "Not run.", ""]
-    out = ["## A part of the benchmark through the full ROS graph", "", ran("ros_eval"), "",
-           "| family | episodes | ROS graph success | in-process success (same episodes) |",
-           "|---|---|---|---|"]  # fmt: skip
-    for fam, row in r["families"].items():
-        out.append(
-            f"| {fam} | {row['n']} | {pct(row['graph_rate'])} | {pct(row['inprocess_rate'])} |"
-        )
+def section_ros_eval(r: dict) -> list[str]:
+    rows = [[fam, row["n"], pct(row["graph_rate"]), pct(row["inprocess_rate"])]
+            for fam, row in r["families"].items()]  # fmt: skip
+    out = [ran("ros_eval"), "",
+           *md_table(["family", "episodes", "ROS graph success",
+                      "in-process success (same episodes)"], rows)]  # fmt: skip
     videos = sorted((OUT / "ros_eval").glob("*.mp4"))[:VIDEOS]
     if videos:
         IMG.mkdir(parents=True, exist_ok=True)
@@ -291,6 +270,20 @@ def section_ros_eval() -> list[str]:
     return [*out, ""]
 
 
+SECTIONS = (  # (title, part, result file, renderer)
+    ("Customization benchmark (held-out voices, unseen scenes)", "eval", "results.json",
+     section_eval),
+    ("Open-loop action error on stored demonstrations", "open_loop", "open_loop.json",
+     section_open_loop),
+    ("CALVIN-style chains of 5 subtasks", "chains", "chains.json", section_chains),
+    ("Policy efficiency", "latency", "latency.json", section_latency),
+    ("Speaker identification", "voice", "voice.json", section_voice),
+    ("The whole graph (scripts/cell.py)", "graph", "graph.json", section_graph),
+    ("A part of the benchmark through the full ROS graph", "ros_eval", "ros_eval.json",
+     section_ros_eval),
+)  # fmt: skip
+
+
 def render() -> str:
     parts = [
         "# Benchmarks", "",
@@ -298,9 +291,9 @@ def render() -> str:
         f"{machine()}. Every number below comes from out/report/<part>/, made by the command "
         "each section names (parts can run alone: `--only`, `--import-eval`).", "",
     ]  # fmt: skip
-    for fn in (section_eval, section_open_loop, section_chains, section_latency, section_voice, section_graph,
-               section_ros_eval):  # fmt: skip
-        parts += fn()
+    for title, part, name, fn in SECTIONS:
+        r = load(part, name)
+        parts += [f"## {title}", "", *(fn(r) if r else ["Not run.", ""])]
     return "\n".join(parts).rstrip() + "\n"
 
 
