@@ -215,3 +215,48 @@ def test_real_scale_path_loads_local_hf_checkpoints(tok, tmp_path):
     b, _ = model2.decode_chunk(*args, prefix=batch.prompts[0][:3])
     np.testing.assert_array_equal(a, b)
     assert ((a >= 768) & (a <= 1023)).all()
+
+
+def test_goal_offsets_point_at_the_next_gripper_event():
+    from vlas_policy.train.batches import goal_offsets
+
+    tcp = np.stack([np.arange(6.0), np.zeros(6), np.zeros(6)], axis=1)
+    grip = np.array([1, 1, -1, -1, 1, 1], np.float32)  # close at step 2, open at step 4
+    got = goal_offsets(tcp, grip)
+    np.testing.assert_allclose(got[:, 0], [2, 1, 2, 1, 1, 0])  # 2 -> 4, last step -> itself
+    assert not got[:, 1:].any()
+
+
+def test_goal_head_learns_its_target_and_survives_a_checkpoint(tok, tmp_path):
+    torch.manual_seed(0)
+    model, proc = tiny_model(tok, goal_weight=1.0)
+    rng = np.random.default_rng(3)
+    batch = robot_batch(proc, rng)
+    batch.goal = torch.tensor(rng.uniform(-0.3, 0.3, (4, 3)), dtype=torch.float32)
+    plain = model(Batch(batch.prompts, batch.targets, batch.pixels, batch.proprio))
+    assert "goal_loss" not in plain  # no goals in the batch: token loss only
+    opt = torch.optim.AdamW(model.parameters(), lr=5e-3)
+    first = float(model(batch)["goal_loss"])
+    for _ in range(40):
+        out = model(batch)
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+    assert float(out["goal_loss"]) < 0.2 * first
+    save_checkpoint(tmp_path / "ck", model.eval(), proc)
+    loaded, _ = load_checkpoint(tmp_path / "ck")
+    assert loaded.goal_head is not None and loaded.cfg.goal_weight == 1.0
+    loaded.enable_goal_head(0.0)  # dropped: config and weights agree again
+    save_checkpoint(tmp_path / "plain", loaded, proc)
+    assert load_checkpoint(tmp_path / "plain")[0].goal_head is None
+
+
+def test_proprio_keep_hides_the_arm_pose_from_the_network(tok):
+    _, proc = tiny_model(tok, proprio_keep=["j6"])
+    q = np.random.default_rng(4).standard_normal(13)
+    seen = proc.proprio(q).numpy()
+    assert seen[6] == pytest.approx(q[6]) and not np.delete(seen, 6).any()
+    _, proc_all = tiny_model(tok)
+    np.testing.assert_allclose(proc_all.proprio(q).numpy(), q, rtol=1e-6)
+    with pytest.raises(ValueError, match="proprio_keep"):
+        tiny_cfg(proprio_keep=["elbow"])

@@ -62,3 +62,11 @@ def test_resumed_run_equals_an_uninterrupted_one(corpus, tmp_path):
     b = load_file(str(tmp_path / "cut" / "model.safetensors"))
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_goal_weight_adds_a_trained_goal_head(corpus, tmp_path):
+    log = run(cfg(tmp_path / "g", goal_weight=0.5), corpus, speech_store=tmp_path / "s.h5",
+              progress=False)  # fmt: skip
+    assert all(np.isfinite(r["goal_loss"]) for r in log)
+    model, _ = load_checkpoint(tmp_path / "g")
+    assert model.cfg.goal_weight == 0.5 and model.goal_head is not None

@@ -137,9 +137,21 @@ class VLASConfig:
     robot: str = "ur5"  # vlas_description robot the proprio layout (and FK) belongs to
     proprio_joints: list[str] = field(default_factory=list)  # /joint_states names, in order
     proprio_tcp: bool = True  # append the FK TCP pose [x, y, z, roll, pitch, yaw] (base_link)
+    # The proprio entries the network sees (joint names, "tcp" for the pose); the others are
+    # zeroed after normalization (their training mean). None: all. A scripted expert moves in
+    # straight lines from one home pose, so the arm's pose alone tells where it is heading
+    # and a policy trained on it copies its own first move instead of looking (the copycat
+    # problem); ["gripper_finger_joint"] leaves the arm's position to the cameras.
+    proprio_keep: list[str] | None = None
     status_tokens: list[str] = field(default_factory=lambda: ["<go>", "<stop>"])
     max_knowledge_tokens: int = 48
     max_text_tokens: int = 32
+    # Weight of the auxiliary goal loss (0: no goal head). The head reads the hidden state
+    # at "action:" and predicts the offset from the TCP to where the demonstration's gripper
+    # next opens or closes (the grasp or release point): dense supervision of *where* the
+    # named object is, which the action tokens alone give only through their sign. Unused
+    # at inference.
+    goal_weight: float = 0.0
 
     def __post_init__(self):
         for name, cls in (("speech", SpeechConfig), ("vision", VisionConfig), ("llm", LLMConfig)):
@@ -163,6 +175,14 @@ class VLASConfig:
             ">= 0",
         )
         _check(self.max_text_tokens >= 1, "max_text_tokens", self.max_text_tokens, ">= 1")
+        _check(self.goal_weight >= 0, "goal_weight", self.goal_weight, ">= 0")
+        known = [*self.proprio_joints, "tcp"]
+        _check(
+            self.proprio_keep is None or set(self.proprio_keep) <= set(known),
+            "proprio_keep",
+            self.proprio_keep,
+            f"names among {known}",
+        )
 
     @property
     def proprio_dim(self) -> int:

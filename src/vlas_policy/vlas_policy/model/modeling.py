@@ -13,7 +13,8 @@ prefix); only the suffix and the 7*r+1 generated tokens run per chunk.
 Speech: frozen Whisper states (T, D) are regrouped 5 along time -> (T/5, 5D) and go through
 a 2-layer GELU MLP. Vision: see vision.py. Proprioception: joint positions through a linear
 layer into one token. The status token is the learned stop: it is trained to be <stop> on
-the chunk in which the demonstration ends.
+the chunk in which the demonstration ends. With `goal_weight` > 0 a linear goal head on the
+hidden state at "action:" is trained beside the tokens (see VLASConfig.goal_weight).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from vlas_policy.model.config import VLASConfig
 from vlas_policy.model.vision import VisionTower
 
 IGNORE = -100
+GOAL_SCALE = 0.1  # m: goal offsets are regressed in tenths of a metre
 
 
 class SpeechProjector(nn.Module):
@@ -66,6 +68,7 @@ class Batch:
     targets: list[list[int]]
     pixels: torch.Tensor | None  # (N_img, 3, S, S)
     proprio: torch.Tensor | None  # (N_prop, P)
+    goal: torch.Tensor | None = None  # (B, 3) m: TCP -> next gripper event (robot steps)
 
 
 class VLASModel(nn.Module):
@@ -99,6 +102,7 @@ class VLASModel(nn.Module):
         self.speech_projector = SpeechProjector(cfg.speech.hidden_size, cfg.speech.reduction, width)
         self.vision = VisionTower(cfg.vision, width, pretrained)
         self.proprio_projector = nn.Linear(cfg.proprio_dim, width)
+        self.goal_head = nn.Linear(width, 3) if cfg.goal_weight > 0 else None
         self.action_lo, self.action_hi = action_token_range(cfg.vocab_size)
 
     @property
@@ -129,14 +133,25 @@ class VLASModel(nn.Module):
         prop = self.proprio_projector(proprio.to(self.device)) if proprio is not None else None
         return img, prop
 
+    def enable_goal_head(self, weight: float) -> None:
+        """Add the auxiliary goal head (to a model trained without one), reweight it, or drop
+        it (weight 0), keeping the config and the weights in step."""
+        self.cfg.goal_weight = weight
+        if weight <= 0:
+            self.goal_head = None
+        elif self.goal_head is None:
+            self.goal_head = nn.Linear(self.cfg.llm.hidden_size, 3).to(self.device)
+
     # ---- training --------------------------------------------------------------------
     def forward(self, batch: Batch) -> dict:
-        """Teacher-forced cross-entropy on the target tokens; also action-token accuracy."""
+        """Teacher-forced cross-entropy on the target tokens (plus the weighted goal loss when
+        the batch has goals and the model a goal head); also action-token accuracy."""
         img, prop = self._modal_tokens(batch.pixels, batch.proprio)
         table = self.llm.get_input_embeddings()
-        seqs, labels = [], []
+        seqs, labels, last = [], [], []
         for parts, tgt in zip(batch.prompts, batch.targets, strict=True):
             prompt = self.embed_parts(parts, img, prop)
+            last.append(len(prompt) - 1)
             t = torch.as_tensor(tgt, dtype=torch.long, device=self.device)
             seqs.append(torch.cat([prompt, table(t)], dim=0))
             labels.append(torch.cat([torch.full((len(prompt),), IGNORE, device=self.device), t]))
@@ -154,6 +169,13 @@ class VLASModel(nn.Module):
         logits = self.llm.lm_head(hidden[:, :-1][where])  # (n_targets, vocab)
         gold = gold[where]
         loss = F.cross_entropy(logits.float(), gold)
+        out = {}
+        if self.goal_head is not None and batch.goal is not None:
+            rows = torch.arange(len(last), device=self.device)
+            pred = self.goal_head(hidden[rows, torch.as_tensor(last, device=self.device)]).float()
+            goal_loss = F.smooth_l1_loss(pred, batch.goal.to(self.device) / GOAL_SCALE)
+            loss = loss + self.cfg.goal_weight * goal_loss
+            out["goal_loss"] = goal_loss.detach()
         with torch.no_grad():
             pred = logits.argmax(-1)
             is_act = (gold >= self.action_lo) & (gold <= self.action_hi)
@@ -162,7 +184,7 @@ class VLASModel(nn.Module):
                 if is_act.any()
                 else torch.tensor(float("nan"))
             )
-        return {"loss": loss, "action_acc": acc}
+        return {"loss": loss, "action_acc": acc, **out}
 
     # ---- inference -------------------------------------------------------------------
     @torch.no_grad()

@@ -92,6 +92,9 @@ class VLASProcessor:
         self._m = {m: tokenizer.encode(m) for m in MARKERS}
         self._p_mean = torch.tensor(stats.proprio_mean, dtype=torch.float32)
         self._p_std = torch.tensor(stats.proprio_std, dtype=torch.float32)
+        names = [*cfg.proprio_joints, *(["tcp"] * 6 if cfg.proprio_tcp else [])]
+        keep = set(names if cfg.proprio_keep is None else cfg.proprio_keep)
+        self._p_keep = torch.tensor([n in keep for n in names], dtype=torch.float32)
 
     def _text(self, *pieces: list[int]) -> Part:
         return Part("text", [i for p in pieces for i in p])
@@ -165,4 +168,4 @@ class VLASProcessor:
         q = torch.as_tensor(np.asarray(joints, dtype=np.float32).reshape(-1))
         if q.shape[0] != self.cfg.proprio_dim:
             raise ValueError(f"proprio: expected {self.cfg.proprio_dim} values, got {q.shape[0]}")
-        return (q - self._p_mean) / self._p_std
+        return (q - self._p_mean) / self._p_std * self._p_keep

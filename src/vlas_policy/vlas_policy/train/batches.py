@@ -13,7 +13,9 @@ The interface (vlas_policy.data.loader provides exactly these; tests build them 
 Frozen Whisper states are computed once per clip (keyed by clip_id, the first 16 hex of the
 sha256 of the WAV bytes) into an HDF5 `SpeechStore`, so training never runs the encoder
 twice for a clip. Demo steps are flattened into an in-memory `StepTable`; the step t sample
-is (views at t, proprio at t) -> (actions t..t+r-1, done = the episode ends in this chunk).
+is (views at t, proprio at t) -> (actions t..t+r-1, done = the episode ends in this chunk),
+with the auxiliary goal: the offset from the TCP at t to the TCP where the gripper command
+next changes (`goal_offsets`).
 """
 
 from __future__ import annotations
@@ -89,6 +91,18 @@ def encoder_tag(speech_cfg) -> str:
     return f"{speech_cfg.backend}:{speech_cfg.path or 'whisper-base'}:trim={speech_cfg.trim_to_utterance}"
 
 
+def goal_offsets(tcp_xyz: np.ndarray, gripper_cmd: np.ndarray) -> np.ndarray:
+    """(T, 3) m per step: TCP position at the next step whose gripper command differs in sign
+    from the one before (the grasp or release point), or at the last step, minus the TCP now."""
+    tcp = np.asarray(tcp_xyz, dtype=np.float64)
+    sign = np.sign(np.asarray(gripper_cmd, dtype=np.float64))
+    events = np.flatnonzero(sign[1:] != sign[:-1]) + 1
+    n = len(tcp)
+    nxt = np.searchsorted(events, np.arange(n), side="right")  # first event strictly after t
+    target = np.append(events, n - 1)[nxt]
+    return (tcp[target] - tcp).astype(np.float32)
+
+
 @dataclass
 class StepTable:
     """Every demo step flattened: arrays indexed by global step, texts per episode."""
@@ -97,6 +111,7 @@ class StepTable:
     proprio: np.ndarray  # (N, P) float32
     chunks: np.ndarray  # (N, r, 7) float32
     done: np.ndarray  # (N,) bool
+    goal: np.ndarray  # (N, 3) float32 m: goal_offsets per episode
     episode: np.ndarray  # (N,) int: index into the per-episode lists
     instruction: list[str]
     knowledge: list[str]
@@ -114,7 +129,10 @@ class StepTable:
 
         `episodes` may be a lazy iterable: each episode's views are stacked at the model's
         resolution (`proc.image`) as it is read, so the raw frames are never all in memory."""
-        cols: dict[str, list] = {k: [] for k in ("i", "p", "c", "d", "e")}
+        if not proc.cfg.proprio_tcp:
+            raise ValueError("the goal offsets need the TCP pose in proprio (proprio_tcp)")
+        j = len(proc.cfg.proprio_joints)
+        cols: dict[str, list] = {k: [] for k in ("i", "p", "c", "d", "g", "e")}
         instr, know, clips, wavs = [], [], [], {}
         for ep in episodes:
             if robot is not None and ep.meta.get("robot", robot) != robot:
@@ -129,6 +147,7 @@ class StepTable:
                 np.stack([proc.image(ep.static_rgb[t], ep.gripper_rgb[t]) for t in range(n)])
             )
             cols["p"].append(np.stack([ep.proprio(t) for t in range(n)]))
+            cols["g"].append(goal_offsets(cols["p"][-1][:, j : j + 3], ep.actions[:, 6]))
             cols["c"].append(np.stack([ep.action_chunk(t, r) for t in range(n)]))
             cols["d"].append(np.arange(n) + r >= n)
             cols["e"].append(np.full(n, e))
@@ -137,7 +156,7 @@ class StepTable:
         cat = {k: np.concatenate(v) for k, v in cols.items()}
         return cls(
             cat["i"], cat["p"].astype(np.float32), cat["c"].astype(np.float32),
-            cat["d"].astype(bool), cat["e"], instr, know, clips, wavs,
+            cat["d"].astype(bool), cat["g"].astype(np.float32), cat["e"], instr, know, clips, wavs,
         )  # fmt: skip
 
 
@@ -166,7 +185,8 @@ def robot_batch(
         targets.append(proc.action_targets(table.chunks[j], bool(table.done[j])))
         pixels.append(proc.pixels_from_image(table.image[j]))
         proprio.append(proc.proprio(table.proprio[j]))
-    return Batch(prompts, targets, torch.stack(pixels), torch.stack(proprio))
+    goal = torch.from_numpy(table.goal[np.asarray(idx)])
+    return Batch(prompts, targets, torch.stack(pixels), torch.stack(proprio), goal)
 
 
 def speech_text_batch(samples: Sequence, proc: VLASProcessor, store: SpeechStore) -> Batch:

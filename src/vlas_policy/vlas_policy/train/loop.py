@@ -45,6 +45,8 @@ class TrainConfig:
     warmup_ratio: float = 0.03
     grad_clip: float = 1.0
     speech_fraction: float = 0.5  # robot stage: share of samples given as speech
+    goal_weight: float = 0.0  # robot and vla stages: the auxiliary goal loss (VLASConfig)
+    proprio_keep: list[str] | None = None  # robot and vla: VLASConfig.proprio_keep; None: keep
     seed: int = 0
     ckpt_every: int = 200
     eval_every: int = 100
@@ -62,6 +64,7 @@ class TrainConfig:
         check(0 < self.lr < 1, "lr", "in (0, 1)")
         check(0 <= self.warmup_ratio < 1, "warmup_ratio", "in [0, 1)")
         check(0 <= self.speech_fraction <= 1, "speech_fraction", "in [0, 1]")
+        check(self.goal_weight >= 0, "goal_weight", "must be >= 0")
         check(self.ckpt_every >= 1, "ckpt_every", "must be >= 1")
         check(self.eval_every >= 1, "eval_every", "must be >= 1")
         check(self.threads >= 1, "threads", "must be >= 1")
@@ -173,6 +176,8 @@ def train(
             "loss": float(out_["loss"].detach()),
             "lr": opt.param_groups[0]["lr"],
         }
+        if "goal_loss" in out_:
+            rec["goal_loss"] = float(out_["goal_loss"])
         if not math.isnan(float(out_["action_acc"])):
             rec["action_acc"] = float(out_["action_acc"])
         if eval_batches and ((step + 1) % cfg.eval_every == 0 or step + 1 == cfg.steps):

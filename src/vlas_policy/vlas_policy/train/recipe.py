@@ -3,10 +3,13 @@
     python -m vlas_policy.train.recipe --data data --out runs/default \
         --export src/vlas_policy/checkpoints/default
 
-    text (0) ----------------------------------> vla (the text-only baseline)
-    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III)      = VLAS
+    text (0) ----------------------------------> vla ------> vla_goal     (the text-only VLA)
+    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) --> robot_goal
 
-The VLA trains with the same steps, batch and lr as the robot stage. The two branches run
+Stage III runs in two parts: `robot` on the action tokens alone, then `robot_goal` from it
+with the auxiliary goal loss added (VLASConfig.goal_weight; goal_steps at goal_lr) and the
+arm's pose hidden from the network (VLASConfig.proprio_keep = goal_proprio_keep). The VLA
+trains with the same steps, batch and lr in both parts. The two branches run
 at the same time as two processes (one thread each, 2 cores); the prefill encodes every
 demo clip with the frozen Whisper once, beside the text stage. With --demo-only (the
 default, for the 2-core budget) stages 0 and I read only the demos' texts and clips and
@@ -41,6 +44,10 @@ class RecipeConfig:
     robot_steps: int = 3000
     batch_size: int = 16
     robot_lr: float = 6e-4
+    goal_steps: int = 7000  # stage III's second part, with the auxiliary goal loss
+    goal_lr: float = 3e-4
+    goal_weight: float = 1.0
+    goal_proprio_keep: str = "gripper_finger_joint"  # space-separated; "all" keeps every one
     speech_fraction: float = 0.5
     seed: int = 0
     threads: int = 1  # per branch
@@ -49,8 +56,8 @@ class RecipeConfig:
     demo_only: bool = True  # stage 0/I on the demos' texts and clips only, no stage II (CPU)
 
     def __post_init__(self):
-        for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "batch_size",
-                     "ckpt_every"):  # fmt: skip
+        for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
+                     "batch_size", "ckpt_every"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)}: must be >= 0")
 
@@ -63,7 +70,8 @@ def finished(out: Path, steps: int) -> bool:
     return json.loads(progress.read_text())["step"] >= steps
 
 
-def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None) -> list[str]:
+def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None,
+              goal=False) -> list[str]:  # fmt: skip
     cmd = [sys.executable, "-m", "vlas_policy.train.run", "--stage", stage, "--data", str(data),
            "--out", str(out), "--steps", str(steps), "--batch-size", str(rc.batch_size),
            "--seed", str(rc.seed), "--threads", str(rc.threads), "--speech-store", str(store),
@@ -73,6 +81,9 @@ def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None) -
         cmd += ["--init-from", str(init)]
     if lr:
         cmd += ["--lr", str(lr)]
+    if goal:
+        cmd += ["--goal-weight", str(rc.goal_weight), "--proprio-keep",
+                *rc.goal_proprio_keep.split()]  # fmt: skip
     if rc.bf16:
         cmd.append("--bf16")
     if rc.demo_only:
@@ -144,9 +155,13 @@ def run_recipe(rc: RecipeConfig, data: Path, out: Path) -> dict:
     (out / "recipe.json").write_text(json.dumps(asdict(rc), indent=2) + "\n")
     store = out / "speech_states.h5"
 
-    def stage(name, init, steps, lr=None, after=None) -> Stage:
-        cmd = stage_cmd(name, rc, data, out / name, init, store, steps, lr)
+    def stage(name, init, steps, lr=None, after=None, kind=None, goal=False) -> Stage:
+        """Stage `kind` (default: `name`) of train.run, in `<out>/<name>`."""
+        cmd = stage_cmd(kind or name, rc, data, out / name, init, store, steps, lr, goal)
         return Stage(name, cmd, out / name, steps, after)
+
+    def goal(kind: str) -> Stage:
+        return stage(f"{kind}_goal", out / kind, rc.goal_steps, rc.goal_lr, kind=kind, goal=True)
 
     text = (out / "text", rc.text_steps)
     prefill = Stage("prefill", [sys.executable, "-m", "vlas_policy.train.prefill", "--data",
@@ -159,6 +174,9 @@ def run_recipe(rc: RecipeConfig, data: Path, out: Path) -> dict:
     vlas.append(stage("robot", prev, rc.robot_steps, rc.robot_lr))
     vla = [stage("text", None, rc.text_steps),
            stage("vla", text[0], rc.robot_steps, rc.robot_lr)]  # fmt: skip
+    if rc.goal_steps:
+        vlas.append(goal("robot"))
+        vla.append(goal("vla"))
     branches = [Branch("vla", vla, out), Branch("vlas", vlas, out)]
     start = time.monotonic()
     while any([b.poll() for b in branches]):  # a list: every branch advances each pass
@@ -200,8 +218,9 @@ def main(argv=None) -> int:
     timings = run_recipe(rc, a.data, a.out)
     print(json.dumps(timings))
     if a.export:
-        export(a.out / "robot", a.export)
-        print(f"exported {a.out / 'robot'} -> {a.export}")
+        final = a.out / ("robot_goal" if rc.goal_steps else "robot")
+        export(final, a.export)
+        print(f"exported {final} -> {a.export}")
     return 0
 
 

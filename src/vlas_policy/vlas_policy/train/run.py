@@ -202,7 +202,11 @@ def run(
             _fill(store, [*table.wavs.values(), *(vt.wavs.values() if vt else [])], mcfg, cfg,
                   progress)  # fmt: skip
         proc.stats = NormStats.from_data(table.proprio, table.chunks[:, 0])
+        if cfg.proprio_keep is not None:
+            mcfg.proprio_keep = None if cfg.proprio_keep == ["all"] else cfg.proprio_keep
+            mcfg.__post_init__()
         proc = VLASProcessor(mcfg, proc.tok, proc.stats)
+        model.enable_goal_head(cfg.goal_weight)
         frac = cfg.speech_fraction if cfg.stage == "robot" else 0.0
 
         def make(step):
@@ -242,6 +246,11 @@ def main(argv=None) -> int:
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--lr", type=float, default=None)
     ap.add_argument("--speech-fraction", type=float, default=0.5)
+    ap.add_argument("--proprio-keep", nargs="+", default=None, metavar="NAME",
+                    help="robot/vla: proprio entries the model sees (VLASConfig.proprio_keep); "
+                         "'all' for every one; default: as the --init-from checkpoint")  # fmt: skip
+    ap.add_argument("--goal-weight", type=float, default=0.0,
+                    help="robot/vla: weight of the auxiliary goal loss (VLASConfig.goal_weight)")  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--ckpt-every", type=int, default=200)
     ap.add_argument("--eval-every", type=int, default=100)
@@ -253,7 +262,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     cfg = TrainConfig(
         stage=a.stage, out_dir=a.out, init_from=a.init_from, steps=a.steps, batch_size=a.batch_size,
-        lr=a.lr or DEFAULT_LR[a.stage], speech_fraction=a.speech_fraction, seed=a.seed,
+        lr=a.lr or DEFAULT_LR[a.stage], speech_fraction=a.speech_fraction,
+        goal_weight=a.goal_weight, proprio_keep=a.proprio_keep, seed=a.seed,
         ckpt_every=a.ckpt_every, eval_every=a.eval_every, threads=a.threads, bf16=a.bf16,
     )  # fmt: skip
     if a.synthetic:
