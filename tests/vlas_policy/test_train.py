@@ -20,8 +20,9 @@ def corpus():
 
 
 def cfg(out, stage="robot", steps=4, **kw):
-    return TrainConfig(stage=stage, out_dir=str(out), steps=steps, batch_size=4, threads=1,
-                       ckpt_every=2, eval_every=2, **kw)  # fmt: skip
+    kw = {"batch_size": 4, **kw}
+    return TrainConfig(stage=stage, out_dir=str(out), steps=steps, threads=1, ckpt_every=2,
+                       eval_every=2, **kw)  # fmt: skip
 
 
 def test_every_stage_chains_and_writes_its_files(corpus, tmp_path):
@@ -70,3 +71,21 @@ def test_goal_weight_adds_a_trained_goal_head(corpus, tmp_path):
     assert all(np.isfinite(r["goal_loss"]) for r in log)
     model, _ = load_checkpoint(tmp_path / "g")
     assert model.cfg.goal_weight == 0.5 and model.goal_head is not None
+
+
+def test_relabeled_rows_join_the_robot_stage_without_goals(corpus, tmp_path):
+    from vlas_policy.train.relabel import save
+
+    rng = np.random.default_rng(0)
+    n_scenes, n = 2, 6
+    save({
+        "static": rng.integers(0, 255, (n_scenes, 64, 64, 3), dtype=np.uint8),
+        "gripper": rng.integers(0, 255, (n_scenes, 64, 64, 3), dtype=np.uint8),
+        "proprio": rng.standard_normal((n_scenes, N_JOINTS + 6)).astype(np.float32),
+        "episode": np.array([100, 101]), "scene": np.arange(n) % n_scenes,
+        "chunk": rng.uniform(-1, 1, (n, 5, 7)).astype(np.float32),
+        "instruction": np.array(["lift the red block"] * n), "knowledge": np.array([""] * n),
+    }, tmp_path / "r.npz")  # fmt: skip
+    log = run(cfg(tmp_path / "rl", goal_weight=1.0, relabel=str(tmp_path / "r.npz"), batch_size=8),
+              corpus, speech_store=tmp_path / "s.h5", progress=False)  # fmt: skip
+    assert len(log) == 4 and all(np.isfinite(r["loss"]) for r in log)

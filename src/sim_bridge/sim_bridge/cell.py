@@ -77,6 +77,13 @@ class SimCell:
         self.steps = 0
         return task
 
+    def rehome(self, task: Task | None) -> None:
+        """Robot home and a new task on the scene as it stands (the objects are not moved)."""
+        self.world.reset_robot()
+        self.set_task(task)
+        self.target = self.world.tcp_pose()
+        self.steps = 0
+
     def _sample(self, seed: int, family: str) -> Task:
         """A task of `family` for the scene of `seed`; a scene where the family has no
         feasible task (a push with every path blocked: ~3% of seeds) is redrawn from a
@@ -97,8 +104,11 @@ class SimCell:
         self.task = task
         self.monitor = None if task is None else TaskMonitor(task, self.scene)
 
-    def step_action(self, action: np.ndarray) -> IkResult:
-        """Apply one relative action for 1 / action_rate_hz s; returns the IK result used."""
+    def step_action(self, action: np.ndarray, physics: bool = True) -> IkResult:
+        """Apply one relative action for 1 / action_rate_hz s; returns the IK result used.
+
+        physics=False teleports the arm to the IK solution instead (no time passes, nothing
+        is touched): a cheap kinematic preview of moves in free space."""
         from vlas_description.ee_action import apply_action
 
         a = check_action(action)
@@ -107,6 +117,9 @@ class SimCell:
         res = self.world.kin.ik(self.target, q)
         grip = self.robot.gripper_open if gripper_open(a) else self.robot.gripper_closed
         # Best effort: DLS returns the closest reachable joints even when it does not converge.
+        if not physics:
+            self.world.reset_robot(res.q, grip)
+            return res
         self.world.set_joint_targets(res.q, grip)
         self.world.step(self.substeps)
         self.steps += 1

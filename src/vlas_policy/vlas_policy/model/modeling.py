@@ -68,7 +68,7 @@ class Batch:
     targets: list[list[int]]
     pixels: torch.Tensor | None  # (N_img, 3, S, S)
     proprio: torch.Tensor | None  # (N_prop, P)
-    goal: torch.Tensor | None = None  # (B, 3) m: TCP -> next gripper event (robot steps)
+    goal: torch.Tensor | None = None  # (B, 3) m: TCP -> next gripper event; NaN rows: none
 
 
 class VLASModel(nn.Module):
@@ -171,11 +171,14 @@ class VLASModel(nn.Module):
         loss = F.cross_entropy(logits.float(), gold)
         out = {}
         if self.goal_head is not None and batch.goal is not None:
-            rows = torch.arange(len(last), device=self.device)
-            pred = self.goal_head(hidden[rows, torch.as_tensor(last, device=self.device)]).float()
-            goal_loss = F.smooth_l1_loss(pred, batch.goal.to(self.device) / GOAL_SCALE)
-            loss = loss + self.cfg.goal_weight * goal_loss
-            out["goal_loss"] = goal_loss.detach()
+            goal = batch.goal.to(self.device)
+            rows = torch.isfinite(goal).all(dim=1).nonzero()[:, 0]  # NaN: no goal for this row
+            if len(rows):
+                at = torch.as_tensor(last, device=self.device)[rows]
+                pred = self.goal_head(hidden[rows, at]).float()
+                goal_loss = F.smooth_l1_loss(pred, goal[rows] / GOAL_SCALE)
+                loss = loss + self.cfg.goal_weight * goal_loss
+                out["goal_loss"] = goal_loss.detach()
         with torch.no_grad():
             pred = logits.argmax(-1)
             is_act = (gold >= self.action_lo) & (gold <= self.action_hi)

@@ -160,6 +160,18 @@ class StepTable:
         )  # fmt: skip
 
 
+def concat_tables(a: StepTable, b: StepTable) -> StepTable:
+    """The steps of `a` then `b` (b's episode indices moved past a's)."""
+    off = len(a.instruction)
+    return StepTable(
+        np.concatenate([a.image, b.image]), np.concatenate([a.proprio, b.proprio]),
+        np.concatenate([a.chunks, b.chunks]), np.concatenate([a.done, b.done]),
+        np.concatenate([a.goal, b.goal]), np.concatenate([a.episode, b.episode + off]),
+        a.instruction + b.instruction, a.knowledge + b.knowledge, a.clip + b.clip,
+        {**a.wavs, **b.wavs},
+    )  # fmt: skip
+
+
 def robot_batch(
     table: StepTable,
     idx: Sequence[int],

@@ -47,6 +47,7 @@ class TrainConfig:
     speech_fraction: float = 0.5  # robot stage: share of samples given as speech
     goal_weight: float = 0.0  # robot and vla stages: the auxiliary goal loss (VLASConfig)
     proprio_keep: list[str] | None = None  # robot and vla: VLASConfig.proprio_keep; None: keep
+    relabel: str | None = None  # robot and vla: home-pose relabeled samples (train/relabel.py)
     seed: int = 0
     ckpt_every: int = 200
     eval_every: int = 100

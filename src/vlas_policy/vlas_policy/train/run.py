@@ -37,6 +37,7 @@ from vlas_policy.model.tokenizer import TextTokenizer
 from vlas_policy.train.batches import (
     SpeechStore,
     StepTable,
+    concat_tables,
     encoder_tag,
     robot_batch,
     speech_text_batch,
@@ -198,6 +199,11 @@ def run(
         vt = (
             StepTable.from_episodes((eps[i] for i in val_i), r, proc, mcfg.robot) if val_i else None
         )
+        if cfg.relabel:
+            from vlas_policy.train.relabel import load_table
+
+            held = {int(eps[i].meta.get("episode", -1)) for i in val_i}
+            table = concat_tables(table, load_table(Path(cfg.relabel), proc, held))
         if store is not None:
             _fill(store, [*table.wavs.values(), *(vt.wavs.values() if vt else [])], mcfg, cfg,
                   progress)  # fmt: skip
@@ -249,6 +255,8 @@ def main(argv=None) -> int:
     ap.add_argument("--proprio-keep", nargs="+", default=None, metavar="NAME",
                     help="robot/vla: proprio entries the model sees (VLASConfig.proprio_keep); "
                          "'all' for every one; default: as the --init-from checkpoint")  # fmt: skip
+    ap.add_argument("--relabel", default=None, metavar="NPZ",
+                    help="robot/vla: add home-pose relabeled samples (vlas_policy.train.relabel)")
     ap.add_argument("--goal-weight", type=float, default=0.0,
                     help="robot/vla: weight of the auxiliary goal loss (VLASConfig.goal_weight)")  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
@@ -263,7 +271,8 @@ def main(argv=None) -> int:
     cfg = TrainConfig(
         stage=a.stage, out_dir=a.out, init_from=a.init_from, steps=a.steps, batch_size=a.batch_size,
         lr=a.lr or DEFAULT_LR[a.stage], speech_fraction=a.speech_fraction,
-        goal_weight=a.goal_weight, proprio_keep=a.proprio_keep, seed=a.seed,
+        goal_weight=a.goal_weight, proprio_keep=a.proprio_keep, relabel=a.relabel,
+        seed=a.seed,
         ckpt_every=a.ckpt_every, eval_every=a.eval_every, threads=a.threads, bf16=a.bf16,
     )  # fmt: skip
     if a.synthetic:
