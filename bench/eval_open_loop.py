@@ -8,7 +8,9 @@ For every --stride-th episode (text instructions, so no Whisper run is needed) a
 recorded views, proprio, instruction and knowledge; its first chunk is decoded with the
 shared token scheme and compared with the expert's next r actions. Prints the mean absolute
 error per action dimension beside that of always predicting 0 (a policy that learned nothing
-about where to go). Closed-loop success needs the first well below the second.
+about where to go). Closed-loop success needs the first well below the second, and above
+all at the home pose (t = 0, printed apart): there the arm's pose says nothing about the
+task, so that row shows whether the views and the instruction are used at all.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(a.threads)
     policy = VLASPolicy.from_checkpoint(a.vlas)
     data = DemoDataset(a.data)
-    err, zero = [], []
+    err, zero, home = [], [], []
     for j in range(0, len(data), a.stride):
         ep = data[j]
         if ep.modality != "text":
@@ -54,17 +56,21 @@ def main(argv=None) -> int:
             true = ep.action_chunk(t, policy.r)
             err.append(np.abs(pred - true).mean(0))
             zero.append(np.abs(true).mean(0))
+            home.append(t == 0)
         if len(err) >= a.max_samples:
             break
-    e, z = np.mean(err, 0), np.mean(zero, 0)
-    print(f"{len(err)} observations from {a.data} (text instructions); mean |error| per dimension")
-    print(f"{'':<10}" + "".join(f"{d:>8}" for d in DIMS))
-    print(f"{'policy':<10}" + "".join(f"{v:>8.3f}" for v in e))
-    print(f"{'zero':<10}" + "".join(f"{v:>8.3f}" for v in z))
+    err, zero, home = np.array(err), np.array(zero), np.array(home)
+    out = {"n": len(err), "n_home": int(home.sum())}
+    for key, rows in (("policy", err), ("zero", zero)):
+        out[key] = dict(zip(DIMS, rows.mean(0).round(4).tolist(), strict=True))
+        out[f"{key}_home"] = dict(zip(DIMS, rows[home].mean(0).round(4).tolist(), strict=True))
+    print(f"{len(err)} observations from {a.data} (text instructions), {home.sum()} at the home "
+          f"pose (t = 0); mean |error| per dimension")  # fmt: skip
+    print(f"{'':<14}" + "".join(f"{d:>8}" for d in DIMS))
+    for key in ("policy", "zero", "policy_home", "zero_home"):
+        print(f"{key:<14}" + "".join(f"{out[key][d]:>8.3f}" for d in DIMS))
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
-        out = {"n": len(err), "policy": dict(zip(DIMS, e.round(4).tolist(), strict=True)),
-               "zero": dict(zip(DIMS, z.round(4).tolist(), strict=True))}  # fmt: skip
         a.json.write_text(json.dumps(out, indent=1))
     return 0
 

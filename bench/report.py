@@ -186,11 +186,13 @@ def section_eval(r: dict) -> list[str]:
 
 def section_open_loop(r: dict) -> list[str]:
     dims = list(r["policy"])
-    rows = [[name, *(f"{r[key][d]:.3f}" for d in dims)]
-            for name, key in (("policy", "policy"), ("always 0", "zero"))]  # fmt: skip
+    names = (("policy", "policy"), ("always 0", "zero"), ("policy, home pose", "policy_home"),
+             ("always 0, home pose", "zero_home"))  # fmt: skip
+    rows = [[name, *(f"{r[key][d]:.3f}" for d in dims)] for name, key in names if key in r]
     return [ran("open_loop"), "",
             f"Mean absolute error of the first chunk against the expert's next actions, "
-            f"{r['n']} observations (actions in [-1, 1]):", "",
+            f"{r['n']} observations (actions in [-1, 1]), {r.get('n_home', 0)} of them at the "
+            f"home pose (t = 0, where only the views and the instruction tell where to go):", "",
             *md_table(["", *dims], rows), ""]  # fmt: skip
 
 

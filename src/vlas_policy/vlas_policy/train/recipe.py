@@ -7,9 +7,10 @@
     speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) --> robot_goal
 
 Stage III runs in two parts: `robot` on the action tokens alone, then `robot_goal` from it
-with the auxiliary goal loss added (VLASConfig.goal_weight; goal_steps at goal_lr) and the
-arm's pose hidden from the network (VLASConfig.proprio_keep = goal_proprio_keep). The VLA
-trains with the same steps, batch and lr in both parts. The two branches run
+with the auxiliary goal loss added (VLASConfig.goal_weight; goal_steps at goal_lr), the arm's
+pose hidden from the network (VLASConfig.proprio_keep = goal_proprio_keep) and the home-pose
+relabeled samples (train/relabel.py, made once into `<out>/relabel.npz` before the branches
+start). The VLA trains with the same steps, batch and lr in both parts. The two branches run
 at the same time as two processes (one thread each, 2 cores); the prefill encodes every
 demo clip with the frozen Whisper once, beside the text stage. With --demo-only (the
 default, for the 2-core budget) stages 0 and I read only the demos' texts and clips and
@@ -34,6 +35,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from vlas_policy.model.checkpoint import FILES
+
+RELABEL = "relabel.npz"  # in the recipe's out directory
 
 
 @dataclass
@@ -83,7 +86,7 @@ def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None,
         cmd += ["--lr", str(lr)]
     if goal:
         cmd += ["--goal-weight", str(rc.goal_weight), "--proprio-keep",
-                *rc.goal_proprio_keep.split()]  # fmt: skip
+                *rc.goal_proprio_keep.split(), "--relabel", str(Path(out).parent / RELABEL)]  # fmt: skip
     if rc.bf16:
         cmd.append("--bf16")
     if rc.demo_only:
@@ -179,12 +182,18 @@ def run_recipe(rc: RecipeConfig, data: Path, out: Path) -> dict:
         vla.append(goal("vla"))
     branches = [Branch("vla", vla, out), Branch("vlas", vlas, out)]
     start = time.monotonic()
+    if rc.goal_steps and not (out / RELABEL).exists():
+        cmd = [sys.executable, "-m", "vlas_policy.train.relabel", "--data", str(data / "demos"),
+               "--out", str(out / RELABEL), "--seed", str(rc.seed)]  # fmt: skip
+        with open(out / "relabel.log", "a") as log:
+            subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, check=True)
+    relabel_s = round(time.monotonic() - start, 1)
     while any([b.poll() for b in branches]):  # a list: every branch advances each pass
         time.sleep(2.0)
     failed = [b.failed for b in branches if b.failed]
     if failed:
         raise RuntimeError("; ".join(failed))
-    timings = {k: v for b in branches for k, v in b.timings.items()}
+    timings = {"relabel": relabel_s, **{k: v for b in branches for k, v in b.timings.items()}}
     timings["total_wall_s"] = round(time.monotonic() - start, 1)
     old = json.loads((out / "timings.json").read_text()) if (out / "timings.json").exists() else {}
     runs = [*old.get("runs", []), timings]

@@ -255,8 +255,12 @@ def main(argv=None) -> int:
     ap.add_argument("--proprio-keep", nargs="+", default=None, metavar="NAME",
                     help="robot/vla: proprio entries the model sees (VLASConfig.proprio_keep); "
                          "'all' for every one; default: as the --init-from checkpoint")  # fmt: skip
-    ap.add_argument("--relabel", default=None, metavar="NPZ",
-                    help="robot/vla: add home-pose relabeled samples (vlas_policy.train.relabel)")
+    ap.add_argument(
+        "--relabel",
+        default=None,
+        metavar="NPZ",
+        help="robot/vla: add home-pose relabeled samples (vlas_policy.train.relabel)",
+    )
     ap.add_argument("--goal-weight", type=float, default=0.0,
                     help="robot/vla: weight of the auxiliary goal loss (VLASConfig.goal_weight)")  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
