@@ -3,10 +3,11 @@
     python -m vlas_policy.train.recipe --data data --out runs/default \
         --export src/vlas_policy/checkpoints/default
 
-    text (0) ----------------------------------> vla ------> vla_goal     (the text-only VLA)
-    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) --> robot_goal
+    text (0) ----------------------------------> vla ------> [vla_goal]     (the text-only VLA)
+    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) --> [robot_goal]
 
-Stage III runs in two parts: `robot` on the action tokens alone, then `robot_goal` from it
+With --goal-steps N (0 by default, which is how the shipped checkpoint was made), stage III
+runs in two parts: `robot` on the action tokens alone, then `robot_goal` from it
 with the auxiliary goal loss added (VLASConfig.goal_weight; goal_steps at goal_lr), the arm's
 pose hidden from the network (VLASConfig.proprio_keep = goal_proprio_keep) and the home-pose
 relabeled samples (train/relabel.py, made once into `<out>/relabel.npz` before the branches
@@ -47,7 +48,7 @@ class RecipeConfig:
     robot_steps: int = 3000
     batch_size: int = 16
     robot_lr: float = 6e-4
-    goal_steps: int = 7000  # stage III's second part, with the auxiliary goal loss
+    goal_steps: int = 0  # stage III's second part, with the auxiliary goal loss
     goal_lr: float = 3e-4
     goal_weight: float = 1.0
     goal_proprio_keep: str = "gripper_finger_joint"  # space-separated; "all" keeps every one
