@@ -199,6 +199,7 @@ def run(
         vt = (
             StepTable.from_episodes((eps[i] for i in val_i), r, proc, mcfg.robot) if val_i else None
         )
+        stats = NormStats.from_data(table.proprio, table.chunks[:, 0])  # the demo steps only
         if cfg.relabel:
             from vlas_policy.train.relabel import load_table
 
@@ -207,7 +208,7 @@ def run(
         if store is not None:
             _fill(store, [*table.wavs.values(), *(vt.wavs.values() if vt else [])], mcfg, cfg,
                   progress)  # fmt: skip
-        proc.stats = NormStats.from_data(table.proprio, table.chunks[:, 0])
+        proc.stats = stats
         if cfg.proprio_keep is not None:
             mcfg.proprio_keep = None if cfg.proprio_keep == ["all"] else cfg.proprio_keep
             mcfg.__post_init__()
