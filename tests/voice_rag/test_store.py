@@ -110,6 +110,24 @@ def test_export_import_round_trip(tmp_path):
             b.import_json({"speakers": []}, mean_centroid, "m")
 
 
+def test_a_replacing_import_that_fails_midway_changes_nothing(tmp_path):
+    with ProfileStore(tmp_path / "a.db") as a:
+        a.add_features("alice", feats(4), mean_centroid, "m")
+        a.add_knowledge("alice", Ownership("red block", "block"))
+        data = json.loads(json.dumps(a.export_json()))
+        data["speakers"][0]["knowledge"] = {"ownership": [{"object": "blue cup", "alias": "cup"}]}
+
+        def failing(x):
+            raise RuntimeError("killed mid-import")
+
+        with pytest.raises(RuntimeError):
+            a.import_json(data, failing, "m", replace=True)  # delete ran, then the add failed
+        assert len(a.features("alice")) == 4  # the delete was rolled back with it
+        assert render_knowledge(a.knowledge("alice")) == "my block is the red block."
+        a.import_json(data, mean_centroid, "m", replace=True)
+        assert render_knowledge(a.knowledge("alice")) == "my cup is the blue cup."
+
+
 WRITER = textwrap.dedent(
     """
     import sys, time, numpy as np

@@ -99,6 +99,7 @@ class ProfileStore:
         self.path = Path(path).expanduser()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.db = sqlite3.connect(self.path, timeout=timeout_s, isolation_level=None)
+        self._tx_depth = 0
         self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("PRAGMA synchronous=FULL")
         self.db.execute("PRAGMA foreign_keys=ON")
@@ -121,7 +122,7 @@ class ProfileStore:
 
     def migrate(self) -> None:
         """Apply each missing migration in its own transaction, in order."""
-        with self._tx():
+        with self.transaction():
             version = self.schema_version
             if version > SCHEMA_VERSION:
                 raise StoreError(
@@ -132,18 +133,26 @@ class ProfileStore:
                 MIGRATIONS[v](self.db)
                 self.db.execute(f"PRAGMA user_version={v}")
 
-    def _tx(self):
-        """BEGIN IMMEDIATE ... COMMIT (ROLLBACK on error): writers queue instead of failing."""
+    def transaction(self):
+        """BEGIN IMMEDIATE ... COMMIT (ROLLBACK on error): writers queue instead of failing.
+
+        Nested uses join the outermost one, so several writes (a replace: delete, then add)
+        commit together or not at all, whatever kills the process in between."""
         store = self
 
         class _Tx:
             def __enter__(self):
-                store.db.execute("BEGIN IMMEDIATE")
+                if store._tx_depth == 0:
+                    store.db.execute("BEGIN IMMEDIATE")
+                store._tx_depth += 1
 
             def __exit__(self, exc_type, exc, tb):
-                store.db.execute("ROLLBACK" if exc_type else "COMMIT")
+                store._tx_depth -= 1
+                if store._tx_depth == 0:
+                    store.db.execute("ROLLBACK" if exc_type else "COMMIT")
 
         return _Tx()
+
 
     def data_version(self) -> int:
         """Changes when another connection commits: a cheap 'reload?' check."""
@@ -163,14 +172,14 @@ class ProfileStore:
         return cur.lastrowid
 
     def add_speaker(self, name: str) -> None:
-        with self._tx():
+        with self.transaction():
             self._speaker_id(_name(name), create=True)
 
     def speakers(self) -> list[str]:
         return [r[0] for r in self.db.execute("SELECT name FROM speakers ORDER BY name")]
 
     def delete_speaker(self, name: str) -> None:
-        with self._tx():
+        with self.transaction():
             sid = self._speaker_id(name)
             self.db.execute("DELETE FROM speakers WHERE id=?", (sid,))
 
@@ -193,7 +202,7 @@ class ProfileStore:
             raise StoreError(f"{len(feats)} feature rows but {len(ids)} clip ids")
         if not np.isfinite(feats).all():
             raise StoreError("enrollment features hold non-finite values")
-        with self._tx():
+        with self.transaction():
             sid = self._speaker_id(_name(name), create=True)
             now = time.time()
             self.db.executemany(
@@ -237,7 +246,7 @@ class ProfileStore:
     ) -> list[str]:
         """Rebuild the centroids made by another scoring model; returns the names rebuilt."""
         done = []
-        with self._tx():
+        with self.transaction():
             rows = self.db.execute(
                 "SELECT id, name FROM speakers WHERE model_version IS NOT ? "
                 "AND EXISTS (SELECT 1 FROM enrollments e WHERE e.speaker_id = speakers.id)",
@@ -265,7 +274,7 @@ class ProfileStore:
             kind, key, value = "note", "", " ".join(item.split())
         else:
             raise KnowledgeError(f"not a knowledge entry: {item!r}")
-        with self._tx():
+        with self.transaction():
             sid = self._speaker_id(_name(name), create=True)
             if kind != "note":
                 self.db.execute(
@@ -281,7 +290,7 @@ class ProfileStore:
         """Remove entries of `kind` ('ownership' by alias, 'preference' by key, 'note' by
         text, or 'all'); returns how many were removed."""
         sid = self._speaker_id(name)
-        with self._tx():
+        with self.transaction():
             if kind == "all":
                 cur = self.db.execute("DELETE FROM knowledge WHERE speaker_id=?", (sid,))
             elif kind == "note":
@@ -342,9 +351,14 @@ class ProfileStore:
         model_version: str,
         replace: bool = False,
     ) -> list[str]:
-        """Load an export; an existing speaker is merged into, or replaced with `replace`."""
+        """Load an export in one transaction; an existing speaker is merged into, or replaced
+        with `replace`."""
         if not isinstance(data, dict) or data.get("format") != EXPORT_FORMAT:
             raise StoreError(f"not a {EXPORT_FORMAT} export")
+        with self.transaction():
+            return self._import_speakers(data, centroid_fn, model_version, replace)
+
+    def _import_speakers(self, data, centroid_fn, model_version, replace) -> list[str]:
         names = []
         for sp in data.get("speakers", []):
             name = _name(sp.get("name", ""))

@@ -110,10 +110,11 @@ class VoiceRagNode(Node):
             req = json.loads(msg.data)
             name = req["speaker"]
             knowledge = Knowledge.from_dict(req.get("knowledge", {}))
-            if req.get("replace", False) and name in self.store.speakers():
-                self.store.remove_knowledge(name, "all")
-            for item in [*knowledge.ownership, *knowledge.preferences, *knowledge.notes]:
-                self.store.add_knowledge(name, item)
+            with self.store.transaction():  # a replace commits whole or not at all
+                if req.get("replace", False) and name in self.store.speakers():
+                    self.store.remove_knowledge(name, "all")
+                for item in [*knowledge.ownership, *knowledge.preferences, *knowledge.notes]:
+                    self.store.add_knowledge(name, item)
         except (ValueError, KeyError, TypeError, AttributeError, sqlite3.Error) as exc:
             # json, Knowledge and Store errors are ValueErrors
             self.status("knowledge_rejected", "error", message=repr(exc))
