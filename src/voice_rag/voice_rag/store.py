@@ -153,7 +153,6 @@ class ProfileStore:
 
         return _Tx()
 
-
     def data_version(self) -> int:
         """Changes when another connection commits: a cheap 'reload?' check."""
         return self.db.execute("PRAGMA data_version").fetchone()[0]
