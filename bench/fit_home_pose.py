@@ -1,0 +1,53 @@
+#!/usr/bin/env python3
+"""Can the network fit the home-pose decision at all? Fine-tune on the relabeled rows only.
+
+    python bench/fit_home_pose.py --from runs/default/robot_goal --out runs/diag_home --steps 1500
+    python bench/eval_open_loop.py --vlas runs/diag_home      # rows "home pose"
+
+The relabeled samples (vlas_policy.train.relabel) are exactly the home-pose first chunks of
+the demo scenes, so after this the home rows of the open-loop error measure how well the
+model fits decisions it was trained on. Worse than predicting 0 there means the views as the
+model sees them do not carry (or the tower cannot extract) where the named object is; better
+means the closed-loop failure is one of steps and generalisation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--from", dest="src", required=True, help="checkpoint to start from")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--relabel", type=Path, default=Path("data/relabel.npz"))
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args(argv)
+
+    from vlas_policy.model.checkpoint import load_checkpoint
+    from vlas_policy.train.batches import robot_batch
+    from vlas_policy.train.loop import TrainConfig, train
+    from vlas_policy.train.relabel import load_table
+
+    model, proc = load_checkpoint(a.src)
+    table = load_table(a.relabel, proc)
+    cfg = TrainConfig(stage="robot", out_dir=a.out, steps=a.steps, lr=3e-4, threads=a.threads,
+                      bf16=True, ckpt_every=500, eval_every=a.steps)  # fmt: skip
+
+    def make(step):
+        rng = np.random.default_rng([cfg.seed, step])
+        return robot_batch(table, rng.integers(len(table), size=cfg.batch_size), proc, None, 0.0,
+                           rng)  # fmt: skip
+
+    log = train(cfg, model, proc, list(model.parameters()), make)
+    print(f"{len(log)} steps, last loss {log[-1]['loss']:.3f}; checkpoint in {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
