@@ -75,7 +75,8 @@ def finished(out: Path, steps: int) -> bool:
 
 
 def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None,
-              goal=False) -> list[str]:  # fmt: skip
+              relabel=None) -> list[str]:  # fmt: skip
+    """train.run's command line; `relabel` (the relabeled samples' file) makes it a goal stage."""
     cmd = [sys.executable, "-m", "vlas_policy.train.run", "--stage", stage, "--data", str(data),
            "--out", str(out), "--steps", str(steps), "--batch-size", str(rc.batch_size),
            "--seed", str(rc.seed), "--threads", str(rc.threads), "--speech-store", str(store),
@@ -85,9 +86,9 @@ def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None,
         cmd += ["--init-from", str(init)]
     if lr:
         cmd += ["--lr", str(lr)]
-    if goal:
+    if relabel:
         cmd += ["--goal-weight", str(rc.goal_weight), "--proprio-keep",
-                *rc.goal_proprio_keep.split(), "--relabel", str(Path(out).parent / RELABEL)]  # fmt: skip
+                *rc.goal_proprio_keep.split(), "--relabel", str(relabel)]  # fmt: skip
     if rc.bf16:
         cmd.append("--bf16")
     if rc.demo_only:
@@ -159,13 +160,14 @@ def run_recipe(rc: RecipeConfig, data: Path, out: Path) -> dict:
     (out / "recipe.json").write_text(json.dumps(asdict(rc), indent=2) + "\n")
     store = out / "speech_states.h5"
 
-    def stage(name, init, steps, lr=None, after=None, kind=None, goal=False) -> Stage:
+    def stage(name, init, steps, lr=None, after=None, kind=None, relabel=None) -> Stage:
         """Stage `kind` (default: `name`) of train.run, in `<out>/<name>`."""
-        cmd = stage_cmd(kind or name, rc, data, out / name, init, store, steps, lr, goal)
+        cmd = stage_cmd(kind or name, rc, data, out / name, init, store, steps, lr, relabel)
         return Stage(name, cmd, out / name, steps, after)
 
     def goal(kind: str) -> Stage:
-        return stage(f"{kind}_goal", out / kind, rc.goal_steps, rc.goal_lr, kind=kind, goal=True)
+        return stage(f"{kind}_goal", out / kind, rc.goal_steps, rc.goal_lr, kind=kind,
+                     relabel=out / RELABEL)  # fmt: skip
 
     text = (out / "text", rc.text_steps)
     prefill = Stage("prefill", [sys.executable, "-m", "vlas_policy.train.prefill", "--data",

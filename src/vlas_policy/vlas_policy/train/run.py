@@ -196,14 +196,19 @@ def run(
         train_i, val_i = split(list(range(len(corpus.episodes))), cfg.seed)
         eps, r = corpus.episodes, mcfg.chunk_size
         table = StepTable.from_episodes((eps[i] for i in train_i), r, proc, mcfg.robot)
-        vt = (
-            StepTable.from_episodes((eps[i] for i in val_i), r, proc, mcfg.robot) if val_i else None
-        )
+        held: set[int] = set()  # demo episode indices of the held-out records, read once
+
+        def held_out():
+            for i in val_i:
+                ep = eps[i]
+                held.add(int(ep.meta.get("episode", -1)))
+                yield ep
+
+        vt = StepTable.from_episodes(held_out(), r, proc, mcfg.robot) if val_i else None
         stats = NormStats.from_data(table.proprio, table.chunks[:, 0])  # the demo steps only
         if cfg.relabel:
             from vlas_policy.train.relabel import load_table
 
-            held = {int(eps[i].meta.get("episode", -1)) for i in val_i}
             table = concat_tables(table, load_table(Path(cfg.relabel), proc, held))
         if store is not None:
             _fill(store, [*table.wavs.values(), *(vt.wavs.values() if vt else [])], mcfg, cfg,
