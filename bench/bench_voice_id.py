@@ -2,10 +2,14 @@
 
     OMP_NUM_THREADS=1 python bench/bench_voice_id.py [--seed 0] [--json out.json] [--no-node]
 
-Two populations of 60 voices each; the first 40 are enrolled with enrollment sentences, the
-last 20 are strangers never enrolled:
+Three populations of 60 voices each; the first 40 are enrolled with enrollment sentences,
+the last 20 are strangers never enrolled:
 - held_out: `sample_voices("held_out", 60, seed)`: variants, pitches and speeds the scoring
-  model never saw (only 22 held-out variants, so many voices share a timbre);
+  model never saw (only 22 held-out variants, so many voices share a timbre, and some differ
+  only in accent or speed: near-twins no listener tells apart);
+- held_out_people: `sample_voices("held_out", 60, seed, people=True)`: the same held-out
+  bank, but 60 different people (pairwise `vlas_speech.voices.distinct`: another variant, or
+  a pitch 20 or more apart);
 - train: training-bank voices (74 variants) outside the fit and calibration voices: unseen
   voices, but of timbres the projection was fitted on. Probes are robot commands (texts never
 used for enrollment): 6 per enrolled voice, 10 per stranger. Held-out voices share no
@@ -36,6 +40,7 @@ from voice_rag.service import VoiceRag
 from voice_rag.store import ProfileStore
 
 N_ENROLLED, N_STRANGERS = 40, 20
+POPULATIONS = ("held_out", "held_out_people", "train")
 STEPS = (  # (label, projection, s-norm, enrollment clips)
     ("resemblyzer cosine, 8 enrollment clips", "identity", False, 8),
     ("resemblyzer cosine, 20 enrollment clips", "identity", False, 20),
@@ -47,8 +52,8 @@ STEPS = (  # (label, projection, s-norm, enrollment clips)
 
 def trial_set(population: str, seed: int, t: TrainConfig) -> ve.TrialSet:
     n = N_ENROLLED + N_STRANGERS
-    if population == "held_out":
-        voices = sample_voices("held_out", n, seed=seed)
+    if population.startswith("held_out"):
+        voices = sample_voices("held_out", n, seed=seed, people=population == "held_out_people")
     else:
         fit = vd.fit_voices(t.per_variant)
         voices = vd.unseen_training_voices(n, fit + vd.calibration_voices(t.cal_voices, fit), seed)
@@ -148,13 +153,13 @@ def node_memory(db: Path, held: ve.TrialSet, n_clips: int = 10) -> dict:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seed", type=int, default=0, help="which voices of each population")
-    p.add_argument("--population", choices=("held_out", "train", "both"), default="both")
+    p.add_argument("--population", choices=(*POPULATIONS, "all"), default="all")
     p.add_argument("--json", default="", help="also write the results here")
     p.add_argument("--no-node", action="store_true", help="skip the node memory measurement")
     args = p.parse_args()
     torch.set_num_threads(1)
     t = TrainConfig()
-    populations = ("held_out", "train") if args.population == "both" else (args.population,)
+    populations = POPULATIONS if args.population == "all" else (args.population,)
     result, sets = {"seed": args.seed}, {}
     for population in populations:
         sets[population] = trial_set(population, args.seed, t)

@@ -230,7 +230,7 @@ def section_voice(r: dict) -> list[str]:
            "split; each step's threshold calibrated on other training voices for 2% false "
            "accepts. Targets: top-1 >= 98%, false accepts <= 2%.", ""]  # fmt: skip
     head = ["step", "threshold", "top-1", "open-set correct", "false accept", "false reject"]
-    for split in ("held_out", "train"):
+    for split in (s for s in ("held_out", "held_out_people", "train") if s in r):
         rows = [[st["step"], f"{st['threshold']:.2f}",
                  *(pct(st[k]) for k in ("top1", "open_set_correct", "false_accept", "false_reject"))]
                 for st in r.get(split, [])]  # fmt: skip

@@ -22,9 +22,11 @@ TEXTS = ["pick up the red block", "open the drawer", "alice owns the blue cup", 
 
 
 def tiny_cfg(**kw) -> VLASConfig:
+    kw.setdefault(
+        "vision", VisionConfig(hidden_size=32, num_layers=1, num_heads=2, intermediate_size=64)
+    )
     return VLASConfig(
         llm=LLMConfig(hidden_size=64, num_layers=2, num_heads=2, intermediate_size=128),
-        vision=VisionConfig(hidden_size=32, num_layers=1, num_heads=2, intermediate_size=64),
         proprio_joints=JOINTS,
         **kw,
     )
@@ -260,3 +262,27 @@ def test_proprio_keep_hides_the_arm_pose_from_the_network(tok):
     np.testing.assert_allclose(proc_all.proprio(q).numpy(), q, rtol=1e-6)
     with pytest.raises(ValueError, match="proprio_keep"):
         tiny_cfg(proprio_keep=["elbow"])
+
+
+def test_pixel_classes_add_their_word_embeddings_to_the_vision_tokens(tok, tmp_path):
+    model, proc = tiny_model(tok, seed=3, vision=VisionConfig(
+        hidden_size=32, num_layers=1, num_heads=2, intermediate_size=64, token_pool=1))  # fmt: skip
+    model.eval()
+    pix = torch.stack([proc.pixels(*views(np.random.default_rng(3)))])
+    plain = model.vision(pix)
+    model.set_pixel_classes(["other", "red block", "blue cup"], proc.tok)
+    words = model.class_words()
+    table = model.llm.get_input_embeddings().weight
+    assert torch.equal(words[0], torch.zeros_like(words[0]))  # the background adds no words
+    red = table[proc.tok.encode("red block")].mean(0)
+    torch.testing.assert_close(words[1], red)
+    with torch.no_grad():  # all the class head's belief on "red block": + its words everywhere
+        model.vision.class_head.weight.zero_()
+        model.vision.class_head.bias.copy_(torch.tensor([0.0, 50.0, 0.0]))
+        torch.testing.assert_close(model.vision(pix, words), plain + red, atol=1e-4, rtol=0)
+    save_checkpoint(tmp_path / "ck", model, proc)
+    again, _ = load_checkpoint(tmp_path / "ck")
+    assert again.cfg.vision.pixel_classes == ["other", "red block", "blue cup"]
+    assert torch.equal(again.class_ids, model.class_ids)
+    torch.testing.assert_close(again.vision(pix, again.class_words()), plain + red, atol=1e-4,
+                               rtol=0)  # fmt: skip

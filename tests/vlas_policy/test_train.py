@@ -89,3 +89,33 @@ def test_relabeled_rows_join_the_robot_stage_without_goals(corpus, tmp_path):
     log = run(cfg(tmp_path / "rl", goal_weight=1.0, relabel=str(tmp_path / "r.npz"), batch_size=8),
               corpus, speech_store=tmp_path / "s.h5", progress=False)  # fmt: skip
     assert len(log) == 4 and all(np.isfinite(r["loss"]) for r in log)
+
+
+def test_freeze_vision_keeps_the_tower_and_trains_the_rest(corpus, tmp_path):
+    run(cfg(tmp_path / "a", steps=1), corpus, speech_store=tmp_path / "s.h5", progress=False)
+    run(cfg(tmp_path / "b", steps=2, init_from=str(tmp_path / "a"), freeze_vision=True), corpus,
+        speech_store=tmp_path / "s.h5", progress=False)  # fmt: skip
+    before = load_file(str(tmp_path / "a" / "model.safetensors"))
+    after = load_file(str(tmp_path / "b" / "model.safetensors"))
+    changed = {k for k in before if not np.array_equal(before[k], after[k])}
+    assert changed and not any(k.startswith("vision.encoder.") for k in changed)
+    assert any(k.startswith("vision.projector.") for k in changed)
+
+
+def test_recipe_grounds_the_tower_then_trains_the_goal_stage_with_it_frozen(tmp_path):
+    from vlas_policy.train.recipe import RecipeConfig, plan
+
+    stages = plan(RecipeConfig(goal_steps=10, ground_steps=5), tmp_path / "data", tmp_path)
+    for kind, branch in (("robot", stages["vlas"]), ("vla", stages["vla"])):
+        names = [s.name for s in branch]
+        assert names[-3:] == [kind, f"{kind}_grounded", f"{kind}_goal"]
+        ground, goal = branch[-2].cmd, branch[-1].cmd
+        assert ground[ground.index("--from") + 1] == str(tmp_path / kind)
+        assert goal[goal.index("--init-from") + 1] == str(tmp_path / f"{kind}_grounded")
+        assert "--freeze-vision" in goal and "--relabel" in goal
+    plain = plan(RecipeConfig(goal_steps=10), tmp_path / "data", tmp_path)["vlas"]
+    assert [s.name for s in plain][-2:] == ["robot", "robot_goal"]
+    assert "--freeze-vision" not in plain[-1].cmd
+    assert [s.name for s in plan(RecipeConfig(), tmp_path / "data", tmp_path)["vlas"]][
+        -1
+    ] == "robot"

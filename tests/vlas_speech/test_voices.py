@@ -8,10 +8,12 @@ from vlas_speech.voices import (
     ACCENTS,
     HELD_OUT_PITCHES,
     HELD_OUT_SPEEDS,
+    SPLITS,
     TRAIN_PITCHES,
     TRAIN_SPEEDS,
     Voice,
     VoiceError,
+    distinct,
     held_out_voices,
     sample_voices,
     synthesize,
@@ -47,6 +49,19 @@ def test_sampling_is_deterministic_and_distinct():
     assert len(set(a)) == 60 and all(v.split == "held_out" for v in a)
     with pytest.raises(VoiceError, match="split"):
         sample_voices("test", 1)
+
+
+@pytest.mark.parametrize("split", SPLITS)
+def test_people_sampling_gives_pairwise_distinct_voices(split):
+    people = sample_voices(split, 60, seed=1, people=True)
+    assert people == sample_voices(split, 60, seed=1, people=True)
+    assert all(v.split == split for v in people)
+    assert all(distinct(a, b) for i, a in enumerate(people) for b in people[i + 1 :])
+    assert len({v.accent for v in people}) > 1 and len({v.speed for v in people}) > 1
+    same = sample_voices("held_out", 200, seed=1)  # the plain draw has near-twins
+    assert not all(distinct(a, b) for i, a in enumerate(same) for b in same[i + 1 :])
+    with pytest.raises(VoiceError, match="distinct people"):
+        sample_voices("held_out", 10_000, people=True)
 
 
 def test_keys_round_trip_and_bad_voices_are_rejected():

@@ -36,6 +36,13 @@ CUP_COLORS = {
     "black": (0.08, 0.08, 0.08),
     "brown": (0.50, 0.30, 0.12),
 }
+# Pixel classes of `Scene.label_map`: what a camera pixel shows (index = label value).
+PIXEL_CLASSES = (
+    "other",  # table, robot, nothing
+    "tray",
+    *(f"{c} block" for c in BLOCK_COLORS),
+    *(f"{c} cup" for c in CUP_COLORS),
+)
 N_BLOCKS = 4
 N_CUPS = 3
 BLOCK_SIZE = 0.04  # cube edge, m
@@ -191,6 +198,15 @@ class Scene:
     # --- ground truth -------------------------------------------------------------------
     def object_names(self, kind: str | None = None) -> list[str]:
         return [n for n, o in self.objects.items() if kind is None or o.kind == kind]
+
+    def label_map(self, body_ids: np.ndarray) -> np.ndarray:
+        """World.render_segmented's body ids -> uint8 PIXEL_CLASSES indices."""
+        out = np.zeros(np.shape(body_ids), np.uint8)
+        if self.tray_id is not None:
+            out[body_ids == self.tray_id] = PIXEL_CLASSES.index("tray")
+        for obj in self.objects.values():
+            out[body_ids == obj.body_id] = PIXEL_CLASSES.index(obj.name)
+        return out
 
     def pose(self, name: str) -> Pose:
         pos, quat = p.getBasePositionAndOrientation(

@@ -262,20 +262,31 @@ class World:
     # --- cameras ------------------------------------------------------------------------
     def render(self, camera: str, size: tuple[int, int] | None = None) -> np.ndarray:
         """(H, W, 3) uint8 RGB of one camera ("static" or "gripper")."""
+        return self._capture(camera, size, segmentation=False)[0]
+
+    def render_segmented(
+        self, camera: str, size: tuple[int, int] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """RGB as `render`, plus (H, W) int32 the body id seen at each pixel (-1: none)."""
+        return self._capture(camera, size, segmentation=True)
+
+    def _capture(self, camera: str, size, segmentation: bool):
         width, height = size or self.camera_size
         spec = CAMERA_SPECS[camera]
         view = self._static_view if camera == "static" else self._gripper_view()
         proj = p.computeProjectionMatrixFOV(spec.fov_deg, width / height, spec.near, spec.far)
-        _, _, rgba, _, _ = p.getCameraImage(
+        _, _, rgba, _, seg = p.getCameraImage(
             width,
             height,
             view,
             proj,
             renderer=self._renderer,
-            flags=p.ER_NO_SEGMENTATION_MASK,
+            flags=0 if segmentation else p.ER_NO_SEGMENTATION_MASK,
             physicsClientId=self.client,
         )
-        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
+        bodies = np.asarray(seg, dtype=np.int32).reshape(height, width) if segmentation else None
+        return rgb, bodies
 
     def _gripper_view(self):
         """At robot.camera_link, looking along the tool axis (link z), image up = link x."""

@@ -57,6 +57,7 @@ HELD_OUT_PITCHES = (25, 35, 45, 55, 65, 75)
 TRAIN_SPEEDS = (130, 150, 170, 190)
 HELD_OUT_SPEEDS = (140, 160, 180)
 SPLITS = ("train", "held_out")
+DISTINCT_PITCH_GAP = 20  # espeak-ng pitch units between two people of one variant
 # espeak-ng 1.51 resolves "en-gb+<variant>" to the mbrola-style "en-uk" entry and silently
 # drops the variant (every en-gb voice of one pitch and speed gave the same audio); "en" is
 # the same British voice (gmw/en) and honours the variant.
@@ -178,12 +179,38 @@ def held_out_voices() -> tuple[Voice, ...]:
     return _voices("held_out")
 
 
-def sample_voices(split: str, n: int, seed: int = 0) -> list[Voice]:
-    """`n` different voices of `split`, drawn at random but the same for the same seed."""
+def distinct(a: Voice, b: Voice) -> bool:
+    """Two voices that are two people: another variant (timbre), or a pitch at least
+    DISTINCT_PITCH_GAP apart. Accent and speed alone do not make another person: espeak-ng
+    gives byte-identical audio for en-us and en-us-nyc on many texts, and 20 words per minute
+    are not heard in a 2 s command of unknown text."""
+    return a.variant != b.variant or abs(a.pitch - b.pitch) >= DISTINCT_PITCH_GAP
+
+
+def sample_voices(split: str, n: int, seed: int = 0, people: bool = False) -> list[Voice]:
+    """`n` different voices of `split`, drawn at random but the same for the same seed.
+
+    people=True: `n` pairwise `distinct` voices, a population of different people: per
+    variant one of the two lattices of pitches DISTINCT_PITCH_GAP apart, then random
+    (variant, pitch) slots, each with a random accent and speed."""
     pool = list(_voices(split))
-    if n > len(pool):
-        raise VoiceError(f"asked for {n} voices, split {split!r} has {len(pool)}")
-    return random.Random(f"{split}:{seed}").sample(pool, n)
+    if not people:
+        if n > len(pool):
+            raise VoiceError(f"asked for {n} voices, split {split!r} has {len(pool)}")
+        return random.Random(f"{split}:{seed}").sample(pool, n)
+    rng = random.Random(f"{split}:{seed}:people")
+    by_slot: dict[tuple[str, int], list[Voice]] = {}
+    for v in pool:
+        by_slot.setdefault((v.variant, v.pitch), []).append(v)
+    pitches = sorted({v.pitch for v in pool})
+    step = -(-DISTINCT_PITCH_GAP // (pitches[1] - pitches[0]))
+    slots = []
+    for variant in sorted({v.variant for v in pool}):
+        start = rng.randrange(step)
+        slots += [(variant, p) for p in pitches[start::step]]
+    if n > len(slots):
+        raise VoiceError(f"asked for {n} distinct people, split {split!r} has {len(slots)}")
+    return [rng.choice(by_slot[slot]) for slot in rng.sample(slots, n)]
 
 
 def synthesize(text: str, voice: Voice, timeout_s: float = 30.0) -> bytes:

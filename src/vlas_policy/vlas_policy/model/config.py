@@ -77,6 +77,11 @@ class VisionConfig:
     num_heads: int = 4
     intermediate_size: int = 256
     token_pool: int = 2
+    # What the tower was grounded to see per patch (train/grounding.py: sim_bridge's
+    # PIXEL_CLASSES). With them a class head reads every patch and each vision token also gets
+    # the LLM's own word embedding of the classes it shows, weighted by their probability: the
+    # image-text alignment a pretrained CLIP tower brings, which a tower trained here lacks.
+    pixel_classes: list[str] | None = None
 
     def __post_init__(self):
         _check(self.image_size % 2 == 0, "vision.image_size", self.image_size, "must be even")

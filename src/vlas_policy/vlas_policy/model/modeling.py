@@ -33,6 +33,7 @@ from vlas_policy.model.vision import VisionTower
 
 IGNORE = -100
 GOAL_SCALE = 0.1  # m: goal offsets are regressed in tenths of a metre
+CLASS_NAME_TOKENS = 4  # text ids kept per pixel class name ("red block": 2 here)
 
 
 class SpeechProjector(nn.Module):
@@ -104,6 +105,11 @@ class VLASModel(nn.Module):
         self.proprio_projector = nn.Linear(cfg.proprio_dim, width)
         self.goal_head = nn.Linear(width, 3) if cfg.goal_weight > 0 else None
         self.action_lo, self.action_hi = action_token_range(cfg.vocab_size)
+        n_cls = len(cfg.vision.pixel_classes or ())
+        # the text ids of each pixel class name (-1: padding), set by set_pixel_classes;
+        # saved only by grounded models (older checkpoints have none)
+        ids = torch.full((n_cls, CLASS_NAME_TOKENS), -1)
+        self.register_buffer("class_ids", ids, persistent=n_cls > 0)
 
     @property
     def device(self) -> torch.device:
@@ -128,8 +134,30 @@ class VLASModel(nn.Module):
                 raise ValueError(f"unknown prompt part kind {p.kind!r}")
         return torch.cat(out, dim=0)
 
+    def set_pixel_classes(self, names: list[str], tok) -> None:
+        """Ground the tower on `names` (VisionConfig.pixel_classes): a new class head, and
+        the names' text ids for their word embeddings. The first class is the background:
+        it adds no words."""
+        ids = torch.full((len(names), CLASS_NAME_TOKENS), -1)
+        for i, name in enumerate(names[1:], start=1):
+            enc = tok.encode(name)[:CLASS_NAME_TOKENS]
+            ids[i, : len(enc)] = torch.as_tensor(enc)
+        self.cfg.vision.pixel_classes = list(names)
+        self.vision.class_head = nn.Linear(self.cfg.vision.hidden_size, len(names)).to(self.device)
+        self.register_buffer("class_ids", ids.to(self.device), persistent=True)
+
+    def class_words(self) -> torch.Tensor | None:
+        """(n_classes, width): the mean word embedding of each pixel class name."""
+        if self.vision.class_head is None:
+            return None
+        valid = (self.class_ids >= 0).unsqueeze(-1)
+        emb = self.llm.get_input_embeddings()(self.class_ids.clamp(min=0)) * valid
+        return emb.sum(1) / valid.sum(1).clamp(min=1)
+
     def _modal_tokens(self, pixels, proprio):
-        img = self.vision(pixels.to(self.device)) if pixels is not None else None
+        img = (
+            self.vision(pixels.to(self.device), self.class_words()) if pixels is not None else None
+        )
         prop = self.proprio_projector(proprio.to(self.device)) if proprio is not None else None
         return img, prop
 

@@ -88,12 +88,28 @@ class VisionTower(nn.Module):
         self.projector = nn.Sequential(
             nn.Linear(cfg.hidden_size, llm_width), nn.GELU(), nn.Linear(llm_width, llm_width)
         )
+        self.class_head = None
+        if cfg.pixel_classes:
+            self.class_head = nn.Linear(cfg.hidden_size, len(cfg.pixel_classes))
 
-    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
-        h = self.encoder(pixel_values=pixels).last_hidden_state[:, 1:]  # (B, side*side, C), no CLS
+    def patch_states(self, pixels: torch.Tensor) -> torch.Tensor:
+        """(B, side*side, hidden) last-layer patch states, no CLS."""
+        return self.encoder(pixel_values=pixels).last_hidden_state[:, 1:]
+
+    def _pool(self, x: torch.Tensor) -> torch.Tensor:
+        if self.cfg.token_pool == 1:
+            return x
+        b, n, c = x.shape
         side = self.cfg.image_size // self.cfg.patch_size
-        if self.cfg.token_pool > 1:
-            b, _, c = h.shape
-            grid = h.transpose(1, 2).reshape(b, c, side, side)
-            h = F.avg_pool2d(grid, self.cfg.token_pool).flatten(2).transpose(1, 2)
-        return self.projector(h)  # (B, n_tokens, llm_width)
+        grid = x.transpose(1, 2).reshape(b, c, side, side)
+        return F.avg_pool2d(grid, self.cfg.token_pool).flatten(2).transpose(1, 2)
+
+    def forward(self, pixels: torch.Tensor, class_words: torch.Tensor | None = None):
+        """class_words: (n_classes, llm_width) the LLM's embedding of each pixel class name
+        (needed when the tower has a class head)."""
+        h = self.patch_states(pixels)
+        tokens = self.projector(self._pool(h))  # (B, n_tokens, llm_width)
+        if self.class_head is None:
+            return tokens
+        probs = self._pool(self.class_head(h).float().softmax(-1))
+        return tokens + (probs @ class_words.float()).to(tokens.dtype)

@@ -48,6 +48,7 @@ class TrainConfig:
     goal_weight: float = 0.0  # robot and vla stages: the auxiliary goal loss (VLASConfig)
     proprio_keep: list[str] | None = None  # robot and vla: VLASConfig.proprio_keep; None: keep
     relabel: str | None = None  # robot and vla: home-pose relabeled samples (train/relabel.py)
+    freeze_vision: bool = False  # robot and vla: keep the (grounded) CLIP tower as loaded
     seed: int = 0
     ckpt_every: int = 200
     eval_every: int = 100
@@ -83,7 +84,7 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
     return cfg.lr * 0.5 * (1 + math.cos(math.pi * t))
 
 
-def _save_resume(out: Path, model, opt, log: list[dict], step: int) -> None:
+def save_resume(out: Path, model, opt, log: list[dict], step: int) -> None:
     tmp, final = out / ".resume.tmp", out / "resume"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -97,7 +98,7 @@ def _save_resume(out: Path, model, opt, log: list[dict], step: int) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def _load_resume(out: Path, model, opt) -> tuple[int, list[dict]]:
+def load_resume(out: Path, model, opt) -> tuple[int, list[dict]]:
     state = out / "resume"
     if not (state / "progress.json").exists():
         return 0, []
@@ -153,7 +154,7 @@ def train(
     for p in trainable:
         p.requires_grad_(True)
     opt = torch.optim.AdamW(trainable, lr=cfg.lr, weight_decay=0.0)
-    start, log = _load_resume(out, model, opt)
+    start, log = load_resume(out, model, opt)
     model.train()
     bar = tqdm(
         range(start, cfg.steps),
@@ -187,7 +188,7 @@ def train(
         log.append(rec)
         bar.set_postfix(loss=f"{rec['loss']:.3f}")
         if (step + 1) % cfg.ckpt_every == 0 or step + 1 == cfg.steps:
-            _save_resume(out, model, opt, log, step + 1)
+            save_resume(out, model, opt, log, step + 1)
             save_checkpoint(out, model, proc)  # a usable checkpoint even if the run is cut off
             plot_losses(log, out / "loss.png", f"stage {cfg.stage}")
         if stop_after is not None and step + 1 >= stop_after:

@@ -3,16 +3,19 @@
     python -m vlas_policy.train.recipe --data data --out runs/default \
         --export src/vlas_policy/checkpoints/default
 
-    text (0) ----------------------------------> vla ------> [vla_goal]     (the text-only VLA)
-    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) --> [robot_goal]
+    text (0) ----------------------------------> vla -------> [*_grounded] -> [*_goal]
+    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) -> [*_grounded] -> [*_goal]
 
 With --goal-steps N (0 by default, which is how the shipped checkpoint was made), stage III
 runs in two parts: `robot` on the action tokens alone, then `robot_goal` from it
 with the auxiliary goal loss added (VLASConfig.goal_weight; goal_steps at goal_lr), the arm's
 pose hidden from the network (VLASConfig.proprio_keep = goal_proprio_keep) and the home-pose
 relabeled samples (train/relabel.py, made once into `<out>/relabel.npz` before the branches
-start). The VLA trains with the same steps, batch and lr in both parts. The two branches run
-at the same time as two processes (one thread each, 2 cores); the prefill encodes every
+start). With --ground-steps M as well, the CLIP tower of `robot` is first grounded
+(train/grounding.py: M steps on labeled frames of the demo scenes, made once into
+`<out>/grounding.npz`; `token_pool` = ground_token_pool) and `robot_goal` starts from that
+with the tower frozen. The VLA trains with the same steps, batch and lr in every part. The
+two branches run at the same time as two processes (one thread each, 2 cores); the prefill encodes every
 demo clip with the frozen Whisper once, beside the text stage. With --demo-only (the
 default, for the 2-core budget) stages 0 and I read only the demos' texts and clips and
 stage II is left out; --no-demo-only adds data/asr to stage I and runs stage II on
@@ -38,6 +41,7 @@ from pathlib import Path
 from vlas_policy.model.checkpoint import FILES
 
 RELABEL = "relabel.npz"  # in the recipe's out directory
+GROUNDING = "grounding.npz"
 
 
 @dataclass
@@ -52,6 +56,8 @@ class RecipeConfig:
     goal_lr: float = 3e-4
     goal_weight: float = 1.0
     goal_proprio_keep: str = "gripper_finger_joint"  # space-separated; "all" keeps every one
+    ground_steps: int = 0  # with goal_steps: ground the tower first, then freeze it
+    ground_token_pool: int = 1
     speech_fraction: float = 0.5
     seed: int = 0
     threads: int = 1  # per branch
@@ -61,7 +67,7 @@ class RecipeConfig:
 
     def __post_init__(self):
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
-                     "batch_size", "ckpt_every"):  # fmt: skip
+                     "ground_steps", "batch_size", "ckpt_every"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)}: must be >= 0")
 
@@ -75,7 +81,7 @@ def finished(out: Path, steps: int) -> bool:
 
 
 def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None,
-              relabel=None) -> list[str]:  # fmt: skip
+              relabel=None, freeze_vision=False) -> list[str]:  # fmt: skip
     """train.run's command line; `relabel` (the relabeled samples' file) makes it a goal stage."""
     cmd = [sys.executable, "-m", "vlas_policy.train.run", "--stage", stage, "--data", str(data),
            "--out", str(out), "--steps", str(steps), "--batch-size", str(rc.batch_size),
@@ -89,6 +95,8 @@ def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None,
     if relabel:
         cmd += ["--goal-weight", str(rc.goal_weight), "--proprio-keep",
                 *rc.goal_proprio_keep.split(), "--relabel", str(relabel)]  # fmt: skip
+    if freeze_vision:
+        cmd.append("--freeze-vision")
     if rc.bf16:
         cmd.append("--bf16")
     if rc.demo_only:
@@ -154,20 +162,27 @@ class Branch:
         return False
 
 
-def run_recipe(rc: RecipeConfig, data: Path, out: Path) -> dict:
-    """text -> vla in one branch; speech prefill -> asr -> [sqa] -> robot in the other."""
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "recipe.json").write_text(json.dumps(asdict(rc), indent=2) + "\n")
+def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
+    """The two branches' stages: text -> vla, and speech prefill -> asr -> [sqa] -> robot."""
     store = out / "speech_states.h5"
 
-    def stage(name, init, steps, lr=None, after=None, kind=None, relabel=None) -> Stage:
-        """Stage `kind` (default: `name`) of train.run, in `<out>/<name>`."""
-        cmd = stage_cmd(kind or name, rc, data, out / name, init, store, steps, lr, relabel)
-        return Stage(name, cmd, out / name, steps, after)
+    def stage(name, init, steps, lr=None, after=None) -> Stage:
+        """Stage `name` of train.run, in `<out>/<name>`."""
+        return Stage(name, stage_cmd(name, rc, data, out / name, init, store, steps, lr),
+                     out / name, steps, after)  # fmt: skip
 
-    def goal(kind: str) -> Stage:
-        return stage(f"{kind}_goal", out / kind, rc.goal_steps, rc.goal_lr, kind=kind,
-                     relabel=out / RELABEL)  # fmt: skip
+    def goal(kind: str) -> list[Stage]:
+        init, stages = out / kind, []
+        if rc.ground_steps:
+            init = out / f"{kind}_grounded"
+            cmd = [sys.executable, "-m", "vlas_policy.train.grounding", "train", "--from",
+                   str(out / kind), "--data", str(out / GROUNDING), "--out", str(init),
+                   "--token-pool", str(rc.ground_token_pool), "--steps", str(rc.ground_steps),
+                   "--seed", str(rc.seed), "--threads", str(rc.threads)]  # fmt: skip
+            stages.append(Stage(init.name, cmd, init, rc.ground_steps))
+        cmd = stage_cmd(kind, rc, data, out / f"{kind}_goal", init, store, rc.goal_steps,
+                        rc.goal_lr, out / RELABEL, freeze_vision=bool(rc.ground_steps))  # fmt: skip
+        return [*stages, Stage(f"{kind}_goal", cmd, out / f"{kind}_goal", rc.goal_steps)]
 
     text = (out / "text", rc.text_steps)
     prefill = Stage("prefill", [sys.executable, "-m", "vlas_policy.train.prefill", "--data",
@@ -181,22 +196,38 @@ def run_recipe(rc: RecipeConfig, data: Path, out: Path) -> dict:
     vla = [stage("text", None, rc.text_steps),
            stage("vla", text[0], rc.robot_steps, rc.robot_lr)]  # fmt: skip
     if rc.goal_steps:
-        vlas.append(goal("robot"))
-        vla.append(goal("vla"))
-    branches = [Branch("vla", vla, out), Branch("vlas", vlas, out)]
+        vlas += goal("robot")
+        vla += goal("vla")
+    return {"vla": vla, "vlas": vlas}
+
+
+def prepare_samples(rc: RecipeConfig, data: Path, out: Path) -> None:
+    """The relabeled samples and grounding frames both branches read, made once before them."""
+    demos = str(data / "demos")
+    made = {RELABEL: ["vlas_policy.train.relabel", "--data", demos],
+            GROUNDING: ["vlas_policy.train.grounding", "build", "--data", demos]}  # fmt: skip
+    for name, args in made.items():
+        if not rc.goal_steps or (name == GROUNDING and not rc.ground_steps):
+            continue
+        if not (out / name).exists():
+            cmd = [sys.executable, "-m", *args, "--out", str(out / name), "--seed", str(rc.seed)]
+            with open(out / f"{Path(name).stem}.log", "a") as log:
+                subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, check=True)
+
+
+def run_recipe(rc: RecipeConfig, data: Path, out: Path) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "recipe.json").write_text(json.dumps(asdict(rc), indent=2) + "\n")
+    branches = [Branch(name, stages, out) for name, stages in plan(rc, data, out).items()]
     start = time.monotonic()
-    if rc.goal_steps and not (out / RELABEL).exists():
-        cmd = [sys.executable, "-m", "vlas_policy.train.relabel", "--data", str(data / "demos"),
-               "--out", str(out / RELABEL), "--seed", str(rc.seed)]  # fmt: skip
-        with open(out / "relabel.log", "a") as log:
-            subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, check=True)
-    relabel_s = round(time.monotonic() - start, 1)
+    prepare_samples(rc, data, out)
+    samples_s = round(time.monotonic() - start, 1)
     while any([b.poll() for b in branches]):  # a list: every branch advances each pass
         time.sleep(2.0)
     failed = [b.failed for b in branches if b.failed]
     if failed:
         raise RuntimeError("; ".join(failed))
-    timings = {"relabel": relabel_s, **{k: v for b in branches for k, v in b.timings.items()}}
+    timings = {"samples": samples_s, **{k: v for b in branches for k, v in b.timings.items()}}
     timings["total_wall_s"] = round(time.monotonic() - start, 1)
     old = json.loads((out / "timings.json").read_text()) if (out / "timings.json").exists() else {}
     runs = [*old.get("runs", []), timings]

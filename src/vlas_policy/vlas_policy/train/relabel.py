@@ -47,24 +47,18 @@ def owner_task(obj: str, scene_names: list[str], rng: np.random.Generator):
                 ("owns",))  # fmt: skip
 
 
-def relabel_samples(episodes: Iterable, r: int, robot: str, seed: int = 0, progress=True) -> dict:
-    """Arrays of the relabeled samples of the stage-0 `robot` records among `episodes`:
-    per scene its first frames and proprio, per sample its scene, chunk and texts."""
+def rebuilt_scenes(episodes: Iterable, robot: str, skipped: list[int]):
+    """(episode, cell) for each stage-0 `robot` record among `episodes` whose scene the sim
+    rebuilds at the home pose exactly as stored (within FRAME_TOLERANCE); the others are
+    counted in `skipped[0]`. The cell is reused between scenes and closed at the end."""
     from sim_bridge.cell import SimCell
-    from sim_bridge.expert import ScriptedExpert
-    from sim_bridge.tasks import Stage, Task
-    from voice_rag.knowledge import render_knowledge
+    from sim_bridge.tasks import Task
 
-    from vlas_policy.data import paraphrases
-    from vlas_policy.data.record import quiet_native_output, stage_values, task_knowledge
+    from vlas_policy.data.record import quiet_native_output
 
-    rng = np.random.default_rng([seed, 31])
     cell = None
-    scenes: dict[str, list] = {"static": [], "gripper": [], "proprio": [], "episode": []}
-    rows: dict[str, list] = {"scene": [], "chunk": [], "instruction": [], "knowledge": []}
-    skipped = 0
     try:
-        for ep in tqdm(episodes, desc="relabel", disable=not progress):
+        for ep in episodes:
             meta = ep.meta
             if meta.get("stage", 0) != 0 or meta.get("robot", robot) != robot:
                 continue
@@ -77,41 +71,71 @@ def relabel_samples(episodes: Iterable, r: int, robot: str, seed: int = 0, progr
             cell.reset(seed=meta["seed"], task=Task.from_dict(meta["task"]))
             home = cell.observe(images=True).static_rgb.astype(np.float64)
             if np.abs(home - ep.static_rgb[0]).mean() > FRAME_TOLERANCE:
-                skipped += 1
+                skipped[0] += 1
                 continue
-            s = len(scenes["static"])
-            scenes["static"].append(ep.static_rgb[0])
-            scenes["gripper"].append(ep.gripper_rgb[0])
-            scenes["proprio"].append(ep.proprio(0))
-            scenes["episode"].append(int(meta["episode"]))
-            names = cell.scene.object_names()
-            for obj in names:
-                lift = Task("lift", (Stage("lift", obj, None, f"lift the {obj}"),))
-                cell.rehome(lift)  # the objects stay put: the arm only previews free moves
-                expert = ScriptedExpert(cell)
-                chunk = []
-                for _ in range(r):
-                    chunk.append(expert.act().astype(np.float32))
-                    cell.step_action(chunk[-1].astype(np.float64), physics=False)
-                own = owner_task(obj, names, rng)
-                knowledge, aliases = task_knowledge(own, rng, names)
-                for text, know in (
-                    (paraphrases.render("lift", stage_values(lift, 0, {}), rng)[0], ""),
-                    (paraphrases.render("ownership", stage_values(own, 0, aliases), rng)[0],
-                     render_knowledge(knowledge)),
-                ):  # fmt: skip
-                    rows["scene"].append(s)
-                    rows["chunk"].append(np.stack(chunk))
-                    rows["instruction"].append(text)
-                    rows["knowledge"].append(know)
+            yield ep, cell
     finally:
         if cell is not None:
             cell.close()
+
+
+def expert_chunk(cell, obj: str, steps: int) -> list[np.ndarray]:
+    """From the home pose, the scripted expert's first `steps` actions of lifting `obj`,
+    stepped kinematically (the objects stay put: the arm only previews free moves)."""
+    from sim_bridge.expert import ScriptedExpert
+    from sim_bridge.tasks import Stage, Task
+
+    cell.rehome(Task("lift", (Stage("lift", obj, None, f"lift the {obj}"),)))
+    expert = ScriptedExpert(cell)
+    chunk = []
+    for _ in range(steps):
+        chunk.append(expert.act().astype(np.float32))
+        cell.step_action(chunk[-1].astype(np.float64), physics=False)
+    return chunk
+
+
+def relabel_samples(episodes: Iterable, r: int, robot: str, seed: int = 0, progress=True) -> dict:
+    """Arrays of the relabeled samples of the stage-0 `robot` records among `episodes`:
+    per scene its first frames and proprio, per sample its scene, chunk and texts."""
+    from sim_bridge.tasks import Stage, Task
+    from voice_rag.knowledge import render_knowledge
+
+    from vlas_policy.data import paraphrases
+    from vlas_policy.data.record import stage_values, task_knowledge
+
+    rng = np.random.default_rng([seed, 31])
+    scenes: dict[str, list] = {"static": [], "gripper": [], "proprio": [], "episode": []}
+    rows: dict[str, list] = {"scene": [], "chunk": [], "instruction": [], "knowledge": []}
+    skipped = [0]
+    scenes_it = rebuilt_scenes(episodes, robot, skipped)
+    for ep, cell in tqdm(scenes_it, desc="relabel", disable=not progress):
+        s = len(scenes["static"])
+        scenes["static"].append(ep.static_rgb[0])
+        scenes["gripper"].append(ep.gripper_rgb[0])
+        scenes["proprio"].append(ep.proprio(0))
+        scenes["episode"].append(int(ep.meta["episode"]))
+        names = cell.scene.object_names()
+        for obj in names:
+            chunk = expert_chunk(cell, obj, r)
+            lift = Task("lift", (Stage("lift", obj, None, f"lift the {obj}"),))
+            own = owner_task(obj, names, rng)
+            knowledge, aliases = task_knowledge(own, rng, names)
+            for text, know in (
+                (paraphrases.render("lift", stage_values(lift, 0, {}), rng)[0], ""),
+                (paraphrases.render("ownership", stage_values(own, 0, aliases), rng)[0],
+                 render_knowledge(knowledge)),
+            ):  # fmt: skip
+                rows["scene"].append(s)
+                rows["chunk"].append(np.stack(chunk))
+                rows["instruction"].append(text)
+                rows["knowledge"].append(know)
     if not rows["scene"]:
-        raise ValueError(f"no demo scene could be rebuilt ({skipped} differed from their frames)")
+        raise ValueError(
+            f"no demo scene could be rebuilt ({skipped[0]} differed from their frames)"
+        )
     if progress:
         print(f"relabel: {len(scenes['static'])} scenes, {len(rows['scene'])} samples; "
-              f"{skipped} scenes differed from their stored frames, skipped")  # fmt: skip
+              f"{skipped[0]} scenes differed from their stored frames, skipped")  # fmt: skip
     out = {k: np.stack(v) for k, v in scenes.items()}
     out.update(scene=np.asarray(rows["scene"]), chunk=np.stack(rows["chunk"]),
                instruction=np.asarray(rows["instruction"]),

@@ -135,12 +135,18 @@ def text_batch(sentences: list[str], proc: VLASProcessor, idx) -> Batch:
     return Batch(prompts, [proc.text_targets(sentences[i]) for i in idx], None, None)
 
 
-def trainable_params(model, stage: str) -> list:
+def trainable_params(model, stage: str, freeze_vision: bool = False) -> list:
+    """A pretrained tower (`vision.path`) stays frozen, as in LLaVA; so does a grounded one
+    (train/grounding.py: its encoder and class head) when `freeze_vision`."""
     if stage == "text":
         return list(model.llm.parameters())
     if stage == "asr":
         return list(model.speech_projector.parameters())
     frozen = set(map(id, model.vision.encoder.parameters())) if model.cfg.vision.path else set()
+    if freeze_vision:
+        frozen = {
+            id(p) for n, p in model.vision.named_parameters() if not n.startswith("projector")
+        }
     return [p for p in model.parameters() if id(p) not in frozen]
 
 
@@ -231,7 +237,7 @@ def run(
             idx = np.sort(rng.choice(len(vt), min(len(vt), 8 * bs), replace=False))
             for i in range(0, len(idx), bs):
                 evals.append(robot_batch(vt, idx[i : i + bs], proc, store, frac, rng))
-    params = trainable_params(model, cfg.stage)
+    params = trainable_params(model, cfg.stage, cfg.freeze_vision)
     return train(cfg, model, proc, params, make, evals, progress, stop_after)
 
 
@@ -269,6 +275,8 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--goal-weight", type=float, default=0.0,
                     help="robot/vla: weight of the auxiliary goal loss (VLASConfig.goal_weight)")  # fmt: skip
+    ap.add_argument("--freeze-vision", action="store_true",
+                    help="keep the CLIP tower as --init-from has it (after grounding)")  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--ckpt-every", type=int, default=200)
     ap.add_argument("--eval-every", type=int, default=100)
@@ -282,7 +290,7 @@ def main(argv=None) -> int:
         stage=a.stage, out_dir=a.out, init_from=a.init_from, steps=a.steps, batch_size=a.batch_size,
         lr=a.lr or DEFAULT_LR[a.stage], speech_fraction=a.speech_fraction,
         goal_weight=a.goal_weight, proprio_keep=a.proprio_keep, relabel=a.relabel,
-        seed=a.seed,
+        freeze_vision=a.freeze_vision, seed=a.seed,
         ckpt_every=a.ckpt_every, eval_every=a.eval_every, threads=a.threads, bf16=a.bf16,
     )  # fmt: skip
     if a.synthetic:

@@ -1,0 +1,92 @@
+"""Vision grounding: labeled frames from the real sim, patch targets, and a short training run."""
+
+from __future__ import annotations
+
+from argparse import Namespace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sim_bridge.cell import SimCell
+from sim_bridge.scene import BLOCK_COLORS, CUP_COLORS, PIXEL_CLASSES
+from vlas_policy.data.loader import DemoDataset
+from vlas_policy.model.checkpoint import build, load_checkpoint, save_checkpoint
+from vlas_policy.model.config import VisionConfig, VLASConfig
+from vlas_policy.model.processor import MARKERS, NormStats
+from vlas_policy.model.tokenizer import TextTokenizer
+from vlas_policy.train.grounding import build_frames, patch_targets, train_grounding
+from vlas_policy.train.relabel import save
+
+FIXTURE = Path(__file__).parent / "fixtures" / "data_demos"
+COLORS = {**BLOCK_COLORS, **CUP_COLORS}
+
+
+def test_label_map_names_what_each_pixel_of_both_cameras_shows():
+    cell = SimCell("ur5", camera_size=(64, 64))
+    try:
+        cell.reset(seed=5)
+        for cam in ("static", "gripper"):
+            rgb, bodies = cell.world.render_segmented(cam)
+            assert np.array_equal(rgb, cell.world.render(cam))
+            labels = cell.scene.label_map(bodies)
+            seen = {PIXEL_CLASSES[i] for i in np.unique(labels)}
+            assert seen <= {"other", "tray", *cell.scene.object_names()}
+            assert len(seen & set(cell.scene.object_names())) >= 4  # the views overlook the table
+            for name in seen - {"other", "tray"}:  # its pixels have its hue (shading aside)
+                mean = rgb[labels == PIXEL_CLASSES.index(name)].mean(0)
+                nearest = max(
+                    COLORS, key=lambda c: np.dot(COLORS[c], mean) / np.linalg.norm(COLORS[c])
+                )
+                grays = {"white", "black"}  # one hue: told apart by brightness only
+                color = name.split()[0]
+                assert nearest == color or {nearest, color} <= grays, (cam, name, mean)
+    finally:
+        cell.close()
+
+
+def test_patch_targets_are_pixel_shares_in_token_order():
+    static = np.zeros((1, 64, 64), np.uint8)
+    gripper = np.zeros((1, 64, 64), np.uint8)
+    static[0, :16, 56:] = 3  # top right of the static view: the first row's last patch
+    gripper[0, 48:, :8] = 5  # bottom left of the gripper view: the last row's first patch
+    t = patch_targets(static, gripper, image_size=64, patch=8, n_classes=len(PIXEL_CLASSES))
+    assert t.shape == (1, 64, len(PIXEL_CLASSES))
+    np.testing.assert_allclose(t.sum(-1), 1.0)
+    assert t[0, 7, 3] == 1.0 and t[0, 56, 5] == 1.0
+    assert t[0, 6, 3] == 0.0 and t[0, 15, 3] == 0.0 and t[0, 0, 0] == 1.0
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return build_frames(DemoDataset(FIXTURE), "ur5", previews=2, max_steps=6, progress=False)
+
+
+def test_frames_are_the_stored_home_view_and_previews_with_labels(frames):
+    firsts = [m for m in DemoDataset(FIXTURE).metas if m["stage"] == 0]
+    assert len(frames["episode"]) == 3 * len(firsts)
+    assert frames["static_labels"].shape == frames["static"].shape[:3]
+    ds = iter(DemoDataset(FIXTURE))
+    ep = next(ds)
+    assert np.abs(frames["static"][0].astype(float) - ep.static_rgb[0]).mean() < 2.0
+    assert not np.array_equal(frames["gripper"][0], frames["gripper"][1])  # the arm moved
+
+
+def test_training_lowers_the_patch_loss_and_writes_a_vlas_checkpoint(frames, tmp_path):
+    save(frames, tmp_path / "g.npz")
+    tok = TextTokenizer.train([*MARKERS, "lift the red block"], vocab_size=200)
+    cfg = VLASConfig(proprio_joints=[f"j{i}" for i in range(7)],
+                     vision=VisionConfig(hidden_size=32, num_layers=1, num_heads=2,
+                                         intermediate_size=64))  # fmt: skip
+    model, proc = build(cfg, tok, NormStats.identity(cfg.proprio_dim))
+    save_checkpoint(tmp_path / "src", model, proc)
+    args = Namespace(src=str(tmp_path / "src"), data=tmp_path / "g.npz", out=str(tmp_path / "g"),
+                     token_pool=1, probe=False, steps=40, batch_size=8, lr=3e-3, seed=0, threads=1,
+                     eval_every=40, ckpt_every=20)  # fmt: skip
+    last = train_grounding(args)
+    assert last["loss"] < 0.5 * np.log(len(PIXEL_CLASSES))  # well below the uniform guess
+    grounded, _ = load_checkpoint(tmp_path / "g")
+    assert grounded.cfg.vision.token_pool == 1 and grounded.cfg.vision.n_tokens == 64
+    before = dict(model.vision.encoder.named_parameters())
+    after = dict(grounded.vision.encoder.named_parameters())
+    assert any(not (before[k] == after[k]).all() for k in before)
+    assert (tmp_path / "g" / "grounding_loss.png").exists()
