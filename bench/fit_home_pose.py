@@ -27,16 +27,19 @@ def main(argv=None) -> int:
     ap.add_argument("--relabel", type=Path, default=Path("data/relabel.npz"))
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--freeze-vision", action="store_true", help="keep a grounded tower as is")
     a = ap.parse_args(argv)
 
     from vlas_policy.model.checkpoint import load_checkpoint
     from vlas_policy.train.batches import robot_batch
     from vlas_policy.train.loop import TrainConfig, train
     from vlas_policy.train.relabel import load_table
+    from vlas_policy.train.run import trainable_params
 
     model, proc = load_checkpoint(a.src)
     table = load_table(a.relabel, proc)
-    cfg = TrainConfig(stage="robot", out_dir=a.out, steps=a.steps, lr=3e-4, threads=a.threads,
+    cfg = TrainConfig(stage="robot", out_dir=a.out, steps=a.steps, lr=a.lr, threads=a.threads,
                       bf16=True, ckpt_every=500, eval_every=a.steps)  # fmt: skip
 
     def make(step):
@@ -44,7 +47,8 @@ def main(argv=None) -> int:
         return robot_batch(table, rng.integers(len(table), size=cfg.batch_size), proc, None, 0.0,
                            rng)  # fmt: skip
 
-    log = train(cfg, model, proc, list(model.parameters()), make)
+    params = trainable_params(model, "robot", a.freeze_vision)
+    log = train(cfg, model, proc, params, make)
     print(f"{len(log)} steps, last loss {log[-1]['loss']:.3f}; checkpoint in {a.out}")
     return 0
 

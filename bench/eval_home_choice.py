@@ -1,0 +1,73 @@
+#!/usr/bin/env python3
+"""Does the first move from home follow the named object? Scenes of the relabeled samples.
+
+    python bench/eval_home_choice.py --vlas runs/default/robot_goal --scenes 8
+
+For each scene (vlas_policy.train.relabel: the home frames of a demo scene, every object as
+the target of "lift the <object>"), the policy's first chunk is decoded once per object and
+its summed xy move compared with the expert's: the cosine to the named object's move against
+the cosine to the other objects' moves (equal: the words do not steer the first move), and
+how much the predicted moves differ between the objects of one scene (0: not at all).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def cosine(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) + 1e-9)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--vlas", required=True, help="VLAS checkpoint directory")
+    ap.add_argument("--relabel", type=Path, default=Path("data/relabel.npz"))
+    ap.add_argument("--first-scene", type=int, default=0)
+    ap.add_argument("--scenes", type=int, default=8)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args(argv)
+
+    import torch
+    from vlas_policy.action_tokens import decode
+    from vlas_policy.policy import Observation, VLASPolicy
+
+    torch.set_num_threads(a.threads)
+    policy = VLASPolicy.from_checkpoint(a.vlas)
+    with np.load(a.relabel) as f:
+        d = {k: f[k] for k in f.files}
+    own, other, spread, truth_spread = [], [], [], []
+    for s in range(a.first_scene, a.first_scene + a.scenes):
+        rows = [i for i in np.flatnonzero(d["scene"] == s) if not str(d["knowledge"][i])]
+        obs = Observation(d["static"][s], d["gripper"][s], d["proprio"][s])
+        pred, true = [], []
+        for i in rows:
+            policy.set_instruction(text=str(d["instruction"][i]), knowledge="")
+            pred.append(decode(policy.predict_chunk(obs).tokens, policy.vocab_size)[:, :2].sum(0))
+            true.append(d["chunk"][i][:, :2].sum(0))
+        pred, true = np.array(pred), np.array(true)
+        own += cosine(pred, true).tolist()
+        other += [float(cosine(pred[k], true[j])) for k in range(len(rows))
+                  for j in range(len(rows)) if j != k]  # fmt: skip
+        spread.append(float(pred.std(0).mean()))
+        truth_spread.append(float(true.std(0).mean()))
+    out = {"checkpoint": a.vlas, "scenes": a.scenes, "moves": len(own),
+           "cos_named": float(np.mean(own)), "cos_others": float(np.mean(other)),
+           "spread_policy": float(np.mean(spread)), "spread_expert": float(np.mean(truth_spread))}  # fmt: skip
+    print(f"{a.vlas}: {out['moves']} first moves in {a.scenes} scenes; cosine to the named "
+          f"object's move {out['cos_named']:.3f}, to the other objects' {out['cos_others']:.3f}; "
+          f"spread between objects: policy {out['spread_policy']:.3f}, expert "
+          f"{out['spread_expert']:.3f} (normalized units, summed over the chunk)")  # fmt: skip
+    if a.json:
+        a.json.write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
