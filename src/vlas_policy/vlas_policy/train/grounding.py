@@ -10,19 +10,18 @@ The paper's tower is CLIP, pretrained on web images; none can be had here, and a
 trained from scratch through the action loss alone did not learn where a named object is
 (src/vlas_policy/README.md). The sim knows what each pixel shows (World.render_segmented), so
 the tower is first trained to say, for every patch of the stacked image, which
-PIXEL_CLASSES cover it (soft labels: the share of the patch's pixels) with the tower's class head
-(VisionConfig.pixel_classes), on the demo scenes'
-home frames and on frames on the way to random objects (stepped kinematically). The frames
-come from the demo scenes only; scenes of a fixed share of the episodes are held out for the
-patch accuracy. The checkpoint written is the whole VLAS model with the new tower (and the
-chosen `token_pool`), the start of stage III.
+PIXEL_CLASSES cover it (soft labels: the share of the patch's pixels), with the tower's class
+head (VisionConfig.pixel_classes: it also gives the vision tokens the classes' word
+embeddings), on the demo scenes' home frames and on frames on the way to random objects
+(stepped kinematically). The frames come from the demo scenes only; the scenes of a fixed
+share of the episodes are held out for the patch accuracy. The checkpoint written is the
+whole VLAS model with the grounded tower (and the chosen `token_pool`): the start of stage III.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from itertools import islice
@@ -113,7 +112,8 @@ def soft_cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tens
 
 
 def object_patch_accuracy(logits: torch.Tensor, target: torch.Tensor) -> tuple[int, int]:
-    """(correct, total) over patches whose largest class is an object (not other or tray)."""
+    """(correct, total) over patches whose largest class is an object (PIXEL_CLASSES: other,
+    tray, then the objects)."""
     dominant = target.argmax(-1)
     mask = dominant >= 2
     return int((logits.argmax(-1)[mask] == dominant[mask]).sum()), int(mask.sum())
@@ -123,7 +123,7 @@ def train_grounding(args) -> dict:
     from sim_bridge.scene import PIXEL_CLASSES
 
     from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
-    from vlas_policy.train.loop import load_resume, plot_losses, save_resume
+    from vlas_policy.train.loop import TrainConfig, load_resume, lr_at, plot_losses, save_resume
     from vlas_policy.train.run import split
 
     torch.set_num_threads(args.threads)
@@ -135,7 +135,7 @@ def train_grounding(args) -> dict:
         vcfg.__post_init__()
     with np.load(args.data) as f:
         d = {k: f[k] for k in f.files}
-    train_eps, held_eps = split(sorted(set(d["episode"].tolist())), args.seed)
+    _, held_eps = split(sorted(set(d["episode"].tolist())), args.seed)
     held = np.isin(d["episode"], held_eps)
     images = np.stack([stacked_image(a, b, vcfg.image_size)
                        for a, b in zip(d["static"], d["gripper"], strict=True)])  # fmt: skip
@@ -179,11 +179,10 @@ def train_grounding(args) -> dict:
         return {"val_loss": loss / max(1, len(held_idx)), "val_object_acc": ok / max(1, tot)}
 
     t0 = time.monotonic()
-    warm = max(1, args.steps // 30)
+    schedule = TrainConfig(stage="robot", out_dir=str(out), steps=args.steps, lr=args.lr)
     net.train()
     for step in tqdm(range(start, args.steps), initial=start, total=args.steps, desc="grounding"):
-        lr = args.lr * min(1.0, (step + 1) / warm)
-        lr *= 0.5 * (1 + math.cos(math.pi * max(0, step - warm) / max(1, args.steps - warm)))
+        lr = lr_at(step, schedule)  # warmup, then cosine, as every stage
         for g in opt.param_groups:
             g["lr"] = lr
         rng = np.random.default_rng([args.seed, step])
