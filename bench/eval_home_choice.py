@@ -8,6 +8,11 @@ the target of "lift the <object>"), the policy's first chunk is decoded once per
 its summed xy move compared with the expert's: the cosine to the named object's move against
 the cosine to the other objects' moves (equal: the words do not steer the first move), and
 how much the predicted moves differ between the objects of one scene (0: not at all).
+
+--position-probe also asks whether the vision tokens, as the LLM receives them, say where
+they are: a ridge regression from each token to its (row, column) in the token grid, fitted
+on the tokens of 80 % of the probed scenes' home images and scored (R^2, mean absolute error
+in grid cells) on the rest.
 """
 
 from __future__ import annotations
@@ -24,6 +29,26 @@ def cosine(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) + 1e-9)
 
 
+def position_probe(policy, d: dict, n: int) -> dict:
+    """R^2 and mean |error| (grid cells) of a ridge regression token -> (row, column)."""
+    import torch
+
+    model, proc = policy.model, policy.proc
+    with torch.no_grad():
+        pixels = torch.stack([proc.pixels(d["static"][s], d["gripper"][s]) for s in range(n)])
+        tokens = model._modal_tokens(pixels, None)[0].float().numpy()  # (n, T, width)
+    side = int(round(np.sqrt(tokens.shape[1])))
+    cells = np.array([(i // side, i % side) for i in range(tokens.shape[1])], float)
+    x = np.c_[tokens.reshape(-1, tokens.shape[-1]), np.ones(n * tokens.shape[1])]
+    y = np.tile(cells, (n, 1))
+    fit = np.arange(len(x)) < int(0.8 * n) * tokens.shape[1]  # whole scenes on either side
+    w = np.linalg.solve(x[fit].T @ x[fit] + 1e-2 * np.eye(x.shape[1]), x[fit].T @ y[fit])
+    err = x[~fit] @ w - y[~fit]
+    r2 = 1 - (err**2).sum(0) / ((y[~fit] - y[~fit].mean(0)) ** 2).sum(0)
+    return {"tokens": int(tokens.shape[1]), "r2_row_col": r2.round(3).tolist(),
+            "mae_row_col": np.abs(err).mean(0).round(3).tolist()}  # fmt: skip
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--vlas", required=True, help="VLAS checkpoint directory")
@@ -31,6 +56,8 @@ def main(argv=None) -> int:
     ap.add_argument("--first-scene", type=int, default=0)
     ap.add_argument("--scenes", type=int, default=8)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--position-probe", type=int, default=0, metavar="N",
+                    help="also probe token positions on the first N scenes")  # fmt: skip
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
 
@@ -64,6 +91,9 @@ def main(argv=None) -> int:
           f"object's move {out['cos_named']:.3f}, to the other objects' {out['cos_others']:.3f}; "
           f"spread between objects: policy {out['spread_policy']:.3f}, expert "
           f"{out['spread_expert']:.3f} (normalized units, summed over the chunk)")  # fmt: skip
+    if a.position_probe:
+        out["position_probe"] = position_probe(policy, d, a.position_probe)
+        print(f"position probe: {out['position_probe']}")
     if a.json:
         a.json.write_text(json.dumps(out, indent=1))
     return 0
