@@ -29,6 +29,8 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--freeze-vision", action="store_true", help="keep a grounded tower as is")
+    ap.add_argument("--instruction-gate", action="store_true",
+                    help="add the instruction gate (VisionConfig.instruction_gate) first")  # fmt: skip
     a = ap.parse_args(argv)
 
     from vlas_policy.model.checkpoint import load_checkpoint
@@ -38,6 +40,8 @@ def main(argv=None) -> int:
     from vlas_policy.train.run import trainable_params
 
     model, proc = load_checkpoint(a.src)
+    if a.instruction_gate and not model.cfg.vision.instruction_gate:
+        model.vision.add_instruction_gate(model.cfg.llm.hidden_size)
     table = load_table(a.relabel, proc)
     cfg = TrainConfig(stage="robot", out_dir=a.out, steps=a.steps, lr=a.lr, threads=a.threads,
                       bf16=True, ckpt_every=500, eval_every=a.steps)  # fmt: skip

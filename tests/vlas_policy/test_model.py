@@ -286,3 +286,30 @@ def test_pixel_classes_add_their_word_embeddings_to_the_vision_tokens(tok, tmp_p
     assert torch.equal(again.class_ids, model.class_ids)
     torch.testing.assert_close(again.vision(pix, again.class_words()), plain + red, atol=1e-4,
                                rtol=0)  # fmt: skip
+
+
+def test_instruction_gate_marks_the_tokens_that_match_the_instruction(tok, tmp_path):
+    model, proc = tiny_model(tok, seed=4)
+    model.eval()
+    rng = np.random.default_rng(4)
+    pix, prop = proc.pixels(*views(rng)), proc.proprio(rng.standard_normal(13))
+    with torch.no_grad():
+        plain = model.vision(pix[None])
+    model.vision.add_instruction_gate(model.cfg.llm.hidden_size)
+    queries = model.instruction_query([proc.prefix("pick up the red block"),
+                                       proc.prefix("open the drawer")])  # fmt: skip
+    with torch.no_grad():
+        a, b = model.vision(torch.stack([pix, pix]), None, queries)
+    assert not torch.allclose(a, b)  # the same image, told apart by the instruction
+    mark = model.vision.gate_mark
+    gates = ((a - plain[0]) @ mark) / (mark @ mark)  # each token moved along the mark only
+    assert bool(((gates > 0) & (gates < 1)).all())
+    with pytest.raises(ValueError, match="prefix"):
+        model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids,
+                           cache=model.prefill(proc.prefix("open the drawer"))[0])  # fmt: skip
+    save_checkpoint(tmp_path / "ck", model, proc)
+    again, proc2 = load_checkpoint(tmp_path / "ck")
+    prefix = proc2.prefix("open the drawer")
+    before, _ = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, prefix=prefix)
+    after, _ = again.decode_chunk(proc2.suffix(), pix, prop, 5, proc2.status_ids, prefix=prefix)
+    np.testing.assert_array_equal(before, after)

@@ -82,6 +82,9 @@ class VisionConfig:
     # the LLM's own word embedding of the classes it shows, weighted by their probability: the
     # image-text alignment a pretrained CLIP tower brings, which a tower trained here lacks.
     pixel_classes: list[str] | None = None
+    # Condition the vision tokens on the instruction (as RT-1's FiLM does): each token gets a
+    # learned mark, gated by how well it matches the mean embedding of the prompt's prefix.
+    instruction_gate: bool = False
 
     def __post_init__(self):
         _check(self.image_size % 2 == 0, "vision.image_size", self.image_size, "must be even")

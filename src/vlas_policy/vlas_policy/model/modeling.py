@@ -154,10 +154,25 @@ class VLASModel(nn.Module):
         emb = self.llm.get_input_embeddings()(self.class_ids.clamp(min=0)) * valid
         return emb.sum(1) / valid.sum(1).clamp(min=1)
 
-    def _modal_tokens(self, pixels, proprio):
-        img = (
-            self.vision(pixels.to(self.device), self.class_words()) if pixels is not None else None
-        )
+    def instruction_query(self, prompts: list[list[Part]]) -> torch.Tensor | None:
+        """(B, width) per prompt the mean embedding of its parts before the image (the
+        instruction gate's query), or None without the gate."""
+        if not self.cfg.vision.instruction_gate:
+            return None
+        rows = []
+        for parts in prompts:
+            head = []
+            for p in parts:
+                if p.kind in ("image", "proprio"):
+                    break
+                head.append(p)
+            rows.append(self.embed_parts(head, None, None).mean(0))
+        return torch.stack(rows)
+
+    def _modal_tokens(self, pixels, proprio, query=None):
+        img = None
+        if pixels is not None:
+            img = self.vision(pixels.to(self.device), self.class_words(), query)
         prop = self.proprio_projector(proprio.to(self.device)) if proprio is not None else None
         return img, prop
 
@@ -174,7 +189,8 @@ class VLASModel(nn.Module):
     def forward(self, batch: Batch) -> dict:
         """Teacher-forced cross-entropy on the target tokens (plus the weighted goal loss when
         the batch has goals and the model a goal head); also action-token accuracy."""
-        img, prop = self._modal_tokens(batch.pixels, batch.proprio)
+        query = self.instruction_query(batch.prompts) if batch.pixels is not None else None
+        img, prop = self._modal_tokens(batch.pixels, batch.proprio, query)
         table = self.llm.get_input_embeddings()
         seqs, labels, last = [], [], []
         for parts, tgt in zip(batch.prompts, batch.targets, strict=True):
@@ -241,7 +257,10 @@ class VLASModel(nn.Module):
         """Greedy decode of steps*7 action tokens (constrained to the action range), then the
         status token (constrained to {continue, stop}). With `cache`, the prefix KV is reused
         (cropped back to `prefix_len` first); without, `prefix` is run again."""
-        img, prop = self._modal_tokens(pixels[None], proprio[None])
+        if self.cfg.vision.instruction_gate and prefix is None:
+            raise ValueError("the instruction gate needs the prefix parts")
+        query = self.instruction_query([prefix]) if prefix is not None else None
+        img, prop = self._modal_tokens(pixels[None], proprio[None], query)
         emb = self.embed_parts(suffix, img, prop)
         if cache is None:
             cache = DynamicCache()

@@ -91,6 +91,13 @@ class VisionTower(nn.Module):
         self.class_head = None
         if cfg.pixel_classes:
             self.class_head = nn.Linear(cfg.hidden_size, len(cfg.pixel_classes))
+        if cfg.instruction_gate:
+            self.add_instruction_gate(llm_width)
+
+    def add_instruction_gate(self, width: int) -> None:
+        self.cfg.instruction_gate = True
+        self.gate_q, self.gate_k = nn.Linear(width, width), nn.Linear(width, width)
+        self.gate_mark = nn.Parameter(torch.randn(width) / width**0.5)
 
     def patch_states(self, pixels: torch.Tensor) -> torch.Tensor:
         """(B, side*side, hidden) last-layer patch states, no CLS."""
@@ -104,12 +111,18 @@ class VisionTower(nn.Module):
         grid = x.transpose(1, 2).reshape(b, c, side, side)
         return F.avg_pool2d(grid, self.cfg.token_pool).flatten(2).transpose(1, 2)
 
-    def forward(self, pixels: torch.Tensor, class_words: torch.Tensor | None = None):
+    def forward(self, pixels: torch.Tensor, class_words: torch.Tensor | None = None,
+                query: torch.Tensor | None = None):  # fmt: skip
         """class_words: (n_classes, llm_width) the LLM's embedding of each pixel class name
-        (needed when the tower has a class head)."""
+        (needed when the tower has a class head); query: (B, llm_width) the instruction's
+        mean embedding (needed with the instruction gate)."""
         h = self.patch_states(pixels)
         tokens = self.projector(self._pool(h))  # (B, n_tokens, llm_width)
-        if self.class_head is None:
-            return tokens
-        probs = self._pool(self.class_head(h).float().softmax(-1))
-        return tokens + (probs @ class_words.float()).to(tokens.dtype)
+        if self.class_head is not None:
+            probs = self._pool(self.class_head(h).float().softmax(-1))
+            tokens = tokens + (probs @ class_words.float()).to(tokens.dtype)
+        if self.cfg.instruction_gate:
+            score = (self.gate_k(tokens) * self.gate_q(query)[:, None]).sum(-1)
+            gate = torch.sigmoid(score / tokens.shape[-1] ** 0.5)
+            tokens = tokens + gate[..., None] * self.gate_mark
+        return tokens

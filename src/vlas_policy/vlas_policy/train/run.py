@@ -144,9 +144,8 @@ def trainable_params(model, stage: str, freeze_vision: bool = False) -> list:
         return list(model.speech_projector.parameters())
     frozen = set(map(id, model.vision.encoder.parameters())) if model.cfg.vision.path else set()
     if freeze_vision:
-        frozen = {
-            id(p) for n, p in model.vision.named_parameters() if not n.startswith("projector")
-        }
+        tower = ("encoder.", "class_head.")
+        frozen = {id(p) for n, p in model.vision.named_parameters() if n.startswith(tower)}
     return [p for p in model.parameters() if id(p) not in frozen]
 
 
