@@ -233,7 +233,7 @@ def section_voice(r: dict) -> list[str]:
     for split in (s for s in ("held_out", "held_out_people", "train") if s in r):
         rows = [[st["step"], f"{st['threshold']:.2f}",
                  *(pct(st[k]) for k in ("top1", "open_set_correct", "false_accept", "false_reject"))]
-                for st in r.get(split, [])]  # fmt: skip
+                for st in r[split]]  # fmt: skip
         out += [f"**{split.replace('_', '-')} voices**", "", *md_table(head, rows), ""]
     lat, mem = r.get("latency", {}), r.get("node_memory", {})
     out += [f"Identification latency per clip: median {lat.get('median_ms')} ms, p95 "

@@ -17,6 +17,7 @@ import json
 import sqlite3
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -133,25 +134,24 @@ class ProfileStore:
                 MIGRATIONS[v](self.db)
                 self.db.execute(f"PRAGMA user_version={v}")
 
+    @contextmanager
     def transaction(self):
         """BEGIN IMMEDIATE ... COMMIT (ROLLBACK on error): writers queue instead of failing.
 
         Nested uses join the outermost one, so several writes (a replace: delete, then add)
         commit together or not at all, whatever kills the process in between."""
-        store = self
-
-        class _Tx:
-            def __enter__(self):
-                if store._tx_depth == 0:
-                    store.db.execute("BEGIN IMMEDIATE")
-                store._tx_depth += 1
-
-            def __exit__(self, exc_type, exc, tb):
-                store._tx_depth -= 1
-                if store._tx_depth == 0:
-                    store.db.execute("ROLLBACK" if exc_type else "COMMIT")
-
-        return _Tx()
+        outer = self._tx_depth == 0
+        if outer:
+            self.db.execute("BEGIN IMMEDIATE")
+        self._tx_depth += 1
+        ok = False
+        try:
+            yield
+            ok = True
+        finally:
+            self._tx_depth -= 1
+            if outer:
+                self.db.execute("COMMIT" if ok else "ROLLBACK")
 
     def data_version(self) -> int:
         """Changes when another connection commits: a cheap 'reload?' check."""

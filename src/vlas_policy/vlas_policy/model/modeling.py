@@ -20,6 +20,7 @@ hidden state at "action:" is trained beside the tokens (see VLASConfig.goal_weig
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import takewhile
 
 import numpy as np
 import torch
@@ -142,8 +143,8 @@ class VLASModel(nn.Module):
         for i, name in enumerate(names[1:], start=1):
             enc = tok.encode(name)[:CLASS_NAME_TOKENS]
             ids[i, : len(enc)] = torch.as_tensor(enc)
-        self.cfg.vision.pixel_classes = list(names)
-        self.vision.class_head = nn.Linear(self.cfg.vision.hidden_size, len(names)).to(self.device)
+        self.vision.add_class_head(names)
+        self.vision.class_head.to(self.device)
         self.register_buffer("class_ids", ids.to(self.device), persistent=True)
 
     def class_words(self) -> torch.Tensor | None:
@@ -161,11 +162,7 @@ class VLASModel(nn.Module):
             return None
         rows = []
         for parts in prompts:
-            head = []
-            for p in parts:
-                if p.kind in ("image", "proprio"):
-                    break
-                head.append(p)
+            head = list(takewhile(lambda p: p.kind not in ("image", "proprio"), parts))
             rows.append(self.embed_parts(head, None, None).mean(0))
         return torch.stack(rows)
 

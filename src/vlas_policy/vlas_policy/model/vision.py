@@ -90,9 +90,14 @@ class VisionTower(nn.Module):
         )
         self.class_head = None
         if cfg.pixel_classes:
-            self.class_head = nn.Linear(cfg.hidden_size, len(cfg.pixel_classes))
+            self.add_class_head(cfg.pixel_classes)
         if cfg.instruction_gate:
             self.add_instruction_gate(llm_width)
+
+    def add_class_head(self, names: list[str]) -> None:
+        """A new linear head from each patch state to the `names` (VisionConfig.pixel_classes)."""
+        self.cfg.pixel_classes = list(names)
+        self.class_head = nn.Linear(self.cfg.hidden_size, len(names))
 
     def add_instruction_gate(self, width: int) -> None:
         self.cfg.instruction_gate = True
@@ -106,7 +111,7 @@ class VisionTower(nn.Module):
     def _pool(self, x: torch.Tensor) -> torch.Tensor:
         if self.cfg.token_pool == 1:
             return x
-        b, n, c = x.shape
+        b, _, c = x.shape
         side = self.cfg.image_size // self.cfg.patch_size
         grid = x.transpose(1, 2).reshape(b, c, side, side)
         return F.avg_pool2d(grid, self.cfg.token_pool).flatten(2).transpose(1, 2)

@@ -30,7 +30,6 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
-from torch import nn
 from tqdm import tqdm
 
 from vlas_policy.model.vision import normalize_image, stacked_image
@@ -96,17 +95,6 @@ def patch_targets(static_labels, gripper_labels, image_size: int, patch: int,
     return counts / cells.shape[-1]
 
 
-class PatchClassifier(nn.Module):
-    """The VLAS model's CLIP tower and its class head: patches -> PIXEL_CLASSES logits."""
-
-    def __init__(self, tower: nn.Module):
-        super().__init__()
-        self.encoder, self.head = tower.encoder, tower.class_head  # shared with the model
-
-    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
-        return self.head(self.encoder(pixel_values=pixels).last_hidden_state[:, 1:])
-
-
 def soft_cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return -(target * F.log_softmax(logits.float(), dim=-1)).sum(-1).mean()
 
@@ -151,47 +139,53 @@ def train_grounding(args) -> dict:
         model.set_pixel_classes(list(PIXEL_CLASSES), proc.tok)
     elif vcfg.pixel_classes != list(PIXEL_CLASSES):
         raise ValueError(f"{args.src} is grounded on other classes: {vcfg.pixel_classes}")
-    net = PatchClassifier(model.vision)
-    trained = net.head if args.probe else net  # --probe: how much the tower already encodes
-    net.encoder.requires_grad_(not args.probe)
-    opt = torch.optim.AdamW(trained.parameters(), lr=args.lr, weight_decay=0.0)
+    tower = model.vision  # the resume state holds it whole; only these parameters train
+    trained = [*tower.class_head.parameters()]
+    if not args.probe:  # --probe: the head alone, how much the tower already encodes
+        trained += tower.encoder.parameters()
+    tower.encoder.requires_grad_(not args.probe)
+
+    def logits_of(pixels):
+        return tower.class_head(tower.patch_states(pixels))
+
+    opt = torch.optim.AdamW(trained, lr=args.lr, weight_decay=0.0)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "grounding_config.json").write_text(json.dumps(
         {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}, indent=2))  # fmt: skip
-    start, log = load_resume(out, net, opt)
+    start, log = load_resume(out, tower, opt)
     train_idx, held_idx = np.flatnonzero(~held), np.flatnonzero(held)
 
     @torch.no_grad()
     def evaluate():
-        net.eval()
+        tower.eval()
         loss, ok, tot = 0.0, 0, 0
         chunks = [
             held_idx[i : i + args.batch_size] for i in range(0, len(held_idx), args.batch_size)
         ]
         for idx in chunks:
             pixels, target = batch(idx)
-            logits = net(pixels)
+            logits = logits_of(pixels)
             loss += float(soft_cross_entropy(logits, target)) * len(idx)
             c, t = object_patch_accuracy(logits, target)
             ok, tot = ok + c, tot + t
-        net.train()
+        tower.train()
         return {"val_loss": loss / max(1, len(held_idx)), "val_object_acc": ok / max(1, tot)}
 
     t0 = time.monotonic()
     schedule = TrainConfig(stage="robot", out_dir=str(out), steps=args.steps, lr=args.lr)
-    net.train()
+    tower.train()
     for step in tqdm(range(start, args.steps), initial=start, total=args.steps, desc="grounding"):
         lr = lr_at(step, schedule)  # warmup, then cosine, as every stage
         for g in opt.param_groups:
             g["lr"] = lr
         rng = np.random.default_rng([args.seed, step])
         pixels, target = batch(np.sort(rng.choice(train_idx, args.batch_size)))
-        logits = net(pixels)
+        logits = logits_of(pixels)
         loss = soft_cross_entropy(logits, target)
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(trained.parameters(), 1.0)
+        torch.nn.utils.clip_grad_norm_(trained, 1.0)
         opt.step()
         c, t = object_patch_accuracy(logits.detach(), target)
         rec = {
@@ -204,7 +198,7 @@ def train_grounding(args) -> dict:
             rec.update(evaluate())
         log.append(rec)
         if (step + 1) % args.ckpt_every == 0 or step + 1 == args.steps:
-            save_resume(out, net, opt, log, step + 1)
+            save_resume(out, tower, opt, log, step + 1)
             plot_losses(log, out / "grounding_loss.png", "vision grounding")
     save_checkpoint(out, model, proc)
     plot_losses(log, out / "grounding_loss.png", "vision grounding")

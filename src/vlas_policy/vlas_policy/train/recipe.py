@@ -204,11 +204,12 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
 def prepare_samples(rc: RecipeConfig, data: Path, out: Path) -> None:
     """The relabeled samples and grounding frames both branches read, made once before them."""
     demos = str(data / "demos")
-    made = {RELABEL: ["vlas_policy.train.relabel", "--data", demos],
-            GROUNDING: ["vlas_policy.train.grounding", "build", "--data", demos]}  # fmt: skip
+    made = {}
+    if rc.goal_steps:
+        made[RELABEL] = ["vlas_policy.train.relabel", "--data", demos]
+        if rc.ground_steps:
+            made[GROUNDING] = ["vlas_policy.train.grounding", "build", "--data", demos]
     for name, args in made.items():
-        if not rc.goal_steps or (name == GROUNDING and not rc.ground_steps):
-            continue
         if not (out / name).exists():
             cmd = [sys.executable, "-m", *args, "--out", str(out / name), "--seed", str(rc.seed)]
             with open(out / f"{Path(name).stem}.log", "a") as log:

@@ -79,13 +79,18 @@ def rebuilt_scenes(episodes: Iterable, robot: str, skipped: list[int]):
             cell.close()
 
 
+def lift_task(obj: str):
+    from sim_bridge.tasks import Stage, Task
+
+    return Task("lift", (Stage("lift", obj, None, f"lift the {obj}"),))
+
+
 def expert_chunk(cell, obj: str, steps: int) -> list[np.ndarray]:
     """From the home pose, the scripted expert's first `steps` actions of lifting `obj`,
     stepped kinematically (the objects stay put: the arm only previews free moves)."""
     from sim_bridge.expert import ScriptedExpert
-    from sim_bridge.tasks import Stage, Task
 
-    cell.rehome(Task("lift", (Stage("lift", obj, None, f"lift the {obj}"),)))
+    cell.rehome(lift_task(obj))
     expert = ScriptedExpert(cell)
     chunk = []
     for _ in range(steps):
@@ -97,7 +102,6 @@ def expert_chunk(cell, obj: str, steps: int) -> list[np.ndarray]:
 def relabel_samples(episodes: Iterable, r: int, robot: str, seed: int = 0, progress=True) -> dict:
     """Arrays of the relabeled samples of the stage-0 `robot` records among `episodes`:
     per scene its first frames and proprio, per sample its scene, chunk and texts."""
-    from sim_bridge.tasks import Stage, Task
     from voice_rag.knowledge import render_knowledge
 
     from vlas_policy.data import paraphrases
@@ -117,7 +121,7 @@ def relabel_samples(episodes: Iterable, r: int, robot: str, seed: int = 0, progr
         names = cell.scene.object_names()
         for obj in names:
             chunk = expert_chunk(cell, obj, r)
-            lift = Task("lift", (Stage("lift", obj, None, f"lift the {obj}"),))
+            lift = lift_task(obj)
             own = owner_task(obj, names, rng)
             knowledge, aliases = task_knowledge(own, rng, names)
             for text, know in (

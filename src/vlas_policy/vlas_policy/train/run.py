@@ -142,10 +142,12 @@ def trainable_params(model, stage: str, freeze_vision: bool = False) -> list:
         return list(model.llm.parameters())
     if stage == "asr":
         return list(model.speech_projector.parameters())
-    frozen = set(map(id, model.vision.encoder.parameters())) if model.cfg.vision.path else set()
+    tower = ()  # name prefixes of the frozen parameters in model.vision
     if freeze_vision:
         tower = ("encoder.", "class_head.")
-        frozen = {id(p) for n, p in model.vision.named_parameters() if n.startswith(tower)}
+    elif model.cfg.vision.path:
+        tower = ("encoder.",)
+    frozen = {id(p) for n, p in model.vision.named_parameters() if n.startswith(tower)}
     return [p for p in model.parameters() if id(p) not in frozen]
 
 
