@@ -13,6 +13,9 @@ how much the predicted moves differ between the objects of one scene (0: not at 
 they are: a ridge regression from each token to its (row, column) in the token grid, fitted
 on the tokens of 80 % of the probed scenes' home images and scored (R^2, mean absolute error
 in grid cells) on the rest.
+
+With a target pointer (model/pointer.py) it also reports how often the pointer's most
+attended token shows the named object (train/pointer_labels.py), and the attention mass there.
 """
 
 from __future__ import annotations
@@ -49,6 +52,19 @@ def position_probe(policy, d: dict, n: int) -> dict:
             "mae_row_col": np.abs(err).mean(0).round(3).tolist()}  # fmt: skip
 
 
+def pointer_hit(policy, obs, target: np.ndarray) -> tuple[bool, float]:
+    """Does the pointer's most attended token show the target, and how much mass is on it."""
+    import torch
+
+    model = policy.model
+    with torch.no_grad():
+        _, _, state = model.prefill(policy._prefix_parts())
+        img = model._modal_tokens(policy.proc.pixels(obs.static_rgb, obs.gripper_rgb)[None],
+                                  None)[0]  # fmt: skip
+        attn = model.pointer(state[None], img)[1].exp()[0].numpy()
+    return bool(target[attn.argmax()] > 0), float(attn[target > 0].sum())
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--vlas", required=True, help="VLAS checkpoint directory")
@@ -58,6 +74,7 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--position-probe", type=int, default=0, metavar="N",
                     help="also probe token positions on the first N scenes")  # fmt: skip
+    ap.add_argument("--pointer-labels", type=Path, default=Path("data/grounding.npz"))
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
 
@@ -69,7 +86,12 @@ def main(argv=None) -> int:
     policy = VLASPolicy.from_checkpoint(a.vlas)
     with np.load(a.relabel) as f:
         d = {k: f[k] for k in f.files}
-    own, other, spread, truth_spread = [], [], [], []
+    own, other, spread, truth_spread, hits, mass = [], [], [], [], [], []
+    labels = None
+    if policy.model.pointer is not None:
+        from vlas_policy.train.pointer_labels import home_label_maps, pointer_target
+
+        labels = home_label_maps(a.pointer_labels)
     for s in range(a.first_scene, a.first_scene + a.scenes):
         rows = [i for i in np.flatnonzero(d["scene"] == s) if not str(d["knowledge"][i])]
         obs = Observation(d["static"][s], d["gripper"][s], d["proprio"][s])
@@ -77,6 +99,12 @@ def main(argv=None) -> int:
         for i in rows:
             policy.set_instruction(text=str(d["instruction"][i]), knowledge="")
             pred.append(decode(policy.predict_chunk(obs).tokens, policy.vocab_size)[:, :2].sum(0))
+            if labels is not None:
+                lab = labels[int(d["episode"][s])]
+                hit, m = pointer_hit(policy, obs, pointer_target(lab, str(d["target"][i]),
+                                                                 policy.model.cfg.vision))  # fmt: skip
+                hits.append(hit)
+                mass.append(m)
             true.append(d["chunk"][i][:, :2].sum(0))
         pred, true = np.array(pred), np.array(true)
         own += cosine(pred, true).tolist()
@@ -91,6 +119,10 @@ def main(argv=None) -> int:
           f"object's move {out['cos_named']:.3f}, to the other objects' {out['cos_others']:.3f}; "
           f"spread between objects: policy {out['spread_policy']:.3f}, expert "
           f"{out['spread_expert']:.3f} (normalized units, summed over the chunk)")  # fmt: skip
+    if hits:
+        out.update(pointer_hit_rate=float(np.mean(hits)), pointer_mass=float(np.mean(mass)))
+        print(f"pointer: most attended token shows the named object in {np.mean(hits):.1%} "
+              f"of the moves; attention on it {np.mean(mass):.3f}")  # fmt: skip
     if a.position_probe:
         out["position_probe"] = position_probe(policy, d, a.position_probe)
         print(f"position probe: {out['position_probe']}")

@@ -31,6 +31,9 @@ def main(argv=None) -> int:
     ap.add_argument("--freeze-vision", action="store_true", help="keep a grounded tower as is")
     ap.add_argument("--instruction-gate", action="store_true",
                     help="add the instruction gate (VisionConfig.instruction_gate) first")  # fmt: skip
+    ap.add_argument("--pointer-weight", type=float, default=0.0,
+                    help="add the target pointer (model/pointer.py) with this loss weight")  # fmt: skip
+    ap.add_argument("--pointer-labels", type=Path, default=Path("data/grounding.npz"))
     a = ap.parse_args(argv)
 
     from vlas_policy.model.checkpoint import load_checkpoint
@@ -42,7 +45,13 @@ def main(argv=None) -> int:
     model, proc = load_checkpoint(a.src)
     if a.instruction_gate and not model.cfg.vision.instruction_gate:
         model.vision.add_instruction_gate(model.cfg.llm.hidden_size)
-    table = load_table(a.relabel, proc)
+    labels = None
+    if a.pointer_weight:
+        from vlas_policy.train.pointer_labels import home_label_maps
+
+        model.enable_pointer(a.pointer_weight)
+        labels = home_label_maps(a.pointer_labels)
+    table = load_table(a.relabel, proc, labels=labels)
     cfg = TrainConfig(stage="robot", out_dir=a.out, steps=a.steps, lr=a.lr, threads=a.threads,
                       bf16=True, ckpt_every=500, eval_every=a.steps)  # fmt: skip
 

@@ -15,6 +15,7 @@ from vlas_policy.model.config import VisionConfig, VLASConfig
 from vlas_policy.model.processor import MARKERS, NormStats
 from vlas_policy.model.tokenizer import TextTokenizer
 from vlas_policy.train.grounding import build_frames, patch_targets, train_grounding
+from vlas_policy.train.pointer_labels import episode_targets, home_label_maps, pointer_target
 from vlas_policy.train.relabel import save
 
 FIXTURE = Path(__file__).parent / "fixtures" / "data_demos"
@@ -90,3 +91,45 @@ def test_training_lowers_the_patch_loss_and_writes_a_vlas_checkpoint(frames, tmp
     after = dict(grounded.vision.encoder.named_parameters())
     assert any(not (before[k] == after[k]).all() for k in before)
     assert (tmp_path / "g" / "grounding_loss.png").exists()
+
+
+def test_pointer_targets_cover_the_named_object_until_the_gripper_acts(frames, tmp_path):
+    save(frames, tmp_path / "g.npz")
+    maps = home_label_maps(tmp_path / "g.npz")
+    vcfg = VisionConfig(token_pool=2)
+    firsts = [m for m in DemoDataset(FIXTURE).metas if m["stage"] == 0]
+    assert sorted(maps) == sorted(m["episode"] for m in firsts)
+    for ep in DemoDataset(FIXTURE):
+        t = episode_targets(ep, maps, vcfg)
+        assert t.shape == (ep.n_steps, vcfg.n_tokens)
+        if ep.meta["stage"] != 0:
+            assert not t.any()  # the objects have moved: no labels
+            continue
+        grip = np.sign(ep.actions[:, 6])
+        event = int(np.flatnonzero(grip[1:] != grip[:-1])[0]) + 1
+        np.testing.assert_allclose(t[:event].sum(1), 1.0, rtol=1e-5)
+        assert not t[event:].any()
+        obj = ep.meta["task"]["stages"][0]["obj"]
+        lab = maps[ep.meta["episode"]]
+        rows, cols = np.nonzero(lab == PIXEL_CLASSES.index(obj))
+        # the stacked image halves the static view's height; tokens are 16 px squares
+        token = (int(rows.mean()) // 2 // 16) * 4 + int(cols.mean()) // 16
+        assert t[0, token] > 0 and t[0].argmax() // 4 < 2  # on the static (upper) half
+    absent = next(c for c in PIXEL_CLASSES[2:] if PIXEL_CLASSES.index(c) not in lab)
+    assert not pointer_target(lab, absent, vcfg).any()  # not in the view: no label
+
+
+def test_robot_stage_trains_the_pointer_on_demo_steps_and_saves_it(frames, tmp_path):
+    from vlas_policy.train.loop import TrainConfig
+    from vlas_policy.train.run import Corpus, run
+
+    save(frames, tmp_path / "g.npz")
+    cfg = TrainConfig(stage="vla", out_dir=str(tmp_path / "p"), steps=6, batch_size=8, threads=1,
+                      ckpt_every=3, eval_every=3, pointer_weight=1.0,
+                      pointer_labels=str(tmp_path / "g.npz"))  # fmt: skip
+    log = run(cfg, Corpus(list(DemoDataset(FIXTURE)), [], []), progress=False)
+    assert all(np.isfinite(r["pointer_loss"]) for r in log if "pointer_loss" in r)
+    assert sum("pointer_loss" in r for r in log) >= 3  # most batches hold labeled steps
+    model, proc = load_checkpoint(tmp_path / "p")
+    assert model.pointer is not None and model.cfg.pointer_weight == 1.0
+    assert [p.kind for p in proc.suffix()][2] == "pointer"

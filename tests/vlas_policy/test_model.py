@@ -138,7 +138,7 @@ def test_decode_chunk_in_range_and_prefix_cache_is_exact(tok):
     prefix = proc.prefix(
         None, rng.standard_normal((50, 512)).astype(np.float32), "alice owns the blue cup"
     )
-    cache, n = model.prefill(prefix)
+    cache, n, _ = model.prefill(prefix)
     lo, hi = action_token_range(model.cfg.vocab_size)
     for _ in range(2):  # the second chunk reuses the cropped cache
         pix, prop = proc.pixels(*views(rng)), proc.proprio(rng.standard_normal(13))
@@ -313,3 +313,41 @@ def test_instruction_gate_marks_the_tokens_that_match_the_instruction(tok, tmp_p
     before, _ = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, prefix=prefix)
     after, _ = again.decode_chunk(proc2.suffix(), pix, prop, 5, proc2.status_ids, prefix=prefix)
     np.testing.assert_array_equal(before, after)
+
+
+def test_target_pointer_learns_which_token_the_instruction_names(tok, tmp_path):
+    torch.manual_seed(5)
+    model, proc = tiny_model(tok, seed=5, pointer_weight=1.0)
+    rng = np.random.default_rng(5)
+    pix, prop = proc.pixels(*views(rng)), proc.proprio(rng.standard_normal(13))
+    where = {"pick up the red block": 3, "open the drawer": 12}  # the same image for both
+    prompts, targets, pointer = [], [], torch.zeros(4, model.cfg.vision.n_tokens)
+    for i, text in enumerate([*where, *where]):
+        prompts.append(proc.prefix(text) + proc.suffix(i, i))
+        assert [p.kind for p in prompts[-1]][-4:] == ["image", "pointer", "proprio", "text"]
+        targets.append(proc.action_targets(np.zeros((5, 7), np.float32), False))
+        pointer[i, where[text]] = 1.0
+    pointer[3] = 0  # an unlabeled row: skipped by the pointer loss
+    batch = Batch(prompts, targets, torch.stack([pix] * 4), torch.stack([prop] * 4),
+                  pointer=pointer)  # fmt: skip
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    for _ in range(60):
+        out = model(batch)
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+    assert float(out["pointer_acc"]) == 1.0 and float(out["pointer_loss"]) < 0.5
+    model.eval()
+    prefix = proc.prefix("open the drawer")
+    cache, n, state = model.prefill(prefix)
+    with torch.no_grad():
+        attn = model.pointer(state[None], model.vision(pix[None]))[1].exp()[0]
+    assert int(attn.argmax()) == 12 and float(attn[12]) > 0.5
+    cached, _ = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, cache, n,
+                                   prefix_state=state)  # fmt: skip
+    fresh, _ = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, prefix=prefix)
+    np.testing.assert_array_equal(cached, fresh)
+    save_checkpoint(tmp_path / "ck", model, proc)
+    again, proc2 = load_checkpoint(tmp_path / "ck")
+    after, _ = again.decode_chunk(proc2.suffix(), pix, prop, 5, proc2.status_ids, prefix=prefix)
+    np.testing.assert_array_equal(fresh, after)

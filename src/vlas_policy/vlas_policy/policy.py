@@ -83,6 +83,7 @@ class VLASPolicy:
         self._prefix = None
         self._cache = None
         self._prefix_len = 0
+        self._prefix_state = None
         self.stopped = False
 
     @property
@@ -135,7 +136,7 @@ class VLASPolicy:
             raise RuntimeError("predict_chunk before set_instruction")
         prefix = self._prefix_parts()
         if self.prefix_cache and self._cache is None:
-            self._cache, self._prefix_len = self.model.prefill(prefix)
+            self._cache, self._prefix_len, self._prefix_state = self.model.prefill(prefix)
         pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)
         proprio = self.proc.proprio(obs.proprio)
         tokens, stop = self.model.decode_chunk(
@@ -147,6 +148,7 @@ class VLASPolicy:
             cache=self._cache if self.prefix_cache else None,
             prefix_len=self._prefix_len,
             prefix=prefix,
+            prefix_state=self._prefix_state if self.prefix_cache else None,
         )
         stop = stop and self.r == self.model.cfg.chunk_size
         self.stopped = self.stopped or stop

@@ -160,6 +160,10 @@ class VLASConfig:
     # named object is, which the action tokens alone give only through their sign. Unused
     # at inference.
     goal_weight: float = 0.0
+    # Weight of the target pointer's loss (0: no pointer; model/pointer.py): an attention
+    # from the instruction prefix over the vision tokens, supervised with where the target
+    # object is, whose result is one more prompt token after the vision tokens.
+    pointer_weight: float = 0.0
 
     def __post_init__(self):
         for name, cls in (("speech", SpeechConfig), ("vision", VisionConfig), ("llm", LLMConfig)):
@@ -184,6 +188,7 @@ class VLASConfig:
         )
         _check(self.max_text_tokens >= 1, "max_text_tokens", self.max_text_tokens, ">= 1")
         _check(self.goal_weight >= 0, "goal_weight", self.goal_weight, ">= 0")
+        _check(self.pointer_weight >= 0, "pointer_weight", self.pointer_weight, ">= 0")
         known = [*self.proprio_joints, "tcp"]
         _check(
             self.proprio_keep is None or set(self.proprio_keep) <= set(known),

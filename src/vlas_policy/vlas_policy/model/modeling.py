@@ -3,7 +3,7 @@
 Prompt order (one sequence; see processor.py for the exact text markers):
 
     <s> instruction: [speech tokens | instruction text] knowledge: [retrieved text]   <- prefix
-    observation: [16 vision tokens] [1 proprio token] action:                          <- suffix
+    observation: [16 vision tokens] ([1 pointer token]) [1 proprio token] action:      <- suffix
     -> 7*r action tokens, then one status token (<go> continue, <stop> task done)
 
 The per-instruction part comes first, so its KV cache is computed once per instruction and
@@ -14,7 +14,8 @@ Speech: frozen Whisper states (T, D) are regrouped 5 along time -> (T/5, 5D) and
 a 2-layer GELU MLP. Vision: see vision.py. Proprioception: joint positions through a linear
 layer into one token. The status token is the learned stop: it is trained to be <stop> on
 the chunk in which the demonstration ends. With `goal_weight` > 0 a linear goal head on the
-hidden state at "action:" is trained beside the tokens (see VLASConfig.goal_weight).
+hidden state at "action:" is trained beside the tokens (see VLASConfig.goal_weight). With
+`pointer_weight` > 0 the target pointer (pointer.py) adds its token after the vision tokens.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from transformers import DynamicCache, LlamaConfig, LlamaForCausalLM
 
 from vlas_policy.action_tokens import action_token_range
 from vlas_policy.model.config import VLASConfig
+from vlas_policy.model.pointer import TargetPointer
 from vlas_policy.model.vision import VisionTower
 
 IGNORE = -100
@@ -71,6 +73,7 @@ class Batch:
     pixels: torch.Tensor | None  # (N_img, 3, S, S)
     proprio: torch.Tensor | None  # (N_prop, P)
     goal: torch.Tensor | None = None  # (B, 3) m: TCP -> next gripper event; NaN rows: none
+    pointer: torch.Tensor | None = None  # (B, T) target object's share per vision token; 0: none
 
 
 class VLASModel(nn.Module):
@@ -105,6 +108,9 @@ class VLASModel(nn.Module):
         self.vision = VisionTower(cfg.vision, width, pretrained)
         self.proprio_projector = nn.Linear(cfg.proprio_dim, width)
         self.goal_head = nn.Linear(width, 3) if cfg.goal_weight > 0 else None
+        self.pointer = None
+        if cfg.pointer_weight > 0:
+            self.enable_pointer(cfg.pointer_weight)
         self.action_lo, self.action_hi = action_token_range(cfg.vocab_size)
         n_cls = len(cfg.vision.pixel_classes or ())
         # the text ids of each pixel class name (-1: padding), set by set_pixel_classes;
@@ -117,10 +123,12 @@ class VLASModel(nn.Module):
         return self.proprio_projector.weight.device
 
     # ---- embedding -------------------------------------------------------------------
-    def embed_parts(self, parts: list[Part], img: torch.Tensor | None, prop: torch.Tensor | None):
-        """Prompt parts -> (n, width); img/prop are this batch's projected tokens."""
+    def embed_parts(self, parts: list[Part], img: torch.Tensor | None, prop: torch.Tensor | None,
+                    ptr: torch.Tensor | None = None):  # fmt: skip
+        """Prompt parts -> (n, width); img/prop/ptr are this batch's projected tokens. The
+        pointer token is also added to every later position (see TargetPointer)."""
         table = self.llm.get_input_embeddings()
-        out = []
+        out, cond = [], None
         for p in parts:
             if p.kind == "text":
                 out.append(table(torch.as_tensor(p.value, dtype=torch.long, device=self.device)))
@@ -131,9 +139,21 @@ class VLASModel(nn.Module):
                 out.append(img[p.value])
             elif p.kind == "proprio":
                 out.append(prop[p.value][None])
+            elif p.kind == "pointer":
+                out.append(ptr[p.value][None])
+                cond = ptr[p.value]
+                continue
             else:
                 raise ValueError(f"unknown prompt part kind {p.kind!r}")
+            if cond is not None:
+                out[-1] = out[-1] + cond
         return torch.cat(out, dim=0)
+
+    @staticmethod
+    def _pointer_of(parts: list[Part], ptr: torch.Tensor | None) -> torch.Tensor | int:
+        """The pointer token a prompt's targets (or generated tokens) get added, or 0."""
+        at = next((p.value for p in parts if p.kind == "pointer"), None)
+        return 0 if at is None or ptr is None else ptr[at]
 
     def set_pixel_classes(self, names: list[str], tok) -> None:
         """Ground the tower on `names` (VisionConfig.pixel_classes): a new class head, and
@@ -173,6 +193,44 @@ class VLASModel(nn.Module):
         prop = self.proprio_projector(proprio.to(self.device)) if proprio is not None else None
         return img, prop
 
+    def enable_pointer(self, weight: float) -> None:
+        """Add the target pointer (to a model trained without one) or reweight it; weight 0
+        drops it. The processor's suffix follows the config."""
+        self.cfg.pointer_weight = weight
+        if weight <= 0:
+            self.pointer = None
+        elif self.pointer is None:
+            v = self.cfg.vision
+            side = v.image_size // v.patch_size // v.token_pool
+            self.pointer = TargetPointer(self.cfg.llm.hidden_size, side).to(self.device)
+
+    def prefix_states(self, prefixes: list[list[Part]]) -> torch.Tensor:
+        """(B, width) the LLM's last hidden state of each prefix: the pointer's query."""
+        embs = [self.embed_parts(p, None, None) for p in prefixes]
+        n = max(len(e) for e in embs)
+        x = torch.zeros(len(embs), n, embs[0].shape[1], device=self.device)
+        mask = torch.zeros(len(embs), n, dtype=torch.long, device=self.device)
+        for i, e in enumerate(embs):
+            x[i, : len(e)], mask[i, : len(e)] = e, 1
+        hidden = self.llm.model(inputs_embeds=x, attention_mask=mask).last_hidden_state
+        return hidden[torch.arange(len(embs)), mask.sum(1) - 1]
+
+    def _pointer_tokens(self, prompts: list[list[Part]], img: torch.Tensor | None):
+        """(B, width) pointer tokens and (B, T) log attention of the prompts (rows of prompts
+        without a pointer part are unused), or (None, None)."""
+        if self.pointer is None or img is None:
+            return None, None
+        heads, images = [], []
+        for parts in prompts:
+            at = next((i for i, p in enumerate(parts) if p.kind == "image"), None)
+            if at is None or not any(p.kind == "pointer" for p in parts):
+                heads.append(parts[:1])  # no pointer here: a placeholder row
+                images.append(0)
+            else:
+                heads.append(parts[: at - 1])  # the prefix: up to "observation:"
+                images.append(parts[at].value)
+        return self.pointer(self.prefix_states(heads), img[images])
+
     def enable_goal_head(self, weight: float) -> None:
         """Add the auxiliary goal head (to a model trained without one), reweight it, or drop
         it (weight 0), keeping the config and the weights in step."""
@@ -188,13 +246,14 @@ class VLASModel(nn.Module):
         the batch has goals and the model a goal head); also action-token accuracy."""
         query = self.instruction_query(batch.prompts) if batch.pixels is not None else None
         img, prop = self._modal_tokens(batch.pixels, batch.proprio, query)
+        ptr, log_attn = self._pointer_tokens(batch.prompts, img)
         table = self.llm.get_input_embeddings()
         seqs, labels, last = [], [], []
         for parts, tgt in zip(batch.prompts, batch.targets, strict=True):
-            prompt = self.embed_parts(parts, img, prop)
+            prompt = self.embed_parts(parts, img, prop, ptr)
             last.append(len(prompt) - 1)
             t = torch.as_tensor(tgt, dtype=torch.long, device=self.device)
-            seqs.append(torch.cat([prompt, table(t)], dim=0))
+            seqs.append(torch.cat([prompt, table(t) + self._pointer_of(parts, ptr)], dim=0))
             labels.append(torch.cat([torch.full((len(prompt),), IGNORE, device=self.device), t]))
         n = max(len(s) for s in seqs)
         width = seqs[0].shape[1]
@@ -220,6 +279,16 @@ class VLASModel(nn.Module):
                 goal_loss = F.smooth_l1_loss(pred, goal[rows] / GOAL_SCALE)
                 loss = loss + self.cfg.goal_weight * goal_loss
                 out["goal_loss"] = goal_loss.detach()
+        if log_attn is not None and batch.pointer is not None:
+            target = batch.pointer.to(self.device)
+            rows = (target.sum(1) > 0).nonzero()[:, 0]  # rows with a labeled target
+            if len(rows):
+                target, log_attn = target[rows], log_attn[rows]
+                pointer_loss = -(target * log_attn).sum(1).mean()
+                loss = loss + self.cfg.pointer_weight * pointer_loss
+                out["pointer_loss"] = pointer_loss.detach()
+                hit = target.gather(1, log_attn.argmax(1, keepdim=True)) > 0
+                out["pointer_acc"] = hit.float().mean().detach()
         with torch.no_grad():
             pred = logits.argmax(-1)
             is_act = (gold >= self.action_lo) & (gold <= self.action_hi)
@@ -232,12 +301,13 @@ class VLASModel(nn.Module):
 
     # ---- inference -------------------------------------------------------------------
     @torch.no_grad()
-    def prefill(self, parts: list[Part]) -> tuple[DynamicCache, int]:
-        """Run the per-instruction prefix once; returns its KV cache and length."""
+    def prefill(self, parts: list[Part]) -> tuple[DynamicCache, int, torch.Tensor]:
+        """Run the per-instruction prefix once; returns its KV cache, its length and its last
+        hidden state (the pointer's query)."""
         emb = self.embed_parts(parts, None, None)[None]
         cache = DynamicCache()
-        self.llm(inputs_embeds=emb, past_key_values=cache, use_cache=True)
-        return cache, emb.shape[1]
+        out = self.llm.model(inputs_embeds=emb, past_key_values=cache, use_cache=True)
+        return cache, emb.shape[1], out.last_hidden_state[0, -1]
 
     @torch.no_grad()
     def decode_chunk(
@@ -250,15 +320,23 @@ class VLASModel(nn.Module):
         cache: DynamicCache | None = None,
         prefix_len: int = 0,
         prefix: list[Part] | None = None,
+        prefix_state: torch.Tensor | None = None,
     ) -> tuple[np.ndarray, bool]:
         """Greedy decode of steps*7 action tokens (constrained to the action range), then the
         status token (constrained to {continue, stop}). With `cache`, the prefix KV is reused
-        (cropped back to `prefix_len` first); without, `prefix` is run again."""
+        (cropped back to `prefix_len` first); without, `prefix` is run again. The pointer
+        needs `prefix_state` (prefill's) with the cache."""
         if self.cfg.vision.instruction_gate and prefix is None:
             raise ValueError("the instruction gate needs the prefix parts")
+        if self.pointer is not None and prefix_state is None:
+            if prefix is None:
+                raise ValueError("the target pointer needs the prefix state or parts")
+            cache, prefix_len, prefix_state = self.prefill(prefix)
         query = self.instruction_query([prefix]) if prefix is not None else None
         img, prop = self._modal_tokens(pixels[None], proprio[None], query)
-        emb = self.embed_parts(suffix, img, prop)
+        ptr = self.pointer(prefix_state[None], img)[0] if self.pointer is not None else None
+        emb = self.embed_parts(suffix, img, prop, ptr)
+        cond = self._pointer_of(suffix, ptr)
         if cache is None:
             cache = DynamicCache()
             emb = torch.cat([self.embed_parts(prefix, None, None), emb], dim=0)
@@ -272,7 +350,7 @@ class VLASModel(nn.Module):
         for _ in range(steps * self.cfg.action_dim):
             tok = int(logits[self.action_lo : self.action_hi + 1].argmax()) + self.action_lo
             tokens.append(tok)
-            nxt = table(torch.tensor([[tok]], device=self.device))
+            nxt = table(torch.tensor([[tok]], device=self.device)) + cond
             logits = self.llm(inputs_embeds=nxt, past_key_values=cache, use_cache=True).logits[
                 0, -1
             ]

@@ -3,7 +3,7 @@
 The prompt markers are plain text, so a pretrained tokenizer handles them too:
 
     prefix  = "<s> instruction:" {speech | text} "knowledge:" {knowledge}      (per instruction)
-    suffix  = "observation:" {vision} {proprio} "action:"                     (per chunk)
+    suffix  = "observation:" {vision} [{pointer}] {proprio} "action:"         (per chunk)
     targets = 7*r action ids, then <go> | <stop>              (robot steps)
     ASR     = "<s> transcribe:" {speech} "text:"      -> transcript </s>
     SQA     = prefix ["observation:" {vision}] "answer:" -> answer </s>
@@ -116,9 +116,13 @@ class VLASProcessor:
         return parts
 
     def suffix(self, image_index: int = 0, proprio_index: int = 0) -> list[Part]:
+        """With the target pointer, its token follows the vision tokens; pointer tokens are
+        one per prompt, so robot prompts put prompt i's image at index i."""
+        pointer = [Part("pointer", image_index)] if self.cfg.pointer_weight > 0 else []
         return [
             self._text(self._m["observation:"]),
             Part("image", image_index),
+            *pointer,
             Part("proprio", proprio_index),
             self._text(self._m["action:"]),
         ]

@@ -21,7 +21,7 @@ next changes (`goal_offsets`).
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -117,22 +117,25 @@ class StepTable:
     knowledge: list[str]
     clip: list[str | None]  # clip_id of the spoken instruction
     wavs: dict[str, bytes]  # clip_id -> the WAV (to fill the SpeechStore)
+    pointer: np.ndarray | None = None  # (N, T) float32 target pointer labels; zero rows: none
 
     def __len__(self) -> int:
         return len(self.done)
 
     @classmethod
     def from_episodes(
-        cls, episodes: Iterable, r: int, proc: VLASProcessor, robot: str | None = None
-    ) -> StepTable:
+        cls, episodes: Iterable, r: int, proc: VLASProcessor, robot: str | None = None,
+        pointer: Callable | None = None,
+    ) -> StepTable:  # fmt: skip
         """Episodes of `robot` only (the proprio layout is per robot); None keeps all.
+        `pointer(ep)` gives an episode's (n_steps, T) target pointer labels (pointer_labels.py).
 
         `episodes` may be a lazy iterable: each episode's views are stacked at the model's
         resolution (`proc.image`) as it is read, so the raw frames are never all in memory."""
         if not proc.cfg.proprio_tcp:
             raise ValueError("the goal offsets need the TCP pose in proprio (proprio_tcp)")
         j = len(proc.cfg.proprio_joints)
-        cols: dict[str, list] = {k: [] for k in ("i", "p", "c", "d", "g", "e")}
+        cols: dict[str, list] = {k: [] for k in ("i", "p", "c", "d", "g", "e", "t")}
         instr, know, clips, wavs = [], [], [], {}
         for ep in episodes:
             if robot is not None and ep.meta.get("robot", robot) != robot:
@@ -151,24 +154,35 @@ class StepTable:
             cols["c"].append(np.stack([ep.action_chunk(t, r) for t in range(n)]))
             cols["d"].append(np.arange(n) + r >= n)
             cols["e"].append(np.full(n, e))
+            if pointer is not None:
+                cols["t"].append(pointer(ep))
         if not instr:
             raise ValueError(f"no demo episodes (robot={robot!r})")
-        cat = {k: np.concatenate(v) for k, v in cols.items()}
+        cat = {k: np.concatenate(v) for k, v in cols.items() if v}
         return cls(
             cat["i"], cat["p"].astype(np.float32), cat["c"].astype(np.float32),
             cat["d"].astype(bool), cat["g"].astype(np.float32), cat["e"], instr, know, clips, wavs,
+            cat.get("t"),
         )  # fmt: skip
 
 
 def concat_tables(a: StepTable, b: StepTable) -> StepTable:
-    """The steps of `a` then `b` (b's episode indices moved past a's)."""
+    """The steps of `a` then `b` (b's episode indices moved past a's; pointer labels where
+    only one has them are zeros for the other)."""
     off = len(a.instruction)
+    pointer = None
+    if a.pointer is not None or b.pointer is not None:
+        width = (a.pointer if a.pointer is not None else b.pointer).shape[1]
+        pointer = np.concatenate([
+            t.pointer if t.pointer is not None else np.zeros((len(t), width), np.float32)
+            for t in (a, b)
+        ])  # fmt: skip
     return StepTable(
         np.concatenate([a.image, b.image]), np.concatenate([a.proprio, b.proprio]),
         np.concatenate([a.chunks, b.chunks]), np.concatenate([a.done, b.done]),
         np.concatenate([a.goal, b.goal]), np.concatenate([a.episode, b.episode + off]),
         a.instruction + b.instruction, a.knowledge + b.knowledge, a.clip + b.clip,
-        {**a.wavs, **b.wavs},
+        {**a.wavs, **b.wavs}, pointer,
     )  # fmt: skip
 
 
@@ -197,8 +211,10 @@ def robot_batch(
         targets.append(proc.action_targets(table.chunks[j], bool(table.done[j])))
         pixels.append(proc.pixels_from_image(table.image[j]))
         proprio.append(proc.proprio(table.proprio[j]))
-    goal = torch.from_numpy(table.goal[np.asarray(idx)])
-    return Batch(prompts, targets, torch.stack(pixels), torch.stack(proprio), goal)
+    idx = np.asarray(idx)
+    goal = torch.from_numpy(table.goal[idx])
+    pointer = torch.from_numpy(table.pointer[idx]) if table.pointer is not None else None
+    return Batch(prompts, targets, torch.stack(pixels), torch.stack(proprio), goal, pointer)
 
 
 def speech_text_batch(samples: Sequence, proc: VLASProcessor, store: SpeechStore) -> Batch:

@@ -49,6 +49,8 @@ class TrainConfig:
     proprio_keep: list[str] | None = None  # robot and vla: VLASConfig.proprio_keep; None: keep
     relabel: str | None = None  # robot and vla: home-pose relabeled samples (train/relabel.py)
     freeze_vision: bool = False  # robot and vla: keep the (grounded) CLIP tower as loaded
+    pointer_weight: float = 0.0  # robot and vla: the target pointer's loss (VLASConfig)
+    pointer_labels: str | None = None  # its labels: data/grounding.npz (train/pointer_labels.py)
     seed: int = 0
     ckpt_every: int = 200
     eval_every: int = 100
@@ -67,6 +69,9 @@ class TrainConfig:
         check(0 <= self.warmup_ratio < 1, "warmup_ratio", "in [0, 1)")
         check(0 <= self.speech_fraction <= 1, "speech_fraction", "in [0, 1]")
         check(self.goal_weight >= 0, "goal_weight", "must be >= 0")
+        check(self.pointer_weight >= 0, "pointer_weight", "must be >= 0")
+        check(not self.pointer_weight or self.pointer_labels, "pointer_labels",
+              "the pointer needs its labels")  # fmt: skip
         check(self.ckpt_every >= 1, "ckpt_every", "must be >= 1")
         check(self.eval_every >= 1, "eval_every", "must be >= 1")
         check(self.threads >= 1, "threads", "must be >= 1")
@@ -178,8 +183,9 @@ def train(
             "loss": float(out_["loss"].detach()),
             "lr": opt.param_groups[0]["lr"],
         }
-        if "goal_loss" in out_:
-            rec["goal_loss"] = float(out_["goal_loss"])
+        for k in ("goal_loss", "pointer_loss", "pointer_acc"):
+            if k in out_:
+                rec[k] = float(out_[k])
         if not math.isnan(float(out_["action_acc"])):
             rec["action_acc"] = float(out_["action_acc"])
         if eval_batches and ((step + 1) % cfg.eval_every == 0 or step + 1 == cfg.steps):
@@ -205,15 +211,19 @@ def train(
 @torch.no_grad()
 def evaluate(model: VLASModel, batches: list[Batch]) -> dict:
     model.eval()
-    losses, accs = [], []
+    losses, accs, pointer = [], [], []
     for b in batches:
         o = model(b)
         losses.append(float(o["loss"]))
         if not math.isnan(float(o["action_acc"])):
             accs.append(float(o["action_acc"]))
+        if "pointer_acc" in o:
+            pointer.append(float(o["pointer_acc"]))
     rec = {"val_loss": sum(losses) / len(losses)}
     if accs:
         rec["val_action_acc"] = sum(accs) / len(accs)
+    if pointer:
+        rec["val_pointer_acc"] = sum(pointer) / len(pointer)
     return rec
 
 

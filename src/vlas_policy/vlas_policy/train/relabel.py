@@ -101,7 +101,8 @@ def expert_chunk(cell, obj: str, steps: int) -> list[np.ndarray]:
 
 def relabel_samples(episodes: Iterable, r: int, robot: str, seed: int = 0, progress=True) -> dict:
     """Arrays of the relabeled samples of the stage-0 `robot` records among `episodes`:
-    per scene its first frames and proprio, per sample its scene, chunk and texts."""
+    per scene its first frames and proprio, per sample its scene, chunk, texts and the object
+    it goes to."""
     from voice_rag.knowledge import render_knowledge
 
     from vlas_policy.data import paraphrases
@@ -109,7 +110,8 @@ def relabel_samples(episodes: Iterable, r: int, robot: str, seed: int = 0, progr
 
     rng = np.random.default_rng([seed, 31])
     scenes: dict[str, list] = {"static": [], "gripper": [], "proprio": [], "episode": []}
-    rows: dict[str, list] = {"scene": [], "chunk": [], "instruction": [], "knowledge": []}
+    rows: dict[str, list] = {k: [] for k in ("scene", "chunk", "instruction", "knowledge",
+                                             "target")}  # fmt: skip
     skipped = [0]
     scenes_it = rebuilt_scenes(episodes, robot, skipped)
     for ep, cell in tqdm(scenes_it, desc="relabel", disable=not progress):
@@ -133,6 +135,7 @@ def relabel_samples(episodes: Iterable, r: int, robot: str, seed: int = 0, progr
                 rows["chunk"].append(np.stack(chunk))
                 rows["instruction"].append(text)
                 rows["knowledge"].append(know)
+                rows["target"].append(obj)
     if not rows["scene"]:
         raise ValueError(
             f"no demo scene could be rebuilt ({skipped[0]} differed from their frames)"
@@ -143,7 +146,7 @@ def relabel_samples(episodes: Iterable, r: int, robot: str, seed: int = 0, progr
     out = {k: np.stack(v) for k, v in scenes.items()}
     out.update(scene=np.asarray(rows["scene"]), chunk=np.stack(rows["chunk"]),
                instruction=np.asarray(rows["instruction"]),
-               knowledge=np.asarray(rows["knowledge"]))  # fmt: skip
+               knowledge=np.asarray(rows["knowledge"]), target=np.asarray(rows["target"]))  # fmt: skip
     return out
 
 
@@ -155,9 +158,11 @@ def save(samples: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def load_table(path: Path, proc: VLASProcessor, exclude: set[int] = frozenset()) -> StepTable:
+def load_table(path: Path, proc: VLASProcessor, exclude: set[int] = frozenset(),
+               labels: dict[int, np.ndarray] | None = None) -> StepTable:  # fmt: skip
     """The samples of `path` as StepTable rows (views stacked at the model's resolution),
-    leaving out the scenes of the demo episodes in `exclude` (the held-out ones)."""
+    leaving out the scenes of the demo episodes in `exclude` (the held-out ones); with
+    `labels` (pointer_labels.home_label_maps) also their target pointer labels."""
     with np.load(path) as f:
         d = {k: f[k] for k in f.files}
     if d["chunk"].shape[1] != proc.cfg.chunk_size:
@@ -165,11 +170,22 @@ def load_table(path: Path, proc: VLASProcessor, exclude: set[int] = frozenset())
     rows = np.flatnonzero(~np.isin(d["episode"][d["scene"]], sorted(exclude)))
     images = np.stack([proc.image(a, b) for a, b in zip(d["static"], d["gripper"], strict=True)])
     scene, n = d["scene"][rows], len(rows)
+    pointer = None
+    if labels is not None:
+        from vlas_policy.train.pointer_labels import pointer_target
+
+        if "target" not in d:
+            raise ValueError(f"{path} names no target objects: build it again (relabel)")
+        pointer = np.zeros((n, proc.cfg.vision.n_tokens), np.float32)
+        for k, i in enumerate(rows):
+            lab = labels.get(int(d["episode"][d["scene"][i]]))
+            if lab is not None:
+                pointer[k] = pointer_target(lab, str(d["target"][i]), proc.cfg.vision)
     return StepTable(
         images[scene], d["proprio"][scene].astype(np.float32), d["chunk"][rows].astype(np.float32),
         np.zeros(n, bool), np.full((n, 3), np.nan, np.float32), np.arange(n),
         [str(d["instruction"][i]) for i in rows], [str(d["knowledge"][i]) for i in rows],
-        [None] * n, {},
+        [None] * n, {}, pointer,
     )  # fmt: skip
 
 

@@ -202,7 +202,16 @@ def run(
     else:
         train_i, val_i = split(list(range(len(corpus.episodes))), cfg.seed)
         eps, r = corpus.episodes, mcfg.chunk_size
-        table = StepTable.from_episodes((eps[i] for i in train_i), r, proc, mcfg.robot)
+        labels, pointer = None, None
+        if cfg.pointer_weight:
+            from vlas_policy.train.pointer_labels import episode_targets, home_label_maps
+
+            labels = home_label_maps(Path(cfg.pointer_labels))
+
+            def pointer(ep):
+                return episode_targets(ep, labels, mcfg.vision)
+
+        table = StepTable.from_episodes((eps[i] for i in train_i), r, proc, mcfg.robot, pointer)
         held: set[int] = set()  # demo episode indices of the held-out records, read once
 
         def held_out():
@@ -211,12 +220,12 @@ def run(
                 held.add(int(ep.meta.get("episode", -1)))
                 yield ep
 
-        vt = StepTable.from_episodes(held_out(), r, proc, mcfg.robot) if val_i else None
+        vt = StepTable.from_episodes(held_out(), r, proc, mcfg.robot, pointer) if val_i else None
         stats = NormStats.from_data(table.proprio, table.chunks[:, 0])  # the demo steps only
         if cfg.relabel:
             from vlas_policy.train.relabel import load_table
 
-            table = concat_tables(table, load_table(Path(cfg.relabel), proc, held))
+            table = concat_tables(table, load_table(Path(cfg.relabel), proc, held, labels))
         if store is not None:
             _fill(store, [*table.wavs.values(), *(vt.wavs.values() if vt else [])], mcfg, cfg,
                   progress)  # fmt: skip
@@ -226,6 +235,7 @@ def run(
             mcfg.__post_init__()
         proc = VLASProcessor(mcfg, proc.tok, proc.stats)
         model.enable_goal_head(cfg.goal_weight)
+        model.enable_pointer(cfg.pointer_weight)
         frac = cfg.speech_fraction if cfg.stage == "robot" else 0.0
 
         def make(step):
@@ -276,6 +286,10 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--goal-weight", type=float, default=0.0,
                     help="robot/vla: weight of the auxiliary goal loss (VLASConfig.goal_weight)")  # fmt: skip
+    ap.add_argument("--pointer-weight", type=float, default=0.0,
+                    help="robot/vla: weight of the target pointer's loss (model/pointer.py)")  # fmt: skip
+    ap.add_argument("--pointer-labels", default=None, metavar="NPZ",
+                    help="the pointer's labels: grounding frames (train/pointer_labels.py)")  # fmt: skip
     ap.add_argument("--freeze-vision", action="store_true",
                     help="keep the CLIP tower as --init-from has it (after grounding)")  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
@@ -291,7 +305,8 @@ def main(argv=None) -> int:
         stage=a.stage, out_dir=a.out, init_from=a.init_from, steps=a.steps, batch_size=a.batch_size,
         lr=a.lr or DEFAULT_LR[a.stage], speech_fraction=a.speech_fraction,
         goal_weight=a.goal_weight, proprio_keep=a.proprio_keep, relabel=a.relabel,
-        freeze_vision=a.freeze_vision, seed=a.seed,
+        freeze_vision=a.freeze_vision, pointer_weight=a.pointer_weight,
+        pointer_labels=a.pointer_labels, seed=a.seed,
         ckpt_every=a.ckpt_every, eval_every=a.eval_every, threads=a.threads, bf16=a.bf16,
     )  # fmt: skip
     if a.synthetic:
