@@ -2,6 +2,7 @@
 """Does the first move from home follow the named object? Scenes of the relabeled samples.
 
     python bench/eval_home_choice.py --vlas runs/default/robot_goal --scenes 8
+    python bench/eval_home_choice.py --vlas <ckpt> --scenes 16 --held-out data/demos   # unseen
 
 For each scene (vlas_policy.train.relabel: the home frames of a demo scene, every object as
 the target of "lift the <object>"), the policy's first chunk is decoded once per object and
@@ -71,6 +72,8 @@ def main(argv=None) -> int:
     ap.add_argument("--relabel", type=Path, default=Path("data/relabel.npz"))
     ap.add_argument("--first-scene", type=int, default=0)
     ap.add_argument("--scenes", type=int, default=8)
+    ap.add_argument("--held-out", type=Path, default=None, metavar="DEMOS",
+                    help="only scenes of the episodes stage III held out of DEMOS")  # fmt: skip
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--position-probe", type=int, default=0, metavar="N",
                     help="also probe token positions on the first N scenes")  # fmt: skip
@@ -92,7 +95,12 @@ def main(argv=None) -> int:
         from vlas_policy.train.pointer_labels import home_label_maps, pointer_target
 
         labels = home_label_maps(a.pointer_labels)
-    for s in range(a.first_scene, a.first_scene + a.scenes):
+    scenes = np.arange(len(d["episode"]))[a.first_scene:]
+    if a.held_out:
+        from vlas_policy.train.run import held_out_episodes
+
+        scenes = scenes[np.isin(d["episode"][scenes], sorted(held_out_episodes(a.held_out)))]
+    for s in scenes[: a.scenes]:
         rows = [i for i in np.flatnonzero(d["scene"] == s) if not str(d["knowledge"][i])]
         obs = Observation(d["static"][s], d["gripper"][s], d["proprio"][s])
         pred, true = [], []
@@ -112,10 +120,10 @@ def main(argv=None) -> int:
                   for j in range(len(rows)) if j != k]  # fmt: skip
         spread.append(float(pred.std(0).mean()))
         truth_spread.append(float(true.std(0).mean()))
-    out = {"checkpoint": a.vlas, "scenes": a.scenes, "moves": len(own),
+    out = {"checkpoint": a.vlas, "scenes": len(spread), "moves": len(own),
            "cos_named": float(np.mean(own)), "cos_others": float(np.mean(other)),
            "spread_policy": float(np.mean(spread)), "spread_expert": float(np.mean(truth_spread))}  # fmt: skip
-    print(f"{a.vlas}: {out['moves']} first moves in {a.scenes} scenes; cosine to the named "
+    print(f"{a.vlas}: {out['moves']} first moves in {out['scenes']} scenes; cosine to the named "
           f"object's move {out['cos_named']:.3f}, to the other objects' {out['cos_others']:.3f}; "
           f"spread between objects: policy {out['spread_policy']:.3f}, expert "
           f"{out['spread_expert']:.3f} (normalized units, summed over the chunk)")  # fmt: skip

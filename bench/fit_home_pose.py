@@ -25,6 +25,8 @@ def main(argv=None) -> int:
     ap.add_argument("--from", dest="src", required=True, help="checkpoint to start from")
     ap.add_argument("--out", required=True)
     ap.add_argument("--relabel", type=Path, default=Path("data/relabel.npz"))
+    ap.add_argument("--demos", type=Path, default=Path("data/demos"),
+                    help="leave out the scenes stage III holds out of these demos")  # fmt: skip
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--lr", type=float, default=3e-4)
@@ -40,7 +42,7 @@ def main(argv=None) -> int:
     from vlas_policy.train.batches import robot_batch
     from vlas_policy.train.loop import TrainConfig, train
     from vlas_policy.train.relabel import load_table
-    from vlas_policy.train.run import trainable_params
+    from vlas_policy.train.run import held_out_episodes, trainable_params
 
     model, proc = load_checkpoint(a.src)
     if a.instruction_gate and not model.cfg.vision.instruction_gate:
@@ -51,7 +53,7 @@ def main(argv=None) -> int:
 
         model.enable_pointer(a.pointer_weight)
         labels = home_label_maps(a.pointer_labels)
-    table = load_table(a.relabel, proc, labels=labels)
+    table = load_table(a.relabel, proc, held_out_episodes(a.demos), labels)
     cfg = TrainConfig(stage="robot", out_dir=a.out, steps=a.steps, lr=a.lr, threads=a.threads,
                       bf16=True, ckpt_every=500, eval_every=a.steps)  # fmt: skip
 

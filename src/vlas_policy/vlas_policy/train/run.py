@@ -122,6 +122,15 @@ def split(items: list, seed: int) -> tuple[list, list]:
     return [items[i] for i in order[n_val:]], [items[i] for i in order[:n_val]]
 
 
+def held_out_episodes(demos: Path, seed: int = 0) -> set[int]:
+    """The demo episode ids whose records the robot stage holds out (as `run` splits them)."""
+    from vlas_policy.data.loader import DemoDataset
+
+    metas = DemoDataset(demos, successful_only=True).metas
+    _, val_i = split(list(range(len(metas))), seed)
+    return {int(metas[i].get("episode", -1)) for i in val_i}
+
+
 def new_model(corpus: Corpus, robot: str, seed: int, vocab: int = 2000):
     from vlas_description.robots import load_robot
 
