@@ -55,14 +55,7 @@ def position_probe(policy, d: dict, n: int) -> dict:
 
 def pointer_hit(policy, obs, target: np.ndarray) -> tuple[bool, float]:
     """Does the pointer's most attended token show the target, and how much mass is on it."""
-    import torch
-
-    model = policy.model
-    with torch.no_grad():
-        _, _, state = model.prefill(policy._prefix_parts())
-        img = model._modal_tokens(policy.proc.pixels(obs.static_rgb, obs.gripper_rgb)[None],
-                                  None)[0]  # fmt: skip
-        attn = model.pointer(state[None], img)[1].exp()[0].numpy()
+    attn = policy.pointer_attention(obs.static_rgb, obs.gripper_rgb)
     return bool(target[attn.argmax()] > 0), float(attn[target > 0].sum())
 
 
@@ -95,7 +88,7 @@ def main(argv=None) -> int:
         from vlas_policy.train.pointer_labels import home_label_maps, pointer_target
 
         labels = home_label_maps(a.pointer_labels)
-    scenes = np.arange(len(d["episode"]))[a.first_scene:]
+    scenes = np.arange(len(d["episode"]))[a.first_scene :]
     if a.held_out:
         from vlas_policy.train.run import held_out_episodes
 

@@ -146,11 +146,12 @@ def _family_id(family: str) -> int:
 
 
 def run_stage(
-    cell: SimCell, policy: VLASPolicy, max_steps: int, stop_patience: int = 1
+    cell: SimCell, policy: VLASPolicy, max_steps: int, stop_patience: int = 1, on_chunk=None
 ) -> tuple[bool, int, str, list[float]]:
     """Run the policy (its instruction already set) on the cell's current task stage until
     the stage passes, the model stops `stop_patience` chunks in a row, or `max_steps`;
-    returns (passed, steps, ended_by, seconds per chunk). The loop policy_node runs, in-process."""
+    returns (passed, steps, ended_by, seconds per chunk). The loop policy_node runs, in-process.
+    `on_chunk(obs, chunk)`, if given, sees every observation and the chunk predicted from it."""
     cfg = policy.model.cfg
     proprio = ProprioBuilder(cfg.robot, cfg.proprio_joints, cfg.proprio_tcp)
     names = list(cell.robot.joint_names)
@@ -164,6 +165,8 @@ def run_stage(
             Observation(obs.static_rgb, obs.gripper_rgb, proprio(names, obs.joints))
         )
         chunk_s.append(time.perf_counter() - t0)
+        if on_chunk is not None:
+            on_chunk(obs, chunk)
         for action in decode(chunk.tokens, policy.vocab_size):
             cell.step_action(np.asarray(action, dtype=np.float64))
             steps += 1
@@ -178,10 +181,11 @@ def run_stage(
 
 
 def run_episode(
-    cell: SimCell, policy: VLASPolicy, spec: EpisodeSpec, cond: Condition, stop_patience: int = 1
-) -> EpisodeResult:
+    cell: SimCell, policy: VLASPolicy, spec: EpisodeSpec, cond: Condition, stop_patience: int = 1,
+    on_chunk=None,
+) -> EpisodeResult:  # fmt: skip
     """One episode of `spec` under `cond`: each stage gets its instruction, the step cap is
-    shared by the stages."""
+    shared by the stages (`on_chunk`: see run_stage)."""
     cell.reset(seed=spec.seed, task=spec.task)
     knowledge = spec.knowledge if cond.knowledge else ""
     steps, ended_by, chunk_s = 0, "step_cap", []
@@ -193,7 +197,8 @@ def run_episode(
             policy.set_instruction(text=spec.transcripts[stage], knowledge=knowledge)
         else:
             policy.set_instruction(text=spec.instructions[stage], knowledge=knowledge)
-        passed, n, ended_by, secs = run_stage(cell, policy, spec.max_steps - steps, stop_patience)
+        passed, n, ended_by, secs = run_stage(cell, policy, spec.max_steps - steps, stop_patience,
+                                              on_chunk)  # fmt: skip
         steps += n
         chunk_s += secs
         if not passed:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from vlas_policy.model.checkpoint import load_checkpoint
 from vlas_policy.model.modeling import VLASModel
@@ -153,6 +154,16 @@ class VLASPolicy:
         stop = stop and self.r == self.model.cfg.chunk_size
         self.stopped = self.stopped or stop
         return Chunk(tokens, stop)
+
+    @torch.no_grad()
+    def pointer_attention(self, static_rgb, gripper_rgb) -> np.ndarray | None:
+        """(n_tokens,) the target pointer's attention over the vision tokens of these views
+        under the current instruction (model/pointer.py), or None without a pointer."""
+        if self.model.pointer is None:
+            return None
+        state = self.model.prefill(self._prefix_parts())[2]
+        tokens = self.model._modal_tokens(self.proc.pixels(static_rgb, gripper_rgb)[None], None)[0]
+        return self.model.pointer(state[None], tokens)[1].exp()[0].float().numpy()
 
     def select_action(self, obs: Observation) -> np.ndarray:
         """One (7,) token row; a new chunk is predicted only when the queue is empty."""

@@ -1,0 +1,92 @@
+#!/usr/bin/env python3
+"""Where does a closed-loop episode go wrong? The approach to the target, chunk by chunk.
+
+    python bench/trace_approach.py --vlas runs/default/robot_pointer --episodes 10
+
+Runs the evaluation's episodes (vlas_policy.evaluation: unseen scene seeds, held-out
+phrasings; text instructions) of one family and prints, per episode, the horizontal
+distance from the TCP to the first stage's object at each chunk (m), its least value, the
+TCP height when it was least, whether the gripper closed, the object's rise, the outcome,
+and with a target pointer (model/pointer.py) how often its most attended token shows the
+object in the current static view (the sim's label map). A policy that reaches the object
+and fails the grasp looks different here from one that never gets there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--vlas", required=True)
+    ap.add_argument("--family", default="lift")
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args(argv)
+
+    import torch
+    from sim_bridge.cell import SimCell
+    from vlas_policy.evaluation import BASIC_CONDITIONS, make_spec, run_episode
+    from vlas_policy.policy import VLASPolicy
+    from vlas_policy.train.pointer_labels import pointer_target
+
+    torch.set_num_threads(a.threads)
+    policy = VLASPolicy.from_checkpoint(a.vlas)
+    cell = SimCell("ur5", camera_size=(64, 64))
+    text = next(c for c in BASIC_CONDITIONS if c.modality == "text")
+    rows = []
+    try:
+        for i in range(a.episodes):
+            spec = make_spec(cell, a.family, i, "held_out", None)
+            if spec is None:
+                continue
+            obj = spec.task.stages[0].obj
+            trace = {"dist": [], "z": [], "hits": [], "closed": False}
+
+            def on_chunk(obs, chunk, obj=obj, trace=trace):
+                trace["dist"].append(float(np.linalg.norm(obs.tcp.pos[:2]
+                                                          - cell.scene.pose(obj).pos[:2])))  # fmt: skip
+                trace["z"].append(float(obs.tcp.pos[2]))
+                trace["closed"] |= bool(obs.gripper_opening < 0.035)
+                attn = policy.pointer_attention(obs.static_rgb, obs.gripper_rgb)
+                if attn is not None:
+                    target = pointer_target(cell.scene.label_map(
+                        cell.world.render_segmented("static")[1]), obj, policy.model.cfg.vision)  # fmt: skip
+                    if target.any():
+                        trace["hits"].append(bool(target[attn.argmax()] > 0))
+
+            cell.reset(seed=spec.seed, task=spec.task)
+            z0 = cell.scene.pose(obj).pos[2]
+            result = run_episode(cell, policy, spec, text, on_chunk=on_chunk)
+            best = int(np.argmin(trace["dist"]))
+            row = {"seed": spec.seed, "instruction": spec.instructions[0],
+                   "success": result.success, "ended_by": result.ended_by,
+                   "dist_first": round(trace["dist"][0], 3), "dist_min": round(trace["dist"][best], 3),
+                   "z_at_min": round(trace["z"][best], 3), "gripper_closed": trace["closed"],
+                   "object_rise": round(float(cell.scene.pose(obj).pos[2] - z0), 3),
+                   "pointer_hits": round(float(np.mean(trace["hits"])), 3) if trace["hits"] else None,
+                   "dist": [round(d, 3) for d in trace["dist"][:12]]}  # fmt: skip
+            rows.append(row)
+            print(json.dumps(row))
+    finally:
+        cell.close()
+    first = np.array([r["dist_first"] for r in rows])
+    least = np.array([r["dist_min"] for r in rows])
+    print(f"{len(rows)} {a.family} episodes: success {np.mean([r['success'] for r in rows]):.0%}; "
+          f"TCP-object distance at the first chunk {first.mean():.3f} m, least {least.mean():.3f} m "
+          f"(median {np.median(least):.3f}); within 2 cm {np.mean(least < 0.02):.0%}; gripper "
+          f"closed {np.mean([r['gripper_closed'] for r in rows]):.0%}")  # fmt: skip
+    if a.json:
+        a.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
