@@ -113,6 +113,16 @@ def test_recipe_grounds_the_tower_then_trains_the_goal_stage_with_it_frozen(tmp_
         assert ground[ground.index("--from") + 1] == str(tmp_path / kind)
         assert goal[goal.index("--init-from") + 1] == str(tmp_path / f"{kind}_grounded")
         assert "--freeze-vision" in goal and "--relabel" in goal
+    pointed = plan(RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7), tmp_path / "data",
+                   tmp_path)["vlas"]  # fmt: skip
+    cmd = pointed[-1].cmd
+    assert pointed[-1].name == "robot_pointer" and pointed[-1].steps == 7
+    assert cmd[cmd.index("--init-from") + 1] == str(tmp_path / "robot_goal")
+    assert cmd[cmd.index("--pointer-labels") + 1] == str(tmp_path / "grounding.npz")
+    assert cmd[cmd.index("--proprio-keep") + 1 : cmd.index("--relabel")] == [
+        "tcp", "gripper_finger_joint"]  # fmt: skip
+    with pytest.raises(ValueError, match="pointer_steps"):
+        RecipeConfig(goal_steps=10, pointer_steps=7)
     plain = plan(RecipeConfig(goal_steps=10), tmp_path / "data", tmp_path)["vlas"]
     assert [s.name for s in plain][-2:] == ["robot", "robot_goal"]
     assert "--freeze-vision" not in plain[-1].cmd

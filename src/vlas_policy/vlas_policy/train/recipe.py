@@ -3,8 +3,8 @@
     python -m vlas_policy.train.recipe --data data --out runs/default \
         --export src/vlas_policy/checkpoints/default
 
-    text (0) ----------------------------------> vla -------> [*_grounded] -> [*_goal]
-    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) -> [*_grounded] -> [*_goal]
+    text (0) ----------------------------------> vla -------> [*_grounded] -> [*_goal] -> [*_pointer]
+    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) -> [*_grounded] -> [*_goal] -> [*_pointer]
 
 With --goal-steps N (0 by default, which is how the shipped checkpoint was made), stage III
 runs in two parts: `robot` on the action tokens alone, then `robot_goal` from it
@@ -14,7 +14,10 @@ relabeled samples (train/relabel.py, made once into `<out>/relabel.npz` before t
 start). With --ground-steps M as well, the CLIP tower of `robot` is first grounded
 (train/grounding.py: M steps on labeled frames of the demo scenes, made once into
 `<out>/grounding.npz`; `token_pool` = ground_token_pool) and `robot_goal` starts from that
-with the tower frozen. The VLA trains with the same steps, batch and lr in every part. The
+with the tower frozen. With --pointer-steps K as well, `robot_pointer` continues from
+`robot_goal` with the target pointer (model/pointer.py; pointer_weight, its labels from
+`<out>/grounding.npz`), the TCP shown again (pointer_proprio_keep) and the tower frozen:
+the checkpoint `--export` then ships. The VLA trains with the same steps, batch and lr in every part. The
 two branches run at the same time as two processes (one thread each, 2 cores); the prefill encodes every
 demo clip with the frozen Whisper once, beside the text stage. With --demo-only (the
 default, for the 2-core budget) stages 0 and I read only the demos' texts and clips and
@@ -58,6 +61,10 @@ class RecipeConfig:
     goal_proprio_keep: str = "gripper_finger_joint"  # space-separated; "all" keeps every one
     ground_steps: int = 0  # with goal_steps: ground the tower first, then freeze it
     ground_token_pool: int = 1
+    pointer_steps: int = 0  # with ground_steps: the target pointer stage after the goal stage
+    pointer_lr: float = 3e-4
+    pointer_weight: float = 1.0
+    pointer_proprio_keep: str = "tcp gripper_finger_joint"
     speech_fraction: float = 0.5
     seed: int = 0
     threads: int = 1  # per branch
@@ -67,9 +74,18 @@ class RecipeConfig:
 
     def __post_init__(self):
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
-                     "ground_steps", "batch_size", "ckpt_every"):  # fmt: skip
+                     "ground_steps", "pointer_steps", "batch_size", "ckpt_every"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)}: must be >= 0")
+        if self.pointer_steps and not (self.goal_steps and self.ground_steps):
+            raise ValueError("pointer_steps needs goal_steps and ground_steps (its labels)")
+
+    @property
+    def final_stage(self) -> str:
+        """The VLAS stage whose checkpoint the recipe exports."""
+        return (
+            "robot_pointer" if self.pointer_steps else "robot_goal" if self.goal_steps else "robot"
+        )
 
 
 def finished(out: Path, steps: int) -> bool:
@@ -81,8 +97,9 @@ def finished(out: Path, steps: int) -> bool:
 
 
 def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None,
-              relabel=None, freeze_vision=False) -> list[str]:  # fmt: skip
-    """train.run's command line; `relabel` (the relabeled samples' file) makes it a goal stage."""
+              relabel=None, freeze_vision=False, pointer_labels=None) -> list[str]:  # fmt: skip
+    """train.run's command line; `relabel` (the relabeled samples' file) makes it a goal stage,
+    `pointer_labels` (the grounding frames) a pointer stage."""
     cmd = [sys.executable, "-m", "vlas_policy.train.run", "--stage", stage, "--data", str(data),
            "--out", str(out), "--steps", str(steps), "--batch-size", str(rc.batch_size),
            "--seed", str(rc.seed), "--threads", str(rc.threads), "--speech-store", str(store),
@@ -93,8 +110,12 @@ def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None,
     if lr:
         cmd += ["--lr", str(lr)]
     if relabel:
-        cmd += ["--goal-weight", str(rc.goal_weight), "--proprio-keep",
-                *rc.goal_proprio_keep.split(), "--relabel", str(relabel)]  # fmt: skip
+        keep = rc.pointer_proprio_keep if pointer_labels else rc.goal_proprio_keep
+        cmd += ["--goal-weight", str(rc.goal_weight), "--proprio-keep", *keep.split(),
+                "--relabel", str(relabel)]  # fmt: skip
+    if pointer_labels:
+        cmd += ["--pointer-weight", str(rc.pointer_weight), "--pointer-labels",
+                str(pointer_labels)]  # fmt: skip
     if freeze_vision:
         cmd.append("--freeze-vision")
     if rc.bf16:
@@ -182,7 +203,13 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
             stages.append(Stage(init.name, cmd, init, rc.ground_steps))
         cmd = stage_cmd(kind, rc, data, out / f"{kind}_goal", init, store, rc.goal_steps,
                         rc.goal_lr, out / RELABEL, freeze_vision=bool(rc.ground_steps))  # fmt: skip
-        return [*stages, Stage(f"{kind}_goal", cmd, out / f"{kind}_goal", rc.goal_steps)]
+        stages.append(Stage(f"{kind}_goal", cmd, out / f"{kind}_goal", rc.goal_steps))
+        if rc.pointer_steps:
+            cmd = stage_cmd(kind, rc, data, out / f"{kind}_pointer", out / f"{kind}_goal", store,
+                            rc.pointer_steps, rc.pointer_lr, out / RELABEL, freeze_vision=True,
+                            pointer_labels=out / GROUNDING)  # fmt: skip
+            stages.append(Stage(f"{kind}_pointer", cmd, out / f"{kind}_pointer", rc.pointer_steps))
+        return stages
 
     text = (out / "text", rc.text_steps)
     prefill = Stage("prefill", [sys.executable, "-m", "vlas_policy.train.prefill", "--data",
@@ -262,7 +289,7 @@ def main(argv=None) -> int:
     timings = run_recipe(rc, a.data, a.out)
     print(json.dumps(timings))
     if a.export:
-        final = a.out / ("robot_goal" if rc.goal_steps else "robot")
+        final = a.out / rc.final_stage
         export(final, a.export)
         print(f"exported {final} -> {a.export}")
     return 0
