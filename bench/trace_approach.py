@@ -6,7 +6,8 @@
 Runs the evaluation's episodes (vlas_policy.evaluation: unseen scene seeds, held-out
 phrasings; text instructions) of one family and prints, per episode, the horizontal
 distance from the TCP to the first stage's object at each chunk (m), its least value, the
-TCP height when it was least, whether the gripper closed, the object's rise, the outcome,
+TCP height when it was least, the cosine between the first chunk's horizontal move and the
+direction to the object (1: straight at it), whether the gripper closed, the object's rise, the outcome,
 and with a target pointer (model/pointer.py) how often its most attended token shows the
 object in the current static view (the sim's label map). A policy that reaches the object
 and fails the grasp looks different here from one that never gets there.
@@ -48,12 +49,14 @@ def main(argv=None) -> int:
             if spec is None:
                 continue
             obj = spec.task.stages[0].obj
-            trace = {"dist": [], "z": [], "hits": [], "closed": False}
+            trace = {"dist": [], "z": [], "xy": [], "hits": [], "closed": False}
 
             def on_chunk(obs, chunk, obj=obj, trace=trace):
                 trace["dist"].append(float(np.linalg.norm(obs.tcp.pos[:2]
                                                           - cell.scene.pose(obj).pos[:2])))  # fmt: skip
                 trace["z"].append(float(obs.tcp.pos[2]))
+                trace["xy"].append(obs.tcp.pos[:2].copy())
+                trace.setdefault("obj_xy", cell.scene.pose(obj).pos[:2].copy())
                 trace["closed"] |= bool(obs.gripper_opening < 0.035)
                 attn = policy.pointer_attention(obs.static_rgb, obs.gripper_rgb)
                 if attn is not None:
@@ -66,10 +69,14 @@ def main(argv=None) -> int:
             z0 = cell.scene.pose(obj).pos[2]
             result = run_episode(cell, policy, spec, text, on_chunk=on_chunk)
             best = int(np.argmin(trace["dist"]))
+            to_obj = trace["obj_xy"] - trace["xy"][0]
+            moved = trace["xy"][min(1, len(trace["xy"]) - 1)] - trace["xy"][0]
+            cos = float(moved @ to_obj / (np.linalg.norm(moved) * np.linalg.norm(to_obj) + 1e-9))
             row = {"seed": spec.seed, "instruction": spec.instructions[0],
                    "success": result.success, "ended_by": result.ended_by,
                    "dist_first": round(trace["dist"][0], 3), "dist_min": round(trace["dist"][best], 3),
-                   "z_at_min": round(trace["z"][best], 3), "gripper_closed": trace["closed"],
+                   "z_at_min": round(trace["z"][best], 3), "first_move_cos": round(cos, 3),
+                   "gripper_closed": trace["closed"],
                    "object_rise": round(float(cell.scene.pose(obj).pos[2] - z0), 3),
                    "pointer_hits": round(float(np.mean(trace["hits"])), 3) if trace["hits"] else None,
                    "dist": [round(d, 3) for d in trace["dist"][:12]]}  # fmt: skip
@@ -81,7 +88,8 @@ def main(argv=None) -> int:
     least = np.array([r["dist_min"] for r in rows])
     print(f"{len(rows)} {a.family} episodes: success {np.mean([r['success'] for r in rows]):.0%}; "
           f"TCP-object distance at the first chunk {first.mean():.3f} m, least {least.mean():.3f} m "
-          f"(median {np.median(least):.3f}); within 2 cm {np.mean(least < 0.02):.0%}; gripper "
+          f"(median {np.median(least):.3f}); within 2 cm {np.mean(least < 0.02):.0%}; first move "
+          f"cosine {np.mean([r['first_move_cos'] for r in rows]):.3f}; gripper "
           f"closed {np.mean([r['gripper_closed'] for r in rows]):.0%}")  # fmt: skip
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1))
