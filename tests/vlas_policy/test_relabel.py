@@ -42,6 +42,7 @@ def test_every_object_of_every_first_stage_scene_gets_a_chunk_towards_it(samples
                     assert np.dot(first[:2], to_obj) > 0.5 * np.linalg.norm(first[:2]) * \
                         np.linalg.norm(to_obj)  # fmt: skip
                 owned = rows[2 * k + 1]
+                assert list(samples["target"][rows[2 * k : 2 * k + 2]]) == [obj, obj]
                 assert obj in str(samples["knowledge"][owned])
                 assert obj not in str(samples["instruction"][owned])  # called by its alias
     finally:
