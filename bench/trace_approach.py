@@ -7,10 +7,15 @@ Runs the evaluation's episodes (vlas_policy.evaluation: unseen scene seeds, held
 phrasings; text instructions) of one family and prints, per episode, the horizontal
 distance from the TCP to the first stage's object at each chunk (m), its least value, the
 TCP height when it was least, the cosine between the first chunk's horizontal move and the
-direction to the object (1: straight at it), whether the gripper closed, the object's rise, the outcome,
-and with a target pointer (model/pointer.py) how often its most attended token shows the
-object in the current static view (the sim's label map). A policy that reaches the object
-and fails the grasp looks different here from one that never gets there.
+direction to the object (1: straight at it), whether the gripper closed, the object's rise,
+the outcome, and with a target pointer (model/pointer.py) how often its most attended token
+shows the object in the current static view (the sim's label map). A policy that reaches
+the object and fails the grasp looks different here from one that never gets there.
+
+--oracle-pointer replaces the pointer's attention by the object's true pixel shares per token
+(the sim's label map of the current static view) and its expected (row, column) by the
+object's exact pixel centroid: how far the approach gets when where the object is is known
+exactly, which tells the pointer's error from the rest of the policy's.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ def main(argv=None) -> int:
     ap.add_argument("--family", default="lift")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--oracle-pointer", action="store_true", help="the true target instead")
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
 
@@ -42,13 +48,15 @@ def main(argv=None) -> int:
     policy = VLASPolicy.from_checkpoint(a.vlas)
     cell = SimCell("ur5", camera_size=(64, 64))
     text = next(c for c in BASIC_CONDITIONS if c.modality == "text")
-    rows = []
+    rows, target = [], {}
+    if a.oracle_pointer:
+        oracle_pointer(policy, cell, target)
     try:
         for i in range(a.episodes):
             spec = make_spec(cell, a.family, i, "held_out", None)
             if spec is None:
                 continue
-            obj = spec.task.stages[0].obj
+            obj = target["obj"] = spec.task.stages[0].obj
             trace = {"dist": [], "z": [], "xy": [], "hits": [], "closed": False}
 
             def on_chunk(obs, chunk, obj=obj, trace=trace):
@@ -94,6 +102,38 @@ def main(argv=None) -> int:
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1))
     return 0
+
+
+def oracle_pointer(policy, cell, target: dict) -> None:
+    """Make `policy`'s pointer see the true `target["obj"]` in `cell` at every chunk."""
+    import torch
+    from sim_bridge.scene import PIXEL_CLASSES
+    from vlas_policy.train.pointer_labels import pointer_target
+
+    pointer, predict, vcfg = policy.model.pointer, policy.predict_chunk, policy.model.cfg.vision
+    side = vcfg.image_size // vcfg.patch_size // vcfg.token_pool
+    cell_px = vcfg.patch_size * vcfg.token_pool  # a token's side in the stacked image
+
+    def predict_chunk(obs):
+        lab = cell.scene.label_map(cell.world.render_segmented("static")[1])
+        shares = pointer_target(lab, target["obj"], vcfg)
+        rows, cols = np.nonzero(lab == PIXEL_CLASSES.index(target["obj"]))
+        target["now"] = None
+        if shares.any():  # the static view is halved in height in the stacked image
+            at = np.array([rows.mean() / 2, cols.mean()]) / cell_px - 0.5
+            where = torch.tensor(at / (side - 1) * 2 - 1, dtype=torch.float32)
+            target["now"] = (torch.from_numpy(shares)[None], where)
+        return predict(obs)
+
+    def forward(state, tokens):
+        if target["now"] is None:
+            return type(pointer).forward(pointer, state, tokens)
+        attn, where = target["now"]
+        content = (attn.to(tokens.dtype)[..., None] * tokens).sum(1)
+        token = pointer.out(torch.cat([content, where[None].to(content.dtype)], -1))
+        return token, torch.log(attn + 1e-9)
+
+    policy.predict_chunk, pointer.forward = predict_chunk, forward
 
 
 if __name__ == "__main__":
