@@ -41,7 +41,7 @@ def position_probe(policy, d: dict, n: int) -> dict:
     with torch.no_grad():
         pixels = torch.stack([proc.pixels(d["static"][s], d["gripper"][s]) for s in range(n)])
         tokens = model._modal_tokens(pixels, None)[0].float().numpy()  # (n, T, width)
-    side = int(round(np.sqrt(tokens.shape[1])))
+    side = model.cfg.vision.token_side
     cells = np.array([(i // side, i % side) for i in range(tokens.shape[1])], float)
     x = np.c_[tokens.reshape(-1, tokens.shape[-1]), np.ones(n * tokens.shape[1])]
     y = np.tile(cells, (n, 1))

@@ -55,14 +55,8 @@ def main(argv=None) -> int:
             b = robot_batch(table, rows[k : k + 32], proc, None, 0.0, np.random.default_rng(0))
             img, prop = model._modal_tokens(b.pixels, b.proprio)
             ptr, log_attn = model._pointer_tokens(b.prompts, img)
-            embs = [model.embed_parts(p, img, prop, ptr) for p in b.prompts]
-            x = torch.zeros(len(embs), max(len(e) for e in embs), embs[0].shape[1])
-            mask = torch.zeros(x.shape[:2], dtype=torch.long)
-            for i, e in enumerate(embs):
-                x[i, : len(e)], mask[i, : len(e)] = e, 1
-            out = model.llm.model(inputs_embeds=x, attention_mask=mask, output_hidden_states=True)
-            at = mask.sum(1) - 1
-            layers.append([h[torch.arange(len(embs)), at].numpy() for h in out.hidden_states])
+            states = model.last_states(b.prompts, img, prop, ptr, all_layers=True)
+            layers.append([h.numpy() for h in states])
             if log_attn is not None:
                 where.append((log_attn.exp() @ model.pointer.coords).numpy())
     move = table.chunks[rows][:, :, :2].sum(1)

@@ -108,10 +108,10 @@ def oracle_pointer(policy, cell, target: dict) -> None:
     """Make `policy`'s pointer see the true `target["obj"]` in `cell` at every chunk."""
     import torch
     from sim_bridge.scene import PIXEL_CLASSES
+    from vlas_policy.model.pointer import unit_coords
     from vlas_policy.train.pointer_labels import pointer_target
 
     pointer, predict, vcfg = policy.model.pointer, policy.predict_chunk, policy.model.cfg.vision
-    side = vcfg.image_size // vcfg.patch_size // vcfg.token_pool
     cell_px = vcfg.patch_size * vcfg.token_pool  # a token's side in the stacked image
 
     def predict_chunk(obs):
@@ -120,18 +120,15 @@ def oracle_pointer(policy, cell, target: dict) -> None:
         rows, cols = np.nonzero(lab == PIXEL_CLASSES.index(target["obj"]))
         target["now"] = None
         if shares.any():  # the static view is halved in height in the stacked image
-            at = np.array([rows.mean() / 2, cols.mean()]) / cell_px - 0.5
-            where = torch.tensor(at / (side - 1) * 2 - 1, dtype=torch.float32)
-            target["now"] = (torch.from_numpy(shares)[None], where)
+            at = torch.tensor([rows.mean() / 2, cols.mean()], dtype=torch.float32) / cell_px - 0.5
+            target["now"] = (torch.from_numpy(shares)[None], unit_coords(at, vcfg.token_side)[None])
         return predict(obs)
 
     def forward(state, tokens):
         if target["now"] is None:
             return type(pointer).forward(pointer, state, tokens)
         attn, where = target["now"]
-        content = (attn.to(tokens.dtype)[..., None] * tokens).sum(1)
-        token = pointer.out(torch.cat([content, where[None].to(content.dtype)], -1))
-        return token, torch.log(attn + 1e-9)
+        return pointer.read(tokens, attn, where), torch.log(attn + 1e-9)
 
     policy.predict_chunk, pointer.forward = predict_chunk, forward
 

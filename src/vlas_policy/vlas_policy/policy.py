@@ -161,7 +161,9 @@ class VLASPolicy:
         under the current instruction (model/pointer.py), or None without a pointer."""
         if self.model.pointer is None:
             return None
-        state = self.model.prefill(self._prefix_parts())[2]
+        prefix = self._prefix_parts()  # the cached prefix state, if predict_chunk made one
+        cached = self.prefix_cache and self._cache is not None
+        state = self._prefix_state if cached else self.model.prefill(prefix)[2]
         tokens = self.model._modal_tokens(self.proc.pixels(static_rgb, gripper_rgb)[None], None)[0]
         return self.model.pointer(state[None], tokens)[1].exp()[0].float().numpy()
 

@@ -106,8 +106,13 @@ class VisionConfig:
         )
 
     @property
+    def token_side(self) -> int:
+        """Vision tokens per side of the (square, row-major) token grid."""
+        return self.image_size // self.patch_size // self.token_pool
+
+    @property
     def n_tokens(self) -> int:
-        return (self.image_size // self.patch_size // self.token_pool) ** 2
+        return self.token_side**2
 
 
 @dataclass

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.nn.utils.rnn import pad_sequence
 from transformers import DynamicCache, LlamaConfig, LlamaForCausalLM
 
 from vlas_policy.action_tokens import action_token_range
@@ -200,20 +201,25 @@ class VLASModel(nn.Module):
         if weight <= 0:
             self.pointer = None
         elif self.pointer is None:
-            v = self.cfg.vision
-            side = v.image_size // v.patch_size // v.token_pool
+            side = self.cfg.vision.token_side
             self.pointer = TargetPointer(self.cfg.llm.hidden_size, side).to(self.device)
 
-    def prefix_states(self, prefixes: list[list[Part]]) -> torch.Tensor:
-        """(B, width) the LLM's last hidden state of each prefix: the pointer's query."""
-        embs = [self.embed_parts(p, None, None) for p in prefixes]
-        n = max(len(e) for e in embs)
-        x = torch.zeros(len(embs), n, embs[0].shape[1], device=self.device)
-        mask = torch.zeros(len(embs), n, dtype=torch.long, device=self.device)
-        for i, e in enumerate(embs):
-            x[i, : len(e)], mask[i, : len(e)] = e, 1
-        hidden = self.llm.model(inputs_embeds=x, attention_mask=mask).last_hidden_state
-        return hidden[torch.arange(len(embs)), mask.sum(1) - 1]
+    def _padded(self, seqs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """(n_i, width) sequences -> right-padded (B, n, width) and their attention mask."""
+        lengths = torch.tensor([len(s) for s in seqs], device=self.device)
+        mask = torch.arange(int(lengths.max()), device=self.device) < lengths[:, None]
+        return pad_sequence(seqs, batch_first=True), mask.long()
+
+    def last_states(self, prompts: list[list[Part]], img=None, prop=None, ptr=None,
+                    all_layers: bool = False):  # fmt: skip
+        """(B, width) the LLM's last hidden state of each prompt (for a prefix: the pointer's
+        query); with `all_layers`, a tuple of them per layer, the input embeddings first."""
+        x, mask = self._padded([self.embed_parts(p, img, prop, ptr) for p in prompts])
+        out = self.llm.model(inputs_embeds=x, attention_mask=mask, output_hidden_states=all_layers)
+        at = (torch.arange(len(prompts), device=self.device), mask.sum(1) - 1)
+        if all_layers:
+            return tuple(h[at] for h in out.hidden_states)
+        return out.last_hidden_state[at]
 
     def _pointer_tokens(self, prompts: list[list[Part]], img: torch.Tensor | None):
         """(B, width) pointer tokens and (B, T) log attention of the prompts (rows of prompts
@@ -229,7 +235,7 @@ class VLASModel(nn.Module):
             else:
                 heads.append(parts[: at - 1])  # the prefix: up to "observation:"
                 images.append(parts[at].value)
-        return self.pointer(self.prefix_states(heads), img[images])
+        return self.pointer(self.last_states(heads), img[images])
 
     def enable_goal_head(self, weight: float) -> None:
         """Add the auxiliary goal head (to a model trained without one), reweight it, or drop
@@ -255,13 +261,8 @@ class VLASModel(nn.Module):
             t = torch.as_tensor(tgt, dtype=torch.long, device=self.device)
             seqs.append(torch.cat([prompt, table(t) + self._pointer_of(parts, ptr)], dim=0))
             labels.append(torch.cat([torch.full((len(prompt),), IGNORE, device=self.device), t]))
-        n = max(len(s) for s in seqs)
-        width = seqs[0].shape[1]
-        emb = torch.zeros(len(seqs), n, width, device=self.device)
-        lab = torch.full((len(seqs), n), IGNORE, dtype=torch.long, device=self.device)
-        mask = torch.zeros(len(seqs), n, dtype=torch.long, device=self.device)
-        for i, (s, y) in enumerate(zip(seqs, labels, strict=True)):
-            emb[i, : len(s)], lab[i, : len(s)], mask[i, : len(s)] = s, y, 1
+        emb, mask = self._padded(seqs)
+        lab = pad_sequence(labels, batch_first=True, padding_value=IGNORE)
         # The LM head runs only where a target is predicted (a third of the positions).
         hidden = self.llm.model(inputs_embeds=emb, attention_mask=mask).last_hidden_state
         gold = lab[:, 1:]

@@ -20,6 +20,11 @@ import torch
 from torch import nn
 
 
+def unit_coords(cells: torch.Tensor, side: int) -> torch.Tensor:
+    """(..., 2) (row, column) in token cells (0 .. side-1) -> the pointer's [-1, 1] units."""
+    return cells / max(1, side - 1) * 2 - 1
+
+
 class TargetPointer(nn.Module):
     """(B, width) prefix states, (B, T, width) vision tokens -> (B, width) pointer token and
     (B, T) log attention over the tokens."""
@@ -32,12 +37,16 @@ class TargetPointer(nn.Module):
         rows, cols = torch.meshgrid(torch.arange(side), torch.arange(side), indexing="ij")
         grid = torch.stack([rows, cols], -1).reshape(-1, 2).float()
         # token (row, column) in [-1, 1], row-major as the tower's tokens
-        self.register_buffer("coords", grid / max(1, side - 1) * 2 - 1, persistent=False)
+        self.register_buffer("coords", unit_coords(grid, side), persistent=False)
 
     def forward(self, state: torch.Tensor, tokens: torch.Tensor):
         score = (self.k(tokens) * self.q(state)[:, None]).sum(-1) / tokens.shape[-1] ** 0.5
         log_attn = score.float().log_softmax(-1)
-        attn = log_attn.exp()
+        return self.read(tokens, log_attn.exp()), log_attn
+
+    def read(self, tokens: torch.Tensor, attn: torch.Tensor, where: torch.Tensor | None = None):
+        """The pointer token of (B, T) attention over `tokens`; `where` (B, 2), the pointed
+        (row, column) in unit coordinates, defaults to the attention's expected cell."""
         content = (attn.to(tokens.dtype)[..., None] * tokens).sum(1)
-        where = (attn @ self.coords).to(content.dtype)  # expected (row, column)
-        return self.out(torch.cat([content, where], -1)), log_attn
+        where = attn.float() @ self.coords if where is None else where
+        return self.out(torch.cat([content, where.to(content.dtype)], -1))

@@ -91,12 +91,17 @@ def encoder_tag(speech_cfg) -> str:
     return f"{speech_cfg.backend}:{speech_cfg.path or 'whisper-base'}:trim={speech_cfg.trim_to_utterance}"
 
 
-def goal_offsets(tcp_xyz: np.ndarray, gripper_cmd: np.ndarray) -> np.ndarray:
-    """(T, 3) m per step: TCP position at the next step whose gripper command differs in sign
-    from the one before (the grasp or release point), or at the last step, minus the TCP now."""
-    tcp = np.asarray(tcp_xyz, dtype=np.float64)
+def gripper_events(gripper_cmd: np.ndarray) -> np.ndarray:
+    """The steps whose gripper command differs in sign from the one before (grasp, release)."""
     sign = np.sign(np.asarray(gripper_cmd, dtype=np.float64))
-    events = np.flatnonzero(sign[1:] != sign[:-1]) + 1
+    return np.flatnonzero(sign[1:] != sign[:-1]) + 1
+
+
+def goal_offsets(tcp_xyz: np.ndarray, gripper_cmd: np.ndarray) -> np.ndarray:
+    """(T, 3) m per step: TCP position at the next gripper event (`gripper_events`: the grasp
+    or release point), or at the last step, minus the TCP now."""
+    tcp = np.asarray(tcp_xyz, dtype=np.float64)
+    events = gripper_events(gripper_cmd)
     n = len(tcp)
     nxt = np.searchsorted(events, np.arange(n), side="right")  # first event strictly after t
     target = np.append(events, n - 1)[nxt]

@@ -38,8 +38,8 @@ def pointer_target(static_labels: np.ndarray, obj: str, vcfg: VisionConfig) -> n
     lab = np.asarray(static_labels)[None]
     shares = patch_targets(lab, np.zeros_like(lab), vcfg.image_size, vcfg.patch_size,
                            len(PIXEL_CLASSES))[0, :, PIXEL_CLASSES.index(obj)]  # fmt: skip
-    side, k = vcfg.image_size // vcfg.patch_size, vcfg.token_pool
-    pooled = shares.reshape(side // k, k, side // k, k).sum((1, 3)).reshape(-1)
+    side, k = vcfg.token_side, vcfg.token_pool
+    pooled = shares.reshape(side, k, side, k).sum((1, 3)).reshape(-1)
     total = pooled.sum()
     return (pooled / total if total > 0 else pooled).astype(np.float32)
 
@@ -49,13 +49,14 @@ def episode_targets(ep, maps: dict[int, np.ndarray], vcfg: VisionConfig) -> np.n
     to the first gripper event, zeros after it and for episodes without a home label map."""
     from sim_bridge.tasks import Task
 
+    from vlas_policy.train.batches import gripper_events
+
     out = np.zeros((ep.n_steps, vcfg.n_tokens), np.float32)
     labels = maps.get(int(ep.meta.get("episode", -1)))
     if labels is None or ep.meta.get("stage", 0) != 0:
         return out
     obj = Task.from_dict(ep.meta["task"]).stages[0].obj
-    grip = np.sign(np.asarray(ep.actions)[:, 6])
-    events = np.flatnonzero(grip[1:] != grip[:-1]) + 1
+    events = gripper_events(np.asarray(ep.actions)[:, 6])
     until = int(events[0]) if len(events) else ep.n_steps
     out[:until] = pointer_target(labels, obj, vcfg)
     return out
