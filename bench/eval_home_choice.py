@@ -55,7 +55,7 @@ def position_probe(policy, d: dict, n: int) -> dict:
 
 def pointer_hit(policy, obs, target: np.ndarray) -> tuple[bool, float]:
     """Does the pointer's most attended token show the target, and how much mass is on it."""
-    attn = policy.pointer_attention(obs.static_rgb, obs.gripper_rgb)
+    attn = policy.pointer_readout(obs)[0]
     return bool(target[attn.argmax()] > 0), float(attn[target > 0].sum())
 
 

@@ -57,21 +57,25 @@ def main(argv=None) -> int:
             if spec is None:
                 continue
             obj = target["obj"] = spec.task.stages[0].obj
-            trace = {"dist": [], "z": [], "xy": [], "hits": [], "closed": False}
+            trace = {"dist": [], "z": [], "xy": [], "hits": [], "place": [], "closed": False}
 
-            def on_chunk(obs, chunk, obj=obj, trace=trace):
-                trace["dist"].append(float(np.linalg.norm(obs.tcp.pos[:2]
-                                                          - cell.scene.pose(obj).pos[:2])))  # fmt: skip
+            def obj_xy(obj=obj):
+                return cell.scene.pose(obj).pos[:2]
+
+            def on_chunk(obs, chunk, obj=obj, trace=trace, obj_xy=obj_xy):
+                trace["dist"].append(float(np.linalg.norm(obs.tcp.pos[:2] - obj_xy())))
                 trace["z"].append(float(obs.tcp.pos[2]))
                 trace["xy"].append(obs.tcp.pos[:2].copy())
                 trace.setdefault("obj_xy", cell.scene.pose(obj).pos[:2].copy())
                 trace["closed"] |= bool(obs.gripper_opening < 0.035)
-                attn = policy.pointer_attention(obs.static_rgb, obs.gripper_rgb)
-                if attn is not None:
+                read = policy.pointer_readout(obs)
+                if read is not None:
                     target = pointer_target(cell.scene.label_map(
                         cell.world.render_segmented("static")[1]), obj, policy.model.cfg.vision)  # fmt: skip
                     if target.any():
-                        trace["hits"].append(bool(target[attn.argmax()] > 0))
+                        trace["hits"].append(bool(target[read[0].argmax()] > 0))
+                    if read[1] is not None and not trace["closed"]:
+                        trace["place"].append(float(np.linalg.norm(read[1][:2] - obj_xy())))
 
             cell.reset(seed=spec.seed, task=spec.task)
             z0 = cell.scene.pose(obj).pos[2]
@@ -87,6 +91,7 @@ def main(argv=None) -> int:
                    "gripper_closed": trace["closed"],
                    "object_rise": round(float(cell.scene.pose(obj).pos[2] - z0), 3),
                    "pointer_hits": round(float(np.mean(trace["hits"])), 3) if trace["hits"] else None,
+                   "place_err": round(float(np.mean(trace["place"])), 3) if trace["place"] else None,
                    "dist": [round(d, 3) for d in trace["dist"][:12]]}  # fmt: skip
             rows.append(row)
             print(json.dumps(row))
@@ -124,11 +129,12 @@ def oracle_pointer(policy, cell, target: dict) -> None:
             target["now"] = (torch.from_numpy(shares)[None], unit_coords(at, vcfg.token_side)[None])
         return predict(obs)
 
-    def forward(state, tokens):
+    def forward(state, tokens, proprio=None):
         if target["now"] is None:
-            return type(pointer).forward(pointer, state, tokens)
+            return type(pointer).forward(pointer, state, tokens, proprio)
         attn, where = target["now"]
-        return pointer.read(tokens, attn, where), torch.log(attn + 1e-9)
+        token, place = pointer.read(tokens, attn, where, proprio)
+        return token, torch.log(attn + 1e-9), place
 
     policy.predict_chunk, pointer.forward = predict_chunk, forward
 

@@ -229,6 +229,29 @@ def test_goal_offsets_point_at_the_next_gripper_event():
     assert not got[:, 1:].any()
 
 
+def test_grasp_places_hold_the_first_event_until_it_and_none_without_one():
+    from vlas_policy.train.batches import grasp_places
+
+    tcp = np.stack([np.arange(6.0), np.ones(6), np.zeros(6)], axis=1)
+    got = grasp_places(tcp, np.array([1, 1, -1, -1, 1, 1], np.float32))
+    np.testing.assert_allclose(got[:2], [[2, 1, 0], [2, 1, 0]])  # close at step 2
+    assert np.isnan(got[2:]).all()
+    assert np.isnan(grasp_places(tcp, np.ones(6, np.float32))).all()  # a push: no event
+
+
+def test_place_calibration_recovers_a_cubic_camera_map():
+    from vlas_policy.model.pointer import TargetPlace
+
+    rng = np.random.default_rng(0)
+    where = torch.as_tensor(rng.uniform(-1, 1, (200, 2)), dtype=torch.float32)
+    r, c = where[:, 0], where[:, 1]
+    place = torch.stack([0.5 + 0.2 * r + 0.03 * r**3, 0.3 * c - 0.05 * r * c, 0.02 + 0 * r], 1)
+    head = TargetPlace(16, 7, [0.0] * 3, [1.0] * 3)
+    assert head.calibrate(where, place) < 1e-5
+    torch.testing.assert_close(head(torch.zeros(200, 16), where, torch.zeros(200, 13))[1], place,
+                               atol=1e-5, rtol=0)  # fmt: skip
+
+
 def test_goal_head_learns_its_target_and_survives_a_checkpoint(tok, tmp_path):
     torch.manual_seed(0)
     model, proc = tiny_model(tok, goal_weight=1.0)
@@ -351,3 +374,55 @@ def test_target_pointer_learns_which_token_the_instruction_names(tok, tmp_path):
     again, proc2 = load_checkpoint(tmp_path / "ck")
     after, _ = again.decode_chunk(proc2.suffix(), pix, prop, 5, proc2.status_ids, prefix=prefix)
     np.testing.assert_array_equal(fresh, after)
+
+
+def test_place_head_learns_where_the_pointed_object_is_and_keeps_a_policy_unchanged(tok, tmp_path):
+    torch.manual_seed(6)
+    model, proc = tiny_model(tok, seed=6, pointer_weight=1.0)
+    rng = np.random.default_rng(6)
+    pix = proc.pixels(*views(rng))
+    prefix = proc.prefix("open the drawer")
+    prop = proc.proprio(rng.standard_normal(13))
+    before, _ = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, prefix=prefix)
+    model.enable_place(1.0, [0.0] * 3, [0.5] * 3)  # the TCP is proprio 7..9, here std 0.5 m
+    with_place, _ = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids,
+                                       prefix=prefix)  # fmt: skip
+    np.testing.assert_array_equal(before, with_place)  # the offset embedding starts at zero
+    place = {
+        "pick up the red block": (3, [0.4, 0.1, 0.05]),
+        "open the drawer": (12, [0.5, -0.2, 0.3]),
+    }
+    prompts, targets, props = [], [], []
+    pointer = torch.zeros(8, model.cfg.vision.n_tokens)
+    for i, text in enumerate([*place] * 4):
+        prompts.append(proc.prefix(text) + proc.suffix(i, i))
+        targets.append(proc.action_targets(np.zeros((5, 7), np.float32), False))
+        props.append(proc.proprio(rng.standard_normal(13)))
+        pointer[i, place[text][0]] = 1.0
+    label = torch.tensor([place[t][1] for t in [*place] * 4])
+    label[7] = float("nan")  # a row without a grasp place: skipped by the place loss
+    batch = Batch(prompts, targets, torch.stack([pix] * 8), torch.stack(props),
+                  pointer=pointer, place=label)  # fmt: skip
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    first = float(model(batch)["place_err"])
+    for _ in range(150):
+        out = model(batch)
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+    assert float(out["place_err"]) < 0.03 < first
+    model.eval()
+    save_checkpoint(tmp_path / "ck", model, proc)
+    again, proc2 = load_checkpoint(tmp_path / "ck")
+    assert again.cfg.place_weight == 1.0
+    torch.testing.assert_close(again.pointer.place.tcp_std, torch.full((3,), 0.5))
+    fresh, _ = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, prefix=prefix)
+    after, _ = again.decode_chunk(proc2.suffix(), pix, prop, 5, proc2.status_ids, prefix=prefix)
+    np.testing.assert_array_equal(fresh, after)
+
+
+def test_place_head_needs_the_pointer_and_the_tcp(tok):
+    with pytest.raises(ValueError, match="place_weight"):
+        tiny_cfg(place_weight=1.0)
+    with pytest.raises(ValueError, match="place_weight"):
+        tiny_cfg(place_weight=1.0, pointer_weight=1.0, proprio_keep=["gripper_finger_joint"])

@@ -156,16 +156,21 @@ class VLASPolicy:
         return Chunk(tokens, stop)
 
     @torch.no_grad()
-    def pointer_attention(self, static_rgb, gripper_rgb) -> np.ndarray | None:
-        """(n_tokens,) the target pointer's attention over the vision tokens of these views
-        under the current instruction (model/pointer.py), or None without a pointer."""
+    def pointer_readout(self, obs: Observation) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """The target pointer's (n_tokens,) attention over the vision tokens of `obs` under the
+        current instruction and, with a place head, the (3,) place it reads (m, base_link);
+        None without a pointer (model/pointer.py)."""
         if self.model.pointer is None:
             return None
         prefix = self._prefix_parts()  # the cached prefix state, if predict_chunk made one
         cached = self.prefix_cache and self._cache is not None
         state = self._prefix_state if cached else self.model.prefill(prefix)[2]
-        tokens = self.model._modal_tokens(self.proc.pixels(static_rgb, gripper_rgb)[None], None)[0]
-        return self.model.pointer(state[None], tokens)[1].exp()[0].float().numpy()
+        pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)[None]
+        tokens = self.model._modal_tokens(pixels, None)[0]
+        proprio = self.proc.proprio(obs.proprio)[None]
+        _, log_attn, place = self.model.pointer(state[None], tokens, proprio)
+        attn = log_attn.exp()[0].float().numpy()
+        return attn, None if place is None else place[0].float().numpy()
 
     def select_action(self, obs: Observation) -> np.ndarray:
         """One (7,) token row; a new chunk is predicted only when the queue is empty."""

@@ -169,6 +169,10 @@ class VLASConfig:
     # from the instruction prefix over the vision tokens, supervised with where the target
     # object is, whose result is one more prompt token after the vision tokens.
     pointer_weight: float = 0.0
+    # Weight of the pointer's place loss (0: none; model/pointer.py TargetPlace): where the
+    # pointed object is in base_link, whose offset from the TCP joins the pointer's
+    # conditioning. Needs the pointer and the TCP among the proprio the network sees.
+    place_weight: float = 0.0
 
     def __post_init__(self):
         for name, cls in (("speech", SpeechConfig), ("vision", VisionConfig), ("llm", LLMConfig)):
@@ -194,6 +198,13 @@ class VLASConfig:
         _check(self.max_text_tokens >= 1, "max_text_tokens", self.max_text_tokens, ">= 1")
         _check(self.goal_weight >= 0, "goal_weight", self.goal_weight, ">= 0")
         _check(self.pointer_weight >= 0, "pointer_weight", self.pointer_weight, ">= 0")
+        _check(self.place_weight >= 0, "place_weight", self.place_weight, ">= 0")
+        _check(
+            not self.place_weight or (self.pointer_weight > 0 and self.tcp_seen),
+            "place_weight",
+            self.place_weight,
+            "needs the pointer (pointer_weight > 0) and the TCP in proprio_keep",
+        )
         known = [*self.proprio_joints, "tcp"]
         _check(
             self.proprio_keep is None or set(self.proprio_keep) <= set(known),
@@ -206,6 +217,11 @@ class VLASConfig:
     def proprio_dim(self) -> int:
         """Joint positions, then the TCP pose: the data loader's Episode.proprio(t) layout."""
         return len(self.proprio_joints) + (6 if self.proprio_tcp else 0)
+
+    @property
+    def tcp_seen(self) -> bool:
+        """Whether the network sees the TCP pose (proprio_tcp, and kept)."""
+        return self.proprio_tcp and (self.proprio_keep is None or "tcp" in self.proprio_keep)
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -32,7 +32,7 @@ from transformers import DynamicCache, LlamaConfig, LlamaForCausalLM
 
 from vlas_policy.action_tokens import action_token_range
 from vlas_policy.model.config import VLASConfig
-from vlas_policy.model.pointer import TargetPointer
+from vlas_policy.model.pointer import TargetPlace, TargetPointer
 from vlas_policy.model.vision import VisionTower
 
 IGNORE = -100
@@ -75,6 +75,7 @@ class Batch:
     proprio: torch.Tensor | None  # (N_prop, P)
     goal: torch.Tensor | None = None  # (B, 3) m: TCP -> next gripper event; NaN rows: none
     pointer: torch.Tensor | None = None  # (B, T) target object's share per vision token; 0: none
+    place: torch.Tensor | None = None  # (B, 3) m: where the target is grasped; NaN rows: none
 
 
 class VLASModel(nn.Module):
@@ -112,6 +113,8 @@ class VLASModel(nn.Module):
         self.pointer = None
         if cfg.pointer_weight > 0:
             self.enable_pointer(cfg.pointer_weight)
+        if cfg.place_weight > 0:  # the TCP statistics come with the weights
+            self.enable_place(cfg.place_weight, [0.0] * 3, [1.0] * 3)
         self.action_lo, self.action_hi = action_token_range(cfg.vocab_size)
         n_cls = len(cfg.vision.pixel_classes or ())
         # the text ids of each pixel class name (-1: padding), set by set_pixel_classes;
@@ -204,6 +207,20 @@ class VLASModel(nn.Module):
             side = self.cfg.vision.token_side
             self.pointer = TargetPointer(self.cfg.llm.hidden_size, side).to(self.device)
 
+    def enable_place(self, weight: float, tcp_mean, tcp_std) -> None:
+        """Add the pointer's place head (TargetPlace; the TCP position's proprio mean and std,
+        m, are used only by a new head), reweight it, or drop it (weight 0)."""
+        self.cfg.place_weight = weight
+        if weight <= 0:
+            if self.pointer is not None:
+                self.pointer.place = None
+            return
+        self.cfg.__post_init__()  # the pointer and the TCP it needs
+        if self.pointer.place is None:
+            at = len(self.cfg.proprio_joints)
+            place = TargetPlace(self.cfg.llm.hidden_size, at, tcp_mean, tcp_std)
+            self.pointer.place = place.to(self.device)
+
     def _padded(self, seqs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """(n_i, width) sequences -> right-padded (B, n, width) and their attention mask."""
         lengths = torch.tensor([len(s) for s in seqs], device=self.device)
@@ -221,21 +238,25 @@ class VLASModel(nn.Module):
             return tuple(h[at] for h in out.hidden_states)
         return out.last_hidden_state[at]
 
-    def _pointer_tokens(self, prompts: list[list[Part]], img: torch.Tensor | None):
-        """(B, width) pointer tokens and (B, T) log attention of the prompts (rows of prompts
-        without a pointer part are unused), or (None, None)."""
+    def _pointer_tokens(self, prompts: list[list[Part]], img: torch.Tensor | None,
+                        proprio: torch.Tensor | None = None):  # fmt: skip
+        """(B, width) pointer tokens, (B, T) log attention and (B, 3) places (or None) of
+        the prompts (rows of prompts without a pointer part are unused), or Nones."""
         if self.pointer is None or img is None:
-            return None, None
-        heads, images = [], []
+            return None, None, None
+        heads, images, props = [], [], []
         for parts in prompts:
             at = next((i for i, p in enumerate(parts) if p.kind == "image"), None)
             if at is None or not any(p.kind == "pointer" for p in parts):
                 heads.append(parts[:1])  # no pointer here: a placeholder row
                 images.append(0)
+                props.append(0)
             else:
                 heads.append(parts[: at - 1])  # the prefix: up to "observation:"
                 images.append(parts[at].value)
-        return self.pointer(self.last_states(heads), img[images])
+                props.append(next((p.value for p in parts if p.kind == "proprio"), 0))
+        prop = proprio[props].to(self.device) if proprio is not None else None
+        return self.pointer(self.last_states(heads), img[images], prop)
 
     def enable_goal_head(self, weight: float) -> None:
         """Add the auxiliary goal head (to a model trained without one), reweight it, or drop
@@ -252,7 +273,7 @@ class VLASModel(nn.Module):
         the batch has goals and the model a goal head); also action-token accuracy."""
         query = self.instruction_query(batch.prompts) if batch.pixels is not None else None
         img, prop = self._modal_tokens(batch.pixels, batch.proprio, query)
-        ptr, log_attn = self._pointer_tokens(batch.prompts, img)
+        ptr, log_attn, place = self._pointer_tokens(batch.prompts, img, batch.proprio)
         table = self.llm.get_input_embeddings()
         seqs, labels, last = [], [], []
         for parts, tgt in zip(batch.prompts, batch.targets, strict=True):
@@ -290,6 +311,10 @@ class VLASModel(nn.Module):
                 out["pointer_loss"] = pointer_loss.detach()
                 hit = target.gather(1, log_attn.argmax(1, keepdim=True)) > 0
                 out["pointer_acc"] = hit.float().mean().detach()
+            if place is not None and batch.place is not None:
+                place_out = self._place_loss(place, batch.place, rows)
+                loss = loss + self.cfg.place_weight * place_out["place_loss"]
+                out.update({k: v.detach() for k, v in place_out.items()})
         with torch.no_grad():
             pred = logits.argmax(-1)
             is_act = (gold >= self.action_lo) & (gold <= self.action_hi)
@@ -299,6 +324,19 @@ class VLASModel(nn.Module):
                 else torch.tensor(float("nan"))
             )
         return {"loss": loss, "action_acc": acc, **out}
+
+    def _place_loss(self, place: torch.Tensor, label: torch.Tensor, rows: torch.Tensor) -> dict:
+        """Smooth L1 (in GOAL_SCALE units) of the place against where the target is grasped
+        (Batch.place) on the pointer's labeled rows that have one; also the mean error (m)."""
+        label = label.to(self.device)
+        rows = rows[torch.isfinite(label[rows]).all(1)]
+        if not len(rows):
+            return {"place_loss": torch.zeros((), device=self.device)}
+        err = place[rows] - label[rows]
+        return {
+            "place_loss": F.smooth_l1_loss(err / GOAL_SCALE, torch.zeros_like(err)),
+            "place_err": err.detach().norm(dim=1).mean(),
+        }
 
     # ---- inference -------------------------------------------------------------------
     @torch.no_grad()
@@ -335,7 +373,9 @@ class VLASModel(nn.Module):
             cache, prefix_len, prefix_state = self.prefill(prefix)
         query = self.instruction_query([prefix]) if prefix is not None else None
         img, prop = self._modal_tokens(pixels[None], proprio[None], query)
-        ptr = self.pointer(prefix_state[None], img)[0] if self.pointer is not None else None
+        ptr = None
+        if self.pointer is not None:
+            ptr = self.pointer(prefix_state[None], img, proprio[None].to(self.device))[0]
         emb = self.embed_parts(suffix, img, prop, ptr)
         cond = self._pointer_of(suffix, ptr)
         if cache is None:

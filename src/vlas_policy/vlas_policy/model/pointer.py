@@ -12,12 +12,21 @@ and is also added to the input of every later position (proprio, "action:" and e
 token), as a conditioning signal: read through attention alone, a 4-layer LLM carried only
 part of where the target is to the action tokens (src/vlas_policy/README.md). The query is
 computed once per instruction, with the prefix KV cache; the attention per chunk.
+
+With `TargetPlace` (VLASConfig.place_weight) the pointer also says where the object is in
+base_link, regressed onto the TCP where the demonstration's gripper first closes (or opens)
+on it, and the TCP's offset to that place, in action units, joins the conditioning signal:
+the approach then reads a difference that is already made instead of computing it from a
+pixel position and the proprio inside the LLM (src/vlas_policy/README.md).
 """
 
 from __future__ import annotations
 
 import torch
 from torch import nn
+from vlas_description.ee_action import POS_SCALE_M
+
+FAR_M = 0.1  # m: the place offset's second, unsaturated scale (clipped at 3 of them)
 
 
 def unit_coords(cells: torch.Tensor, side: int) -> torch.Tensor:
@@ -39,14 +48,82 @@ class TargetPointer(nn.Module):
         # token (row, column) in [-1, 1], row-major as the tower's tokens
         self.register_buffer("coords", unit_coords(grid, side), persistent=False)
 
-    def forward(self, state: torch.Tensor, tokens: torch.Tensor):
+        self.place: TargetPlace | None = None
+
+    def forward(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None):
+        """Also the (B, 3) place in base_link (m), or None without a place head (or proprio)."""
         score = (self.k(tokens) * self.q(state)[:, None]).sum(-1) / tokens.shape[-1] ** 0.5
         log_attn = score.float().log_softmax(-1)
-        return self.read(tokens, log_attn.exp()), log_attn
+        token, place = self.read(tokens, log_attn.exp(), proprio=proprio)
+        return token, log_attn, place
 
-    def read(self, tokens: torch.Tensor, attn: torch.Tensor, where: torch.Tensor | None = None):
-        """The pointer token of (B, T) attention over `tokens`; `where` (B, 2), the pointed
-        (row, column) in unit coordinates, defaults to the attention's expected cell."""
+    def read(self, tokens: torch.Tensor, attn: torch.Tensor, where: torch.Tensor | None = None,
+             proprio: torch.Tensor | None = None):  # fmt: skip
+        """The pointer token of (B, T) attention over `tokens` and the place (or None);
+        `where` (B, 2), the pointed (row, column) in unit coordinates, defaults to the
+        attention's expected cell; `proprio` (B, P), normalized, gives the TCP."""
         content = (attn.to(tokens.dtype)[..., None] * tokens).sum(1)
-        where = attn.float() @ self.coords if where is None else where
-        return self.out(torch.cat([content, where.to(content.dtype)], -1))
+        where = (attn.float() @ self.coords if where is None else where).to(content.dtype)
+        token = self.out(torch.cat([content, where], -1))
+        if self.place is None or proprio is None:
+            return token, None
+        offset, place = self.place(content, where, proprio)
+        return token + offset, place
+
+
+class TargetPlace(nn.Module):
+    """(B, width) pointed content, (B, 2) pointed cell, (B, P) normalized proprio -> (B, width)
+    embedding of the TCP's offset to the target and (B, 3) the target's place (m, base_link).
+
+    The place is a cubic polynomial of the pointed cell (the static camera's fixed map from
+    image to table, `calibrate`d by least squares on the demonstrations before training:
+    a hand-eye calibration from data) plus a correction from the pointed content (the
+    object's height, say) that starts at zero; both are then trained. The TCP is read back
+    from the normalized proprio (its mean and std are buffers saved with the weights); the
+    offset enters as [clip(d / 0.02 m, +-1), clip(d / 0.1 m, +-3)]: the first is the
+    expert's saturated step toward the place (ee_action.POS_SCALE_M), the second tells how
+    far. The embedding starts at zero, so a trained policy is unchanged until it learns to
+    read it."""
+
+    def __init__(self, width: int, tcp_at: int, tcp_mean, tcp_std):
+        super().__init__()
+        self.calib = nn.Linear(len(POLY_POWERS), 3)
+        self.correct = nn.Linear(width, 3)
+        self.embed = nn.Linear(6, width)
+        for layer in (self.correct, self.embed):
+            nn.init.zeros_(layer.weight)
+            nn.init.zeros_(layer.bias)
+        self.register_buffer("tcp_at", torch.tensor(int(tcp_at)))
+        self.register_buffer("tcp_mean", torch.as_tensor(tcp_mean, dtype=torch.float32))
+        self.register_buffer("tcp_std", torch.as_tensor(tcp_std, dtype=torch.float32))
+
+    def tcp(self, proprio: torch.Tensor) -> torch.Tensor:
+        """(B, 3) the TCP position (m) in the normalized proprio."""
+        at = int(self.tcp_at)
+        return proprio[:, at : at + 3].float() * self.tcp_std + self.tcp_mean
+
+    @torch.no_grad()
+    def calibrate(self, where: torch.Tensor, place: torch.Tensor) -> float:
+        """Least-squares fit of the polynomial to (N, 2) cells and their (N, 3) places (m);
+        returns the fit's mean distance error (m)."""
+        feats = poly(where.float())
+        ones = torch.cat([feats, torch.ones(len(feats), 1)], 1)
+        w = torch.linalg.lstsq(ones.double(), place.double()).solution.float()
+        self.calib.weight.copy_(w[:-1].T)
+        self.calib.bias.copy_(w[-1])
+        return float((ones @ w - place).norm(dim=1).mean())
+
+    def forward(self, content: torch.Tensor, where: torch.Tensor, proprio: torch.Tensor):
+        with torch.autocast(where.device.type, enabled=False):  # millimetres matter here
+            place = self.calib(poly(where.float())) + self.correct(content.float())
+        d = place - self.tcp(proprio.to(place.device))
+        feat = torch.cat([(d / POS_SCALE_M).clamp(-1, 1), (d / FAR_M).clamp(-3, 3)], -1)
+        return self.embed(feat.to(content.dtype)), place
+
+
+POLY_POWERS = [(i, j) for i in range(4) for j in range(4 - i) if i + j > 0]  # cubic, no constant
+
+
+def poly(where: torch.Tensor) -> torch.Tensor:
+    """(B, 2) (row, column) -> (B, 9) their monomials up to degree 3."""
+    return torch.stack([where[:, 0] ** i * where[:, 1] ** j for i, j in POLY_POWERS], -1)

@@ -108,6 +108,17 @@ def goal_offsets(tcp_xyz: np.ndarray, gripper_cmd: np.ndarray) -> np.ndarray:
     return (tcp[target] - tcp).astype(np.float32)
 
 
+def grasp_places(tcp_xyz: np.ndarray, gripper_cmd: np.ndarray) -> np.ndarray:
+    """(T, 3) m per step: the TCP where the gripper first closes or opens (where the first
+    stage's object is grasped), for the steps before it; NaN after it, and everywhere in an
+    episode without a gripper event (a push: its TCP never stops at the object)."""
+    out = np.full((len(tcp_xyz), 3), np.nan, np.float32)
+    events = gripper_events(gripper_cmd)
+    if len(events):
+        out[: events[0]] = np.asarray(tcp_xyz)[events[0]]
+    return out
+
+
 @dataclass
 class StepTable:
     """Every demo step flattened: arrays indexed by global step, texts per episode."""
@@ -123,6 +134,7 @@ class StepTable:
     clip: list[str | None]  # clip_id of the spoken instruction
     wavs: dict[str, bytes]  # clip_id -> the WAV (to fill the SpeechStore)
     pointer: np.ndarray | None = None  # (N, T) float32 target pointer labels; zero rows: none
+    place: np.ndarray | None = None  # (N, 3) float32 m: grasp_places per episode; NaN: none
 
     def __len__(self) -> int:
         return len(self.done)
@@ -140,7 +152,7 @@ class StepTable:
         if not proc.cfg.proprio_tcp:
             raise ValueError("the goal offsets need the TCP pose in proprio (proprio_tcp)")
         j = len(proc.cfg.proprio_joints)
-        cols: dict[str, list] = {k: [] for k in ("i", "p", "c", "d", "g", "e", "t")}
+        cols: dict[str, list] = {k: [] for k in ("i", "p", "c", "d", "g", "e", "t", "x")}
         instr, know, clips, wavs = [], [], [], {}
         for ep in episodes:
             if robot is not None and ep.meta.get("robot", robot) != robot:
@@ -156,6 +168,7 @@ class StepTable:
             )
             cols["p"].append(np.stack([ep.proprio(t) for t in range(n)]))
             cols["g"].append(goal_offsets(cols["p"][-1][:, j : j + 3], ep.actions[:, 6]))
+            cols["x"].append(grasp_places(cols["p"][-1][:, j : j + 3], ep.actions[:, 6]))
             cols["c"].append(np.stack([ep.action_chunk(t, r) for t in range(n)]))
             cols["d"].append(np.arange(n) + r >= n)
             cols["e"].append(np.full(n, e))
@@ -167,13 +180,13 @@ class StepTable:
         return cls(
             cat["i"], cat["p"].astype(np.float32), cat["c"].astype(np.float32),
             cat["d"].astype(bool), cat["g"].astype(np.float32), cat["e"], instr, know, clips, wavs,
-            cat.get("t"),
+            cat.get("t"), cat["x"],
         )  # fmt: skip
 
 
 def concat_tables(a: StepTable, b: StepTable) -> StepTable:
     """The steps of `a` then `b` (b's episode indices moved past a's; pointer labels where
-    only one has them are zeros for the other)."""
+    only one has them are zeros for the other, places NaN)."""
     off = len(a.instruction)
     pointer = None
     if a.pointer is not None or b.pointer is not None:
@@ -182,12 +195,16 @@ def concat_tables(a: StepTable, b: StepTable) -> StepTable:
             t.pointer if t.pointer is not None else np.zeros((len(t), width), np.float32)
             for t in (a, b)
         ])  # fmt: skip
+    place = np.concatenate([
+        t.place if t.place is not None else np.full((len(t), 3), np.nan, np.float32)
+        for t in (a, b)
+    ])  # fmt: skip
     return StepTable(
         np.concatenate([a.image, b.image]), np.concatenate([a.proprio, b.proprio]),
         np.concatenate([a.chunks, b.chunks]), np.concatenate([a.done, b.done]),
         np.concatenate([a.goal, b.goal]), np.concatenate([a.episode, b.episode + off]),
         a.instruction + b.instruction, a.knowledge + b.knowledge, a.clip + b.clip,
-        {**a.wavs, **b.wavs}, pointer,
+        {**a.wavs, **b.wavs}, pointer, place,
     )  # fmt: skip
 
 
@@ -219,7 +236,8 @@ def robot_batch(
     idx = np.asarray(idx)
     goal = torch.from_numpy(table.goal[idx])
     pointer = torch.from_numpy(table.pointer[idx]) if table.pointer is not None else None
-    return Batch(prompts, targets, torch.stack(pixels), torch.stack(proprio), goal, pointer)
+    place = torch.from_numpy(table.place[idx]) if table.place is not None else None
+    return Batch(prompts, targets, torch.stack(pixels), torch.stack(proprio), goal, pointer, place)
 
 
 def speech_text_batch(samples: Sequence, proc: VLASProcessor, store: SpeechStore) -> Batch:

@@ -51,6 +51,7 @@ class TrainConfig:
     freeze_vision: bool = False  # robot and vla: keep the (grounded) CLIP tower as loaded
     pointer_weight: float = 0.0  # robot and vla: the target pointer's loss (VLASConfig)
     pointer_labels: str | None = None  # its labels: data/grounding.npz (train/pointer_labels.py)
+    place_weight: float = 0.0  # robot and vla: the pointer's place loss (VLASConfig)
     seed: int = 0
     ckpt_every: int = 200
     eval_every: int = 100
@@ -70,6 +71,9 @@ class TrainConfig:
         check(0 <= self.speech_fraction <= 1, "speech_fraction", "in [0, 1]")
         check(self.goal_weight >= 0, "goal_weight", "must be >= 0")
         check(self.pointer_weight >= 0, "pointer_weight", "must be >= 0")
+        check(self.place_weight >= 0, "place_weight", "must be >= 0")
+        check(not self.place_weight or self.pointer_weight, "place_weight",
+              "the place head needs the pointer")  # fmt: skip
         check(not self.pointer_weight or self.pointer_labels, "pointer_labels",
               "the pointer needs its labels")  # fmt: skip
         check(self.ckpt_every >= 1, "ckpt_every", "must be >= 1")
@@ -183,7 +187,7 @@ def train(
             "loss": float(out_["loss"].detach()),
             "lr": opt.param_groups[0]["lr"],
         }
-        for k in ("goal_loss", "pointer_loss", "pointer_acc"):
+        for k in ("goal_loss", "pointer_loss", "pointer_acc", "place_loss", "place_err"):
             if k in out_:
                 rec[k] = float(out_[k])
         if not math.isnan(float(out_["action_acc"])):
@@ -211,20 +215,13 @@ def train(
 @torch.no_grad()
 def evaluate(model: VLASModel, batches: list[Batch]) -> dict:
     model.eval()
-    losses, accs, pointer = [], [], []
+    seen: dict[str, list[float]] = {}
     for b in batches:
         o = model(b)
-        losses.append(float(o["loss"]))
-        if not math.isnan(float(o["action_acc"])):
-            accs.append(float(o["action_acc"]))
-        if "pointer_acc" in o:
-            pointer.append(float(o["pointer_acc"]))
-    rec = {"val_loss": sum(losses) / len(losses)}
-    if accs:
-        rec["val_action_acc"] = sum(accs) / len(accs)
-    if pointer:
-        rec["val_pointer_acc"] = sum(pointer) / len(pointer)
-    return rec
+        for k in ("loss", "action_acc", "pointer_acc", "place_err"):
+            if k in o and not math.isnan(float(o[k])):
+                seen.setdefault(k, []).append(float(o[k]))
+    return {f"val_{k}": sum(v) / len(v) for k, v in seen.items()}
 
 
 def _write_log(log: list[dict], path: Path) -> None:

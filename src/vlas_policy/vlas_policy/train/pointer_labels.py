@@ -60,3 +60,16 @@ def episode_targets(ep, maps: dict[int, np.ndarray], vcfg: VisionConfig) -> np.n
     until = int(events[0]) if len(events) else ep.n_steps
     out[:until] = pointer_target(labels, obj, vcfg)
     return out
+
+
+def calibrate_place(model, table) -> tuple[float, int]:
+    """Fit the new place head's polynomial (model/pointer.py TargetPlace.calibrate) to the
+    table's rows with a pointer label and a grasp place (StepTable.place): the labels'
+    expected cell against the place. Returns the fit's mean error (m) and the rows used."""
+    import torch
+
+    rows = np.flatnonzero((table.pointer.sum(1) > 0) & np.isfinite(table.place).all(1))
+    where = torch.from_numpy(table.pointer[rows]) @ model.pointer.coords.cpu()
+    err = model.pointer.place.calibrate(where, torch.from_numpy(table.place[rows]))
+    model.pointer.place.to(model.device)
+    return err, len(rows)

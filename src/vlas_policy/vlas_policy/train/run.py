@@ -245,6 +245,16 @@ def run(
         proc = VLASProcessor(mcfg, proc.tok, proc.stats)
         model.enable_goal_head(cfg.goal_weight)
         model.enable_pointer(cfg.pointer_weight)
+        if cfg.place_weight or mcfg.place_weight:
+            fresh = model.pointer is None or model.pointer.place is None
+            at = slice(len(mcfg.proprio_joints), len(mcfg.proprio_joints) + 3)
+            model.enable_place(cfg.place_weight, stats.proprio_mean[at], stats.proprio_std[at])
+            if fresh and cfg.place_weight:
+                from vlas_policy.train.pointer_labels import calibrate_place
+
+                err, n = calibrate_place(model, table)
+                if progress:
+                    print(f"place head calibrated on {n} labeled rows: mean error {err:.4f} m")
         frac = cfg.speech_fraction if cfg.stage == "robot" else 0.0
 
         def make(step):
@@ -299,6 +309,8 @@ def main(argv=None) -> int:
                     help="robot/vla: weight of the target pointer's loss (model/pointer.py)")  # fmt: skip
     ap.add_argument("--pointer-labels", default=None, metavar="NPZ",
                     help="the pointer's labels: grounding frames (train/pointer_labels.py)")  # fmt: skip
+    ap.add_argument("--place-weight", type=float, default=0.0,
+                    help="robot/vla: weight of the pointer's place loss (TargetPlace)")  # fmt: skip
     ap.add_argument("--freeze-vision", action="store_true",
                     help="keep the CLIP tower as --init-from has it (after grounding)")  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
@@ -315,7 +327,7 @@ def main(argv=None) -> int:
         lr=a.lr or DEFAULT_LR[a.stage], speech_fraction=a.speech_fraction,
         goal_weight=a.goal_weight, proprio_keep=a.proprio_keep, relabel=a.relabel,
         freeze_vision=a.freeze_vision, pointer_weight=a.pointer_weight,
-        pointer_labels=a.pointer_labels, seed=a.seed,
+        pointer_labels=a.pointer_labels, place_weight=a.place_weight, seed=a.seed,
         ckpt_every=a.ckpt_every, eval_every=a.eval_every, threads=a.threads, bf16=a.bf16,
     )  # fmt: skip
     if a.synthetic:
