@@ -12,6 +12,9 @@ the outcome, and with a target pointer (model/pointer.py) how often its most att
 shows the object in the current static view (the sim's label map). A policy that reaches
 the object and fails the grasp looks different here from one that never gets there.
 
+--chunks also prints each chunk: the TCP, the object, the place the pointer reads (with a
+place head) and the chunk's summed move (m).
+
 --oracle-pointer replaces the pointer's attention by the object's true pixel shares per token
 (the sim's label map of the current static view) and its expected (row, column) by the
 object's exact pixel centroid: how far the approach gets when where the object is is known
@@ -35,11 +38,15 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--oracle-pointer", action="store_true", help="the true target instead")
+    ap.add_argument("--chunks", action="store_true",
+                    help="also print every chunk: TCP, object, place read, the chunk's move")  # fmt: skip
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
 
     import torch
     from sim_bridge.cell import SimCell
+    from vlas_description.ee_action import POS_SCALE_M
+    from vlas_policy.action_tokens import decode
     from vlas_policy.evaluation import BASIC_CONDITIONS, make_spec, run_episode
     from vlas_policy.policy import VLASPolicy
     from vlas_policy.train.pointer_labels import pointer_target
@@ -62,13 +69,13 @@ def main(argv=None) -> int:
             def obj_xy(obj=obj):
                 return cell.scene.pose(obj).pos[:2]
 
-            def on_chunk(obs, chunk, obj=obj, trace=trace, obj_xy=obj_xy):
+            def on_chunk(obs, chunk, seen, obj=obj, trace=trace, obj_xy=obj_xy):
                 trace["dist"].append(float(np.linalg.norm(obs.tcp.pos[:2] - obj_xy())))
                 trace["z"].append(float(obs.tcp.pos[2]))
                 trace["xy"].append(obs.tcp.pos[:2].copy())
                 trace.setdefault("obj_xy", cell.scene.pose(obj).pos[:2].copy())
                 trace["closed"] |= bool(obs.gripper_opening < 0.035)
-                read = policy.pointer_readout(obs)
+                read = policy.pointer_readout(seen)
                 if read is not None:
                     target = pointer_target(cell.scene.label_map(
                         cell.world.render_segmented("static")[1]), obj, policy.model.cfg.vision)  # fmt: skip
@@ -76,6 +83,14 @@ def main(argv=None) -> int:
                         trace["hits"].append(bool(target[read[0].argmax()] > 0))
                     if read[1] is not None and not trace["closed"]:
                         trace["place"].append(float(np.linalg.norm(read[1][:2] - obj_xy())))
+                if a.chunks:
+                    acts = decode(chunk.tokens, policy.vocab_size)
+                    place = None if read is None or read[1] is None else read[1].round(3).tolist()
+                    print(json.dumps({"tcp": obs.tcp.pos.round(3).tolist(),
+                                      "object": cell.scene.pose(obj).pos.round(3).tolist(),
+                                      "place": place,
+                                      "move": (acts[:, :3].sum(0) * POS_SCALE_M).round(3).tolist(),
+                                      "gripper": acts[:, 6].round(1).tolist()}))  # fmt: skip
 
             cell.reset(seed=spec.seed, task=spec.task)
             z0 = cell.scene.pose(obj).pos[2]
@@ -133,8 +148,8 @@ def oracle_pointer(policy, cell, target: dict) -> None:
         if target["now"] is None:
             return type(pointer).forward(pointer, state, tokens, proprio)
         attn, where = target["now"]
-        token, place = pointer.read(tokens, attn, where, proprio)
-        return token, torch.log(attn + 1e-9), place
+        token, reading = pointer.read(tokens, attn, where, proprio)
+        return token, torch.log(attn + 1e-9), reading
 
     policy.predict_chunk, pointer.forward = predict_chunk, forward
 

@@ -248,8 +248,8 @@ def test_place_calibration_recovers_a_cubic_camera_map():
     place = torch.stack([0.5 + 0.2 * r + 0.03 * r**3, 0.3 * c - 0.05 * r * c, 0.02 + 0 * r], 1)
     head = TargetPlace(16, 7, [0.0] * 3, [1.0] * 3)
     assert head.calibrate(where, place) < 1e-5
-    torch.testing.assert_close(head(torch.zeros(200, 16), where, torch.zeros(200, 13))[1], place,
-                               atol=1e-5, rtol=0)  # fmt: skip
+    reading = head(torch.zeros(200, 16), where, torch.zeros(200, 13))[1]
+    torch.testing.assert_close(reading.place, place, atol=1e-5, rtol=0)
 
 
 def test_goal_head_learns_its_target_and_survives_a_checkpoint(tok, tmp_path):
@@ -426,3 +426,66 @@ def test_place_head_needs_the_pointer_and_the_tcp(tok):
         tiny_cfg(place_weight=1.0)
     with pytest.raises(ValueError, match="place_weight"):
         tiny_cfg(place_weight=1.0, pointer_weight=1.0, proprio_keep=["gripper_finger_joint"])
+
+
+def test_servo_prior_steps_toward_the_place_and_counts_the_chunks_own_steps(tok, tmp_path):
+    from vlas_policy.action_tokens import decode
+
+    torch.manual_seed(7)
+    model, proc = tiny_model(tok, seed=7, pointer_weight=1.0, place_weight=1.0, place_servo=True)
+    place = model.pointer.place
+    with torch.no_grad():  # place (0.03, -0.01, 0) m wherever the pointer looks; a wide-open gate
+        place.calib.weight.zero_()
+        place.calib.bias.copy_(torch.tensor([0.03, -0.01, 0.0]))
+        place.gate.bias.fill_(5000.0)
+    rng = np.random.default_rng(7)
+    pix, prop = proc.pixels(*views(rng)), proc.proprio(np.zeros(13))  # the TCP at the origin
+    prefix = proc.prefix("open the drawer")
+    tokens, _ = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, prefix=prefix)
+    xyz = decode(tokens, model.cfg.vocab_size)[:, :3]
+    # offset 1.5 / -0.5 / 0 steps: one full and a half step in x, half a step back in y
+    np.testing.assert_allclose(xyz[:, 0], [1, 0.5, 0, 0, 0], atol=0.02)  # a few bins: the LLM
+    np.testing.assert_allclose(xyz[:, 1], [-0.5, 0, 0, 0, 0], atol=0.02)
+    np.testing.assert_allclose(xyz[:, 2], 0, atol=0.02)
+    save_checkpoint(tmp_path / "ck", model, proc)
+    again, proc2 = load_checkpoint(tmp_path / "ck")
+    assert again.cfg.place_servo and again.pointer.place.gate is not None
+    after, _ = again.decode_chunk(proc2.suffix(), pix, prop, 5, proc2.status_ids, prefix=prefix)
+    np.testing.assert_array_equal(tokens, after)
+
+
+def test_servo_gate_opens_where_the_expert_follows_the_offset(tok):
+    from vlas_policy.model.pointer import SERVO_GATE_INIT
+
+    def gate_after_training(follow: bool) -> float:
+        torch.manual_seed(8)
+        model, proc = tiny_model(tok, seed=8, pointer_weight=1.0, place_weight=1.0,
+                                 place_servo=True)  # fmt: skip
+        rng = np.random.default_rng(8)
+        pix = proc.pixels(*views(rng))
+        prompts, targets, props = [], [], []
+        for i in range(8):  # the TCP somewhere, the (untrained) place wherever it is read
+            tcp = rng.uniform(-0.05, 0.05, 3)
+            props.append(proc.proprio(np.r_[np.zeros(7), tcp, np.zeros(3)]))
+            prompts.append(proc.prefix("pick up the red block") + proc.suffix(i, i))
+        batch = Batch(prompts, [[0]] * 8, torch.stack([pix] * 8), torch.stack(props))
+        with torch.no_grad():
+            img = model.vision(batch.pixels)
+            offset = model._pointer_tokens(prompts, img, batch.proprio)[2].offset.numpy()
+        for off in offset:  # the expert's servo: clip of what is left, step by step
+            left, chunk = off[:3].copy(), rng.uniform(-1, 1, (5, 7)).astype(np.float32)
+            for k in range(5 if follow else 0):
+                chunk[k, :3] = np.clip(left, -1, 1)
+                left -= chunk[k, :3]
+            targets.append(proc.action_targets(chunk, False))
+        batch.targets = targets
+        opt = torch.optim.AdamW([model.pointer.place.gate.bias], lr=0.1)
+        for _ in range(30):
+            out = model(batch)
+            opt.zero_grad()
+            out["loss"].backward()
+            opt.step()
+        return float(model.pointer.place.gate.bias.detach())
+
+    assert gate_after_training(follow=True) > SERVO_GATE_INIT + 2
+    assert gate_after_training(follow=False) < SERVO_GATE_INIT

@@ -151,7 +151,8 @@ def run_stage(
     """Run the policy (its instruction already set) on the cell's current task stage until
     the stage passes, the model stops `stop_patience` chunks in a row, or `max_steps`;
     returns (passed, steps, ended_by, seconds per chunk). The loop policy_node runs, in-process.
-    `on_chunk(obs, chunk)`, if given, sees every observation and the chunk predicted from it."""
+    `on_chunk(obs, chunk, seen)`, if given, sees every observation, the chunk predicted from
+    it and what the policy was given (its Observation)."""
     cfg = policy.model.cfg
     proprio = ProprioBuilder(cfg.robot, cfg.proprio_joints, cfg.proprio_tcp)
     names = list(cell.robot.joint_names)
@@ -161,12 +162,11 @@ def run_stage(
     while steps < max_steps:
         obs = cell.observe(images=True)
         t0 = time.perf_counter()
-        chunk = policy.predict_chunk(
-            Observation(obs.static_rgb, obs.gripper_rgb, proprio(names, obs.joints))
-        )
+        seen = Observation(obs.static_rgb, obs.gripper_rgb, proprio(names, obs.joints))
+        chunk = policy.predict_chunk(seen)
         chunk_s.append(time.perf_counter() - t0)
         if on_chunk is not None:
-            on_chunk(obs, chunk)
+            on_chunk(obs, chunk, seen)
         for action in decode(chunk.tokens, policy.vocab_size):
             cell.step_action(np.asarray(action, dtype=np.float64))
             steps += 1

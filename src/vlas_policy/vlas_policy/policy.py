@@ -168,9 +168,9 @@ class VLASPolicy:
         pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)[None]
         tokens = self.model._modal_tokens(pixels, None)[0]
         proprio = self.proc.proprio(obs.proprio)[None]
-        _, log_attn, place = self.model.pointer(state[None], tokens, proprio)
+        _, log_attn, reading = self.model.pointer(state[None], tokens, proprio)
         attn = log_attn.exp()[0].float().numpy()
-        return attn, None if place is None else place[0].float().numpy()
+        return attn, None if reading is None else reading.place[0].float().numpy()
 
     def select_action(self, obs: Observation) -> np.ndarray:
         """One (7,) token row; a new chunk is predicted only when the queue is empty."""

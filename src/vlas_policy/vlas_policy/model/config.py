@@ -173,6 +173,8 @@ class VLASConfig:
     # pointed object is in base_link, whose offset from the TCP joins the pointer's
     # conditioning. Needs the pointer and the TCP among the proprio the network sees.
     place_weight: float = 0.0
+    # The place offset as a gated prior on the x, y, z action tokens (TargetPlace.prior).
+    place_servo: bool = False
 
     def __post_init__(self):
         for name, cls in (("speech", SpeechConfig), ("vision", VisionConfig), ("llm", LLMConfig)):
@@ -205,6 +207,8 @@ class VLASConfig:
             self.place_weight,
             "needs the pointer (pointer_weight > 0) and the TCP in proprio_keep",
         )
+        _check(not self.place_servo or self.place_weight > 0, "place_servo", self.place_servo,
+               "needs the place head (place_weight > 0)")  # fmt: skip
         known = [*self.proprio_joints, "tcp"]
         _check(
             self.proprio_keep is None or set(self.proprio_keep) <= set(known),

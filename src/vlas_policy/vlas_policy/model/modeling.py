@@ -15,7 +15,9 @@ a 2-layer GELU MLP. Vision: see vision.py. Proprioception: joint positions throu
 layer into one token. The status token is the learned stop: it is trained to be <stop> on
 the chunk in which the demonstration ends. With `goal_weight` > 0 a linear goal head on the
 hidden state at "action:" is trained beside the tokens (see VLASConfig.goal_weight). With
-`pointer_weight` > 0 the target pointer (pointer.py) adds its token after the vision tokens.
+`pointer_weight` > 0 the target pointer (pointer.py) adds its token after the vision tokens;
+with `place_weight` > 0 it also reads where its object is (TargetPlace), and with
+`place_servo` the TCP's offset to that place is a gated prior on the x, y, z action tokens.
 """
 
 from __future__ import annotations
@@ -30,9 +32,9 @@ from torch import nn
 from torch.nn.utils.rnn import pad_sequence
 from transformers import DynamicCache, LlamaConfig, LlamaForCausalLM
 
-from vlas_policy.action_tokens import action_token_range
+from vlas_policy.action_tokens import action_token_range, decode
 from vlas_policy.model.config import VLASConfig
-from vlas_policy.model.pointer import TargetPlace, TargetPointer
+from vlas_policy.model.pointer import SERVO_DIMS, PlaceReading, TargetPlace, TargetPointer
 from vlas_policy.model.vision import VisionTower
 
 IGNORE = -100
@@ -113,9 +115,12 @@ class VLASModel(nn.Module):
         self.pointer = None
         if cfg.pointer_weight > 0:
             self.enable_pointer(cfg.pointer_weight)
-        if cfg.place_weight > 0:  # the TCP statistics come with the weights
-            self.enable_place(cfg.place_weight, [0.0] * 3, [1.0] * 3)
         self.action_lo, self.action_hi = action_token_range(cfg.vocab_size)
+        ids = np.arange(self.action_lo, self.action_hi + 1)
+        values = torch.as_tensor(decode(ids, cfg.vocab_size), dtype=torch.float32)
+        self.register_buffer("action_values", values, persistent=False)  # per action id
+        if cfg.place_weight > 0:  # the TCP statistics come with the weights
+            self.enable_place(cfg.place_weight, [0.0] * 3, [1.0] * 3, cfg.place_servo)
         n_cls = len(cfg.vision.pixel_classes or ())
         # the text ids of each pixel class name (-1: padding), set by set_pixel_classes;
         # saved only by grounded models (older checkpoints have none)
@@ -207,19 +212,26 @@ class VLASModel(nn.Module):
             side = self.cfg.vision.token_side
             self.pointer = TargetPointer(self.cfg.llm.hidden_size, side).to(self.device)
 
-    def enable_place(self, weight: float, tcp_mean, tcp_std) -> None:
+    def enable_place(self, weight: float, tcp_mean, tcp_std, servo: bool = False) -> None:
         """Add the pointer's place head (TargetPlace; the TCP position's proprio mean and std,
-        m, are used only by a new head), reweight it, or drop it (weight 0)."""
+        m, are used only by a new head) and its servo prior, reweight it, or drop it (weight
+        0). A servo prior once added stays."""
         self.cfg.place_weight = weight
         if weight <= 0:
+            self.cfg.place_servo = False
             if self.pointer is not None:
                 self.pointer.place = None
             return
+        self.cfg.place_servo = self.cfg.place_servo or servo
         self.cfg.__post_init__()  # the pointer and the TCP it needs
+        width = self.cfg.llm.hidden_size
         if self.pointer.place is None:
             at = len(self.cfg.proprio_joints)
-            place = TargetPlace(self.cfg.llm.hidden_size, at, tcp_mean, tcp_std)
+            place = TargetPlace(width, at, tcp_mean, tcp_std, self.cfg.place_servo)
             self.pointer.place = place.to(self.device)
+        elif self.cfg.place_servo and self.pointer.place.gate is None:
+            fresh = TargetPlace(width, 0, [0.0] * 3, [1.0] * 3, servo=True)
+            self.pointer.place.gate = fresh.gate.to(self.device)
 
     def _padded(self, seqs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """(n_i, width) sequences -> right-padded (B, n, width) and their attention mask."""
@@ -240,7 +252,7 @@ class VLASModel(nn.Module):
 
     def _pointer_tokens(self, prompts: list[list[Part]], img: torch.Tensor | None,
                         proprio: torch.Tensor | None = None):  # fmt: skip
-        """(B, width) pointer tokens, (B, T) log attention and (B, 3) places (or None) of
+        """(B, width) pointer tokens, (B, T) log attention and the PlaceReading (or None) of
         the prompts (rows of prompts without a pointer part are unused), or Nones."""
         if self.pointer is None or img is None:
             return None, None, None
@@ -273,10 +285,11 @@ class VLASModel(nn.Module):
         the batch has goals and the model a goal head); also action-token accuracy."""
         query = self.instruction_query(batch.prompts) if batch.pixels is not None else None
         img, prop = self._modal_tokens(batch.pixels, batch.proprio, query)
-        ptr, log_attn, place = self._pointer_tokens(batch.prompts, img, batch.proprio)
+        ptr, log_attn, reading = self._pointer_tokens(batch.prompts, img, batch.proprio)
         table = self.llm.get_input_embeddings()
-        seqs, labels, last = [], [], []
-        for parts, tgt in zip(batch.prompts, batch.targets, strict=True):
+        seqs, labels, last, servo = [], [], [], []
+        for b, (parts, tgt) in enumerate(zip(batch.prompts, batch.targets, strict=True)):
+            servo.append(self._servo_left(parts, tgt, reading, b))
             prompt = self.embed_parts(parts, img, prop, ptr)
             last.append(len(prompt) - 1)
             t = torch.as_tensor(tgt, dtype=torch.long, device=self.device)
@@ -289,6 +302,8 @@ class VLASModel(nn.Module):
         gold = lab[:, 1:]
         where = gold != IGNORE
         logits = self.llm.lm_head(hidden[:, :-1][where])  # (n_targets, vocab)
+        if self._servo_on(reading):
+            logits = self._with_servo(logits, hidden[:, :-1][where], torch.cat(servo))
         gold = gold[where]
         loss = F.cross_entropy(logits.float(), gold)
         out = {}
@@ -311,8 +326,8 @@ class VLASModel(nn.Module):
                 out["pointer_loss"] = pointer_loss.detach()
                 hit = target.gather(1, log_attn.argmax(1, keepdim=True)) > 0
                 out["pointer_acc"] = hit.float().mean().detach()
-            if place is not None and batch.place is not None:
-                place_out = self._place_loss(place, batch.place, rows)
+            if reading is not None and batch.place is not None:
+                place_out = self._place_loss(reading.place, batch.place, rows)
                 loss = loss + self.cfg.place_weight * place_out["place_loss"]
                 out.update({k: v.detach() for k, v in place_out.items()})
         with torch.no_grad():
@@ -337,6 +352,40 @@ class VLASModel(nn.Module):
             "place_loss": F.smooth_l1_loss(err / GOAL_SCALE, torch.zeros_like(err)),
             "place_err": err.detach().norm(dim=1).mean(),
         }
+
+    def _servo_on(self, reading: PlaceReading | None) -> bool:
+        return reading is not None and self.pointer.place.gate is not None
+
+    def _servo_left(self, parts, targets, reading: PlaceReading | None, b: int) -> torch.Tensor:
+        """(n_targets,) per target token of prompt `b` the offset left on its axis before it
+        (action units: the place offset minus the chunk's earlier steps, teacher-forced),
+        NaN where the servo prior does not apply (other axes, the status token, text)."""
+        left = torch.full((len(targets),), float("nan"), device=self.device)
+        if not self._servo_on(reading) or not any(p.kind == "pointer" for p in parts):
+            return left
+        dim = self.cfg.action_dim
+        n = min(len(targets) // dim, self.cfg.chunk_size) * dim
+        ids = torch.as_tensor(targets[:n], device=self.device)
+        if not ((ids >= self.action_lo) & (ids <= self.action_hi)).all():
+            return left
+        steps = self.action_values[ids - self.action_lo].reshape(-1, dim)[:, :SERVO_DIMS]
+        before = torch.cumsum(steps, 0) - steps  # the chunk's steps before each one
+        rest = reading.offset[b].detach()[None] - before  # (r, 3)
+        per_token = torch.full((n // dim, dim), float("nan"), device=self.device)
+        per_token[:, :SERVO_DIMS] = rest
+        left[:n] = per_token.reshape(-1)
+        return left
+
+    def _with_servo(self, logits: torch.Tensor, hidden: torch.Tensor, left: torch.Tensor):
+        """Add the servo prior (TargetPlace.prior) to the action logits where `left` is set."""
+        rows = torch.isfinite(left)
+        if not rows.any():
+            return logits
+        prior = self.pointer.place.prior(hidden[rows], left[rows], self.action_values)
+        add = torch.zeros(logits.shape, device=self.device)
+        add[rows.nonzero()[:, :1], torch.arange(self.action_lo, self.action_hi + 1,
+                                                device=self.device)] = prior  # fmt: skip
+        return logits.float() + add
 
     # ---- inference -------------------------------------------------------------------
     @torch.no_grad()
@@ -373,9 +422,9 @@ class VLASModel(nn.Module):
             cache, prefix_len, prefix_state = self.prefill(prefix)
         query = self.instruction_query([prefix]) if prefix is not None else None
         img, prop = self._modal_tokens(pixels[None], proprio[None], query)
-        ptr = None
+        ptr = reading = None
         if self.pointer is not None:
-            ptr = self.pointer(prefix_state[None], img, proprio[None].to(self.device))[0]
+            ptr, _, reading = self.pointer(prefix_state[None], img, proprio[None].to(self.device))
         emb = self.embed_parts(suffix, img, prop, ptr)
         cond = self._pointer_of(suffix, ptr)
         if cache is None:
@@ -384,17 +433,26 @@ class VLASModel(nn.Module):
         elif cache.get_seq_length() > prefix_len:
             cache.crop(prefix_len - cache.get_seq_length())  # drop the last chunk's tokens
         table = self.llm.get_input_embeddings()
-        logits = self.llm(inputs_embeds=emb[None], past_key_values=cache, use_cache=True).logits[
-            0, -1
-        ]
+
+        def step(x):
+            h = self.llm.model(inputs_embeds=x, past_key_values=cache, use_cache=True)
+            h = h.last_hidden_state[0, -1]
+            return h, self.llm.lm_head(h)
+
+        hidden, logits = step(emb[None])
+        left = reading.offset[0].clone() if self._servo_on(reading) else None
         tokens = []
-        for _ in range(steps * self.cfg.action_dim):
-            tok = int(logits[self.action_lo : self.action_hi + 1].argmax()) + self.action_lo
+        for k in range(steps * self.cfg.action_dim):
+            act = logits[self.action_lo : self.action_hi + 1].float()
+            axis = k % self.cfg.action_dim
+            if left is not None and axis < SERVO_DIMS:
+                act = act + self.pointer.place.prior(hidden[None], left[axis : axis + 1],
+                                                     self.action_values)[0]  # fmt: skip
+            tok = int(act.argmax()) + self.action_lo
+            if left is not None and axis < SERVO_DIMS:
+                left[axis] -= self.action_values[tok - self.action_lo]
             tokens.append(tok)
-            nxt = table(torch.tensor([[tok]], device=self.device)) + cond
-            logits = self.llm(inputs_embeds=nxt, past_key_values=cache, use_cache=True).logits[
-                0, -1
-            ]
+            hidden, logits = step(table(torch.tensor([[tok]], device=self.device)) + cond)
         go, stop = status_ids
         done = bool(logits[stop] > logits[go])
         return np.asarray(tokens, dtype=np.int64).reshape(steps, self.cfg.action_dim), done

@@ -22,11 +22,16 @@ pixel position and the proprio inside the LLM (src/vlas_policy/README.md).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
+import torch.nn.functional as F
 from torch import nn
 from vlas_description.ee_action import POS_SCALE_M
 
 FAR_M = 0.1  # m: the place offset's second, unsaturated scale (clipped at 3 of them)
+SERVO_GATE_INIT = -4.0  # softplus(-4) = 0.018: the servo prior starts almost off
+SERVO_DIMS = 3  # x, y, z: the action dimensions the servo prior shapes
 
 
 def unit_coords(cells: torch.Tensor, side: int) -> torch.Tensor:
@@ -51,7 +56,7 @@ class TargetPointer(nn.Module):
         self.place: TargetPlace | None = None
 
     def forward(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None):
-        """Also the (B, 3) place in base_link (m), or None without a place head (or proprio)."""
+        """Also the PlaceReading, or None without a place head (or proprio)."""
         score = (self.k(tokens) * self.q(state)[:, None]).sum(-1) / tokens.shape[-1] ** 0.5
         log_attn = score.float().log_softmax(-1)
         token, place = self.read(tokens, log_attn.exp(), proprio=proprio)
@@ -59,7 +64,7 @@ class TargetPointer(nn.Module):
 
     def read(self, tokens: torch.Tensor, attn: torch.Tensor, where: torch.Tensor | None = None,
              proprio: torch.Tensor | None = None):  # fmt: skip
-        """The pointer token of (B, T) attention over `tokens` and the place (or None);
+        """The pointer token of (B, T) attention over `tokens` and the PlaceReading (or None);
         `where` (B, 2), the pointed (row, column) in unit coordinates, defaults to the
         attention's expected cell; `proprio` (B, P), normalized, gives the TCP."""
         content = (attn.to(tokens.dtype)[..., None] * tokens).sum(1)
@@ -67,8 +72,14 @@ class TargetPointer(nn.Module):
         token = self.out(torch.cat([content, where], -1))
         if self.place is None or proprio is None:
             return token, None
-        offset, place = self.place(content, where, proprio)
-        return token + offset, place
+        embedding, reading = self.place(content, where, proprio)
+        return token + embedding, reading
+
+
+@dataclass
+class PlaceReading:
+    place: torch.Tensor  # (B, 3) m, base_link: where the pointed object is grasped
+    offset: torch.Tensor  # (B, 3) the TCP's offset to it in action units (m / POS_SCALE_M)
 
 
 class TargetPlace(nn.Module):
@@ -83,10 +94,24 @@ class TargetPlace(nn.Module):
     offset enters as [clip(d / 0.02 m, +-1), clip(d / 0.1 m, +-3)]: the first is the
     expert's saturated step toward the place (ee_action.POS_SCALE_M), the second tells how
     far. The embedding starts at zero, so a trained policy is unchanged until it learns to
-    read it."""
+    read it.
 
-    def __init__(self, width: int, tcp_at: int, tcp_mean, tcp_std):
+    With `servo` the offset is also a prior on the x, y, z action tokens (`prior`): the
+    expert steps toward its waypoint by clip(d / 0.02 m, +-1) per step, so a bin far from the
+    offset that is left (after the chunk's earlier steps) is penalized by its squared
+    distance to it, times a gate the LLM's state at that token sets (softplus, starting near
+    zero): where the servo is the expert's move (the approach, the descent, holding still
+    over the object) the gate learns to open, where it is not (carrying to a tray) to stay
+    shut. Read through the added embedding alone, the policy drove past the place it had
+    read (src/vlas_policy/README.md)."""
+
+    def __init__(self, width: int, tcp_at: int, tcp_mean, tcp_std, servo: bool = False):
         super().__init__()
+        self.gate = None
+        if servo:
+            self.gate = nn.Linear(width, 1)
+            nn.init.zeros_(self.gate.weight)
+            nn.init.constant_(self.gate.bias, SERVO_GATE_INIT)
         self.calib = nn.Linear(len(POLY_POWERS), 3)
         self.correct = nn.Linear(width, 3)
         self.embed = nn.Linear(6, width)
@@ -118,7 +143,13 @@ class TargetPlace(nn.Module):
             place = self.calib(poly(where.float())) + self.correct(content.float())
         d = place - self.tcp(proprio.to(place.device))
         feat = torch.cat([(d / POS_SCALE_M).clamp(-1, 1), (d / FAR_M).clamp(-3, 3)], -1)
-        return self.embed(feat.to(content.dtype)), place
+        return self.embed(feat.to(content.dtype)), PlaceReading(place, d / POS_SCALE_M)
+
+    def prior(self, hidden: torch.Tensor, left: torch.Tensor, values: torch.Tensor):
+        """(N, width) LLM states predicting x/y/z action tokens, (N,) the offset left on that
+        axis (action units), (V,) the action ids' values -> (N, V) logit prior."""
+        gate = F.softplus(self.gate(hidden).float())
+        return -gate * (values[None] - left.clamp(-1, 1)[:, None]) ** 2
 
 
 POLY_POWERS = [(i, j) for i in range(4) for j in range(4 - i) if i + j > 0]  # cubic, no constant

@@ -52,6 +52,7 @@ class TrainConfig:
     pointer_weight: float = 0.0  # robot and vla: the target pointer's loss (VLASConfig)
     pointer_labels: str | None = None  # its labels: data/grounding.npz (train/pointer_labels.py)
     place_weight: float = 0.0  # robot and vla: the pointer's place loss (VLASConfig)
+    place_servo: bool = False  # robot and vla: its servo prior on the action tokens (VLASConfig)
     seed: int = 0
     ckpt_every: int = 200
     eval_every: int = 100
@@ -74,6 +75,8 @@ class TrainConfig:
         check(self.place_weight >= 0, "place_weight", "must be >= 0")
         check(not self.place_weight or self.pointer_weight, "place_weight",
               "the place head needs the pointer")  # fmt: skip
+        check(not self.place_servo or self.place_weight, "place_servo",
+              "the servo prior needs the place head")  # fmt: skip
         check(not self.pointer_weight or self.pointer_labels, "pointer_labels",
               "the pointer needs its labels")  # fmt: skip
         check(self.ckpt_every >= 1, "ckpt_every", "must be >= 1")

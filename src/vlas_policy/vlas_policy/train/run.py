@@ -248,7 +248,8 @@ def run(
         if cfg.place_weight or mcfg.place_weight:
             fresh = model.pointer is None or model.pointer.place is None
             at = slice(len(mcfg.proprio_joints), len(mcfg.proprio_joints) + 3)
-            model.enable_place(cfg.place_weight, stats.proprio_mean[at], stats.proprio_std[at])
+            model.enable_place(cfg.place_weight, stats.proprio_mean[at], stats.proprio_std[at],
+                               cfg.place_servo)  # fmt: skip
             if fresh and cfg.place_weight:
                 from vlas_policy.train.pointer_labels import calibrate_place
 
@@ -311,6 +312,8 @@ def main(argv=None) -> int:
                     help="the pointer's labels: grounding frames (train/pointer_labels.py)")  # fmt: skip
     ap.add_argument("--place-weight", type=float, default=0.0,
                     help="robot/vla: weight of the pointer's place loss (TargetPlace)")  # fmt: skip
+    ap.add_argument("--place-servo", action="store_true",
+                    help="robot/vla: the place offset as a prior on the x/y/z action tokens")  # fmt: skip
     ap.add_argument("--freeze-vision", action="store_true",
                     help="keep the CLIP tower as --init-from has it (after grounding)")  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
@@ -327,7 +330,8 @@ def main(argv=None) -> int:
         lr=a.lr or DEFAULT_LR[a.stage], speech_fraction=a.speech_fraction,
         goal_weight=a.goal_weight, proprio_keep=a.proprio_keep, relabel=a.relabel,
         freeze_vision=a.freeze_vision, pointer_weight=a.pointer_weight,
-        pointer_labels=a.pointer_labels, place_weight=a.place_weight, seed=a.seed,
+        pointer_labels=a.pointer_labels, place_weight=a.place_weight,
+        place_servo=a.place_servo, seed=a.seed,
         ckpt_every=a.ckpt_every, eval_every=a.eval_every, threads=a.threads, bf16=a.bf16,
     )  # fmt: skip
     if a.synthetic:
