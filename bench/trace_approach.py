@@ -38,6 +38,9 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--oracle-pointer", action="store_true", help="the true target instead")
+    ap.add_argument("--servo-gate", type=float, default=None, metavar="B",
+                    help="set the servo prior's gate bias to B (TargetPlace.gate): how much "
+                         "a wider-open prior would change")  # fmt: skip
     ap.add_argument("--chunks", action="store_true",
                     help="also print every chunk: TCP, object, place read, the chunk's move")  # fmt: skip
     ap.add_argument("--json", type=Path, default=None)
@@ -53,6 +56,12 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(a.threads)
     policy = VLASPolicy.from_checkpoint(a.vlas)
+    if a.servo_gate is not None:
+        gate = policy.model.pointer.place.gate if policy.model.cfg.place_servo else None
+        if gate is None:
+            ap.error("--servo-gate: the checkpoint has no servo prior")
+        with torch.no_grad():
+            gate.bias.fill_(a.servo_gate)
     cell = SimCell("ur5", camera_size=(64, 64))
     text = next(c for c in BASIC_CONDITIONS if c.modality == "text")
     rows, target = [], {}

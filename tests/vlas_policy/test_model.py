@@ -42,6 +42,17 @@ def tiny_model(tok, seed=0, **kw):
     return build(cfg, tok, NormStats.identity(cfg.proprio_dim), seed=seed)
 
 
+def fit(model, batch, steps: int, lr: float, params=None) -> dict:
+    """`steps` AdamW steps on one batch; the last step's outputs."""
+    opt = torch.optim.AdamW(model.parameters() if params is None else params, lr=lr)
+    for _ in range(steps):
+        out = model(batch)
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+    return out
+
+
 def views(rng):
     return [rng.integers(0, 255, (64, 64, 3), dtype=np.uint8) for _ in range(2)]
 
@@ -119,14 +130,8 @@ def test_training_steps_fit_a_batch(tok):
     torch.manual_seed(0)
     model, proc = tiny_model(tok)
     batch = robot_batch(proc, np.random.default_rng(0))
-    opt = torch.optim.AdamW(model.parameters(), lr=5e-3)
-    first = None
-    for _ in range(25):
-        out = model(batch)
-        opt.zero_grad()
-        out["loss"].backward()
-        opt.step()
-        first = first if first is not None else float(out["loss"].detach())
+    first = float(model(batch)["loss"].detach())
+    out = fit(model, batch, 25, 5e-3)
     assert float(out["loss"].detach()) < 0.3 * first
     assert float(out["action_acc"]) > 0.9
 
@@ -260,13 +265,8 @@ def test_goal_head_learns_its_target_and_survives_a_checkpoint(tok, tmp_path):
     batch.goal = torch.tensor(rng.uniform(-0.3, 0.3, (4, 3)), dtype=torch.float32)
     plain = model(Batch(batch.prompts, batch.targets, batch.pixels, batch.proprio))
     assert "goal_loss" not in plain  # no goals in the batch: token loss only
-    opt = torch.optim.AdamW(model.parameters(), lr=5e-3)
     first = float(model(batch)["goal_loss"])
-    for _ in range(40):
-        out = model(batch)
-        opt.zero_grad()
-        out["loss"].backward()
-        opt.step()
+    out = fit(model, batch, 40, 5e-3)
     assert float(out["goal_loss"]) < 0.2 * first
     save_checkpoint(tmp_path / "ck", model.eval(), proc)
     loaded, _ = load_checkpoint(tmp_path / "ck")
@@ -353,12 +353,7 @@ def test_target_pointer_learns_which_token_the_instruction_names(tok, tmp_path):
     pointer[3] = 0  # an unlabeled row: skipped by the pointer loss
     batch = Batch(prompts, targets, torch.stack([pix] * 4), torch.stack([prop] * 4),
                   pointer=pointer)  # fmt: skip
-    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
-    for _ in range(60):
-        out = model(batch)
-        opt.zero_grad()
-        out["loss"].backward()
-        opt.step()
+    out = fit(model, batch, 60, 3e-3)
     assert float(out["pointer_acc"]) == 1.0 and float(out["pointer_loss"]) < 0.5
     model.eval()
     prefix = proc.prefix("open the drawer")
@@ -403,13 +398,8 @@ def test_place_head_learns_where_the_pointed_object_is_and_keeps_a_policy_unchan
     label[7] = float("nan")  # a row without a grasp place: skipped by the place loss
     batch = Batch(prompts, targets, torch.stack([pix] * 8), torch.stack(props),
                   pointer=pointer, place=label)  # fmt: skip
-    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
     first = float(model(batch)["place_err"])
-    for _ in range(150):
-        out = model(batch)
-        opt.zero_grad()
-        out["loss"].backward()
-        opt.step()
+    out = fit(model, batch, 150, 3e-3)
     assert float(out["place_err"]) < 0.03 < first
     model.eval()
     save_checkpoint(tmp_path / "ck", model, proc)
@@ -479,12 +469,7 @@ def test_servo_gate_opens_where_the_expert_follows_the_offset(tok):
                 left -= chunk[k, :3]
             targets.append(proc.action_targets(chunk, False))
         batch.targets = targets
-        opt = torch.optim.AdamW([model.pointer.place.gate.bias], lr=0.1)
-        for _ in range(30):
-            out = model(batch)
-            opt.zero_grad()
-            out["loss"].backward()
-            opt.step()
+        fit(model, batch, 30, 0.1, [model.pointer.place.gate.bias])
         return float(model.pointer.place.gate.bias.detach())
 
     assert gate_after_training(follow=True) > SERVO_GATE_INIT + 2
