@@ -123,6 +123,12 @@ def test_recipe_grounds_the_tower_then_trains_the_goal_stage_with_it_frozen(tmp_
         "tcp", "gripper_finger_joint"]  # fmt: skip
     with pytest.raises(ValueError, match="pointer_steps"):
         RecipeConfig(goal_steps=10, pointer_steps=7)
+    assert "--place-weight" not in cmd and "--place-servo" not in cmd
+    placed = plan(RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
+                               place_servo=True), tmp_path / "data", tmp_path)["vlas"][-1].cmd  # fmt: skip
+    assert placed[placed.index("--place-weight") + 1] == "1.0" and "--place-servo" in placed
+    with pytest.raises(ValueError, match="place_weight"):
+        RecipeConfig(goal_steps=10, ground_steps=5, place_weight=1.0)
     plain = plan(RecipeConfig(goal_steps=10), tmp_path / "data", tmp_path)["vlas"]
     assert [s.name for s in plain][-2:] == ["robot", "robot_goal"]
     assert "--freeze-vision" not in plain[-1].cmd

@@ -16,8 +16,9 @@ start). With --ground-steps M as well, the CLIP tower of `robot` is first ground
 `<out>/grounding.npz`; `token_pool` = ground_token_pool) and `robot_goal` starts from that
 with the tower frozen. With --pointer-steps K as well, `robot_pointer` continues from
 `robot_goal` with the target pointer (model/pointer.py; pointer_weight, its labels from
-`<out>/grounding.npz`), the TCP shown again (pointer_proprio_keep) and the tower frozen:
-the checkpoint `--export` then ships. The VLA trains with the same steps, batch and lr in every part. The
+`<out>/grounding.npz`), the TCP shown again (pointer_proprio_keep) and the tower frozen, and with --place-weight
+(and --place-servo) the place head and its servo prior as well: the checkpoint `--export`
+then ships. The VLA trains with the same steps, batch and lr in every part. The
 two branches run at the same time as two processes (one thread each, 2 cores); the prefill encodes every
 demo clip with the frozen Whisper once, beside the text stage. With --demo-only (the
 default, for the 2-core budget) stages 0 and I read only the demos' texts and clips and
@@ -65,6 +66,8 @@ class RecipeConfig:
     pointer_lr: float = 3e-4
     pointer_weight: float = 1.0
     pointer_proprio_keep: str = "tcp gripper_finger_joint"
+    place_weight: float = 0.0  # the pointer stage with the place head (model/pointer.py)
+    place_servo: bool = False  # and its servo prior on the action tokens
     speech_fraction: float = 0.5
     seed: int = 0
     threads: int = 1  # per branch
@@ -79,6 +82,10 @@ class RecipeConfig:
                 raise ValueError(f"{name}={getattr(self, name)}: must be >= 0")
         if self.pointer_steps and not (self.goal_steps and self.ground_steps):
             raise ValueError("pointer_steps needs goal_steps and ground_steps (its labels)")
+        if (self.place_weight or self.place_servo) and not self.pointer_steps:
+            raise ValueError("place_weight and place_servo need pointer_steps (the pointer)")
+        if self.place_servo and not self.place_weight:
+            raise ValueError("place_servo needs place_weight (the place head)")
 
     @property
     def final_stage(self) -> str:
@@ -116,6 +123,10 @@ def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None,
     if pointer_labels:
         cmd += ["--pointer-weight", str(rc.pointer_weight), "--pointer-labels",
                 str(pointer_labels)]  # fmt: skip
+        if rc.place_weight:
+            cmd += ["--place-weight", str(rc.place_weight)]
+        if rc.place_servo:
+            cmd.append("--place-servo")
     if freeze_vision:
         cmd.append("--freeze-vision")
     if rc.bf16:
