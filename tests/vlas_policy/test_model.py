@@ -401,6 +401,11 @@ def test_place_head_learns_where_the_pointed_object_is_and_keeps_a_policy_unchan
     first = float(model(batch)["place_err"])
     out = fit(model, batch, 150, 3e-3)
     assert float(out["place_err"]) < 0.03 < first
+    content, edge = torch.zeros(2, 64), model.pointer.static_cells[1]
+    beyond = torch.stack([edge, edge + torch.tensor([0.5, 0.0])])  # into the gripper view
+    with torch.no_grad():
+        places = model.pointer.read(content[:, None], torch.ones(2, 1), beyond, props[0][None])
+    torch.testing.assert_close(places[1].place[0], places[1].place[1])  # held to the view
     model.eval()
     save_checkpoint(tmp_path / "ck", model, proc)
     again, proc2 = load_checkpoint(tmp_path / "ck")

@@ -301,9 +301,10 @@ class VLASModel(nn.Module):
         hidden = self.llm.model(inputs_embeds=emb, attention_mask=mask).last_hidden_state
         gold = lab[:, 1:]
         where = gold != IGNORE
-        logits = self.llm.lm_head(hidden[:, :-1][where])  # (n_targets, vocab)
+        states = hidden[:, :-1][where]  # (n_targets, width): the states predicting targets
+        logits = self.llm.lm_head(states)
         if self._servo_on(reading):
-            logits = self._with_servo(logits, hidden[:, :-1][where], torch.cat(servo))
+            logits = self._with_servo(logits, states, torch.cat(servo))
         gold = gold[where]
         loss = F.cross_entropy(logits.float(), gold)
         out = {}

@@ -52,6 +52,9 @@ class TargetPointer(nn.Module):
         grid = torch.stack([rows, cols], -1).reshape(-1, 2).float()
         # token (row, column) in [-1, 1], row-major as the tower's tokens
         self.register_buffer("coords", unit_coords(grid, side), persistent=False)
+        # the static view's cells (the top half of the stacked image): the place's range
+        static = unit_coords(torch.tensor([[0.0, 0.0], [side // 2 - 1, side - 1]]), side)
+        self.register_buffer("static_cells", static, persistent=False)
 
         self.place: TargetPlace | None = None
 
@@ -72,7 +75,10 @@ class TargetPointer(nn.Module):
         token = self.out(torch.cat([content, where], -1))
         if self.place is None or proprio is None:
             return token, None
-        embedding, reading = self.place(content, where, proprio)
+        # attention leaking onto the gripper view (the arm hides the object) would make the
+        # polynomial extrapolate: the place stays within the static view it was fitted on
+        inside = torch.maximum(torch.minimum(where, self.static_cells[1]), self.static_cells[0])
+        embedding, reading = self.place(content, inside, proprio)
         return token + embedding, reading
 
 
