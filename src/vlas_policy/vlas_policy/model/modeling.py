@@ -212,26 +212,26 @@ class VLASModel(nn.Module):
             side = self.cfg.vision.token_side
             self.pointer = TargetPointer(self.cfg.llm.hidden_size, side).to(self.device)
 
-    def enable_place(self, weight: float, tcp_mean, tcp_std, servo: bool = False) -> None:
+    def enable_place(self, weight: float, tcp_mean, tcp_std, servo: bool = False) -> bool:
         """Add the pointer's place head (TargetPlace; the TCP position's proprio mean and std,
         m, are used only by a new head) and its servo prior, reweight it, or drop it (weight
-        0). A servo prior once added stays."""
+        0). A servo prior once added stays. True when a new head was made (to calibrate)."""
         self.cfg.place_weight = weight
         if weight <= 0:
             self.cfg.place_servo = False
             if self.pointer is not None:
                 self.pointer.place = None
-            return
+            return False
         self.cfg.place_servo = self.cfg.place_servo or servo
         self.cfg.__post_init__()  # the pointer and the TCP it needs
-        width = self.cfg.llm.hidden_size
-        if self.pointer.place is None:
+        width, fresh = self.cfg.llm.hidden_size, self.pointer.place is None
+        if fresh:
             at = len(self.cfg.proprio_joints)
-            place = TargetPlace(width, at, tcp_mean, tcp_std, self.cfg.place_servo)
-            self.pointer.place = place.to(self.device)
+            self.pointer.place = TargetPlace(width, at, tcp_mean, tcp_std, self.cfg.place_servo)
         elif self.cfg.place_servo and self.pointer.place.gate is None:
-            fresh = TargetPlace(width, 0, [0.0] * 3, [1.0] * 3, servo=True)
-            self.pointer.place.gate = fresh.gate.to(self.device)
+            self.pointer.place.add_gate(width)
+        self.pointer.place.to(self.device)
+        return fresh
 
     def _padded(self, seqs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """(n_i, width) sequences -> right-padded (B, n, width) and their attention mask."""
@@ -288,8 +288,10 @@ class VLASModel(nn.Module):
         ptr, log_attn, reading = self._pointer_tokens(batch.prompts, img, batch.proprio)
         table = self.llm.get_input_embeddings()
         seqs, labels, last, servo = [], [], [], []
+        servo_on = self._servo_on(reading)
         for b, (parts, tgt) in enumerate(zip(batch.prompts, batch.targets, strict=True)):
-            servo.append(self._servo_left(parts, tgt, reading, b))
+            if servo_on:
+                servo.append(self._servo_left(parts, tgt, reading, b))
             prompt = self.embed_parts(parts, img, prop, ptr)
             last.append(len(prompt) - 1)
             t = torch.as_tensor(tgt, dtype=torch.long, device=self.device)
@@ -303,7 +305,7 @@ class VLASModel(nn.Module):
         where = gold != IGNORE
         states = hidden[:, :-1][where]  # (n_targets, width): the states predicting targets
         logits = self.llm.lm_head(states)
-        if self._servo_on(reading):
+        if servo_on:
             logits = self._with_servo(logits, states, torch.cat(servo))
         gold = gold[where]
         loss = F.cross_entropy(logits.float(), gold)
@@ -362,7 +364,7 @@ class VLASModel(nn.Module):
         (action units: the place offset minus the chunk's earlier steps, teacher-forced),
         NaN where the servo prior does not apply (other axes, the status token, text)."""
         left = torch.full((len(targets),), float("nan"), device=self.device)
-        if not self._servo_on(reading) or not any(p.kind == "pointer" for p in parts):
+        if not any(p.kind == "pointer" for p in parts):
             return left
         dim = self.cfg.action_dim
         n = min(len(targets) // dim, self.cfg.chunk_size) * dim
@@ -384,8 +386,7 @@ class VLASModel(nn.Module):
             return logits
         prior = self.pointer.place.prior(hidden[rows], left[rows], self.action_values)
         add = torch.zeros(logits.shape, device=self.device)
-        add[rows.nonzero()[:, :1], torch.arange(self.action_lo, self.action_hi + 1,
-                                                device=self.device)] = prior  # fmt: skip
+        add[rows, self.action_lo : self.action_hi + 1] = prior
         return logits.float() + add
 
     # ---- inference -------------------------------------------------------------------
@@ -446,11 +447,12 @@ class VLASModel(nn.Module):
         for k in range(steps * self.cfg.action_dim):
             act = logits[self.action_lo : self.action_hi + 1].float()
             axis = k % self.cfg.action_dim
-            if left is not None and axis < SERVO_DIMS:
+            servo = left is not None and axis < SERVO_DIMS
+            if servo:
                 act = act + self.pointer.place.prior(hidden[None], left[axis : axis + 1],
                                                      self.action_values)[0]  # fmt: skip
             tok = int(act.argmax()) + self.action_lo
-            if left is not None and axis < SERVO_DIMS:
+            if servo:  # the offset this step leaves for the next ones on the axis
                 left[axis] -= self.action_values[tok - self.action_lo]
             tokens.append(tok)
             hidden, logits = step(table(torch.tensor([[tok]], device=self.device)) + cond)

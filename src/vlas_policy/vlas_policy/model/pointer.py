@@ -77,7 +77,7 @@ class TargetPointer(nn.Module):
             return token, None
         # attention leaking onto the gripper view (the arm hides the object) would make the
         # polynomial extrapolate: the place stays within the static view it was fitted on
-        inside = torch.maximum(torch.minimum(where, self.static_cells[1]), self.static_cells[0])
+        inside = where.float().clamp(self.static_cells[0], self.static_cells[1])
         embedding, reading = self.place(content, inside, proprio)
         return token + embedding, reading
 
@@ -115,9 +115,7 @@ class TargetPlace(nn.Module):
         super().__init__()
         self.gate = None
         if servo:
-            self.gate = nn.Linear(width, 1)
-            nn.init.zeros_(self.gate.weight)
-            nn.init.constant_(self.gate.bias, SERVO_GATE_INIT)
+            self.add_gate(width)
         self.calib = nn.Linear(len(POLY_POWERS), 3)
         self.correct = nn.Linear(width, 3)
         self.embed = nn.Linear(6, width)
@@ -127,6 +125,12 @@ class TargetPlace(nn.Module):
         self.register_buffer("tcp_at", torch.tensor(int(tcp_at)))
         self.register_buffer("tcp_mean", torch.as_tensor(tcp_mean, dtype=torch.float32))
         self.register_buffer("tcp_std", torch.as_tensor(tcp_std, dtype=torch.float32))
+
+    def add_gate(self, width: int) -> None:
+        """The servo prior's gate, nearly shut (SERVO_GATE_INIT)."""
+        self.gate = nn.Linear(width, 1)
+        nn.init.zeros_(self.gate.weight)
+        nn.init.constant_(self.gate.bias, SERVO_GATE_INIT)
 
     def tcp(self, proprio: torch.Tensor) -> torch.Tensor:
         """(B, 3) the TCP position (m) in the normalized proprio."""

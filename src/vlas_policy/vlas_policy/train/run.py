@@ -245,17 +245,14 @@ def run(
         proc = VLASProcessor(mcfg, proc.tok, proc.stats)
         model.enable_goal_head(cfg.goal_weight)
         model.enable_pointer(cfg.pointer_weight)
-        if cfg.place_weight or mcfg.place_weight:
-            fresh = model.pointer is None or model.pointer.place is None
-            at = slice(len(mcfg.proprio_joints), len(mcfg.proprio_joints) + 3)
-            model.enable_place(cfg.place_weight, stats.proprio_mean[at], stats.proprio_std[at],
-                               cfg.place_servo)  # fmt: skip
-            if fresh and cfg.place_weight:
-                from vlas_policy.train.pointer_labels import calibrate_place
+        at = slice(len(mcfg.proprio_joints), len(mcfg.proprio_joints) + 3)
+        if model.enable_place(cfg.place_weight, stats.proprio_mean[at], stats.proprio_std[at],
+                              cfg.place_servo):  # fmt: skip
+            from vlas_policy.train.pointer_labels import calibrate_place
 
-                err, n = calibrate_place(model, table)
-                if progress:
-                    print(f"place head calibrated on {n} labeled rows: mean error {err:.4f} m")
+            err, n = calibrate_place(model, table)
+            if progress:
+                print(f"place head calibrated on {n} labeled rows: mean error {err:.4f} m")
         frac = cfg.speech_fraction if cfg.stage == "robot" else 0.0
 
         def make(step):
