@@ -14,8 +14,9 @@ the last 20 are strangers never enrolled:
   voices, but of timbres the projection was fitted on. Probes are robot commands (texts never
 used for enrollment): 6 per enrolled voice, 10 per stranger. Held-out voices share no
 variant, pitch or speed value with the training voices the projection was fitted on.
-Every step's threshold is calibrated on TRAINING voices (bench/voice_eval.py) for a 2%
-false-accept rate; the last row is the shipped artifact with its stored threshold.
+Every step's threshold is calibrated on TRAINING voices as the shipped one is
+(bench/train_voice_scoring.py: pooled sets of different people, TrainConfig.target_fa false
+accepts); the last row is the shipped artifact with its stored threshold.
 Latency: VoiceRag.context() per clip (decode 22.05 kHz espeak-ng WAV, features, scoring,
 knowledge). Memory: resident set of a real voice_rag_node after it answered 10 clips.
 """
@@ -25,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
+from dataclasses import asdict
 import time
 from pathlib import Path
 
@@ -56,7 +58,8 @@ def trial_set(population: str, seed: int, t: TrainConfig) -> ve.TrialSet:
         voices = sample_voices("held_out", n, seed=seed, people=population == "held_out_people")
     else:
         fit = vd.fit_voices(t.per_variant)
-        voices = vd.unseen_training_voices(n, fit + vd.calibration_voices(t.cal_voices, fit), seed)
+        cal = vd.calibration_sets(t.cal_voices, fit, t.cal_draws, t.cal_people)
+        voices = vd.unseen_training_voices(n, fit + [v for part in cal for v in part], seed)
     return ve.TrialSet.build(voices[:N_ENROLLED], voices[N_ENROLLED:], 20, 6, 10, 200, population)
 
 
@@ -77,7 +80,7 @@ def print_rows(population: str, seed: int, rows: list[dict], t: TrainConfig) -> 
 
 def step_rows(t: TrainConfig, held: ve.TrialSet) -> list[dict]:
     feats, labels = ve.fit_data(t.per_variant, t.n_sentences, t.n_commands)
-    cal = ve.calibration_trials(t.per_variant, t.cal_voices, 20)
+    cal = ve.calibration_trials(t.per_variant, t.cal_voices, 20, t.cal_draws, t.cal_people)
     rows = []
     for label, projection, snorm, n_enroll in STEPS:
         config = scoring_config(t, projection, snorm, int(labels.max()) + 1)
@@ -160,7 +163,7 @@ def main() -> None:
     torch.set_num_threads(1)
     t = TrainConfig()
     populations = POPULATIONS if args.population == "all" else (args.population,)
-    result, sets = {"seed": args.seed}, {}
+    result, sets = {"seed": args.seed, "calibration": asdict(t)}, {}
     for population in populations:
         sets[population] = trial_set(population, args.seed, t)
         rows = step_rows(t, sets[population])

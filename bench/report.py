@@ -225,10 +225,13 @@ def section_latency(r: dict) -> list[str]:
 
 
 def section_voice(r: dict) -> list[str]:
+    cal = r.get("calibration", {})
     out = [ran("voice"), "",
            "40 enrolled voices (probe commands never used for enrollment) and 20 strangers per "
-           "split; each step's threshold calibrated on other training voices for 2% false "
-           "accepts. Targets: top-1 >= 98%, false accepts <= 2%.", ""]  # fmt: skip
+           f"split; each step's threshold calibrated on other training voices ({cal.get('cal_draws')}"
+           f" sets of {cal.get('cal_voices')}, different people: {cal.get('cal_people')}) for "
+           f"{pct(cal.get('target_fa'))}% false accepts. Targets: top-1 >= 98%, false accepts <= 2%.",
+           ""]  # fmt: skip
     head = ["step", "threshold", "top-1", "open-set correct", "false accept", "false reject"]
     for split in (s for s in ("held_out", "held_out_people", "train") if s in r):
         rows = [[st["step"], f"{st['threshold']:.2f}",

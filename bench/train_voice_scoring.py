@@ -9,8 +9,10 @@
 2. LDA on those clips (standardized features -> `out_dim`), cosine to centroids; the
    per-voice centroids of the same clips are the s-norm cohort (s-norm off by default: it
    lost on the calibration voices, see src/voice_rag/README.md).
-3. The threshold: on `cal_voices` other training voices (2/3 enrolled with `n_enroll`
-   clips, 1/3 strangers), the lowest score whose false-accept rate is <= `target_fa`.
+3. The threshold: on `cal_draws` sets of `cal_voices` other training voices (each 2/3
+   enrolled with `n_enroll` clips, 1/3 strangers; with `cal_people` each set is different
+   people, as the users of a cell are), the lowest score whose false-accept rate over all
+   their stranger probes is <= `target_fa`.
 Held-out voices are never touched here; bench/bench_voice_id.py evaluates on them.
 Features are cached (bench/voice_data.py), so a rerun with other settings is fast.
 """
@@ -33,15 +35,17 @@ class TrainConfig:
     n_sentences: int = 6
     n_commands: int = 6
     cal_voices: int = 60
+    cal_draws: int = 5
+    cal_people: bool = True
     n_enroll: int = 20
     out_dim: int = 96
     within_reg: float = 1e-3
     snorm: bool = False  # LDA alone beat LDA + s-norm on the calibration voices (README)
     cohort_top: int = 100
-    target_fa: float = 0.02
+    target_fa: float = 0.01  # half the 2% target: margin for timbres calibration never saw
 
     def __post_init__(self):
-        for name in ("per_variant", "n_sentences", "n_commands", "cal_voices", "n_enroll"):
+        for name in ("per_variant", "n_sentences", "n_commands", "cal_voices", "cal_draws", "n_enroll"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
@@ -76,7 +80,9 @@ def main() -> None:
     t = TrainConfig(**args)
     torch.set_num_threads(1)
     feats, labels = ve.fit_data(t.per_variant, t.n_sentences, t.n_commands)
-    cal = ve.calibration_trials(t.per_variant, t.cal_voices, t.n_enroll)
+    cal = ve.calibration_trials(
+        t.per_variant, t.cal_voices, t.n_enroll, t.cal_draws, t.cal_people
+    )
     config = scoring_config(t, "lda", t.snorm, int(labels.max()) + 1)
     model, rates = ve.fit_and_calibrate(config, feats, labels, cal, t.n_enroll)
     model.save(out, extra={"train": asdict(t), "calibration_on_training_voices": rates})

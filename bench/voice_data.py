@@ -18,7 +18,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 from vlas_speech.frontend import decode_audio, encode_wav
-from vlas_speech.voices import ENROLLMENT_SENTENCES, Voice, synthesize, training_voices
+from vlas_speech.voices import (
+    ENROLLMENT_SENTENCES,
+    Voice,
+    sample_voices,
+    synthesize,
+    training_voices,
+)
 
 # Robot commands spoken at identification time (never used for enrollment).
 _ACTIONS = ("pick up", "push", "lift", "rotate", "put away", "move", "grab", "slide")
@@ -149,11 +155,22 @@ def fit_voices(per_variant: int = 4, seed: int = 0) -> list[Voice]:
     return grouped_training_voices(per_variant, seed)
 
 
-def calibration_voices(n: int, fit: list[Voice], seed: int = 1) -> list[Voice]:
-    """`n` other training voices (none in `fit`) on which the threshold is calibrated."""
+def calibration_sets(n: int, fit: list[Voice], draws: int, people: bool) -> list[list[Voice]]:
+    """`draws` sets of `n` other training voices (none in `fit`) on which the threshold is
+    calibrated. people=False: disjoint random voices, near-twins included; people=True: each
+    set pairwise `distinct` (different people, as in use), sets drawn independently."""
     taken = set(fit)
+    if people:
+        sets = []
+        for d in range(draws):
+            drawn = [v for v in sample_voices("train", None, 1000 + d, people=True) if v not in taken]
+            if len(drawn) < n:
+                raise ValueError(f"{n} calibration people asked, {len(drawn)} left after the fit set")
+            sets.append(drawn[:n])
+        return sets
     pool = [v for v in training_voices() if v not in taken]
-    return random.Random(f"calibration:{seed}").sample(pool, n)
+    voices = random.Random("calibration:1").sample(pool, n * draws)
+    return [voices[d * n : (d + 1) * n] for d in range(draws)]
 
 
 def unseen_training_voices(n: int, exclude: list[Voice], seed: int = 2) -> list[Voice]:

@@ -110,20 +110,38 @@ def fit_data(per_variant: int, n_sentences: int, n_commands: int) -> tuple[np.nd
     return vd.clip_features(items, desc="fit"), np.array([index[v] for v, _ in items])
 
 
-def calibration_trials(per_variant: int, n_voices: int, max_enroll: int) -> TrialSet:
-    """Training voices outside the fit set: 2/3 enrolled, 1/3 strangers."""
-    voices = vd.calibration_voices(n_voices, vd.fit_voices(per_variant))
+def calibration_trials(
+    per_variant: int, n_voices: int, max_enroll: int, draws: int = 1, people: bool = False
+) -> list[TrialSet]:
+    """`draws` sets of `n_voices` training voices outside the fit set (`vd.calibration_sets`),
+    each 2/3 enrolled and 1/3 strangers: a deployment-sized population, drawn several times
+    so the threshold rests on more than a handful of false accepts."""
     k = 2 * n_voices // 3
-    return TrialSet.build(voices[:k], voices[k:], max_enroll, 6, 10, 100, "calibration")
+    sets = vd.calibration_sets(n_voices, vd.fit_voices(per_variant), draws, people)
+    return [
+        TrialSet.build(part[:k], part[k:], max_enroll, 6, 10, 100, f"calibration {d}")
+        for d, part in enumerate(sets)
+    ]
+
+
+def pooled_scores(model: ScoringModel, sets: list[TrialSet], n_enroll: int) -> dict:
+    """trial_scores of several trial sets, concatenated."""
+    each = [trial_scores(model, t, n_enroll) for t in sets]
+    return {key: np.concatenate([s[key] for s in each]) for key in each[0]}
 
 
 def fit_and_calibrate(
-    config, fit_features: np.ndarray, fit_labels: np.ndarray, cal: TrialSet, n_enroll: int
+    config,
+    fit_features: np.ndarray,
+    fit_labels: np.ndarray,
+    cal: list[TrialSet],
+    n_enroll: int,
 ) -> tuple[ScoringModel, dict]:
-    """Fit on training voices, then set the threshold for config.target_fa on `cal`."""
+    """Fit on training voices, then set the threshold for config.target_fa on the pooled
+    calibration sets `cal`."""
     from voice_rag.scoring import calibrate_threshold
 
     model = ScoringModel.fit(fit_features, fit_labels, config)
-    scores = trial_scores(model, cal, n_enroll)
+    scores = pooled_scores(model, cal, n_enroll)
     threshold = calibrate_threshold(impostor_scores(scores), config.target_fa)
     return model.with_threshold(threshold), evaluate(scores, threshold)

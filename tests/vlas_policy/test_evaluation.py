@@ -28,3 +28,14 @@ def test_an_episode_is_fixed_by_its_index_and_capped(tmp_path):
         cell.close()
     assert not r.success and r.ended_by == "step_cap" and r.steps == 12
     assert r.chunks == -(-12 // policy.r) and r.chunk_ms_mean > 0
+
+
+def test_every_episode_of_a_group_has_another_held_out_person():
+    from vlas_speech.voices import distinct
+
+    for group in (ev.CALVIN_FAMILIES, ev.PERSONAL_FAMILIES):
+        voices = [ev.episode_voice(f, i) for i in range(10) for f in group]
+        assert len(set(voices)) == len(voices) == 10 * len(group)
+        assert all(v.split == "held_out" for v in voices)
+        assert all(distinct(a, b) for i, a in enumerate(voices) for b in voices[i + 1 :])
+    assert ev.episode_voice("lift", 3) == ev.episode_voice("lift", 3)

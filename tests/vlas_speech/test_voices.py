@@ -62,6 +62,9 @@ def test_people_sampling_gives_pairwise_distinct_voices(split):
     assert not all(distinct(a, b) for i, a in enumerate(same) for b in same[i + 1 :])
     with pytest.raises(VoiceError, match="distinct people"):
         sample_voices("held_out", 10_000, people=True)
+    everyone = sample_voices(split, None, seed=1, people=True)  # None: every person there is
+    assert len(everyone) > 60 and len(set(everyone)) == len(everyone)
+    assert all(distinct(a, b) for i, a in enumerate(everyone) for b in everyone[i + 1 :])
 
 
 def test_keys_round_trip_and_bad_voices_are_rejected():

@@ -18,11 +18,11 @@ import numpy as np
 from sim_bridge.cell import SimCell
 from sim_bridge.tasks import CALVIN_FAMILIES, TaskSamplingError, sample_task
 from vlas_speech.frontend import decode_audio
-from vlas_speech.voices import Voice, held_out_voices, synthesize
+from vlas_speech.voices import synthesize
 
 from vlas_policy.data import paraphrases
 from vlas_policy.data.record import phrasing_key, stage_values
-from vlas_policy.evaluation import run_stage
+from vlas_policy.evaluation import run_stage, speakers
 from vlas_policy.policy import VLASPolicy
 
 CHAIN_LENGTH = 5
@@ -53,8 +53,7 @@ def run_chain(
     so text and speech runs see the same chains)."""
     seed = CHAIN_SEED_BASE + index
     rng = np.random.default_rng([seed, 11])
-    voices = held_out_voices()
-    voice: Voice = voices[int(rng.integers(len(voices)))]
+    voice = speakers()[index % len(speakers())]
     cell.reset(seed=seed)
     result = ChainResult(seed, modality, voice.key)
     for _ in range(CHAIN_LENGTH):

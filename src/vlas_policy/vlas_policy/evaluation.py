@@ -1,7 +1,7 @@
 """Closed-loop evaluation of the policy core on the in-process sim (no ROS), as the cell runs it.
 
-Each episode: a scene from an unseen seed, a task of the family, the speaker a HELD-OUT
-voice of the voice bank saying a (by default held-out) phrasing of the instruction, and the
+Each episode: a scene from an unseen seed, a task of the family, the speaker one of
+SPEAKERS different held-out people of the voice bank (`episode_voice`) saying a (by default held-out) phrasing of the instruction, and the
 speaker's knowledge drawn as the data generator draws it and rendered by voice_rag. The
 policy (`VLASPolicy`, the class policy_node wraps) gets the clip's Whisper states or the
 text, the knowledge (or none), and both camera views plus /joint_states-ordered proprio
@@ -25,6 +25,7 @@ Conditions (policy, instruction modality, knowledge):
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -33,7 +34,7 @@ from sim_bridge.cell import SimCell
 from sim_bridge.expert import run_expert_episode
 from sim_bridge.tasks import CALVIN_FAMILIES, PERSONAL_FAMILIES, Task, TaskSamplingError
 from vlas_speech.frontend import decode_audio
-from vlas_speech.voices import Voice, held_out_voices, synthesize
+from vlas_speech.voices import Voice, sample_voices, synthesize
 from voice_rag.knowledge import render_knowledge
 
 from vlas_policy.action_tokens import decode
@@ -42,6 +43,7 @@ from vlas_policy.data.record import phrasing_key, stage_values, task_knowledge
 from vlas_policy.policy import Observation, ProprioBuilder, VLASPolicy
 
 EVAL_SEED_BASE = 3_000_000_000  # scene seeds above every seed the generator draws (< 2**31)
+SPEAKERS = 60  # held-out people the benchmarks speak with (the held-out bank has 66)
 
 
 @dataclass(frozen=True)
@@ -125,8 +127,7 @@ def make_spec(
         paraphrases.render(phrasing_key(task, i), stage_values(task, i, aliases), rng, phrasings)[0]
         for i in range(len(task.stages))
     ]
-    voices = held_out_voices()
-    voice = voices[int(rng.integers(len(voices)))]
+    voice = episode_voice(family, index)
     states, transcripts = [], []
     if speech_encoder is not None or asr is not None:
         for text in instructions:
@@ -139,6 +140,22 @@ def make_spec(
         family, index, seed, task, voice, instructions, render_knowledge(knowledge),
         int(cap_factor * expert.steps) + 20, states, transcripts, knowledge.to_dict(),
     )  # fmt: skip
+
+
+@functools.cache
+def speakers() -> tuple[Voice, ...]:
+    """The benchmarks' speakers: SPEAKERS pairwise `distinct` held-out voices, people who
+    differ in timbre or clearly in pitch, never heard in training."""
+    return tuple(sample_voices("held_out", SPEAKERS, seed=0, people=True))
+
+
+def episode_voice(family: str, index: int) -> Voice:
+    """Who speaks episode `index` of `family`: within the basic and within the personal
+    families every episode has another person until the speakers run out (10 episodes per
+    family: 60 and 40 different people)."""
+    group = PERSONAL_FAMILIES if family in PERSONAL_FAMILIES else CALVIN_FAMILIES
+    people = speakers()
+    return people[(index * len(group) + group.index(family)) % len(people)]
 
 
 def _family_id(family: str) -> int:

@@ -187,14 +187,16 @@ def distinct(a: Voice, b: Voice) -> bool:
     return a.variant != b.variant or abs(a.pitch - b.pitch) >= DISTINCT_PITCH_GAP
 
 
-def sample_voices(split: str, n: int, seed: int = 0, people: bool = False) -> list[Voice]:
-    """`n` different voices of `split`, drawn at random but the same for the same seed.
+def sample_voices(split: str, n: int | None, seed: int = 0, people: bool = False) -> list[Voice]:
+    """`n` different voices of `split` (None: as many as there are), drawn at random but the
+    same for the same seed.
 
     people=True: `n` pairwise `distinct` voices, a population of different people: per
     variant one of the two lattices of pitches DISTINCT_PITCH_GAP apart, then random
     (variant, pitch) slots, each with a random accent and speed."""
     pool = list(_voices(split))
     if not people:
+        n = len(pool) if n is None else n
         if n > len(pool):
             raise VoiceError(f"asked for {n} voices, split {split!r} has {len(pool)}")
         return random.Random(f"{split}:{seed}").sample(pool, n)
@@ -208,6 +210,7 @@ def sample_voices(split: str, n: int, seed: int = 0, people: bool = False) -> li
     for variant in sorted({v.variant for v in pool}):
         start = rng.randrange(step)
         slots += [(variant, p) for p in pitches[start::step]]
+    n = len(slots) if n is None else n
     if n > len(slots):
         raise VoiceError(f"asked for {n} distinct people, split {split!r} has {len(slots)}")
     return [rng.choice(by_slot[slot]) for slot in rng.sample(slots, n)]
