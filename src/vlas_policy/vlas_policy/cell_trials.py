@@ -31,7 +31,7 @@ from vlas_common import topics
 # The demo people speak in held-out voices: voices the policy never heard in training.
 DEMO_PEOPLE = ("alice", "bob", "carol")
 DEMO_FAMILIES = ("ownership", "compound", "preference", "two_stage")
-ENROLL_CLIPS = 12
+ENROLL_CLIPS = 20  # as the threshold was calibrated (bench/train_voice_scoring.py n_enroll)
 VIDEO_FPS = 10.0
 
 
