@@ -26,8 +26,8 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
-from dataclasses import asdict
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np

@@ -45,7 +45,14 @@ class TrainConfig:
     target_fa: float = 0.01  # half the 2% target: margin for timbres calibration never saw
 
     def __post_init__(self):
-        for name in ("per_variant", "n_sentences", "n_commands", "cal_voices", "cal_draws", "n_enroll"):
+        for name in (
+            "per_variant",
+            "n_sentences",
+            "n_commands",
+            "cal_voices",
+            "cal_draws",
+            "n_enroll",
+        ):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
@@ -80,9 +87,7 @@ def main() -> None:
     t = TrainConfig(**args)
     torch.set_num_threads(1)
     feats, labels = ve.fit_data(t.per_variant, t.n_sentences, t.n_commands)
-    cal = ve.calibration_trials(
-        t.per_variant, t.cal_voices, t.n_enroll, t.cal_draws, t.cal_people
-    )
+    cal = ve.calibration_trials(t.per_variant, t.cal_voices, t.n_enroll, t.cal_draws, t.cal_people)
     config = scoring_config(t, "lda", t.snorm, int(labels.max()) + 1)
     model, rates = ve.fit_and_calibrate(config, feats, labels, cal, t.n_enroll)
     model.save(out, extra={"train": asdict(t), "calibration_on_training_voices": rates})

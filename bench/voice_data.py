@@ -163,9 +163,13 @@ def calibration_sets(n: int, fit: list[Voice], draws: int, people: bool) -> list
     if people:
         sets = []
         for d in range(draws):
-            drawn = [v for v in sample_voices("train", None, 1000 + d, people=True) if v not in taken]
+            drawn = [
+                v for v in sample_voices("train", None, 1000 + d, people=True) if v not in taken
+            ]
             if len(drawn) < n:
-                raise ValueError(f"{n} calibration people asked, {len(drawn)} left after the fit set")
+                raise ValueError(
+                    f"{n} calibration people asked, {len(drawn)} left after the fit set"
+                )
             sets.append(drawn[:n])
         return sets
     pool = [v for v in training_voices() if v not in taken]
