@@ -229,7 +229,8 @@ def section_voice(r: dict) -> list[str]:
     out = [ran("voice"), "",
            "40 enrolled voices (probe commands never used for enrollment) and 20 strangers per "
            f"split; each step's threshold calibrated on other training voices ({cal.get('cal_draws')}"
-           f" sets of {cal.get('cal_voices')}, different people: {cal.get('cal_people')}) for "
+           f" sets of {cal.get('cal_voices')} "
+           f"{'different people' if cal.get('cal_people') else 'random voices'}, pooled) for "
            f"{pct(cal.get('target_fa'))}% false accepts. Targets: top-1 >= 98%, false accepts <= 2%.",
            ""]  # fmt: skip
     head = ["step", "threshold", "top-1", "open-set correct", "false accept", "false reject"]
