@@ -1,8 +1,9 @@
 """Closed-loop evaluation of the policy core on the in-process sim (no ROS), as the cell runs it.
 
 Each episode: a scene from an unseen seed, a task of the family, the speaker one of
-SPEAKERS different held-out people of the voice bank (`episode_voice`) saying a (by default held-out) phrasing of the instruction, and the
-speaker's knowledge drawn as the data generator draws it and rendered by voice_rag. The
+SPEAKERS different held-out people of the voice bank (`episode_voice`) saying a (by default
+held-out) phrasing of the instruction, and the speaker's knowledge drawn as the data
+generator draws it and rendered by voice_rag. The
 policy (`VLASPolicy`, the class policy_node wraps) gets the clip's Whisper states or the
 text, the knowledge (or none), and both camera views plus /joint_states-ordered proprio
 through `ProprioBuilder`; its token chunks are decoded with the shared token scheme and
