@@ -3,8 +3,9 @@
 As CALVIN's protocol: a chain starts from a new scene (an unseen seed) with the robot at
 home; each subtask is a basic-family task sampled on the scene as the previous subtasks left
 it (the robot is not reset), given as one instruction (a held-out phrasing, as text or as
-speech by one held-out person per chain, `evaluation.speakers`); the chain stops at its first failure. Reported: the
-share of chains that completed 1..5 subtasks in a row, and Len, the mean number completed.
+speech by one held-out person per chain, `evaluation.speakers`); the chain stops at its
+first failure. Reported: the share of chains that completed 1..5 subtasks in a row, and
+Len, the mean number completed.
 
     results = [run_chain(cell, policy, spec) for spec in chain_specs(...)]
     summarize_chains(results)   # {"success_in_a_row": [..5], "len": 2.4, "n": 20}
