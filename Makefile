@@ -6,7 +6,7 @@ VENV := .venv
 STAMP := .stamp
 ENV := source ./env.sh &&
 
-.PHONY: setup build test lint format demo demo-cell report clean
+.PHONY: setup build test lint format demo demo-sim report clean
 setup: $(STAMP)/debian $(STAMP)/venv build
 
 $(STAMP)/debian: scripts/setup_debian.sh
@@ -34,13 +34,13 @@ test: setup
 	$(ENV) $(MAKE) lint
 	$(ENV) python -m pytest tests
 
-# The sim cell with the scripted expert doing a task, and a video of the camera views.
-demo: setup
-	$(ENV) python scripts/demo_sim.py --out out/demo
-
 # The voice demo on the whole cell (scripts/cell.py --demo): enroll, speak, run, record.
-demo-cell: setup
+demo: setup
 	$(ENV) python scripts/cell.py --demo --out out/demo_cell
+
+# The sim cell with the scripted expert doing a task, and a video of the camera views.
+demo-sim: setup
+	$(ENV) python scripts/demo_sim.py --out out/demo
 
 # Every benchmark, then docs/BENCHMARKS.md (about an hour on 2 cores).
 report: setup
