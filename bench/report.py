@@ -70,7 +70,10 @@ def commands(a) -> dict[str, list[str]]:
 def run_parts(a) -> None:
     env = dict(os.environ, OMP_NUM_THREADS="2")
     for part in a.only or PARTS:
-        (OUT / part).mkdir(parents=True, exist_ok=True)
+        shutil.rmtree(
+            OUT / part, ignore_errors=True
+        )  # nothing of an earlier run reaches the report
+        (OUT / part).mkdir(parents=True)
         cmd = commands(a)[part]
         print(f"[report] {part}: {' '.join(cmd)}", flush=True)
         t0 = time.monotonic()
@@ -317,7 +320,8 @@ def main(argv=None) -> int:
                     help="use these eval_policy.py --out directories as the eval part")  # fmt: skip
     a = ap.parse_args(argv)
     if a.import_eval:
-        (OUT / "eval").mkdir(parents=True, exist_ok=True)
+        shutil.rmtree(OUT / "eval", ignore_errors=True)
+        (OUT / "eval").mkdir(parents=True)
         import_eval(a.import_eval)
     if not a.render_only:
         run_parts(a)
