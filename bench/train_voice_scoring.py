@@ -38,8 +38,8 @@ class TrainConfig:
     cal_draws: int = 5
     cal_people: bool = True
     n_enroll: int = 20
-    out_dim: int = 96
-    within_reg: float = 1e-3
+    out_dim: int = 32
+    within_reg: float = 1e-2
     snorm: bool = False  # LDA alone beat LDA + s-norm on the calibration voices (README)
     cohort_top: int = 100
     target_fa: float = 0.01  # half the 2% target: margin for timbres calibration never saw
