@@ -50,8 +50,10 @@ ROWS = (  # customization table rows: (condition, label)
 
 def commands(a) -> dict[str, list[str]]:
     py = sys.executable
+    # The VLA rows need the recipe's VLA branch; without it the eval part runs the VLAS rows.
+    vla = ["--vla", a.vla] if (ROOT / a.vla / "config.json").exists() else []
     return {
-        "eval": [py, "bench/eval_policy.py", "--vlas", a.vlas, "--vla", a.vla, "--episodes",
+        "eval": [py, "bench/eval_policy.py", "--vlas", a.vlas, *vla, "--episodes",
                  str(a.episodes), "--conditions", "text", "speech", *(c for c, _ in ROWS),
                  "--threads", "2", "--out", str(OUT / "eval")],
         "open_loop": [py, "bench/eval_open_loop.py", "--vlas", a.vlas,
