@@ -57,6 +57,37 @@ def test_expert_recovers_when_the_object_is_moved_mid_episode(cell):
     assert cell.success()
 
 
+def _finish(cell, expert, cap=300) -> bool:
+    steps = 0
+    while not expert.done and steps < cap:
+        cell.step_action(expert.act())
+        steps += 1
+    return cell.success()
+
+
+def test_the_expert_takes_over_a_held_object_and_a_missed_grasp(cell):
+    cell.reset(1000, family="lift")
+    first = ScriptedExpert(cell)
+    while first.phase != "lift":  # the object is in the closed jaws
+        cell.step_action(first.act())
+    expert = ScriptedExpert(cell)
+    expert.take_over()
+    assert expert.phase == "lift" and _finish(cell, expert)
+    # Jaws closed, down beside the object 5 cm off: from the approach, jaws opened first.
+    task = cell.reset(1000, family="lift")
+    first = ScriptedExpert(cell)
+    while first.phase != "descend":
+        cell.step_action(first.act())
+    for move, n in (([0.5, 0, 0], 5), ([0, 0, -1.0], 4)):
+        for _ in range(n):
+            cell.step_action(np.array([*move, 0, 0, 0, -1.0]))
+    assert not cell.success()
+    expert = ScriptedExpert(cell)
+    expert.take_over()
+    assert expert.phase == "approach" and expert.act()[-1] > 0
+    assert _finish(cell, expert), task.instructions
+
+
 def test_recorded_episode_has_images_and_proprio(cell):
     cell.reset(5, family="lift")
     frames = []

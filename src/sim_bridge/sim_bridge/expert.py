@@ -103,6 +103,20 @@ class ScriptedExpert:
         self._push_start: np.ndarray | None = None
         self._release_z: float | None = None
 
+    def take_over(self) -> None:
+        """Go on from the state the cell is in now (a policy's, say) instead of from home: at
+        the stage the task monitor is at; past the grasp when that stage's object is held
+        between both fingers, else from its approach, which opens the jaws first (a missed
+        grasp is retried from above, as after a slip)."""
+        self.stage_index = self.cell.monitor.stage_index if self.cell.monitor else 0
+        self.regrasps = 0
+        self._start_stage()
+        if self.done or "close" not in PHASES[self.stage.primitive]:
+            return
+        body = self.cell.scene.objects[self.stage.obj].body_id
+        if self.cell.world.fingers_touching(body) == 2:
+            self.phase_index = PHASES[self.stage.primitive].index("close") + 1
+
     @property
     def done(self) -> bool:
         task = self.cell.task
