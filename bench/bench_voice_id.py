@@ -78,9 +78,8 @@ def print_rows(population: str, seed: int, rows: list[dict], t: TrainConfig) -> 
     )
 
 
-def step_rows(t: TrainConfig, held: ve.TrialSet) -> list[dict]:
-    feats, labels = ve.fit_data(t.per_variant, t.n_sentences, t.n_commands)
-    cal = ve.calibration_trials(t.per_variant, t.cal_voices, 20, t.cal_draws, t.cal_people)
+def step_rows(t: TrainConfig, held: ve.TrialSet, feats, labels, cal) -> list[dict]:
+    """Every step of STEPS fitted on (`feats`, `labels`), calibrated on `cal`, tried on `held`."""
     rows = []
     for label, projection, snorm, n_enroll in STEPS:
         config = scoring_config(t, projection, snorm, int(labels.max()) + 1)
@@ -164,9 +163,11 @@ def main() -> None:
     t = TrainConfig()
     populations = POPULATIONS if args.population == "all" else (args.population,)
     result, sets = {"seed": args.seed, "calibration": asdict(t)}, {}
+    feats, labels = ve.fit_data(t.per_variant, t.n_sentences, t.n_commands)
+    cal = ve.calibration_trials(t.per_variant, t.cal_voices, 20, t.cal_draws, t.cal_people)
     for population in populations:
         sets[population] = trial_set(population, args.seed, t)
-        rows = step_rows(t, sets[population])
+        rows = step_rows(t, sets[population], feats, labels, cal)
         print_rows(population, args.seed, rows, t)
         result[population] = rows
     held = sets[populations[0]]  # latency and memory: the first population's enrolled voices

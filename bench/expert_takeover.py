@@ -33,7 +33,7 @@ def main(argv=None) -> int:
 
     import torch
     from sim_bridge.cell import SimCell
-    from sim_bridge.expert import ScriptedExpert
+    from sim_bridge.expert import ScriptedExpert, run_expert_episode
     from vlas_policy.evaluation import make_spec, run_stage
     from vlas_policy.policy import VLASPolicy
 
@@ -54,13 +54,10 @@ def main(argv=None) -> int:
                 expert = ScriptedExpert(cell)
                 expert.take_over()
                 start = "done" if expert.done else expert.phase
-                n = 0
-                while not expert.done and n < a.expert_steps:
-                    cell.step_action(expert.act())
-                    n += 1
+                res = run_expert_episode(cell, a.expert_steps, expert=expert)
                 rows.append({"seed": spec.seed, "policy_passed": passed, "policy_steps": steps,
                              "policy_ended_by": ended_by, "expert_start": start,
-                             "expert_steps": n, "success": cell.success()})  # fmt: skip
+                             "expert_steps": res.steps, "success": res.success})  # fmt: skip
                 print(json.dumps({"family": family, **rows[-1]}), flush=True)
             summary[family] = {
                 "episodes": len(rows),

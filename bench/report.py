@@ -72,9 +72,8 @@ def commands(a) -> dict[str, list[str]]:
 def run_parts(a) -> None:
     env = dict(os.environ, OMP_NUM_THREADS="2")
     for part in a.only or PARTS:
-        shutil.rmtree(
-            OUT / part, ignore_errors=True
-        )  # nothing of an earlier run reaches the report
+        # a clean folder: nothing of an earlier run reaches the report
+        shutil.rmtree(OUT / part, ignore_errors=True)
         (OUT / part).mkdir(parents=True)
         cmd = commands(a)[part]
         print(f"[report] {part}: {' '.join(cmd)}", flush=True)

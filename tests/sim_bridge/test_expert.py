@@ -57,14 +57,6 @@ def test_expert_recovers_when_the_object_is_moved_mid_episode(cell):
     assert cell.success()
 
 
-def _finish(cell, expert, cap=300) -> bool:
-    steps = 0
-    while not expert.done and steps < cap:
-        cell.step_action(expert.act())
-        steps += 1
-    return cell.success()
-
-
 def test_the_expert_takes_over_a_held_object_and_a_missed_grasp(cell):
     cell.reset(1000, family="lift")
     first = ScriptedExpert(cell)
@@ -72,7 +64,7 @@ def test_the_expert_takes_over_a_held_object_and_a_missed_grasp(cell):
         cell.step_action(first.act())
     expert = ScriptedExpert(cell)
     expert.take_over()
-    assert expert.phase == "lift" and _finish(cell, expert)
+    assert expert.phase == "lift" and run_expert_episode(cell, 300, expert=expert).success
     # Jaws closed, down beside the object 5 cm off: from the approach, jaws opened first.
     task = cell.reset(1000, family="lift")
     first = ScriptedExpert(cell)
@@ -85,7 +77,7 @@ def test_the_expert_takes_over_a_held_object_and_a_missed_grasp(cell):
     expert = ScriptedExpert(cell)
     expert.take_over()
     assert expert.phase == "approach" and expert.act()[-1] > 0
-    assert _finish(cell, expert), task.instructions
+    assert run_expert_episode(cell, 300, expert=expert).success, task.instructions
 
 
 def test_recorded_episode_has_images_and_proprio(cell):

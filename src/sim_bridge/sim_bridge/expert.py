@@ -307,13 +307,15 @@ def run_expert_episode(
     max_steps: int = 400,
     images: bool = False,
     on_step: Callable[[Observation, np.ndarray], None] | None = None,
+    expert: ScriptedExpert | None = None,
 ) -> EpisodeResult:
     """Run the expert on the cell's current task until it is done or `max_steps`.
 
     `on_step(obs, action)` sees the observation before each action (images if `images`):
-    what a data generator records.
+    what a data generator records. `expert`: one already under way (after `take_over`, say)
+    instead of a new one from home.
     """
-    expert = ScriptedExpert(cell)
+    expert = expert or ScriptedExpert(cell)
     steps = 0
     while not expert.done and steps < max_steps:
         obs = cell.observe(images=images) if on_step is not None else None

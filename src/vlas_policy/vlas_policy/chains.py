@@ -54,7 +54,8 @@ def run_chain(
     so text and speech runs see the same chains)."""
     seed = CHAIN_SEED_BASE + index
     rng = np.random.default_rng([seed, 11])
-    voice = speakers()[index % len(speakers())]
+    people = speakers()
+    voice = people[index % len(people)]
     cell.reset(seed=seed)
     result = ChainResult(seed, modality, voice.key)
     for _ in range(CHAIN_LENGTH):

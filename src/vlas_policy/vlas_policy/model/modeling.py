@@ -80,6 +80,11 @@ class Batch:
     place: torch.Tensor | None = None  # (B, 3) m: where the target is grasped; NaN rows: none
 
 
+def has_pointer(parts: list[Part]) -> bool:
+    """Whether a prompt has the target pointer's token (the robot prompts of pointer models)."""
+    return any(p.kind == "pointer" for p in parts)
+
+
 class VLASModel(nn.Module):
     def __init__(self, cfg: VLASConfig, pretrained: bool = True):
         """`pretrained`: load the weights of parts that name a `path` (False when a VLAS
@@ -259,7 +264,7 @@ class VLASModel(nn.Module):
         heads, images, props = [], [], []
         for parts in prompts:
             at = next((i for i, p in enumerate(parts) if p.kind == "image"), None)
-            if at is None or not any(p.kind == "pointer" for p in parts):
+            if at is None or not has_pointer(parts):
                 heads.append(parts[:1])  # no pointer here: a placeholder row
                 images.append(0)
                 props.append(0)
@@ -364,7 +369,7 @@ class VLASModel(nn.Module):
         (action units: the place offset minus the chunk's earlier steps, teacher-forced),
         NaN where the servo prior does not apply (other axes, the status token, text)."""
         left = torch.full((len(targets),), float("nan"), device=self.device)
-        if not any(p.kind == "pointer" for p in parts):
+        if not has_pointer(parts):
             return left
         dim = self.cfg.action_dim
         n = min(len(targets) // dim, self.cfg.chunk_size) * dim
