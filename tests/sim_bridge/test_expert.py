@@ -80,6 +80,51 @@ def test_the_expert_takes_over_a_held_object_and_a_missed_grasp(cell):
     assert run_expert_episode(cell, 300, expert=expert).success, task.instructions
 
 
+def test_the_expert_takes_over_on_the_way_down_and_at_the_grasp(cell):
+    """Over the object with the jaws open it goes on down (not back up to the approach);
+    at the grasp with the jaws half shut it goes on closing."""
+    cell.reset(1000, family="lift")
+    first = ScriptedExpert(cell)
+    while first.phase != "descend":
+        cell.step_action(first.act())
+    cell.step_action(first.act())
+    expert = ScriptedExpert(cell)
+    expert.take_over()
+    assert expert.phase == "descend" and expert.act()[2] < 0
+    while first.phase != "close":
+        cell.step_action(first.act())
+    cell.step_action(first.act())
+    cell.step_action(first.act())
+    expert = ScriptedExpert(cell)
+    expert.take_over()
+    assert expert.phase in ("close", "lift") and expert.act()[-1] < 0
+    assert run_expert_episode(cell, 300, expert=expert).success
+
+
+def test_lookahead_undoes_what_is_stepped_inside(cell):
+    task = cell.reset(1000, family="place_tray")
+    expert = ScriptedExpert(cell)
+    for _ in range(12):
+        cell.step_action(expert.act())
+    obj = task.stages[0].obj
+
+    def state():
+        return (cell.world.joint_positions(), cell.scene.pose(obj).pos, cell.world.time,
+                cell.target.pos, cell.steps, cell.monitor.stage_index)  # fmt: skip
+
+    before = state()
+    with cell.lookahead():
+        ahead = ScriptedExpert(cell)
+        ahead.take_over()
+        for _ in range(40):  # grasps, lifts and carries the object
+            cell.step_action(ahead.act())
+        assert np.linalg.norm(cell.scene.pose(obj).pos - before[1]) > 0.05
+    after = state()
+    for a, b in zip(before, after, strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-9)
+    assert run_expert_episode(cell, 300, expert=expert).success
+
+
 def test_recorded_episode_has_images_and_proprio(cell):
     cell.reset(5, family="lift")
     frames = []

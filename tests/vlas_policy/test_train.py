@@ -91,6 +91,29 @@ def test_relabeled_rows_join_the_robot_stage_without_goals(corpus, tmp_path):
     assert len(log) == 4 and all(np.isfinite(r["loss"]) for r in log)
 
 
+def test_dagger_rows_join_the_robot_stage_at_their_share(corpus, tmp_path):
+    from vlas_policy.train.dagger import FIELDS, to_arrays
+    from vlas_policy.train.relabel import save
+
+    rng = np.random.default_rng(0)
+    rows = [{
+        "static": rng.integers(0, 255, (64, 64, 3), dtype=np.uint8),
+        "gripper": rng.integers(0, 255, (64, 64, 3), dtype=np.uint8),
+        "proprio": rng.standard_normal(N_JOINTS + 6).astype(np.float32),
+        "chunk": rng.uniform(-1, 1, (5, 7)).astype(np.float32), "done": i == 2,
+        "place": np.full(3, np.nan, np.float32), "static_labels": np.zeros((64, 64), np.uint8),
+        "instruction": "lift the red block", "knowledge": "", "target": "red block",
+        "family": "lift", "phase": "lift", "seed": 5, "episode": i,
+    } for i in range(3)]  # fmt: skip
+    assert set(rows[0]) == set(FIELDS)
+    save(to_arrays(rows), tmp_path / "d.npz")
+    log = run(cfg(tmp_path / "dg", dagger=[str(tmp_path / "d.npz")], dagger_share=0.5,
+                  batch_size=8), corpus, speech_store=tmp_path / "s.h5", progress=False)  # fmt: skip
+    assert len(log) == 4 and all(np.isfinite(r["loss"]) for r in log)
+    saved = json.loads((tmp_path / "dg" / "train_config.json").read_text())
+    assert saved["dagger"] == [str(tmp_path / "d.npz")] and saved["dagger_share"] == 0.5
+
+
 def test_freeze_vision_keeps_the_tower_and_trains_the_rest(corpus, tmp_path):
     run(cfg(tmp_path / "a", steps=1), corpus, speech_store=tmp_path / "s.h5", progress=False)
     run(cfg(tmp_path / "b", steps=2, init_from=str(tmp_path / "a"), freeze_vision=True), corpus,

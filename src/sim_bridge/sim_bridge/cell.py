@@ -12,6 +12,8 @@ control for 1 / action_rate s of physics).
 
 from __future__ import annotations
 
+import copy
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -126,6 +128,17 @@ class SimCell:
         if self.monitor is not None:
             self.monitor.update()
         return res
+
+    @contextmanager
+    def lookahead(self):
+        """Steps taken inside are undone on exit (the world, the commanded target, the step
+        count, the task's progress): what an expert would do from here, without doing it."""
+        target, steps, monitor = self.target, self.steps, copy.copy(self.monitor)
+        with self.world.lookahead():
+            try:
+                yield
+            finally:
+                self.target, self.steps, self.monitor = target, steps, monitor
 
     def observe(self, images: bool = True) -> Observation:
         joints = self.world.joint_positions()

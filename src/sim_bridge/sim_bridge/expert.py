@@ -35,6 +35,8 @@ HOLD_STEPS = 3  # steps to show a lifted object
 MAX_REGRASPS = 3
 SLIP_DISTANCE = 0.05  # m between TCP and a held object's center: it fell out
 APPROACH_HEIGHT = 0.09  # above the grasp
+ALIGNED_XY = 0.01  # m from the grasp point: a take-over goes on with the descent or the close
+JAWS_OPEN = 0.8  # share of the full opening that counts as open jaws
 CARRY_Z = 0.16  # TCP height while carrying: a held cup clears the others
 LIFT_UP = 0.12
 RELEASE_GAP = 0.008  # drop from this far above the support
@@ -106,16 +108,33 @@ class ScriptedExpert:
     def take_over(self) -> None:
         """Go on from the state the cell is in now (a policy's, say) instead of from home: at
         the stage the task monitor is at; past the grasp when that stage's object is held
-        between both fingers, else from its approach, which opens the jaws first (a missed
-        grasp is retried from above, as after a slip)."""
+        between both fingers; from the descent when the TCP is over the object with the jaws
+        open, from the close when it is at the grasp; else from the approach, which opens the
+        jaws first (a missed grasp is retried from above, as after a slip)."""
         self.stage_index = self.cell.monitor.stage_index if self.cell.monitor else 0
         self.regrasps = 0
         self._start_stage()
         if self.done or "close" not in PHASES[self.stage.primitive]:
             return
-        body = self.cell.scene.objects[self.stage.obj].body_id
-        if self.cell.world.fingers_touching(body) == 2:
-            self.phase_index = PHASES[self.stage.primitive].index("close") + 1
+        phases = PHASES[self.stage.primitive]
+        world = self.cell.world
+        if world.fingers_touching(self.cell.scene.objects[self.stage.obj].body_id) == 2:
+            self.phase_index = phases.index("close") + 1
+            return
+        # Already over the object, on the way down (jaws open) or closing at the grasp: go on
+        # from there, as the expert itself would, rather than back up to the approach.
+        tcp, grasp = world.tcp_pose(), self.grasp_pos(self.stage.obj)
+        if np.linalg.norm(tcp.pos[:2] - grasp[:2]) > ALIGNED_XY:
+            return
+        height = tcp.pos[2] - grasp[2]
+        robot = self.cell.robot
+        open_share = (world.gripper_opening() - robot.gripper_closed) / (
+            robot.gripper_open - robot.gripper_closed
+        )
+        if open_share > JAWS_OPEN and -POS_TOL < height < APPROACH_HEIGHT + POS_TOL:
+            self.phase_index = phases.index("descend")
+        elif abs(height) < ALIGNED_XY:
+            self.phase_index = phases.index("close")
 
     @property
     def done(self) -> bool:
@@ -191,7 +210,7 @@ class ScriptedExpert:
         yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
         return here + wrap(folds * (yaw - here)) / folds  # nearest of yaw + k * 2pi / folds
 
-    def _grasp_pos(self, name: str) -> np.ndarray:
+    def grasp_pos(self, name: str) -> np.ndarray:
         kind = self.cell.scene.objects[name].kind
         return self.cell.scene.pose(name).pos + [0.0, 0.0, GRASP_OFFSET[kind]]
 
@@ -200,7 +219,7 @@ class ScriptedExpert:
         obj = scene.objects[stage.obj]
         if phase in ("approach", "descend") and stage.primitive != "push":
             self._grasp_yaw = self._object_grasp_yaw(stage.obj, tcp)
-            grasp = self._grasp_pos(stage.obj)
+            grasp = self.grasp_pos(stage.obj)
             lift = APPROACH_HEIGHT if phase == "approach" else 0.0
             # Stay high until above the object so the open jaws never sweep a neighbour.
             if phase == "approach" and np.linalg.norm(tcp.pos[:2] - grasp[:2]) > 0.02:
@@ -208,9 +227,9 @@ class ScriptedExpert:
             return _Waypoint(grasp + [0, 0, lift], self._grasp_yaw, GRIPPER_OPEN)
         yaw = self._grasp_yaw if self._grasp_yaw is not None else self._tool_yaw(tcp)
         if phase == "close":
-            return _Waypoint(self._grasp_pos(stage.obj), yaw, GRIPPER_CLOSE)
+            return _Waypoint(self.grasp_pos(stage.obj), yaw, GRIPPER_CLOSE)
         if phase == "lift":
-            z = CARRY_Z if stage.primitive != "lift" else self._grasp_pos(stage.obj)[2] + LIFT_UP
+            z = CARRY_Z if stage.primitive != "lift" else self.grasp_pos(stage.obj)[2] + LIFT_UP
             return _Waypoint(np.array([*tcp.pos[:2], max(z, tcp.pos[2])]), yaw, GRIPPER_CLOSE)
         if phase == "hold":
             return _Waypoint(tcp.pos.copy(), yaw, GRIPPER_CLOSE)
@@ -249,7 +268,7 @@ class ScriptedExpert:
 
     def _rotate_pos(self, tcp: Pose, up: float) -> np.ndarray:
         if self._dest is None:
-            self._dest = self._grasp_pos(self.stage.obj)
+            self._dest = self.grasp_pos(self.stage.obj)
         return self._dest + [0, 0, up]
 
     def _turn_yaw(self) -> float:

@@ -209,6 +209,21 @@ class World:
             p.stepSimulation(physicsClientId=self.client)
         self._steps += n
 
+    @contextmanager
+    def lookahead(self):
+        """What is stepped inside is undone on exit: every body's state, the motor targets
+        and the clock (pybullet saveState / restoreState)."""
+        c = self.client
+        state = p.saveState(physicsClientId=c)
+        arm, grip, steps = self.arm_target.copy(), self.gripper_target, self._steps
+        try:
+            yield
+        finally:
+            p.restoreState(state, physicsClientId=c)
+            p.removeState(state, physicsClientId=c)
+            self.set_joint_targets(arm, grip)
+            self._steps = steps
+
     @property
     def time(self) -> float:
         """Simulated seconds since the world was created."""

@@ -48,6 +48,8 @@ class TrainConfig:
     goal_weight: float = 0.0  # robot and vla stages: the auxiliary goal loss (VLASConfig)
     proprio_keep: list[str] | None = None  # robot and vla: VLASConfig.proprio_keep; None: keep
     relabel: str | None = None  # robot and vla: home-pose relabeled samples (train/relabel.py)
+    dagger: list[str] | None = None  # robot and vla: DAgger rows' files (train/dagger.py)
+    dagger_share: float = 0.25  # share of each batch drawn from the DAgger rows
     freeze_vision: bool = False  # robot and vla: keep the (grounded) CLIP tower as loaded
     pointer_weight: float = 0.0  # robot and vla: the target pointer's loss (VLASConfig)
     pointer_labels: str | None = None  # its labels: data/grounding.npz (train/pointer_labels.py)
@@ -71,6 +73,7 @@ class TrainConfig:
         check(0 <= self.warmup_ratio < 1, "warmup_ratio", "in [0, 1)")
         check(0 <= self.speech_fraction <= 1, "speech_fraction", "in [0, 1]")
         check(self.goal_weight >= 0, "goal_weight", "must be >= 0")
+        check(0 <= self.dagger_share < 1, "dagger_share", "in [0, 1)")
         check(self.pointer_weight >= 0, "pointer_weight", "must be >= 0")
         check(self.place_weight >= 0, "place_weight", "must be >= 0")
         check(not self.place_weight or self.pointer_weight, "place_weight",

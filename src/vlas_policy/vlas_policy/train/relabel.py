@@ -162,12 +162,16 @@ def load_table(path: Path, proc: VLASProcessor, exclude: set[int] = frozenset(),
                labels: dict[int, np.ndarray] | None = None) -> StepTable:  # fmt: skip
     """The samples of `path` as StepTable rows (views stacked at the model's resolution),
     leaving out the scenes of the demo episodes in `exclude` (the held-out ones); with
-    `labels` (pointer_labels.home_label_maps) also their target pointer labels."""
+    `labels` (pointer_labels.home_label_maps) also their target pointer labels. A file of
+    train/dagger.py's carries its own per-row `done`, `place` and `static_labels` (the
+    pointer's labels then come from those)."""
     with np.load(path) as f:
         d = {k: f[k] for k in f.files}
     if d["chunk"].shape[1] != proc.cfg.chunk_size:
         raise ValueError(f"{path}: chunks of {d['chunk'].shape[1]}, model r={proc.cfg.chunk_size}")
     rows = np.flatnonzero(~np.isin(d["episode"][d["scene"]], sorted(exclude)))
+    if "static_labels" in d:  # DAgger rows: not demo scenes, nothing to exclude
+        rows = np.arange(len(d["scene"]))
     images = np.stack([proc.image(a, b) for a, b in zip(d["static"], d["gripper"], strict=True)])
     scene, n = d["scene"][rows], len(rows)
     pointer = None
@@ -178,14 +182,19 @@ def load_table(path: Path, proc: VLASProcessor, exclude: set[int] = frozenset(),
             raise ValueError(f"{path} names no target objects: build it again (relabel)")
         pointer = np.zeros((n, proc.cfg.vision.n_tokens), np.float32)
         for k, i in enumerate(rows):
-            lab = labels.get(int(d["episode"][d["scene"][i]]))
+            if "static_labels" in d:
+                lab = d["static_labels"][d["scene"][i]]
+            else:
+                lab = labels.get(int(d["episode"][d["scene"][i]]))
             if lab is not None:
                 pointer[k] = pointer_target(lab, str(d["target"][i]), proc.cfg.vision)
+    done = d["done"][rows].astype(bool) if "done" in d else np.zeros(n, bool)
+    place = d["place"][rows].astype(np.float32) if "place" in d else None
     return StepTable(
         images[scene], d["proprio"][scene].astype(np.float32), d["chunk"][rows].astype(np.float32),
-        np.zeros(n, bool), np.full((n, 3), np.nan, np.float32), np.arange(n),
+        done, np.full((n, 3), np.nan, np.float32), np.arange(n),
         [str(d["instruction"][i]) for i in rows], [str(d["knowledge"][i]) for i in rows],
-        [None] * n, {}, pointer,
+        [None] * n, {}, pointer, place,
     )  # fmt: skip
 
 

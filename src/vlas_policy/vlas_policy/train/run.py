@@ -43,6 +43,7 @@ from vlas_policy.train.batches import (
     speech_text_batch,
 )
 from vlas_policy.train.loop import TrainConfig, train
+from vlas_policy.train.relabel import load_table
 
 DEFAULT_LR = {"text": 1e-3, "asr": 1e-3, "sqa": 3e-4, "robot": 3e-4, "vla": 3e-4}
 HELD_OUT = 0.05  # share of episodes / samples kept out of training for the held-out loss
@@ -232,9 +233,12 @@ def run(
         vt = StepTable.from_episodes(held_out(), r, proc, mcfg.robot, pointer) if val_i else None
         stats = NormStats.from_data(table.proprio, table.chunks[:, 0])  # the demo steps only
         if cfg.relabel:
-            from vlas_policy.train.relabel import load_table
-
             table = concat_tables(table, load_table(Path(cfg.relabel), proc, held, labels))
+        n_base, share = len(table), 0.0
+        if cfg.dagger:
+            for path in cfg.dagger:
+                table = concat_tables(table, load_table(Path(path), proc, labels=labels))
+            share = cfg.dagger_share
         if store is not None:
             _fill(store, [*table.wavs.values(), *(vt.wavs.values() if vt else [])], mcfg, cfg,
                   progress)  # fmt: skip
@@ -255,9 +259,13 @@ def run(
                 print(f"place head calibrated on {n} labeled rows: mean error {err:.4f} m")
         frac = cfg.speech_fraction if cfg.stage == "robot" else 0.0
 
-        def make(step):
+        def make(step):  # `share` of the rows from the DAgger ones (after the n_base others)
             rng = np.random.default_rng([cfg.seed, step])
-            return robot_batch(table, rng.integers(len(table), size=bs), proc, store, frac, rng)
+            idx = rng.integers(n_base, size=bs)
+            if share:
+                dagger = rng.random(bs) < share
+                idx[dagger] = rng.integers(n_base, len(table), size=int(dagger.sum()))
+            return robot_batch(table, idx, proc, store, frac, rng)
 
         evals = []
         if vt is not None:
@@ -301,6 +309,10 @@ def main(argv=None) -> int:
         metavar="NPZ",
         help="robot/vla: add home-pose relabeled samples (vlas_policy.train.relabel)",
     )
+    ap.add_argument("--dagger", nargs="+", default=None, metavar="NPZ",
+                    help="robot/vla: add DAgger rows (vlas_policy.train.dagger)")  # fmt: skip
+    ap.add_argument("--dagger-share", type=float, default=0.25,
+                    help="share of each batch drawn from the DAgger rows")  # fmt: skip
     ap.add_argument("--goal-weight", type=float, default=0.0,
                     help="robot/vla: weight of the auxiliary goal loss (VLASConfig.goal_weight)")  # fmt: skip
     ap.add_argument("--pointer-weight", type=float, default=0.0,
@@ -326,6 +338,7 @@ def main(argv=None) -> int:
         stage=a.stage, out_dir=a.out, init_from=a.init_from, steps=a.steps, batch_size=a.batch_size,
         lr=a.lr or DEFAULT_LR[a.stage], speech_fraction=a.speech_fraction,
         goal_weight=a.goal_weight, proprio_keep=a.proprio_keep, relabel=a.relabel,
+        dagger=a.dagger, dagger_share=a.dagger_share,
         freeze_vision=a.freeze_vision, pointer_weight=a.pointer_weight,
         pointer_labels=a.pointer_labels, place_weight=a.place_weight,
         place_servo=a.place_servo, seed=a.seed,

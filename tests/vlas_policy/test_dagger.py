@@ -1,0 +1,80 @@
+"""DAgger rows on the real sim: the expert's labels from a policy's states, resumable, and
+readable as training rows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sim_bridge.cell import SimCell
+from sim_bridge.expert import ScriptedExpert
+from vlas_policy.model.checkpoint import load_checkpoint, tiny_checkpoint
+from vlas_policy.train import dagger
+from vlas_policy.train.relabel import load_table
+
+
+@pytest.fixture(scope="module")
+def policy_dir(tmp_path_factory):
+    return tiny_checkpoint(tmp_path_factory.mktemp("tiny") / "ckpt", robot="ur5", seed=0)
+
+
+@pytest.fixture(scope="module")
+def collected(policy_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("dagger") / "rows.npz"
+    dagger.collect(policy_dir, out, episodes=2, seed=3, beta=0.5, max_steps=25,
+                   families=["lift", "place_tray"], save_every=1, progress=False)  # fmt: skip
+    with np.load(out) as f:
+        return out, {k: f[k] for k in f.files}
+
+
+def test_the_first_label_is_the_experts_own_first_chunk(collected):
+    _, d = collected
+    first = np.flatnonzero(d["episode"] == 0)[0]
+    cell = SimCell("ur5", camera_size=(64, 64))
+    try:
+        cell.reset(seed=int(d["seed"][first]), family=str(d["family"][first]))
+        np.testing.assert_array_equal(cell.observe().static_rgb, d["static"][first])
+        expert = ScriptedExpert(cell)
+        own = []
+        for _ in range(5):
+            own.append(expert.act())
+            cell.step_action(own[-1])
+    finally:
+        cell.close()
+    np.testing.assert_allclose(d["chunk"][first], np.stack(own), atol=1e-5)
+    assert d["phase"][first] == "approach" and np.isfinite(d["place"][first]).all()
+
+
+def test_rows_are_labeled_states_of_both_episodes(collected):
+    _, d = collected
+    assert set(d["episode"]) == {0, 1} and set(d["family"]) == {"lift", "place_tray"}
+    n = len(d["scene"])
+    assert d["static"].shape == (n, 64, 64, 3) and d["chunk"].shape == (n, 5, 7)
+    assert np.abs(d["chunk"]).max() <= 1.0
+    pre = np.isin(d["phase"], dagger.PRE_GRASP)
+    # The named object's pixels are labeled while it is still to be reached, and only then.
+    assert all((d["static_labels"][i] > 0).any() for i in np.flatnonzero(pre))
+    assert not d["static_labels"][~pre].any()
+    # Successive states of an episode differ: the rollout moved the arm.
+    assert len({d["proprio"][i].tobytes() for i in range(n)}) > 2
+
+
+def test_a_resumed_collection_equals_an_uninterrupted_one(policy_dir, collected, tmp_path):
+    _, d = collected
+    out = tmp_path / "cut.npz"
+    kw = {"seed": 3, "beta": 0.5, "max_steps": 25, "families": ["lift", "place_tray"],
+          "save_every": 1, "progress": False}  # fmt: skip
+    dagger.collect(policy_dir, out, episodes=1, **kw)
+    dagger.collect(policy_dir, out, episodes=2, **kw)
+    with np.load(out) as f:
+        for k in ("chunk", "proprio", "instruction", "episode", "static"):
+            np.testing.assert_array_equal(f[k], d[k])
+
+
+def test_rows_load_as_training_rows_with_pointer_labels(policy_dir, collected):
+    path, d = collected
+    _, proc = load_checkpoint(policy_dir)
+    table = load_table(path, proc, labels={})
+    assert len(table) == len(d["scene"]) and table.place is not None
+    pre = np.isin(d["phase"], dagger.PRE_GRASP[:3])
+    assert (table.pointer[pre].sum(1) > 0.99).all() and not table.pointer[~pre].any()
+    assert np.isfinite(table.place[pre]).all() and np.isnan(table.place[~pre]).all()
