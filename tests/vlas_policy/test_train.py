@@ -158,3 +158,23 @@ def test_recipe_grounds_the_tower_then_trains_the_goal_stage_with_it_frozen(tmp_
     assert [s.name for s in plan(RecipeConfig(), tmp_path / "data", tmp_path)["vlas"]][
         -1
     ] == "robot"
+
+
+def test_recipe_rolls_the_pointer_stage_out_then_trains_on_its_dagger_rows(tmp_path):
+    from vlas_policy.train.recipe import RecipeConfig, plan
+
+    rc = RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
+                      dagger_episodes=4, dagger_steps=3)  # fmt: skip
+    assert rc.final_stage == "robot_dagger"
+    for kind, branch in (("robot", plan(rc, tmp_path / "data", tmp_path)["vlas"]),
+                         ("vla", plan(rc, tmp_path / "data", tmp_path)["vla"])):  # fmt: skip
+        rows, train = branch[-2], branch[-1]
+        assert [rows.name, train.name] == [f"{kind}_dagger_rows", f"{kind}_dagger"]
+        assert rows.cmd[rows.cmd.index("--policy") + 1] == str(tmp_path / f"{kind}_pointer")
+        assert rows.cmd[rows.cmd.index("--episodes") + 1] == "4"
+        out = rows.cmd[rows.cmd.index("--out") + 1]
+        assert train.cmd[train.cmd.index("--dagger") + 1] == out and train.steps == 3
+        assert train.cmd[train.cmd.index("--init-from") + 1] == str(tmp_path / f"{kind}_pointer")
+        assert "--place-weight" in train.cmd and "--freeze-vision" in train.cmd
+    with pytest.raises(ValueError, match="dagger"):
+        RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, dagger_steps=3)

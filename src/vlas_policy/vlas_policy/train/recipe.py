@@ -3,8 +3,8 @@
     python -m vlas_policy.train.recipe --data data --out runs/default \
         --export src/vlas_policy/checkpoints/default
 
-    text (0) ----------------------------------> vla -------> [*_grounded] -> [*_goal] -> [*_pointer]
-    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) -> [*_grounded] -> [*_goal] -> [*_pointer]
+    text (0) ----------------------------------> vla -------> [*_grounded] -> [*_goal] -> [*_pointer] -> [*_dagger]
+    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) -> [*_grounded] -> [*_goal] -> [*_pointer] -> [*_dagger]
 
 With --goal-steps N (0 by default, which is how the shipped checkpoint was made), stage III
 runs in two parts: `robot` on the action tokens alone, then `robot_goal` from it
@@ -17,8 +17,11 @@ start). With --ground-steps M as well, the CLIP tower of `robot` is first ground
 with the tower frozen. With --pointer-steps K as well, `robot_pointer` continues from
 `robot_goal` with the target pointer (model/pointer.py; pointer_weight, its labels from
 `<out>/grounding.npz`), the TCP shown again (pointer_proprio_keep) and the tower frozen, and with --place-weight
-(and --place-servo) the place head and its servo prior as well: the checkpoint `--export`
-then ships. The VLA trains with the same steps, batch and lr in every part. The
+(and --place-servo) the place head and its servo prior as well. With --dagger-episodes E
+--dagger-steps D, `robot_pointer` then rolls out E episodes on training scenes, each chunk
+labeled with the scripted expert's next chunk from that state (train/dagger.py, into
+`<out>/robot_dagger.npz`), and `robot_dagger` trains D more steps from it with those rows
+added. The last of these stages is the checkpoint `--export` ships. The VLA trains with the same steps, batch and lr in every part. The
 two branches run at the same time as two processes (one thread each, 2 cores); the prefill encodes every
 demo clip with the frozen Whisper once, beside the text stage. With --demo-only (the
 default, for the 2-core budget) stages 0 and I read only the demos' texts and clips and
@@ -68,6 +71,11 @@ class RecipeConfig:
     pointer_proprio_keep: str = "tcp gripper_finger_joint"
     place_weight: float = 0.0  # the pointer stage with the place head (model/pointer.py)
     place_servo: bool = False  # and its servo prior on the action tokens
+    dagger_episodes: int = 0  # with pointer_steps: DAgger rows from the pointer stage's rollouts
+    dagger_steps: int = 0  # and the pointer stage again on the demos plus those rows
+    dagger_beta: float = 0.3  # share of rollout chunks the expert executes (train/dagger.py)
+    dagger_share: float = 0.25  # share of each batch from the DAgger rows
+    dagger_max_steps: int = 120  # steps per rollout episode
     speech_fraction: float = 0.5
     seed: int = 0
     threads: int = 1  # per branch
@@ -77,7 +85,8 @@ class RecipeConfig:
 
     def __post_init__(self):
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
-                     "ground_steps", "pointer_steps", "batch_size", "ckpt_every"):  # fmt: skip
+                     "ground_steps", "pointer_steps", "batch_size", "ckpt_every",
+                     "dagger_episodes", "dagger_steps"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)}: must be >= 0")
         if self.pointer_steps and not (self.goal_steps and self.ground_steps):
@@ -86,10 +95,16 @@ class RecipeConfig:
             raise ValueError("place_weight and place_servo need pointer_steps (the pointer)")
         if self.place_servo and not self.place_weight:
             raise ValueError("place_servo needs place_weight (the place head)")
+        if bool(self.dagger_episodes) != bool(self.dagger_steps) or (
+            self.dagger_steps and not self.pointer_steps
+        ):
+            raise ValueError("dagger_episodes and dagger_steps go together, with pointer_steps")
 
     @property
     def final_stage(self) -> str:
         """The VLAS stage whose checkpoint the recipe exports."""
+        if self.dagger_steps:
+            return "robot_dagger"
         return (
             "robot_pointer" if self.pointer_steps else "robot_goal" if self.goal_steps else "robot"
         )
@@ -104,9 +119,11 @@ def finished(out: Path, steps: int) -> bool:
 
 
 def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None,
-              relabel=None, freeze_vision=False, pointer_labels=None) -> list[str]:  # fmt: skip
+              relabel=None, freeze_vision=False, pointer_labels=None,
+              dagger=None) -> list[str]:  # fmt: skip
     """train.run's command line; `relabel` (the relabeled samples' file) makes it a goal stage,
-    `pointer_labels` (the grounding frames) a pointer stage."""
+    `pointer_labels` (the grounding frames) a pointer stage, `dagger` (rows of
+    train/dagger.py) adds those."""
     cmd = [sys.executable, "-m", "vlas_policy.train.run", "--stage", stage, "--data", str(data),
            "--out", str(out), "--steps", str(steps), "--batch-size", str(rc.batch_size),
            "--seed", str(rc.seed), "--threads", str(rc.threads), "--speech-store", str(store),
@@ -127,6 +144,8 @@ def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None,
             cmd += ["--place-weight", str(rc.place_weight)]
         if rc.place_servo:
             cmd.append("--place-servo")
+    if dagger:
+        cmd += ["--dagger", str(dagger), "--dagger-share", str(rc.dagger_share)]
     if freeze_vision:
         cmd.append("--freeze-vision")
     if rc.bf16:
@@ -220,7 +239,23 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
                             rc.pointer_steps, rc.pointer_lr, out / RELABEL, freeze_vision=True,
                             pointer_labels=out / GROUNDING)  # fmt: skip
             stages.append(Stage(f"{kind}_pointer", cmd, out / f"{kind}_pointer", rc.pointer_steps))
+        if rc.dagger_steps:
+            stages += dagger(kind)
         return stages
+
+    def dagger(kind: str) -> list[Stage]:
+        """Rollouts of `<kind>_pointer` labeled by the expert, then the pointer stage's
+        training again from it with those rows added."""
+        rows, init = out / f"{kind}_dagger.npz", out / f"{kind}_pointer"
+        collect = Stage(f"{kind}_dagger_rows", [
+            sys.executable, "-m", "vlas_policy.train.dagger", "--policy", str(init), "--out",
+            str(rows), "--episodes", str(rc.dagger_episodes), "--seed", str(rc.seed), "--beta",
+            str(rc.dagger_beta), "--max-steps", str(rc.dagger_max_steps), "--threads",
+            str(rc.threads)], None)  # fmt: skip
+        cmd = stage_cmd(kind, rc, data, out / f"{kind}_dagger", init, store, rc.dagger_steps,
+                        rc.pointer_lr, out / RELABEL, freeze_vision=True,
+                        pointer_labels=out / GROUNDING, dagger=rows)  # fmt: skip
+        return [collect, Stage(f"{kind}_dagger", cmd, out / f"{kind}_dagger", rc.dagger_steps)]
 
     text = (out / "text", rc.text_steps)
     prefill = Stage("prefill", [sys.executable, "-m", "vlas_policy.train.prefill", "--data",
