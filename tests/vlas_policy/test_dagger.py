@@ -17,11 +17,14 @@ def policy_dir(tmp_path_factory):
     return tiny_checkpoint(tmp_path_factory.mktemp("tiny") / "ckpt", robot="ur5", seed=0)
 
 
+COLLECT = {"seed": 3, "beta": 0.5, "max_steps": 25, "families": ["lift", "place_tray"],
+           "save_every": 1, "progress": False}  # fmt: skip
+
+
 @pytest.fixture(scope="module")
 def collected(policy_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("dagger") / "rows.npz"
-    dagger.collect(policy_dir, out, episodes=2, seed=3, beta=0.5, max_steps=25,
-                   families=["lift", "place_tray"], save_every=1, progress=False)  # fmt: skip
+    dagger.collect(policy_dir, out, episodes=2, **COLLECT)
     with np.load(out) as f:
         return out, {k: f[k] for k in f.files}
 
@@ -61,10 +64,8 @@ def test_rows_are_labeled_states_of_both_episodes(collected):
 def test_a_resumed_collection_equals_an_uninterrupted_one(policy_dir, collected, tmp_path):
     _, d = collected
     out = tmp_path / "cut.npz"
-    kw = {"seed": 3, "beta": 0.5, "max_steps": 25, "families": ["lift", "place_tray"],
-          "save_every": 1, "progress": False}  # fmt: skip
-    dagger.collect(policy_dir, out, episodes=1, **kw)
-    dagger.collect(policy_dir, out, episodes=2, **kw)
+    dagger.collect(policy_dir, out, episodes=1, **COLLECT)
+    dagger.collect(policy_dir, out, episodes=2, **COLLECT)
     with np.load(out) as f:
         for k in ("chunk", "proprio", "instruction", "episode", "static"):
             np.testing.assert_array_equal(f[k], d[k])

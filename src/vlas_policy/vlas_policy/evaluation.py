@@ -164,13 +164,16 @@ def _family_id(family: str) -> int:
 
 
 def run_stage(
-    cell: SimCell, policy: VLASPolicy, max_steps: int, stop_patience: int = 1, on_chunk=None
-) -> tuple[bool, int, str, list[float]]:
+    cell: SimCell, policy: VLASPolicy, max_steps: int, stop_patience: int = 1, on_chunk=None,
+    before_chunk=None,
+) -> tuple[bool, int, str, list[float]]:  # fmt: skip
     """Run the policy (its instruction already set) on the cell's current task stage until
     the stage passes, the model stops `stop_patience` chunks in a row, or `max_steps`;
     returns (passed, steps, ended_by, seconds per chunk). The loop policy_node runs, in-process.
     `on_chunk(obs, chunk, seen)`, if given, sees every observation, the chunk predicted from
-    it and what the policy was given (its Observation)."""
+    it and what the policy was given (its Observation). `before_chunk(obs, seen)`, if given,
+    is asked first: the (r, 7) actions it returns are executed instead of a policy chunk (and
+    count for no stop); None lets the policy act."""
     cfg = policy.model.cfg
     proprio = ProprioBuilder(cfg.robot, cfg.proprio_joints, cfg.proprio_tcp)
     names = list(cell.robot.joint_names)
@@ -181,18 +184,23 @@ def run_stage(
         obs = cell.observe(images=True)
         t0 = time.perf_counter()
         seen = Observation(obs.static_rgb, obs.gripper_rgb, proprio(names, obs.joints))
-        chunk = policy.predict_chunk(seen)
-        chunk_s.append(time.perf_counter() - t0)
-        if on_chunk is not None:
-            on_chunk(obs, chunk, seen)
-        for action in decode(chunk.tokens, policy.vocab_size):
+        actions = None if before_chunk is None else before_chunk(obs, seen)
+        chunk = None
+        if actions is None:
+            chunk = policy.predict_chunk(seen)
+            chunk_s.append(time.perf_counter() - t0)
+            if on_chunk is not None:
+                on_chunk(obs, chunk, seen)
+            actions = decode(chunk.tokens, policy.vocab_size)
+        for action in actions:
             cell.step_action(np.asarray(action, dtype=np.float64))
             steps += 1
             if cell.monitor.stage_index != stage or steps >= max_steps:
                 break
         if cell.monitor.stage_index != stage or cell.monitor.done:
             return True, steps, "success", chunk_s
-        stops = stops + 1 if chunk.stop else 0
+        if chunk is not None:
+            stops = stops + 1 if chunk.stop else 0
         if stops >= stop_patience:
             return False, steps, "model_stop", chunk_s
     return False, steps, "step_cap", chunk_s

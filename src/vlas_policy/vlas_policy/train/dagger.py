@@ -63,9 +63,9 @@ def expert_label(cell, r: int):
                 break
             actions.append(a.astype(np.float32))
             cell.step_action(a)
-    done = len(actions) < r
     if not actions:
         return None
+    done = len(actions) < r
     chunk = np.zeros((r, 7), np.float32)
     chunk[: len(actions)] = actions
     chunk[len(actions) :, 6] = actions[-1][6]
@@ -78,10 +78,9 @@ def collect_episode(cell, policy, family: str, seed: int, index: int, beta: floa
     from sim_bridge.tasks import TaskSamplingError
     from voice_rag.knowledge import render_knowledge
 
-    from vlas_policy.action_tokens import decode
     from vlas_policy.data import paraphrases
     from vlas_policy.data.record import phrasing_key, stage_values, task_knowledge
-    from vlas_policy.policy import Observation, ProprioBuilder
+    from vlas_policy.evaluation import run_stage
 
     rng = np.random.default_rng([seed, index])
     scene_seed = int(rng.integers(TRAIN_SEED_RANGE))
@@ -91,42 +90,32 @@ def collect_episode(cell, policy, family: str, seed: int, index: int, beta: floa
         return []
     knowledge, aliases = task_knowledge(task, rng, cell.scene.object_names())
     know = render_knowledge(knowledge)
-    cfg = policy.model.cfg
-    proprio = ProprioBuilder(cfg.robot, cfg.proprio_joints, cfg.proprio_tcp)
-    names = list(cell.robot.joint_names)
     rows, steps = [], 0
+
+    def label(obs, seen):
+        """Record the expert's chunk from here; execute it (not the policy's) with prob beta."""
+        out = expert_label(cell, policy.r)
+        if out is None:
+            return None
+        chunk, done, phase, place = out
+        labels = np.zeros(obs.static_rgb.shape[:2], np.uint8)
+        if phase in PRE_GRASP:
+            labels = cell.scene.label_map(cell.world.render_segmented("static")[1])
+        rows.append({"static": obs.static_rgb, "gripper": obs.gripper_rgb,
+                     "proprio": seen.proprio, "chunk": chunk, "done": done, "place": place,
+                     "static_labels": labels, "instruction": text, "knowledge": know,
+                     "target": task.stages[stage].obj, "family": family, "phase": phase,
+                     "seed": scene_seed, "episode": index})  # fmt: skip
+        return chunk if rng.random() < beta else None
+
     while not cell.monitor.done and steps < max_steps:
         stage = cell.monitor.stage_index
         text = paraphrases.render(phrasing_key(task, stage), stage_values(task, stage, aliases),
                                   rng)[0]  # fmt: skip
         policy.set_instruction(text=text, knowledge=know)
-        stopped = False
-        while cell.monitor.stage_index == stage and steps < max_steps and not stopped:
-            obs = cell.observe(images=True)
-            label = expert_label(cell, policy.r)
-            if label is None:
-                return rows
-            chunk, done, phase, place = label
-            labels = np.zeros(obs.static_rgb.shape[:2], np.uint8)
-            if phase in PRE_GRASP:
-                labels = cell.scene.label_map(cell.world.render_segmented("static")[1])
-            vec = proprio(names, obs.joints)
-            rows.append({"static": obs.static_rgb, "gripper": obs.gripper_rgb, "proprio": vec,
-                         "chunk": chunk, "done": done, "place": place, "static_labels": labels,
-                         "instruction": text, "knowledge": know,
-                         "target": task.stages[stage].obj, "family": family, "phase": phase,
-                         "seed": scene_seed, "episode": index})  # fmt: skip
-            if rng.random() < beta:
-                actions = chunk
-            else:
-                out = policy.predict_chunk(Observation(obs.static_rgb, obs.gripper_rgb, vec))
-                actions, stopped = decode(out.tokens, policy.vocab_size), out.stop
-            for a in actions:
-                cell.step_action(np.asarray(a, dtype=np.float64))
-                steps += 1
-                if cell.monitor.stage_index != stage or steps >= max_steps:
-                    break
-        if stopped:
+        passed, n, _, _ = run_stage(cell, policy, max_steps - steps, before_chunk=label)
+        steps += n
+        if not passed:
             break
     return rows
 

@@ -235,13 +235,19 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
                         rc.goal_lr, out / RELABEL, freeze_vision=bool(rc.ground_steps))  # fmt: skip
         stages.append(Stage(f"{kind}_goal", cmd, out / f"{kind}_goal", rc.goal_steps))
         if rc.pointer_steps:
-            cmd = stage_cmd(kind, rc, data, out / f"{kind}_pointer", out / f"{kind}_goal", store,
-                            rc.pointer_steps, rc.pointer_lr, out / RELABEL, freeze_vision=True,
-                            pointer_labels=out / GROUNDING)  # fmt: skip
-            stages.append(Stage(f"{kind}_pointer", cmd, out / f"{kind}_pointer", rc.pointer_steps))
+            stages.append(pointer_stage(kind, "pointer", out / f"{kind}_goal", rc.pointer_steps))
         if rc.dagger_steps:
             stages += dagger(kind)
         return stages
+
+    def pointer_stage(kind: str, suffix: str, init: Path, steps: int, dagger=None) -> Stage:
+        """`<kind>_<suffix>`: the pointer stage's training (tower frozen, relabeled rows,
+        pointer labels from the grounding frames), from `init`, with `dagger` rows if given."""
+        name = f"{kind}_{suffix}"
+        cmd = stage_cmd(kind, rc, data, out / name, init, store, steps, rc.pointer_lr,
+                        out / RELABEL, freeze_vision=True, pointer_labels=out / GROUNDING,
+                        dagger=dagger)  # fmt: skip
+        return Stage(name, cmd, out / name, steps)
 
     def dagger(kind: str) -> list[Stage]:
         """Rollouts of `<kind>_pointer` labeled by the expert, then the pointer stage's
@@ -252,10 +258,7 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
             str(rows), "--episodes", str(rc.dagger_episodes), "--seed", str(rc.seed), "--beta",
             str(rc.dagger_beta), "--max-steps", str(rc.dagger_max_steps), "--threads",
             str(rc.threads)], None)  # fmt: skip
-        cmd = stage_cmd(kind, rc, data, out / f"{kind}_dagger", init, store, rc.dagger_steps,
-                        rc.pointer_lr, out / RELABEL, freeze_vision=True,
-                        pointer_labels=out / GROUNDING, dagger=rows)  # fmt: skip
-        return [collect, Stage(f"{kind}_dagger", cmd, out / f"{kind}_dagger", rc.dagger_steps)]
+        return [collect, pointer_stage(kind, "dagger", init, rc.dagger_steps, rows)]
 
     text = (out / "text", rc.text_steps)
     prefill = Stage("prefill", [sys.executable, "-m", "vlas_policy.train.prefill", "--data",

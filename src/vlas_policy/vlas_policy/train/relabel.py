@@ -169,9 +169,11 @@ def load_table(path: Path, proc: VLASProcessor, exclude: set[int] = frozenset(),
         d = {k: f[k] for k in f.files}
     if d["chunk"].shape[1] != proc.cfg.chunk_size:
         raise ValueError(f"{path}: chunks of {d['chunk'].shape[1]}, model r={proc.cfg.chunk_size}")
-    rows = np.flatnonzero(~np.isin(d["episode"][d["scene"]], sorted(exclude)))
-    if "static_labels" in d:  # DAgger rows: not demo scenes, nothing to exclude
+    own_labels = "static_labels" in d  # DAgger rows: not demo scenes, nothing to exclude
+    if own_labels:
         rows = np.arange(len(d["scene"]))
+    else:
+        rows = np.flatnonzero(~np.isin(d["episode"][d["scene"]], sorted(exclude)))
     images = np.stack([proc.image(a, b) for a, b in zip(d["static"], d["gripper"], strict=True)])
     scene, n = d["scene"][rows], len(rows)
     pointer = None
@@ -182,7 +184,7 @@ def load_table(path: Path, proc: VLASProcessor, exclude: set[int] = frozenset(),
             raise ValueError(f"{path} names no target objects: build it again (relabel)")
         pointer = np.zeros((n, proc.cfg.vision.n_tokens), np.float32)
         for k, i in enumerate(rows):
-            if "static_labels" in d:
+            if own_labels:
                 lab = d["static_labels"][d["scene"][i]]
             else:
                 lab = labels.get(int(d["episode"][d["scene"][i]]))

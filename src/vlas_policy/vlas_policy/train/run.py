@@ -234,11 +234,9 @@ def run(
         stats = NormStats.from_data(table.proprio, table.chunks[:, 0])  # the demo steps only
         if cfg.relabel:
             table = concat_tables(table, load_table(Path(cfg.relabel), proc, held, labels))
-        n_base, share = len(table), 0.0
-        if cfg.dagger:
-            for path in cfg.dagger:
-                table = concat_tables(table, load_table(Path(path), proc, labels=labels))
-            share = cfg.dagger_share
+        n_base, share = len(table), cfg.dagger_share if cfg.dagger else 0.0
+        for path in cfg.dagger or ():
+            table = concat_tables(table, load_table(Path(path), proc, labels=labels))
         if store is not None:
             _fill(store, [*table.wavs.values(), *(vt.wavs.values() if vt else [])], mcfg, cfg,
                   progress)  # fmt: skip
