@@ -61,14 +61,25 @@ def test_rows_are_labeled_states_of_both_episodes(collected):
     assert len({d["proprio"][i].tobytes() for i in range(n)}) > 2
 
 
+def assert_same_rows(path, d):
+    with np.load(path) as f:
+        for k in ("chunk", "proprio", "instruction", "episode", "static"):
+            np.testing.assert_array_equal(f[k], d[k])
+
+
 def test_a_resumed_collection_equals_an_uninterrupted_one(policy_dir, collected, tmp_path):
     _, d = collected
     out = tmp_path / "cut.npz"
     dagger.collect(policy_dir, out, episodes=1, **COLLECT)
     dagger.collect(policy_dir, out, episodes=2, **COLLECT)
-    with np.load(out) as f:
-        for k in ("chunk", "proprio", "instruction", "episode", "static"):
-            np.testing.assert_array_equal(f[k], d[k])
+    assert_same_rows(out, d)
+
+
+def test_two_worker_processes_give_the_same_file(policy_dir, collected, tmp_path):
+    _, d = collected
+    out = tmp_path / "two.npz"
+    dagger.collect(policy_dir, out, episodes=2, workers=2, **COLLECT)
+    assert_same_rows(out, d)
 
 
 def test_rows_load_as_training_rows_with_pointer_labels(policy_dir, collected):

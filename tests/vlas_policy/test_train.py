@@ -172,6 +172,7 @@ def test_recipe_rolls_the_pointer_stage_out_then_trains_on_its_dagger_rows(tmp_p
         assert [rows.name, train.name] == [f"{kind}_dagger_rows", f"{kind}_dagger"]
         assert rows.cmd[rows.cmd.index("--policy") + 1] == str(tmp_path / f"{kind}_pointer")
         assert rows.cmd[rows.cmd.index("--episodes") + 1] == "4"
+        assert rows.cmd[rows.cmd.index("--workers") + 1] == str(rc.dagger_workers)
         out = rows.cmd[rows.cmd.index("--out") + 1]
         assert train.cmd[train.cmd.index("--dagger") + 1] == out and train.steps == 3
         assert train.cmd[train.cmd.index("--init-from") + 1] == str(tmp_path / f"{kind}_pointer")

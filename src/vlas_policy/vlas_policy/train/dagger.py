@@ -21,12 +21,14 @@ object, NaN after the grasp and for pushes), `static_labels` (the static view's 
 classes now, for the pointer's target while the object is still to be reached) and the
 row's `family`, `phase` and `seed`. It is rewritten (temp file, rename) every
 `--save-every` episodes; the same command resumes after the episodes already in it, and
-episode i depends only on (seed, i), so a resumed file equals an uninterrupted one.
+episode i depends only on (seed, i), so a resumed file equals an uninterrupted one, and
+`--workers N` (N processes, gathered in order) writes the same file as one.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import sys
 from pathlib import Path
 
@@ -131,16 +133,34 @@ def from_arrays(d: dict) -> list[dict]:
     return [{k: d[k][i] for k in FIELDS} for i in range(len(d["scene"]))]
 
 
-def collect(policy_dir: Path, out: Path, episodes: int, seed: int = 0, beta: float = 0.3,
-            max_steps: int = 120, families: list[str] | None = None, save_every: int = 10,
-            threads: int = 1, progress: bool = True) -> int:  # fmt: skip
-    """Collect (or resume) `episodes` episodes into `out`; returns the number of rows."""
+_WORKER: dict = {}  # this process's policy and sim, opened by its first episode
+
+
+def _episode(job) -> list[dict]:
     import torch
     from sim_bridge.cell import SimCell
-    from sim_bridge.tasks import FAMILIES
 
     from vlas_policy.data.record import quiet_native_output
     from vlas_policy.policy import VLASPolicy
+
+    policy_dir, threads, family, seed, index, beta, max_steps = job
+    if not _WORKER:
+        torch.set_num_threads(threads)
+        _WORKER["policy"] = VLASPolicy.from_checkpoint(policy_dir)
+        with quiet_native_output():
+            _WORKER["cell"] = SimCell(_WORKER["policy"].model.cfg.robot, camera_size=(64, 64))
+    return collect_episode(_WORKER["cell"], _WORKER["policy"], family, seed, index, beta,
+                           max_steps)  # fmt: skip
+
+
+def collect(policy_dir: Path, out: Path, episodes: int, seed: int = 0, beta: float = 0.3,
+            max_steps: int = 120, families: list[str] | None = None, save_every: int = 10,
+            threads: int = 1, workers: int = 1, progress: bool = True) -> int:  # fmt: skip
+    """Collect (or resume) `episodes` episodes into `out`; returns the number of rows.
+
+    With `workers` > 1 the episodes run in that many processes (each its own policy and sim)
+    and are gathered in order, so the file is the same as with one."""
+    from sim_bridge.tasks import FAMILIES
 
     families = list(families or FAMILIES)
     rows: list[dict] = []
@@ -148,21 +168,28 @@ def collect(policy_dir: Path, out: Path, episodes: int, seed: int = 0, beta: flo
         with np.load(out) as f:
             rows = from_arrays({k: f[k] for k in f.files})
     start = 1 + max((int(r["episode"]) for r in rows), default=-1)
-    torch.set_num_threads(threads)
-    policy = VLASPolicy.from_checkpoint(policy_dir)
-    with quiet_native_output():
-        cell = SimCell(policy.model.cfg.robot, camera_size=(64, 64))
+    jobs = [(policy_dir, threads, families[i % len(families)], seed, i, beta, max_steps)
+            for i in range(start, episodes)]  # fmt: skip
+    pool = None
+    if workers > 1 and len(jobs) > 1:
+        # Fresh interpreters: a forked child of a process that has run torch's thread pool
+        # can hang in it, and inherits the parent's sim connection.
+        pool = mp.get_context("spawn").Pool(min(workers, len(jobs)))
     try:
-        bar = tqdm(range(start, episodes), desc="dagger", disable=not progress,
-                   initial=start, total=episodes)  # fmt: skip
-        for i in bar:
-            rows += collect_episode(cell, policy, families[i % len(families)], seed, i, beta,
-                                    max_steps)  # fmt: skip
+        results = pool.imap(_episode, jobs) if pool else map(_episode, jobs)
+        bar = tqdm(results, desc="dagger", disable=not progress, initial=start, total=episodes)
+        for i, episode in enumerate(bar, start):
+            rows += episode
             bar.set_postfix(rows=len(rows))
             if rows and ((i + 1) % save_every == 0 or i + 1 == episodes):
                 save(to_arrays(rows), out)
     finally:
-        cell.close()
+        if pool:
+            pool.terminate()
+            pool.join()
+        if "cell" in _WORKER:
+            _WORKER.pop("cell").close()
+        _WORKER.clear()
     return len(rows)
 
 
@@ -178,10 +205,11 @@ def main(argv=None) -> int:
     ap.add_argument("--max-steps", type=int, default=120)
     ap.add_argument("--families", nargs="*", default=None)
     ap.add_argument("--save-every", type=int, default=10)
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads per process")
+    ap.add_argument("--workers", type=int, default=1, help="processes rolling out episodes")
     a = ap.parse_args(argv)
     n = collect(a.policy, a.out, a.episodes, a.seed, a.beta, a.max_steps, a.families,
-                a.save_every, a.threads)  # fmt: skip
+                a.save_every, a.threads, a.workers)  # fmt: skip
     print(f"dagger: {n} rows -> {a.out}")
     return 0
 

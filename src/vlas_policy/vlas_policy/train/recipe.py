@@ -20,7 +20,7 @@ with the tower frozen. With --pointer-steps K as well, `robot_pointer` continues
 (and --place-servo) the place head and its servo prior as well. With --dagger-episodes E
 --dagger-steps D, `robot_pointer` then rolls out E episodes on training scenes, each chunk
 labeled with the scripted expert's next chunk from that state (train/dagger.py, into
-`<out>/robot_dagger.npz`), and `robot_dagger` trains D more steps from it with those rows
+`<out>/robot_dagger.npz`, in --dagger-workers processes), and `robot_dagger` trains D more steps from it with those rows
 added. The last of these stages is the checkpoint `--export` ships. The VLA trains with the same steps, batch and lr in every part. The
 two branches run at the same time as two processes (one thread each, 2 cores); the prefill encodes every
 demo clip with the frozen Whisper once, beside the text stage. With --demo-only (the
@@ -75,6 +75,7 @@ class RecipeConfig:
     dagger_steps: int = 0  # and the pointer stage again on the demos plus those rows
     dagger_beta: float = 0.3  # share of rollout chunks the expert executes (train/dagger.py)
     dagger_share: float = 0.25  # share of each batch from the DAgger rows
+    dagger_workers: int = 2  # processes rolling out the DAgger episodes
     dagger_max_steps: int = 120  # steps per rollout episode
     speech_fraction: float = 0.5
     seed: int = 0
@@ -257,7 +258,7 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
             sys.executable, "-m", "vlas_policy.train.dagger", "--policy", str(init), "--out",
             str(rows), "--episodes", str(rc.dagger_episodes), "--seed", str(rc.seed), "--beta",
             str(rc.dagger_beta), "--max-steps", str(rc.dagger_max_steps), "--threads",
-            str(rc.threads)], None)  # fmt: skip
+            str(rc.threads), "--workers", str(rc.dagger_workers)], None)  # fmt: skip
         return [collect, pointer_stage(kind, "dagger", init, rc.dagger_steps, rows)]
 
     text = (out / "text", rc.text_steps)
