@@ -1,0 +1,47 @@
+"""The benchmark report names the weights each part measured, so a part left from an earlier
+checkpoint cannot pass for the shipped one."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture()
+def report(tmp_path, monkeypatch):
+    spec = importlib.util.spec_from_file_location("report", ROOT / "bench" / "report.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    monkeypatch.setattr(mod, "OUT", tmp_path / "out")
+    return mod
+
+
+def write_run(report, part: str, run: dict) -> None:
+    (report.OUT / part).mkdir(parents=True)
+    (report.OUT / part / "run.json").write_text(json.dumps(run))
+
+
+def test_each_part_states_its_weights_and_the_header_the_shipped_ones(report, tmp_path):
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    (ckpt / "model.safetensors").write_bytes(b"weights one")
+    first = report.weights_id(ckpt)
+    (ckpt / "model.safetensors").write_bytes(b"weights two")
+    assert report.weights_id(ckpt) != first and len(first) == 12
+    assert report.weights_id(tmp_path / "missing") == "none"
+
+    cmd = ["python", "bench/eval_chains.py", "--out", str(report.OUT / "chains")]
+    write_run(report, "chains", {"cmd": cmd, "rc": 0, "wall_s": 120.0, "weights": first})
+    write_run(report, "latency", {"cmd": cmd, "rc": 0, "wall_s": 60.0})  # before digests
+    write_run(report, "voice", {"cmd": cmd, "rc": 0, "wall_s": 60.0, "weights": first})
+    assert report.ran("chains") == (
+        f"`python bench/eval_chains.py --out out/report/chains` (2 min, exit 0, weights {first})"
+    )
+    assert "weights not recorded" in report.ran("latency")
+    assert "weights" not in report.ran("voice")  # speaker identification uses no policy
+    assert f"the shipped default's is {report.weights_id(report.DEFAULT_VLAS)}" in report.render()
