@@ -104,9 +104,10 @@ def import_eval(dirs: list[Path]) -> None:
         merged["episodes_per_family"] = r["episodes_per_family"]
         merged["wall_s"] = merged.get("wall_s", 0) + r["wall_s"]
         vla = f" --vla {r['vla']}" if r.get("vla") else ""
+        conds = dict.fromkeys(c for family in r["summary"].values() for c in family)
         merged["cmds"].append(
             f"bench/eval_policy.py --vlas {r['vlas']}{vla} --episodes {r['episodes_per_family']}"
-            f" --families {' '.join(r['summary'])} --out {d}"
+            f" --conditions {' '.join(conds)} --families {' '.join(r['summary'])} --out {d}"
         )
         for png in d.glob("*.png"):
             shutil.copyfile(png, OUT / "eval" / f"{d.name}_{png.name}")

@@ -45,3 +45,22 @@ def test_each_part_states_its_weights_and_the_header_the_shipped_ones(report, tm
     assert "weights not recorded" in report.ran("latency")
     assert "weights" not in report.ran("voice")  # speaker identification uses no policy
     assert f"the shipped default's is {report.weights_id(report.DEFAULT_VLAS)}" in report.render()
+
+
+def test_imported_evaluations_name_a_command_that_runs_their_conditions(report, tmp_path):
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    (ckpt / "model.safetensors").write_bytes(b"weights")
+    runs = {"basic": {"lift": {"text": {}, "speech": {}}},
+            "personal": {"ownership": {"vlas_rag": {}, "vla_asr_rag": {}}}}  # fmt: skip
+    for name, summary in runs.items():
+        (tmp_path / name).mkdir()
+        result = {"vlas": str(ckpt), "vla": None, "episodes_per_family": 3, "summary": summary,
+                  "episodes": [], "skipped_expert_failed": {}, "wall_s": 60.0}  # fmt: skip
+        (tmp_path / name / "results.json").write_text(json.dumps(result))
+    (report.OUT / "eval").mkdir(parents=True)
+    report.import_eval([tmp_path / "basic", tmp_path / "personal"])
+    text = report.ran("eval")
+    assert "--conditions text speech --families lift" in text
+    assert "--conditions vlas_rag vla_asr_rag --families ownership" in text
+    assert text.endswith(f"(2 min, weights {report.weights_id(ckpt)})")
