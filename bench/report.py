@@ -78,6 +78,7 @@ def weights_id(ckpt: str | Path) -> str:
 
 def run_parts(a) -> None:
     env = dict(os.environ, OMP_NUM_THREADS="2")
+    weights = weights_id(a.vlas)
     for part in a.only or PARTS:
         # a clean folder: nothing of an earlier run reaches the report
         shutil.rmtree(OUT / part, ignore_errors=True)
@@ -88,7 +89,7 @@ def run_parts(a) -> None:
         with open(OUT / part / "log.txt", "w") as log:
             rc = subprocess.call(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
         took = round(time.monotonic() - t0, 1)
-        run = {"cmd": cmd, "rc": rc, "wall_s": took, "weights": weights_id(a.vlas)}
+        run = {"cmd": cmd, "rc": rc, "wall_s": took, "weights": weights}
         (OUT / part / "run.json").write_text(json.dumps(run))
         print(f"[report] {part}: exit {rc} after {took} s (log: {OUT / part / 'log.txt'})")
 
@@ -96,8 +97,10 @@ def run_parts(a) -> None:
 def import_eval(dirs: list[Path]) -> None:
     """Merge results.json of separate eval_policy.py runs (disjoint families) as the eval part."""
     merged: dict = {"summary": {}, "episodes": [], "skipped_expert_failed": {}, "cmds": []}
+    checkpoints = set()
     for d in dirs:
         r = json.loads((d / "results.json").read_text())
+        checkpoints.add(r["vlas"])
         merged["summary"].update(r["summary"])
         merged["episodes"] += r["episodes"]
         merged["skipped_expert_failed"].update(r["skipped_expert_failed"])
@@ -112,8 +115,7 @@ def import_eval(dirs: list[Path]) -> None:
         for png in d.glob("*.png"):
             shutil.copyfile(png, OUT / "eval" / f"{d.name}_{png.name}")
     (OUT / "eval" / "results.json").write_text(json.dumps(merged, indent=1))
-    weights = sorted({weights_id(json.loads((d / "results.json").read_text())["vlas"])
-                      for d in dirs})  # fmt: skip
+    weights = sorted({weights_id(c) for c in checkpoints})
     run = {"text": " and ".join(f"`python {c}`" for c in merged["cmds"]), "rc": 0,
            "wall_s": merged["wall_s"], "weights": ", ".join(weights)}  # fmt: skip
     (OUT / "eval" / "run.json").write_text(json.dumps(run))
