@@ -1,20 +1,27 @@
 #!/usr/bin/env python3
-"""A part of the evaluation through the full ROS graph, beside the in-process numbers.
+"""A part of the evaluation through the full ROS graph, beside the same episodes in-process.
 
     python bench/eval_graph.py --episodes 2 --out out/ros_eval [--families ownership compound]
 
 The episodes are vlas_policy.evaluation's (unseen scene seeds, held-out voices and
-phrasings, the speaker's knowledge). Each runs twice on the same episode: in-process
-(`run_episode`, VLAS speech + RAG, the evaluation's own loop) and through the graph that
-scripts/cell.py starts, as an outside client drives it: the voice enrolled over
-/voice_rag/enroll, the knowledge over /voice_rag/knowledge, the scene and task over
-/vlas/sim/reset_request, the spoken instruction on /speech_cmd, success from the sim's
-scene state (vlas_policy.cell_trials). Writes ros_eval.json and one video per graph episode.
+phrasings, the speaker's knowledge), VLAS with speech. Each runs three ways:
+- in-process, knowledge given: `run_episode` as bench/eval_policy.py runs it (its vlas_rag
+  and speech rows), the speaker's knowledge handed to the policy;
+- in-process, knowledge retrieved: the same, but the knowledge is what Voice RAG
+  (voice_rag.service, the node's core) retrieves for the first instruction's clip, with every
+  person enrolled from the same clips as in the graph: "unknown" gives no knowledge;
+- through the graph that scripts/cell.py starts, as an outside client drives it: the voice
+  enrolled over /voice_rag/enroll, the knowledge over /voice_rag/knowledge, the scene and
+  task over /vlas/sim/reset_request, the spoken instruction on /speech_cmd, success from the
+  sim's scene state (vlas_policy.cell_trials).
+The graph should match the second; the first is the upper bound a perfect voice
+identification would give. Writes ros_eval.json and one video per graph episode.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -22,9 +29,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import yaml
 from cell_process import CellProcess
 
 DEFAULT_VLAS = "src/vlas_policy/checkpoints/default"
+SIM_CONFIG = Path(__file__).resolve().parents[1] / "src/sim_bridge/config/sim.yaml"  # cell.py's
+COUNTS = ("n", "graph", "inprocess_retrieved", "inprocess_given", "graph_identified",
+          "inprocess_identified")  # fmt: skip
 
 
 def main(argv=None) -> int:
@@ -40,30 +51,51 @@ def main(argv=None) -> int:
 
     import rclpy
     from sim_bridge.cell import SimCell
-    from vlas_policy.cell_trials import DemoClient, enroll_missing, run_trial
+    from vlas_policy.cell_trials import DemoClient, enroll_missing, enrollment_clips, run_trial
     from vlas_policy.data.record import quiet_native_output
     from vlas_policy.policy import VLASPolicy
+    from vlas_speech.voices import synthesize
+    from voice_rag.knowledge import Knowledge
+    from voice_rag.service import VoiceRag
+    from voice_rag.store import ProfileStore
 
     from vlas_policy import evaluation as ev
 
     policy = VLASPolicy.from_checkpoint(a.vlas)
-    with quiet_native_output():
-        cell = SimCell(policy.model.cfg.robot, camera_size=(64, 64))
+    sim = yaml.safe_load(SIM_CONFIG.read_text())["sim_node"]["ros__parameters"]
+    with quiet_native_output():  # the graph's camera size: both see the same pixels
+        cell = SimCell(
+            policy.model.cfg.robot, camera_size=(sim["camera_width"], sim["camera_height"])
+        )
+    specs = [spec for family in a.families for i in range(a.episodes)
+             if (spec := ev.make_spec(cell, family, i, "held_out", policy.speech_encoder))]  # fmt: skip
+    # One profile per person: the basic and the personal families share speakers, and one
+    # voice enrolled under two names could be told apart by neither.
+    people: dict[str, str] = {}
+    for spec in specs:
+        people.setdefault(spec.voice.key, f"speaker{len(people)}")
+    voices = {people[s.voice.key]: s.voice for s in specs}
+    tmp = Path(tempfile.mkdtemp(prefix="ros_eval_"))
+    rag = VoiceRag(ProfileStore(tmp / "inprocess.db"))
+    for name, voice in voices.items():
+        rag.enroll(name, enrollment_clips(voice))
     cond = next(c for c in ev.PERSONAL_CONDITIONS if c.name == "vlas_rag")
-    specs, inproc = [], []
-    for family in a.families:
-        for i in range(a.episodes):
-            spec = ev.make_spec(cell, family, i, "held_out", policy.speech_encoder)
-            if spec is not None:
-                specs.append(spec)
-                inproc.append(ev.run_episode(cell, policy, spec, cond).success)
+    given, retrieved, heard_in = [], [], []
+    for spec in specs:
+        given.append(ev.run_episode(cell, policy, spec, cond).success)
+        rag.tell(people[spec.voice.key], Knowledge.from_dict(spec.profile), replace=True)
+        ctx = rag.context(synthesize(spec.instructions[0], spec.voice))
+        heard_in.append(ctx["speaker"])
+        spec_rag = dataclasses.replace(spec, knowledge=ctx["knowledge"])
+        retrieved.append(ev.run_episode(cell, policy, spec_rag, cond).success)
     cell.close()
-    del policy
+    rag.store.close()
+    del policy, rag
     a.out.mkdir(parents=True, exist_ok=True)
-    db = Path(tempfile.mkdtemp(prefix="ros_eval_")) / "profiles.db"
+    db = tmp / "profiles.db"
     proc = CellProcess("--checkpoint", a.vlas, "--profiles", str(db),
                        "--log-dir", str(a.out / "logs"))  # fmt: skip
-    graph, t0 = [], time.monotonic()
+    graph, heard, t0 = [], [], time.monotonic()
     try:
         if proc.wait_ready() is None:
             print("the graph did not come up", file=sys.stderr)
@@ -78,32 +110,40 @@ def main(argv=None) -> int:
 
         client = DemoClient(node, spin)
         client.wait_subscribers()
-        people = {f"speaker{k}": s.voice for k, s in enumerate(specs)}
-        enroll_missing(client, str(db), people)
+        enroll_missing(client, str(db), voices)
         for k, spec in enumerate(specs):
-            r = run_trial(client, f"speaker{k}", spec.voice, spec.task.to_dict(), spec.seed,
-                          a.out, a.timeout, spec.instructions, spec.profile)  # fmt: skip
+            person = people[spec.voice.key]
+            r = run_trial(client, person, spec.voice, spec.task.to_dict(), spec.seed, a.out,
+                          a.timeout, spec.instructions, spec.profile)  # fmt: skip
             graph.append(r.success)
-            print(f"{spec.family} #{spec.index}: graph {r.success} ({r.ended_by}), "
-                  f"in-process {inproc[k]}; heard {r.speaker_heard}", flush=True)  # fmt: skip
+            heard.append(r.speaker_heard)
+            print(f"{spec.family} #{spec.index} ({person}): graph {r.success} ({r.ended_by}, "
+                  f"heard {r.speaker_heard}); in-process retrieved {retrieved[k]} (heard "
+                  f"{heard_in[k]}), given {given[k]}", flush=True)  # fmt: skip
         node.destroy_node()
         rclpy.try_shutdown()
     finally:
         proc.stop()
     families = {}
-    for spec, g, i in zip(specs, graph, inproc, strict=False):
-        row = families.setdefault(spec.family, {"n": 0, "graph": 0, "inprocess": 0})
+    for k, spec in enumerate(specs[: len(graph)]):
+        person = people[spec.voice.key]
+        row = families.setdefault(spec.family, dict.fromkeys(COUNTS, 0))
         row["n"] += 1
-        row["graph"] += int(g)
-        row["inprocess"] += int(i)
+        row["graph"] += int(graph[k])
+        row["inprocess_retrieved"] += int(retrieved[k])
+        row["inprocess_given"] += int(given[k])
+        row["graph_identified"] += int(heard[k] == person)
+        row["inprocess_identified"] += int(heard_in[k] == person)
     for row in families.values():
-        row["graph_rate"] = row["graph"] / row["n"]
-        row["inprocess_rate"] = row["inprocess"] / row["n"]
+        for key in COUNTS[1:]:
+            row[f"{key}_rate"] = row[key] / row["n"]
     report = {"vlas": a.vlas, "wall_s": round(time.monotonic() - t0, 1), "families": families}
     (a.out / "ros_eval.json").write_text(json.dumps(report, indent=1) + "\n")
     for fam, row in families.items():
-        print(f"{fam:<12} n={row['n']}  graph {row['graph_rate']:.0%}  "
-              f"in-process {row['inprocess_rate']:.0%}")  # fmt: skip
+        print(f"{fam:<12} n={row['n']}  graph {row['graph_rate']:.0%}  in-process retrieved "
+              f"{row['inprocess_retrieved_rate']:.0%}  given {row['inprocess_given_rate']:.0%}  "
+              f"identified graph {row['graph_identified_rate']:.0%} in-process "
+              f"{row['inprocess_identified_rate']:.0%}")  # fmt: skip
     return 0
 
 

@@ -281,11 +281,18 @@ def section_graph(r: dict) -> list[str]:
 
 
 def section_ros_eval(r: dict) -> list[str]:
-    rows = [[fam, row["n"], pct(row["graph_rate"]), pct(row["inprocess_rate"])]
+    rows = [[fam, row["n"], pct(row["graph_rate"]), pct(row["inprocess_retrieved_rate"]),
+             pct(row["inprocess_given_rate"]), pct(row["graph_identified_rate"]),
+             pct(row["inprocess_identified_rate"])]
             for fam, row in r["families"].items()]  # fmt: skip
     out = [ran("ros_eval"), "",
-           *md_table(["family", "episodes", "ROS graph success",
-                      "in-process success (same episodes)"], rows)]  # fmt: skip
+           "VLAS with speech on the same episodes three ways: through the graph, in-process "
+           "with the knowledge Voice RAG retrieves for the clip (what the graph does, without "
+           "ROS), and in-process with the speaker's knowledge given (the evaluation's rows). "
+           "Success % and the share of episodes whose speaker was identified.", "",
+           *md_table(["family", "episodes", "ROS graph", "in-process, retrieved",
+                      "in-process, given", "identified (graph)", "identified (in-process)"],
+                     rows)]  # fmt: skip
     videos = sorted((OUT / "ros_eval").glob("*.mp4"))[:VIDEOS]
     if videos:
         IMG.mkdir(parents=True, exist_ok=True)

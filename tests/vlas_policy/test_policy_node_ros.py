@@ -6,9 +6,10 @@ import json
 import subprocess
 import time
 
+import numpy as np
 import pytest
 from sensor_msgs.msg import Image, JointState
-from std_msgs.msg import String, UInt8MultiArray
+from std_msgs.msg import Int32MultiArray, String, UInt8MultiArray
 from vlas_common.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS, SPEECH_QOS, STATUS_QOS
 from vlas_common.status import decode_event
 from vlas_description.robots import load_robot
@@ -69,6 +70,9 @@ def test_policy_node_runs_tasks_and_survives_bad_input(ros_graph, ros_client, tm
     status = ros_client.collect(topics.STATUS, STATUS_QOS)
     chunks = ros_client.collect(topics.ACTION_TOKENS, COMMAND_QOS)
     node = ros_client.node
+    arrivals = []
+    node.create_subscription(Int32MultiArray, topics.ACTION_TOKENS.name,
+                             lambda _: arrivals.append(time.monotonic()), COMMAND_QOS)  # fmt: skip
     text = node.create_publisher(String, topics.TEXT_CMD.name, COMMAND_QOS)
     speech = node.create_publisher(UInt8MultiArray, topics.SPEECH_CMD.name, SPEECH_QOS)
     context = node.create_publisher(String, topics.CONTEXT.name, COMMAND_QOS)
@@ -85,12 +89,14 @@ def test_policy_node_runs_tasks_and_survives_bad_input(ros_graph, ros_client, tm
     ros_client.wait_for(lambda: all(p.get_subscription_count() for p in pubs), 10.0, "discovery")
     lo, hi = action_token_range(DEFAULT_VOCAB_SIZE)
 
-    # A text task: chunks [5, 7] of action ids at the control rate.
+    # A text task: chunks [5, 7] of action ids, each predicted once the one before has run
+    # its 5 steps at 10 Hz (never on top of it, however long an inference takes).
     text.publish(String(data="pick up the red block"))
-    assert spin_with_sensors(ros_client, sensors, 20.0, lambda: len(chunks) >= 3), ros_graph.logs()
+    assert spin_with_sensors(ros_client, sensors, 20.0, lambda: len(chunks) >= 4), ros_graph.logs()
     msg = chunks[-1]
     assert [d.size for d in msg.layout.dim] == [5, 7]
     assert all(lo <= v <= hi for v in msg.data)
+    assert min(np.diff(arrivals[:4])) > 0.45, arrivals
 
     # Stale cameras: the task holds with one error event and no chunk.
     ros_client.spin_for(1.5)

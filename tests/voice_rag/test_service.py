@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from vlas_speech.frontend import clip_id, decode_audio, encode_wav
 from vlas_speech.voices import ENROLLMENT_SENTENCES, Voice, synthesize
-from voice_rag.knowledge import Ownership, Preference
+from voice_rag.knowledge import Knowledge, Ownership, Preference
 from voice_rag.scoring import ScoringModel
 from voice_rag.service import UNKNOWN, ClipError, VoiceRag
 from voice_rag.store import ProfileStore
@@ -118,3 +118,17 @@ def test_enrollment_by_another_connection_is_seen_without_restart(parts, tmp_pat
     assert (ctx["speaker"], ctx["knowledge"]) == ("alice", "my cup is the pink cup.")
     writer.store.delete_speaker("alice")
     assert reader.context(probe)["speaker"] == UNKNOWN
+
+
+def test_telling_knowledge_adds_or_replaces_it_whole(parts, tmp_path):
+    model, printer = parts
+    rag = VoiceRag(ProfileStore(tmp_path / "p.db"), model, printer)
+    rag.enroll("carol", enroll_clips(ALICE, 2))
+    first = Knowledge(ownership=[Ownership("red block")])
+    assert rag.tell("carol", first) == "my block is the red block."
+    both = rag.tell("carol", Knowledge(preferences=[Preference("place", "left")]))
+    assert both == "my block is the red block. i like things put on the left."
+    assert rag.tell("carol", first, replace=True) == "my block is the red block."
+    with pytest.raises(ValueError):  # a bad item rolls the whole replace back
+        rag.tell("carol", Knowledge(notes=["fine", ""]), replace=True)
+    assert rag.knowledge_text("carol") == "my block is the red block."

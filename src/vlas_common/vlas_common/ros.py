@@ -39,17 +39,13 @@ class StatusPublisher:
         return evt
 
 
-def run_node(factory: Callable[[], Node], args: list[str] | None = None, executor=None) -> None:
+def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:
     """Init, spin, and always clean up; Ctrl-C and external shutdown are a normal stop."""
     rclpy.init(args=sys.argv if args is None else args)
     node = None
     try:
         node = factory()
-        if executor is None:
-            rclpy.spin(node)
-        else:
-            executor.add_node(node)
-            executor.spin()
+        rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

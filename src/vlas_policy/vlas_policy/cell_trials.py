@@ -128,6 +128,11 @@ class DemoClient:
         pub.publish(msg)
 
 
+def enrollment_clips(voice: Voice) -> list[bytes]:
+    """What a person says to enroll: ENROLL_CLIPS sentences in their voice."""
+    return [synthesize(sentence, voice) for sentence in ENROLLMENT_SENTENCES[:ENROLL_CLIPS]]
+
+
 def enroll_missing(client: DemoClient, db_path: str, voices: dict[str, Voice]) -> list[str]:
     """Enroll the demo people the store lacks; returns who was enrolled."""
     with ProfileStore(db_path) as store:
@@ -136,9 +141,9 @@ def enroll_missing(client: DemoClient, db_path: str, voices: dict[str, Voice]) -
     for name, voice in voices.items():
         if name in known:
             continue
-        for sentence in ENROLLMENT_SENTENCES[:ENROLL_CLIPS]:
+        for clip in enrollment_clips(voice):
             since = len(client.events)
-            client.publish_audio(client.enroll, synthesize(sentence, voice), label=name)
+            client.publish_audio(client.enroll, clip, label=name)
             if client.wait_event("enrolled", since, 30.0, speaker=name) is None:
                 raise RuntimeError(f"voice_rag_node did not confirm enrolling {name}")
         enrolled.append(name)

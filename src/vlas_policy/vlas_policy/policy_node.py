@@ -6,7 +6,10 @@ A thin wrapper around `vlas_policy.policy.VLASPolicy`. A spoken command (/speech
 decoded and encoded by Whisper once, then waits up to `context_timeout_s` for the
 /vlas/context with its clip_id (Voice RAG knowledge) and starts without knowledge after
 that (a later matching context is still applied). A text command starts at once. While a
-task runs, one chunk [r, 7] is published every r / control_rate_hz seconds. A task ends on
+task runs, each chunk [r, 7] is executed for r / control_rate_hz seconds and the next one is
+predicted from the first camera frames after that: from the state its predecessor left, as
+the model was trained and is evaluated (an observation taken mid-chunk would be a whole
+inference time behind the arm the new chunk moves). A task ends on
 a new instruction, `task_timeout_s`, the sim's success flag on /vlas/scene_state, or the
 model's own <stop>. Bad input (no checkpoint, undecodable audio, a missing or stale camera,
 no joint states) gives an error on /vlas/status and no chunk: the detokenizer then holds.
@@ -21,8 +24,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Int32MultiArray, MultiArrayDimension, String
@@ -90,38 +91,20 @@ class PolicyNode(Node):
         self.scene_success = False
         self.bad_image = ""  # why the last rejected frame was rejected
         self._load()
-        # Instructions and the control timer share one exclusive group (they touch the task);
-        # sensors have their own, so frames keep arriving while a chunk is being computed.
-        task_group, sensor_group = (
-            MutuallyExclusiveCallbackGroup(),
-            MutuallyExclusiveCallbackGroup(),
-        )
+        # One thread: a chunk is predicted from frames taken after its predecessor ran, so
+        # nothing needs to arrive while it is computed (queued frames are taken after).
         self.pub = self.create_publisher(Int32MultiArray, topics.ACTION_TOKENS.name, COMMAND_QOS)
         sub = self.create_subscription
-        sub(String, topics.TEXT_CMD.name, self.on_text, COMMAND_QOS, callback_group=task_group)
-        sub(topics.SPEECH_CMD.msg_class(), topics.SPEECH_CMD.name, self.on_speech, SPEECH_QOS,
-            callback_group=task_group)  # fmt: skip
-        sub(String, topics.CONTEXT.name, self.on_context, COMMAND_QOS, callback_group=task_group)
-        sub(
-            String,
-            topics.SCENE_STATE.name,
-            self.on_scene_state,
-            LATCHED_QOS,
-            callback_group=task_group,
-        )
+        sub(String, topics.TEXT_CMD.name, self.on_text, COMMAND_QOS)
+        sub(topics.SPEECH_CMD.msg_class(), topics.SPEECH_CMD.name, self.on_speech, SPEECH_QOS)
+        sub(String, topics.CONTEXT.name, self.on_context, COMMAND_QOS)
+        sub(String, topics.SCENE_STATE.name, self.on_scene_state, LATCHED_QOS)
         for key, topic in (("static", topics.CAMERA_STATIC), ("gripper", topics.CAMERA_GRIPPER)):
-            sub(Image, topic.name, lambda m, k=key: self.on_image(k, m), SENSOR_QOS,
-                callback_group=sensor_group)  # fmt: skip
-        sub(
-            JointState,
-            topics.JOINT_STATES.name,
-            self.on_joints,
-            SENSOR_QOS,
-            callback_group=sensor_group,
-        )
+            sub(Image, topic.name, lambda m, k=key: self.on_image(k, m), SENSOR_QOS)
+        sub(JointState, topics.JOINT_STATES.name, self.on_joints, SENSOR_QOS)
         r = self.policy.r if self.policy else max(1, self.params.chunk_size)
         self.period_s = r / self.params.control_rate_hz
-        self.create_timer(min(0.05, self.period_s), self.on_tick, callback_group=task_group)
+        self.create_timer(min(0.05, self.period_s), self.on_tick)
 
     def _load(self) -> None:
         from vlas_policy.policy import ContextGate
@@ -250,7 +233,9 @@ class PolicyNode(Node):
             self.hold_reason = event
             self.status(event, "error", **details)
 
-    def _observation(self):
+    def _observation(self, since: float):
+        """Both views received after `since` and the latest joints; None while waiting for
+        such frames or holding (a missing or stale camera, bad joint states: one event)."""
         from vlas_policy.policy import Observation
 
         now = time.monotonic()
@@ -260,6 +245,8 @@ class PolicyNode(Node):
             age = now - self.images[key][1]
             if age > self.params.image_timeout_s:
                 return self._hold("stale_images", camera=key, age_s=round(age, 2))
+        if any(self.images[key][1] < since for key in ("static", "gripper")):
+            return None  # the next frame is due within a camera period
         if self.joints is None:
             return self._hold("missing_joint_states")
         try:
@@ -280,7 +267,7 @@ class PolicyNode(Node):
             return
         if now - task["started"] > self.params.task_timeout_s:
             return self._end("timeout")
-        obs = self._observation()
+        obs = self._observation(since=task["next"])
         if obs is None:
             return
         self.hold_reason = None
@@ -296,25 +283,14 @@ class PolicyNode(Node):
         msg.data = chunk.tokens.reshape(-1).astype(int).tolist()
         self.pub.publish(msg)
         task["chunks"] += 1
-        task["next"] = max(task["next"] + self.period_s, time.monotonic() - self.period_s)
+        task["next"] = time.monotonic() + r / self.params.control_rate_hz  # when it has run
         task["stops"] = task["stops"] + 1 if chunk.stop else 0
         if task["stops"] >= self.params.stop_patience:
             self._end("model_stop")
 
 
-class _TwoThreads:
-    """run_node's executor slot; the MultiThreadedExecutor needs rclpy initialised first."""
-
-    def add_node(self, node: Node) -> None:
-        self.executor = MultiThreadedExecutor(num_threads=2)
-        self.executor.add_node(node)
-
-    def spin(self) -> None:
-        self.executor.spin()
-
-
 def main(args=None) -> None:
-    run_node(PolicyNode, args, executor=_TwoThreads())
+    run_node(PolicyNode, args)
 
 
 if __name__ == "__main__":

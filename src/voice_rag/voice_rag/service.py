@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from vlas_speech.frontend import AudioDecodeError, AudioInfo, clip_id, decode_audio
 
-from voice_rag.knowledge import render_knowledge
+from voice_rag.knowledge import Knowledge, render_knowledge
 from voice_rag.scoring import DEFAULT_MODEL, ScoringModel
 from voice_rag.store import ProfileStore
 from voice_rag.voiceprint import NoSpeechError, Voiceprinter
@@ -100,6 +100,16 @@ class VoiceRag:
             "clipped_fraction": round(info.clipped_fraction, 4),
             "candidates": [[n, round(s, 3)] for n, s in match.ranked[:3]],
         }
+
+    def tell(self, name: str, knowledge: Knowledge, replace: bool = False) -> str:
+        """Add `knowledge` to `name`'s profile (`replace`: instead of what it held), whole or
+        not at all; returns the profile's knowledge text."""
+        with self.store.transaction():
+            if replace and name in self.store.speakers():
+                self.store.remove_knowledge(name, "all")
+            for item in [*knowledge.ownership, *knowledge.preferences, *knowledge.notes]:
+                self.store.add_knowledge(name, item)
+        return self.knowledge_text(name)
 
     def knowledge_text(self, name: str) -> str:
         """The knowledge text of an enrolled speaker, exactly as the policy sees it."""

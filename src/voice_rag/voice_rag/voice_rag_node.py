@@ -110,16 +110,12 @@ class VoiceRagNode(Node):
             req = json.loads(msg.data)
             name = req["speaker"]
             knowledge = Knowledge.from_dict(req.get("knowledge", {}))
-            with self.store.transaction():  # a replace commits whole or not at all
-                if req.get("replace", False) and name in self.store.speakers():
-                    self.store.remove_knowledge(name, "all")
-                for item in [*knowledge.ownership, *knowledge.preferences, *knowledge.notes]:
-                    self.store.add_knowledge(name, item)
+            text = self.rag.tell(name, knowledge, replace=bool(req.get("replace", False)))
         except (ValueError, KeyError, TypeError, AttributeError, sqlite3.Error) as exc:
             # json, Knowledge and Store errors are ValueErrors
             self.status("knowledge_rejected", "error", message=repr(exc))
             return
-        self.status("knowledge_updated", speaker=name, knowledge=self.rag.knowledge_text(name))
+        self.status("knowledge_updated", speaker=name, knowledge=text)
 
     def close(self) -> None:
         self.store.close()
