@@ -1,5 +1,6 @@
 """policy_node as a real process over DDS, with a tiny randomly initialised checkpoint: chunks
-while a task runs, the context gate by clip_id, preemption, the sim's success signal, and bad
+while a task runs (each once the one before has run and the arm is at rest), the context gate
+by clip_id, preemption, the sim's success signal, and bad
 input (undecodable audio, stale cameras, a missing checkpoint) as /vlas/status with no chunk."""
 
 import json
@@ -97,6 +98,13 @@ def test_policy_node_runs_tasks_and_survives_bad_input(ros_graph, ros_client, tm
     assert [d.size for d in msg.layout.dim] == [5, 7]
     assert all(lo <= v <= hi for v in msg.data)
     assert min(np.diff(arrivals[:4])) > 0.45, arrivals
+    # An arm still moving after the chunk's steps: the next waits for it to come to rest,
+    # at most settle_timeout_s (0.5 s) longer.
+    sensors.js.velocity = [0.3] * len(sensors.js.name)
+    n = len(arrivals)
+    assert spin_with_sensors(ros_client, sensors, 20.0, lambda: len(arrivals) >= n + 3)
+    assert min(np.diff(arrivals[n:])) > 0.95, arrivals
+    sensors.js.velocity = []
 
     # Stale cameras: the task holds with one error event and no chunk.
     ros_client.spin_for(1.5)

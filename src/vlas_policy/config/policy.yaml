@@ -8,5 +8,7 @@ policy_node:
     context_timeout_s: 1.5
     task_timeout_s: 60.0
     image_timeout_s: 1.0
+    settle_speed: 0.05      # rad/s (m/s for fingers): the arm is at rest, its chunk has run
+    settle_timeout_s: 0.5
     stop_patience: 1
     threads: 2

@@ -6,10 +6,11 @@ A thin wrapper around `vlas_policy.policy.VLASPolicy`. A spoken command (/speech
 decoded and encoded by Whisper once, then waits up to `context_timeout_s` for the
 /vlas/context with its clip_id (Voice RAG knowledge) and starts without knowledge after
 that (a later matching context is still applied). A text command starts at once. While a
-task runs, each chunk [r, 7] is executed for r / control_rate_hz seconds and the next one is
-predicted from the first camera frames after that: from the state its predecessor left, as
-the model was trained and is evaluated (an observation taken mid-chunk would be a whole
-inference time behind the arm the new chunk moves). A task ends on
+task runs, each chunk [r, 7] is executed for r / control_rate_hz seconds, and once the arm
+has come to rest (`settle_speed`, at most `settle_timeout_s` later) the next one is predicted
+from the first camera frames after that: from the state its predecessor left, as the model
+was trained and is evaluated (an observation taken mid-chunk would be a whole inference
+time behind the arm the new chunk moves). A task ends on
 a new instruction, `task_timeout_s`, the sim's success flag on /vlas/scene_state, or the
 model's own <stop>. Bad input (no checkpoint, undecodable audio, a missing or stale camera,
 no joint states) gives an error on /vlas/status and no chunk: the detokenizer then holds.
@@ -51,6 +52,12 @@ class PolicyParams:
     image_timeout_s: float = param(
         1.0, "camera images older than this are stale and the task holds"
     )
+    settle_speed: float = param(
+        0.05, "a chunk has run when every joint is slower than this (rad/s; m/s for fingers)"
+    )
+    settle_timeout_s: float = param(
+        0.5, "after the chunk's r / rate s, go on at most this much later even if not at rest"
+    )
     stop_patience: int = param(1, "consecutive chunks ending in <stop> that end the task")
     threads: int = param(2, "CPU threads for torch and the Whisper encoder")
 
@@ -85,6 +92,7 @@ class PolicyNode(Node):
         self.policy = None
         self.images: dict[str, tuple[np.ndarray, float]] = {}
         self.joints: tuple[list[str], list[float]] | None = None
+        self.joint_speed = 0.0  # the fastest joint of the last /joint_states (0: none sent)
         self.task: dict | None = None
         self.hold_reason: str | None = None
         self.pending: dict | None = None  # a spoken instruction waiting for its context
@@ -201,8 +209,8 @@ class PolicyNode(Node):
         self._end("new instruction")
         self.policy.set_instruction(text=text, speech_states=speech_states, knowledge=knowledge)
         now = time.monotonic()
-        self.task = {"started": now, "next": now, "chunks": 0, "stops": 0, "clip_id": clip_id,
-                     "knowledge": knowledge}  # fmt: skip
+        self.task = {"started": now, "next": now, "settled": None, "chunks": 0, "stops": 0,
+                     "clip_id": clip_id, "knowledge": knowledge}  # fmt: skip
         self.hold_reason = None
         self.status("task_started", modality="speech" if clip_id else "text", text=text,
                     clip_id=clip_id, knowledge=knowledge)  # fmt: skip
@@ -226,6 +234,7 @@ class PolicyNode(Node):
 
     def on_joints(self, msg: JointState) -> None:
         self.joints = (list(msg.name), list(msg.position))
+        self.joint_speed = float(np.max(np.abs(msg.velocity))) if len(msg.velocity) else 0.0
 
     def _hold(self, event: str, **details) -> None:
         """One error event per change of reason while holding, not one per tick."""
@@ -267,7 +276,12 @@ class PolicyNode(Node):
             return
         if now - task["started"] > self.params.task_timeout_s:
             return self._end("timeout")
-        obs = self._observation(since=task["next"])
+        if task["settled"] is None:  # the chunk's steps are out; the arm may still be moving
+            if (self.joint_speed >= self.params.settle_speed
+                    and now < task["next"] + self.params.settle_timeout_s):  # fmt: skip
+                return
+            task["settled"] = now
+        obs = self._observation(since=task["settled"])
         if obs is None:
             return
         self.hold_reason = None
@@ -283,7 +297,8 @@ class PolicyNode(Node):
         msg.data = chunk.tokens.reshape(-1).astype(int).tolist()
         self.pub.publish(msg)
         task["chunks"] += 1
-        task["next"] = time.monotonic() + r / self.params.control_rate_hz  # when it has run
+        task["next"] = time.monotonic() + r / self.params.control_rate_hz  # its steps are out
+        task["settled"] = None
         task["stops"] = task["stops"] + 1 if chunk.stop else 0
         if task["stops"] >= self.params.stop_patience:
             self._end("model_stop")
