@@ -14,8 +14,8 @@ phrasings, the speaker's knowledge), VLAS with speech. Each runs three ways:
   enrolled over /voice_rag/enroll, the knowledge over /voice_rag/knowledge, the scene and
   task over /vlas/sim/reset_request, the spoken instruction on /speech_cmd, success from the
   sim's scene state (vlas_policy.cell_trials).
-The graph should match the second; the first is the upper bound a perfect voice
-identification would give. Writes ros_eval.json and one video per graph episode.
+The graph should match the second, episode by episode (same_outcome); the first is what a
+perfect voice identification would give. Writes ros_eval.json and one video per graph episode.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from cell_process import CellProcess
 DEFAULT_VLAS = "src/vlas_policy/checkpoints/default"
 SIM_CONFIG = Path(__file__).resolve().parents[1] / "src/sim_bridge/config/sim.yaml"  # cell.py's
 COUNTS = ("n", "graph", "inprocess_retrieved", "inprocess_given", "graph_identified",
-          "inprocess_identified")  # fmt: skip
+          "inprocess_identified", "same_outcome")  # fmt: skip
 
 
 def main(argv=None) -> int:
@@ -134,16 +134,23 @@ def main(argv=None) -> int:
         row["inprocess_given"] += int(given[k])
         row["graph_identified"] += int(heard[k] == person)
         row["inprocess_identified"] += int(heard_in[k] == person)
+        row["same_outcome"] += int(graph[k] == retrieved[k])
     for row in families.values():
         for key in COUNTS[1:]:
             row[f"{key}_rate"] = row[key] / row["n"]
-    report = {"vlas": a.vlas, "wall_s": round(time.monotonic() - t0, 1), "families": families}
+    episodes = [{"family": spec.family, "index": spec.index, "seed": spec.seed,
+                 "voice": spec.voice.key, "graph": graph[k], "graph_heard": heard[k],
+                 "inprocess_retrieved": retrieved[k], "inprocess_heard": heard_in[k],
+                 "inprocess_given": given[k]} for k, spec in enumerate(specs[: len(graph)])]  # fmt: skip
+    report = {"vlas": a.vlas, "wall_s": round(time.monotonic() - t0, 1), "families": families,
+              "episodes": episodes}  # fmt: skip
     (a.out / "ros_eval.json").write_text(json.dumps(report, indent=1) + "\n")
     for fam, row in families.items():
         print(f"{fam:<12} n={row['n']}  graph {row['graph_rate']:.0%}  in-process retrieved "
               f"{row['inprocess_retrieved_rate']:.0%}  given {row['inprocess_given_rate']:.0%}  "
               f"identified graph {row['graph_identified_rate']:.0%} in-process "
-              f"{row['inprocess_identified_rate']:.0%}")  # fmt: skip
+              f"{row['inprocess_identified_rate']:.0%}  same outcome "
+              f"{row['same_outcome_rate']:.0%}")  # fmt: skip
     return 0
 
 

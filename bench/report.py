@@ -283,19 +283,23 @@ def section_graph(r: dict) -> list[str]:
 def section_ros_eval(r: dict) -> list[str]:
     rows = [[fam, row["n"], pct(row["graph_rate"]), pct(row["inprocess_retrieved_rate"]),
              pct(row["inprocess_given_rate"]), pct(row["graph_identified_rate"]),
-             pct(row["inprocess_identified_rate"])]
+             pct(row["inprocess_identified_rate"]), pct(row["same_outcome_rate"])]
             for fam, row in r["families"].items()]  # fmt: skip
     out = [ran("ros_eval"), "",
            "VLAS with speech on the same episodes three ways: through the graph, in-process "
            "with the knowledge Voice RAG retrieves for the clip (what the graph does, without "
            "ROS), and in-process with the speaker's knowledge given (the evaluation's rows). "
-           "Success % and the share of episodes whose speaker was identified.", "",
+           "Success %, the share of episodes whose speaker was identified, and the share "
+           "where the graph and the in-process run with retrieved knowledge had the same "
+           "outcome.", "",
            *md_table(["family", "episodes", "ROS graph", "in-process, retrieved",
-                      "in-process, given", "identified (graph)", "identified (in-process)"],
-                     rows)]  # fmt: skip
+                      "in-process, given", "identified (graph)", "identified (in-process)",
+                      "same outcome"], rows)]  # fmt: skip
     videos = sorted((OUT / "ros_eval").glob("*.mp4"))[:VIDEOS]
     if videos:
         IMG.mkdir(parents=True, exist_ok=True)
+        for stale in IMG.glob("trial_*.mp4"):  # an earlier run's episodes
+            stale.unlink()
         out += ["", "Episode videos through the graph (static and wrist views side by side):", ""]
         for v in videos:
             shutil.copyfile(v, IMG / v.name)
