@@ -5,10 +5,10 @@
 
 Starts `scripts/cell.py` as its own process (a fresh ROS_DOMAIN_ID), takes the time from its
 start to its "graph ready" line (target <= 30 s), sums the resident memory of every node
-process under it (target <= 4 GB), then, as an independent client, speaks an instruction in
-a held-out voice on /speech_cmd and times the first /vlas/context, the first
-/vlas/action_tokens chunk and the first /joint_cmd that moves the arm after the policy
-started the task; the same for the ASR cascade (faster-whisper on the same Whisper-base
+process under it (target <= 4 GB), then, as an independent client, resets the scene to a
+lift task, speaks its instruction in a held-out voice on /speech_cmd and times the first
+/vlas/context, the first /vlas/action_tokens chunk and the first /joint_cmd that moves the
+arm after the policy started the task; the same for the ASR cascade (faster-whisper on the same Whisper-base
 transcribes the clip, the transcript goes on /text_cmd; its transcription time counts) and for
 the text itself, side by side in one run. Prints one table and writes the JSON.
 """
@@ -102,13 +102,17 @@ class Probe:
             self.t.setdefault(what, time.monotonic())
 
     def _on_status(self, msg) -> None:
+        if '"sim_reset"' in msg.data:
+            self.reset_task = json.loads(msg.data).get("task")
         if '"task_started"' in msg.data and "started" not in self.t:
             self.t["started"] = time.monotonic()
             self.first_cmd = None
 
     def _on_cmd(self, msg) -> None:
+        """Motion from the new task's first chunk on (before it the last task may still be
+        braking)."""
         pos = np.asarray(msg.position)
-        if "started" not in self.t:
+        if "tokens" not in self.t:
             return
         if self.first_cmd is None or len(pos) != len(self.first_cmd):
             self.first_cmd = pos
@@ -120,14 +124,20 @@ class Probe:
         while time.monotonic() < end:
             self.rclpy.spin_once(self.node, timeout_sec=0.01)
 
-    def trial(self, seed: int, send, timeout_s: float) -> dict:
-        """Reset the scene, send an instruction, time the first reply of each kind."""
+    def trial(self, seed: int, prepare, send, timeout_s: float) -> dict:
+        """Reset the scene to a lift task, give its own instruction (`prepare(text)`: the
+        clip, say, before the clock starts; `send(prepared)`), time the first reply of each
+        kind. (An instruction that names no object of the scene is answered by holding.)"""
+        self.reset_task = None
         self.reset.publish(self.String(data=json.dumps({"seed": seed, "task": "lift"})))
         self.spin(3.0)  # the arm settles at home; the detokenizer resyncs
+        if not self.reset_task:
+            raise RuntimeError(f"sim_node did not reset to a lift task (seed {seed})")
+        prepared = prepare(self.reset_task["stages"][0]["instruction"])
         self.t, self.first_cmd = {}, None
         self.spin(0.5)
         t0 = time.monotonic()
-        send()  # the ASR cascade transcribes inside send(): its time counts
+        send(prepared)  # the ASR cascade transcribes inside send(): its time counts
         while time.monotonic() - t0 < timeout_s and "motion" not in self.t:
             self.spin(0.02)
         return {k: round(v - t0, 3) for k, v in self.t.items()}
@@ -162,22 +172,30 @@ def main(argv=None) -> int:
         procs = {p: cmdline(p) for p in descendants(cell.pid)}
         rss = {p: rss_mb(p) for p in procs}
         voice = held_out_voices()[0]
-        instruction = "lift the red block"
-        wav = synthesize(instruction, voice)
         asr = WhisperAsr(threads=2)
-        samples, _ = decode_audio(wav)
-        sends = {
-            "speech (VLAS)": lambda: probe.speech.publish(probe.UInt8MultiArray(data=wav)),
-            "ASR cascade": lambda: probe.text.publish(
-                probe.String(data=asr.transcribe(decode_audio(wav)[0]))
+
+        def speak(text: str) -> bytes:
+            return synthesize(text, voice)
+
+        paths = {  # (prepare before the clock starts, send)
+            "speech (VLAS)": (
+                speak,
+                lambda wav: probe.speech.publish(probe.UInt8MultiArray(data=wav)),
             ),
-            "text": lambda: probe.text.publish(probe.String(data=instruction)),
+            "ASR cascade": (
+                speak,
+                lambda wav: probe.text.publish(
+                    probe.String(data=asr.transcribe(decode_audio(wav)[0]))
+                ),
+            ),
+            "text": (str, lambda text: probe.text.publish(probe.String(data=text))),
         }
-        asr.transcribe(samples)  # warm-up, as a running cascade would be
-        rows = {k: [] for k in sends}
+        # Warm-up, as a running cascade would be.
+        asr.transcribe(decode_audio(speak("lift the red block"))[0])
+        rows = {k: [] for k in paths}
         for i in range(args.trials):
-            for k, (name, send) in enumerate(sends.items()):
-                rows[name].append(probe.trial(100 * (k + 1) + i, send, args.timeout))
+            for k, (name, (prepare, send)) in enumerate(paths.items()):
+                rows[name].append(probe.trial(100 * (k + 1) + i, prepare, send, args.timeout))
         rss_after = {p: rss_mb(p) for p in procs}
         probe.close()
     finally:
@@ -205,6 +223,7 @@ def main(argv=None) -> int:
             k: {key: med(k, key) for key in ("context", "started", "tokens", "motion")}
             for k in rows
         },
+        "moved": {k: f"{sum('motion' in r for r in rows[k])} of {len(rows[k])}" for k in rows},
         "processes_left": len(left),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -214,10 +233,10 @@ def main(argv=None) -> int:
     for name, mb in sorted(nodes.items()):
         print(f"  {name:<24} {mb:8.1f} MB")
     print(f"{'instruction':<14} {'context s':>10} {'task start s':>13} {'1st chunk s':>12} "
-          f"{'1st motion s':>13}")  # fmt: skip
+          f"{'1st motion s':>13} {'moved':>8}")  # fmt: skip
     for k, m in report["median_s"].items():
         print(f"{k:<14} {m['context']!s:>10} {m['started']!s:>13} {m['tokens']!s:>12} "
-              f"{m['motion']!s:>13}")  # fmt: skip
+              f"{m['motion']!s:>13} {report['moved'][k]:>8}")  # fmt: skip
     print(f"processes left after stop: {len(left)}")
     return 0
 

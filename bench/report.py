@@ -268,8 +268,8 @@ def section_voice(r: dict) -> list[str]:
 
 def section_graph(r: dict) -> list[str]:
     nodes = [[k, v] for k, v in sorted(r["rss_mb_per_process"].items())]
-    paths = [[k, *(v.get(key) for key in ("context", "started", "tokens", "motion"))]
-             for k, v in r["median_s"].items()]  # fmt: skip
+    paths = [[k, *(v.get(key) for key in ("context", "started", "tokens", "motion")),
+              r.get("moved", {}).get(k, "")] for k, v in r["median_s"].items()]  # fmt: skip
     return [ran("graph"), "",
             f"Ready {r['ready_s']} s after start (target <= 30 s); all nodes together "
             f"{r['rss_mb_total']:.0f} MB resident (target <= 4096 MB); "
@@ -277,7 +277,10 @@ def section_graph(r: dict) -> list[str]:
             *md_table(["node", "resident MB"], nodes),
             "", "Instruction to the graph's first reaction (median seconds, independent client):",
             "", *md_table(["path", "/vlas/context", "task started", "first chunk",
-                           "first motion on /joint_cmd"], paths), ""]  # fmt: skip
+                           "first motion on /joint_cmd", "trials that moved"], paths),
+            "", "A trial moved when a /joint_cmd after the task's first chunk was 1 mrad "
+            "from the first one within the bench's 20 s; the motion medians are over those.",
+            ""]  # fmt: skip
 
 
 def section_ros_eval(r: dict) -> list[str]:
