@@ -8,7 +8,7 @@ start to its "graph ready" line (target <= 30 s), sums the resident memory of ev
 process under it (target <= 4 GB), then, as an independent client, resets the scene to a
 lift task, speaks its instruction in a held-out voice on /speech_cmd and times the first
 /vlas/context, the first /vlas/action_tokens chunk and the first /joint_cmd that moves the
-arm after the policy started the task; the same for the ASR cascade (faster-whisper on the same Whisper-base
+arm after that chunk; the same for the ASR cascade (faster-whisper on the same Whisper-base
 transcribes the clip, the transcript goes on /text_cmd; its transcription time counts) and for
 the text itself, side by side in one run. Prints one table and writes the JSON.
 """
@@ -127,7 +127,7 @@ class Probe:
     def trial(self, seed: int, prepare, send, timeout_s: float) -> dict:
         """Reset the scene to a lift task, give its own instruction (`prepare(text)`: the
         clip, say, before the clock starts; `send(prepared)`), time the first reply of each
-        kind. (An instruction that names no object of the scene is answered by holding.)"""
+        kind."""
         self.reset_task = None
         self.reset.publish(self.String(data=json.dumps({"seed": seed, "task": "lift"})))
         self.spin(3.0)  # the arm settles at home; the detokenizer resyncs

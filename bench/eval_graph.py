@@ -67,8 +67,9 @@ def main(argv=None) -> int:
         cell = SimCell(
             policy.model.cfg.robot, camera_size=(sim["camera_width"], sim["camera_height"])
         )
-    specs = [spec for family in a.families for i in range(a.episodes)
-             if (spec := ev.make_spec(cell, family, i, "held_out", policy.speech_encoder))]  # fmt: skip
+    specs = [ev.make_spec(cell, family, i, "held_out", policy.speech_encoder)
+             for family in a.families for i in range(a.episodes)]  # fmt: skip
+    specs = [spec for spec in specs if spec is not None]  # the expert failed on the others
     # One profile per person: the basic and the personal families share speakers, and one
     # voice enrolled under two names could be told apart by neither.
     people: dict[str, str] = {}
@@ -141,7 +142,8 @@ def main(argv=None) -> int:
     episodes = [{"family": spec.family, "index": spec.index, "seed": spec.seed,
                  "voice": spec.voice.key, "graph": graph[k], "graph_heard": heard[k],
                  "inprocess_retrieved": retrieved[k], "inprocess_heard": heard_in[k],
-                 "inprocess_given": given[k]} for k, spec in enumerate(specs[: len(graph)])]  # fmt: skip
+                 "inprocess_given": given[k]}
+                for k, spec in enumerate(specs[: len(graph)])]  # fmt: skip
     report = {"vlas": a.vlas, "wall_s": round(time.monotonic() - t0, 1), "families": families,
               "episodes": episodes}  # fmt: skip
     (a.out / "ros_eval.json").write_text(json.dumps(report, indent=1) + "\n")
