@@ -38,6 +38,23 @@ COUNTS = ("n", "graph", "inprocess_retrieved", "inprocess_given", "graph_identif
           "inprocess_identified", "same_outcome")  # fmt: skip
 
 
+def summarize(episodes: list[dict], people: dict[str, str]) -> dict:
+    """family -> the COUNTS over its episodes and their rates (`people`: voice -> enrolled name)."""
+    families = {}
+    for e in episodes:
+        person = people[e["voice"]]
+        row = families.setdefault(e["family"], dict.fromkeys(COUNTS, 0))
+        hits = (True, e["graph"], e["inprocess_retrieved"], e["inprocess_given"],
+                e["graph_heard"] == person, e["inprocess_heard"] == person,
+                e["graph"] == e["inprocess_retrieved"])  # fmt: skip
+        for key, hit in zip(COUNTS, hits, strict=True):
+            row[key] += int(hit)
+    for row in families.values():
+        for key in COUNTS[1:]:
+            row[f"{key}_rate"] = row[key] / row["n"]
+    return families
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--vlas", default=DEFAULT_VLAS, help="checkpoint (the graph's policy too)")
@@ -125,25 +142,12 @@ def main(argv=None) -> int:
         rclpy.try_shutdown()
     finally:
         proc.stop()
-    families = {}
-    for k, spec in enumerate(specs[: len(graph)]):
-        person = people[spec.voice.key]
-        row = families.setdefault(spec.family, dict.fromkeys(COUNTS, 0))
-        row["n"] += 1
-        row["graph"] += int(graph[k])
-        row["inprocess_retrieved"] += int(retrieved[k])
-        row["inprocess_given"] += int(given[k])
-        row["graph_identified"] += int(heard[k] == person)
-        row["inprocess_identified"] += int(heard_in[k] == person)
-        row["same_outcome"] += int(graph[k] == retrieved[k])
-    for row in families.values():
-        for key in COUNTS[1:]:
-            row[f"{key}_rate"] = row[key] / row["n"]
     episodes = [{"family": spec.family, "index": spec.index, "seed": spec.seed,
-                 "voice": spec.voice.key, "graph": graph[k], "graph_heard": heard[k],
-                 "inprocess_retrieved": retrieved[k], "inprocess_heard": heard_in[k],
-                 "inprocess_given": given[k]}
-                for k, spec in enumerate(specs[: len(graph)])]  # fmt: skip
+                 "voice": spec.voice.key, "graph": g, "graph_heard": h,
+                 "inprocess_retrieved": r, "inprocess_heard": hi, "inprocess_given": gv}
+                for spec, g, h, r, hi, gv
+                in zip(specs, graph, heard, retrieved, heard_in, given, strict=True)]  # fmt: skip
+    families = summarize(episodes, people)
     report = {"vlas": a.vlas, "wall_s": round(time.monotonic() - t0, 1), "families": families,
               "episodes": episodes}  # fmt: skip
     (a.out / "ros_eval.json").write_text(json.dumps(report, indent=1) + "\n")

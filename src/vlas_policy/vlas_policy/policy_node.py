@@ -297,7 +297,7 @@ class PolicyNode(Node):
         msg.data = chunk.tokens.reshape(-1).astype(int).tolist()
         self.pub.publish(msg)
         task["chunks"] += 1
-        task["next"] = time.monotonic() + r / self.params.control_rate_hz  # its steps are out
+        task["next"] = time.monotonic() + self.period_s  # its r steps are out
         task["settled"] = None
         task["stops"] = task["stops"] + 1 if chunk.stop else 0
         if task["stops"] >= self.params.stop_patience:

@@ -104,11 +104,7 @@ class VoiceRag:
     def tell(self, name: str, knowledge: Knowledge, replace: bool = False) -> str:
         """Add `knowledge` to `name`'s profile (`replace`: instead of what it held), whole or
         not at all; returns the profile's knowledge text."""
-        with self.store.transaction():
-            if replace and name in self.store.speakers():
-                self.store.remove_knowledge(name, "all")
-            for item in [*knowledge.ownership, *knowledge.preferences, *knowledge.notes]:
-                self.store.add_knowledge(name, item)
+        self.store.tell(name, knowledge, replace)
         return self.knowledge_text(name)
 
     def knowledge_text(self, name: str) -> str:

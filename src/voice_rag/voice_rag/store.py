@@ -285,6 +285,15 @@ class ProfileStore:
                 (sid, kind, key, value, time.time()),
             )
 
+    def tell(self, name: str, knowledge: Knowledge, replace: bool = False) -> None:
+        """Add every entry of `knowledge` (`replace`: instead of what `name` held), whole or
+        not at all."""
+        with self.transaction():
+            if replace and name in self.speakers():
+                self.remove_knowledge(name, "all")
+            for item in [*knowledge.ownership, *knowledge.preferences, *knowledge.notes]:
+                self.add_knowledge(name, item)
+
     def remove_knowledge(self, name: str, kind: str, key: str = "", value: str = "") -> int:
         """Remove entries of `kind` ('ownership' by alias, 'preference' by key, 'note' by
         text, or 'all'); returns how many were removed."""
@@ -369,8 +378,7 @@ class ProfileStore:
                 self.add_features(name, feats, centroid_fn, model_version)
             else:
                 self.add_speaker(name) if name not in self.speakers() else None
-            for item in [*knowledge.ownership, *knowledge.preferences, *knowledge.notes]:
-                self.add_knowledge(name, item)
+            self.tell(name, knowledge)
             names.append(name)
         return names
 
