@@ -62,6 +62,7 @@ def test_sim_node_streams_tracks_rejects_and_resets(ros_graph, ros_client):
         assert pixels.std() > 5.0  # a rendered scene, not a blank frame
     state = json.loads(scene[-1].data)
     assert state["task"]["family"] == "stack" and len(state["objects"]) >= 7
+    resets = state["resets"]  # counts resets, so a client tells a new scene from a moved one
 
     # Drive the arm: the measured joints converge to the targets.
     goal = UR5.home + np.array([0.3, -0.2, 0.25, 0.1, 0.2, -0.4])
@@ -132,3 +133,4 @@ def test_sim_node_streams_tracks_rejects_and_resets(ros_graph, ros_client):
         ros_client.spin_for(0.5)
     latest = json.loads(scene[-1].data)
     assert latest["seed"] == 11 and latest["task"]["family"] == "lift"
+    assert latest["resets"] >= resets + 2  # the service's reset, then the request's

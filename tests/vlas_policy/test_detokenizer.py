@@ -28,8 +28,9 @@ def chunk(actions):
     return tok.encode(a, VOCAB), (a.shape[0], 7)
 
 
-def drive(detok, n_ticks, chunks=None, t0=0.0):
-    """Run `n_ticks` control cycles on a perfectly tracking arm; `chunks[k]` arrives at tick k."""
+def drive(detok, n_ticks, chunks=None, t0=0.0, stamped=False):
+    """Run `n_ticks` control cycles on a perfectly tracking arm; `chunks[k]` arrives at tick k.
+    `stamped`: the joint states carry their time, as /joint_states does."""
     chunks = chunks or {}
     out = []
     for k in range(n_ticks):
@@ -39,7 +40,7 @@ def drive(detok, n_ticks, chunks=None, t0=0.0):
             detok.submit_chunk(ids, dims, now)
         cmd = detok.tick(now)
         out.append(cmd)
-        detok.set_joint_state(detok.joint_names, cmd.position)
+        detok.set_joint_state(detok.joint_names, cmd.position, now if stamped else None)
     return out
 
 
@@ -288,6 +289,26 @@ def test_the_node_module_loads_without_torch():
         "assert not any(m.startswith('vlas_policy.model') for m in sys.modules)"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_a_teleported_arm_voids_the_trajectory_and_holds_where_it_is():
+    """A sim reset moves the arm home in one step: the rest of the chunk must not pull it
+    back to where the old trajectory was."""
+    detok = make()
+    a = np.zeros(7)
+    a[0], a[2], a[6] = 1.0, -1.0, 1.0
+    cmds = drive(detok, 40, {0: chunk([a] * 20)}, stamped=True)  # full speed, no false alarm
+    assert "joint_jump" not in [e.name for e in detok.drain_events()]
+    assert np.max(np.abs(cmds[-1].velocity)) > 0.01 and detok.active
+    moved = cmds[-1].position.copy()
+    moved[:6] = detok.robot.home
+    detok.set_joint_state(detok.joint_names, moved, 40 * DT)
+    events = {e.name: e.details for e in detok.drain_events()}
+    assert events["joint_jump"]["dropped_steps"] > 0
+    assert not detok.queue and not detok.active
+    held = drive(detok, 60, t0=41 * DT, stamped=True)
+    np.testing.assert_allclose([c.position[:6] for c in held], [moved[:6]] * 60, atol=1e-9)
+    assert np.all(np.abs(held[-1].velocity) < 1e-9)
 
 
 def test_a_clock_jump_back_flushes_instead_of_stalling():

@@ -1,6 +1,6 @@
 """policy_node as a real process over DDS, with a tiny randomly initialised checkpoint: chunks
 while a task runs (each once the one before has run and the arm is at rest), the context gate
-by clip_id, preemption, the sim's success signal, and bad
+by clip_id, preemption, a sim reset, the sim's success signal, and bad
 input (undecodable audio, stale cameras, a missing checkpoint) as /vlas/status with no chunk."""
 
 import json
@@ -134,13 +134,22 @@ def test_policy_node_runs_tasks_and_survives_bad_input(ros_graph, ros_client, tm
     n = len(chunks)
     assert spin_with_sensors(ros_client, sensors, 20.0, lambda: len(chunks) >= n + 2)
 
-    # A new instruction preempts; the sim's success ends the task and the chunks stop.
+    # A new instruction preempts; a sim reset ends the task (its scene is gone), and so does
+    # the sim's success; then the chunks stop.
+    def ended(reason):
+        return [e for e in events(status, "task_ended") if e["reason"] == reason]
+
+    scene.publish(String(data=json.dumps({"success": False, "resets": 1})))
     text.publish(String(data="open the drawer"))
-    ros_client.wait_for(lambda: [e for e in events(status, "task_ended")
-                                 if e["reason"] == "new instruction"], 10.0, "preemption")  # fmt: skip
-    scene.publish(String(data=json.dumps({"success": True})))
-    ros_client.wait_for(lambda: [e for e in events(status, "task_ended")
-                                 if e["reason"] == "success"], 10.0, "success end")  # fmt: skip
+    ros_client.wait_for(lambda: ended("new instruction"), 10.0, "preemption")
+    n = len(chunks)
+    assert spin_with_sensors(ros_client, sensors, 20.0, lambda: len(chunks) >= n + 1)
+    scene.publish(String(data=json.dumps({"success": False, "resets": 2})))
+    ros_client.wait_for(lambda: ended("scene_reset"), 10.0, "scene reset end")
+    text.publish(String(data="lift the cup"))
+    ros_client.wait_for(lambda: len(events(status, "task_started")) >= 4, 10.0, "a new task")
+    scene.publish(String(data=json.dumps({"success": True, "resets": 2})))
+    ros_client.wait_for(lambda: ended("success"), 10.0, "success end")
     n = len(chunks)
     spin_with_sensors(ros_client, sensors, 1.5)
     assert len(chunks) <= n + 1  # at most one chunk that was already being computed

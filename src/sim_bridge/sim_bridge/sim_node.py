@@ -104,6 +104,7 @@ class SimNode(Node):
         self.create_service(Trigger, RESET_SERVICE, self.on_reset_service)
         self.create_service(Trigger, SUCCESS_SERVICE, self.on_success_service)
         self.targets = self.world.joint_positions()
+        self.resets = 0  # on /vlas/scene_state: a client tells a new scene from a moved one
         self.reset(p.seed, p.task)
         self._cam_timer = _Every(p.camera_rate_hz)
         self._joint_timer = _Every(p.joint_state_rate_hz)
@@ -124,6 +125,7 @@ class SimNode(Node):
         self.targets = self.world.joint_positions()
         self.targets[-1] = self.robot.gripper_open
         self.world.set_joint_targets(self.targets[:-1], self.targets[-1])
+        self.resets += 1
         self.publish_scene()
         return result
 
@@ -220,7 +222,9 @@ class SimNode(Node):
             )
 
     def publish_scene(self) -> None:
-        self.pub_scene.publish(String(data=json.dumps(self.cell.state())))
+        self.pub_scene.publish(
+            String(data=json.dumps({**self.cell.state(), "resets": self.resets}))
+        )
 
     def close(self) -> None:
         self.cell.close()

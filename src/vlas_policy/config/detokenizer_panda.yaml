@@ -11,4 +11,5 @@ detokenizer_node:
     max_chunk_steps: 64
     max_joint_step_rad: 0.5
     resync_threshold_rad: 0.05
+    jump_threshold_rad: 0.1     # a jump past the velocity limits (a sim reset): hold there
     realtime_priority: 0        # e.g. 10: SCHED_FIFO control loop (needs CAP_SYS_NICE)

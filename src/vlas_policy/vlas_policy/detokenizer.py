@@ -15,6 +15,8 @@ control rate. No chunk within `chunk_timeout_s`: the steps left are dropped and 
 decelerates to a stop and holds (a chunk run to its end just finishes its last target, at
 rest). `reset()` (a new instruction) drops the queue and decelerates to a stop. Bad chunks, bad
 joint states and IK failures are rejected with an event; the arm keeps its last good target.
+Measured joints that jump faster than the arm can move (the sim reset it, someone moved it)
+void the trajectory: the queue is dropped and the command restarts where the arm now is.
 """
 
 from __future__ import annotations
@@ -62,6 +64,11 @@ class DetokenizerParams:
     resync_threshold_rad: float = param(
         0.05, "at rest, measured joints this far from the command re-anchor the stream"
     )
+    jump_threshold_rad: float = param(
+        0.1,
+        "a joint that moves this much more between two stamped /joint_states than its velocity "
+        "limit allows (a sim reset, an arm moved by hand) voids the trajectory: hold there",
+    )
     realtime_priority: int = param(
         0, "SCHED_FIFO priority 1..99 of the control loop thread (needs CAP_SYS_NICE); 0: off"
     )
@@ -81,6 +88,7 @@ class DetokenizerParams:
             ("max_chunk_steps", self.max_chunk_steps >= 1, ">= 1"),
             ("max_joint_step_rad", self.max_joint_step_rad > 0, "> 0"),
             ("resync_threshold_rad", self.resync_threshold_rad > 0, "> 0"),
+            ("jump_threshold_rad", self.jump_threshold_rad > 0, "> 0"),
             ("realtime_priority", 0 <= self.realtime_priority <= 99, "in 0..99"),
         )
         for name, ok, want in checks:
@@ -151,6 +159,7 @@ class Detokenizer:
         self.step_period = 1.0 / params.action_rate_hz
         self.queue: deque[np.ndarray] = deque(maxlen=params.max_chunk_steps)
         self.measured: np.ndarray | None = None  # arm joints + gripper
+        self._measured_stamp: float | None = None  # its /joint_states stamp (s), if any
         self.joint_target: np.ndarray | None = None
         self.target_pose: Pose | None = None  # None: re-anchor at the measured pose
         self.active = False  # a chunk is being executed (timeout applies)
@@ -165,8 +174,9 @@ class Detokenizer:
 
     # -- inputs ---------------------------------------------------------------------------
 
-    def set_joint_state(self, names, positions) -> bool:
-        """Take the measured joints by name; the gripper is optional. False if rejected."""
+    def set_joint_state(self, names, positions, stamp: float | None = None) -> bool:
+        """Take the measured joints by name; the gripper is optional. False if rejected.
+        `stamp` (the message's, s) lets a jump faster than the velocity limits be told."""
         reason = None
         if len(names) != len(positions):
             reason = f"{len(names)} names but {len(positions)} positions"
@@ -187,8 +197,26 @@ class Detokenizer:
             self._bad_state = True
             return False
         self._bad_state = False
-        self.measured = q
+        jumped = self._jumped(q, stamp)
+        self.measured, self._measured_stamp = q, stamp
+        if jumped is not None:
+            self._emit(
+                "joint_jump", "warn", jump_rad=round(jumped, 4), dropped_steps=len(self.queue)
+            )
+            self._stop(brake=False)
+            self._start_at_measured()
         return True
+
+    def _jumped(self, q: np.ndarray, stamp: float | None) -> float | None:
+        """The largest arm joint move since the last stamped state, if more than the velocity
+        limits allow in the time between them (plus `jump_threshold_rad`); else None."""
+        last, last_stamp = self.measured, self._measured_stamp
+        if last is None or stamp is None or last_stamp is None or not self.streamer.initialized:
+            return None
+        dt = max(stamp - last_stamp, 0.0)
+        move = np.abs(q - last)[: self.n_arm]
+        reach = self.robot.limits.velocity[: self.n_arm] * dt + self.params.jump_threshold_rad
+        return float(move.max()) if np.any(move > reach) else None
 
     def submit_chunk(self, data, dims=None, now: float = 0.0) -> bool:
         """Queue a chunk of token ids, replacing the rest of the current one."""

@@ -74,7 +74,8 @@ class DetokenizerNode(Node):
         self._publish_events()
 
     def on_joint_state(self, msg: JointState) -> None:
-        self.core.set_joint_state(list(msg.name), list(msg.position))
+        stamp = Time.from_msg(msg.header.stamp).nanoseconds * 1e-9
+        self.core.set_joint_state(list(msg.name), list(msg.position), stamp or None)
 
     def on_instruction(self, _msg) -> None:
         self.core.reset("new instruction")

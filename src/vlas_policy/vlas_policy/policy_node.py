@@ -11,8 +11,8 @@ has come to rest (`settle_speed`, at most `settle_timeout_s` later) the next one
 from the first camera frames after that: from the state its predecessor left, as the model
 was trained and is evaluated (an observation taken mid-chunk would be a whole inference
 time behind the arm the new chunk moves). A task ends on
-a new instruction, `task_timeout_s`, the sim's success flag on /vlas/scene_state, or the
-model's own <stop>. Bad input (no checkpoint, undecodable audio, a missing or stale camera,
+a new instruction, `task_timeout_s`, the sim's success flag or a sim reset on
+/vlas/scene_state, or the model's own <stop>. Bad input (no checkpoint, undecodable audio, a missing or stale camera,
 no joint states) gives an error on /vlas/status and no chunk: the detokenizer then holds.
 """
 
@@ -97,6 +97,7 @@ class PolicyNode(Node):
         self.hold_reason: str | None = None
         self.pending: dict | None = None  # a spoken instruction waiting for its context
         self.scene_success = False
+        self.scene_resets: int | None = None  # sim_node's reset count on /vlas/scene_state
         self.bad_image = ""  # why the last rejected frame was rejected
         self._load()
         # One thread: a chunk is predicted from frames taken after its predecessor ran, so
@@ -190,13 +191,20 @@ class PolicyNode(Node):
             self.status("late_context", clip_id=cid, knowledge=knowledge)
 
     def on_scene_state(self, msg: String) -> None:
-        """The sim's ground-truth success ends the task on its rising edge."""
+        """The sim's ground-truth success ends the task on its rising edge; a sim reset ends
+        it too (the scene the instruction was about is gone)."""
         try:
-            success = bool(json.loads(msg.data).get("success", False))
+            state = json.loads(msg.data)
+            success = bool(state.get("success", False))
+            resets = state.get("resets")
         except (ValueError, AttributeError):
             return
+        reset = resets is not None and self.scene_resets is not None and resets != self.scene_resets
+        self.scene_resets = resets
         rising, self.scene_success = success and not self.scene_success, success
-        if rising and self.task:
+        if self.task and reset:
+            self._end("scene_reset")
+        elif rising and self.task:
             self._end("success")
 
     def _usable(self, what: str) -> bool:
