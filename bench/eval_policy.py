@@ -28,6 +28,17 @@ def main(argv=None) -> int:
     ap.add_argument("--vlas", required=True, help="VLAS checkpoint directory")
     ap.add_argument("--vla", default=None, help="VLA baseline checkpoint (personal rows)")
     ap.add_argument("--episodes", type=int, default=10, help="episodes per family")
+    ap.add_argument("--first-episode", type=int, default=0,
+                    help="index of the first episode: 0 is the benchmark's; choose settings on "
+                         "episodes from 1000 on, whose scenes and speakers it never sees")  # fmt: skip
+    ap.add_argument("--chunk-size", type=int, default=None, help="r; default: the checkpoint's")
+    ap.add_argument(
+        "--servo-gate",
+        type=float,
+        default=None,
+        metavar="B",
+        help="set the VLAS servo prior's gate bias to B (TargetPlace.set_gate_bias)",
+    )
     ap.add_argument("--families", nargs="*", default=[*CALVIN_FAMILIES, *PERSONAL_FAMILIES])
     ap.add_argument(
         "--conditions",
@@ -36,7 +47,7 @@ def main(argv=None) -> int:
         help="default: all that apply but the ASR cascade (vla_asr_rag)",
     )
     ap.add_argument("--phrasings", choices=("held_out", "train"), default="held_out")
-    ap.add_argument("--stop-patience", type=int, default=1)
+    ap.add_argument("--stop-patience", type=int, default=None, help="default: policy_node's")
     ap.add_argument("--cap-factor", type=float, default=1.5, help="step cap / expert steps")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", type=Path, default=Path("out/eval"))
@@ -47,14 +58,17 @@ def main(argv=None) -> int:
     from sim_bridge.cell import SimCell
     from vlas_policy.asr import WhisperAsr
     from vlas_policy.data.record import quiet_native_output
-    from vlas_policy.policy import VLASPolicy
+    from vlas_policy.policy import STOP_PATIENCE, VLASPolicy
 
     from vlas_policy import evaluation as ev
 
     torch.set_num_threads(a.threads)
-    policies = {"vlas": VLASPolicy.from_checkpoint(a.vlas)}
+    a.stop_patience = a.stop_patience or STOP_PATIENCE
+    policies = {"vlas": VLASPolicy.from_checkpoint(a.vlas, r=a.chunk_size)}
+    if a.servo_gate is not None:
+        policies["vlas"].model.pointer.place.set_gate_bias(a.servo_gate)
     if a.vla:
-        policies["vla"] = VLASPolicy.from_checkpoint(a.vla)
+        policies["vla"] = VLASPolicy.from_checkpoint(a.vla, r=a.chunk_size)
     cfg = policies["vlas"].model.cfg
     with quiet_native_output():
         cell = SimCell(cfg.robot, camera_size=(64, 64))
@@ -62,7 +76,8 @@ def main(argv=None) -> int:
     results, skipped = [], {}
     asr = None
     t0 = time.monotonic()
-    jobs = [(f, i) for f in a.families for i in range(a.episodes)]
+    episodes = range(a.first_episode, a.first_episode + a.episodes)
+    jobs = [(f, i) for f in a.families for i in episodes]
     for family, i in tqdm(jobs, desc="episodes"):
         conds = [c for c in ev.conditions_for(family)
                  if c.policy in policies and (c.name in a.conditions if a.conditions
@@ -82,6 +97,8 @@ def main(argv=None) -> int:
     summary = ev.summarize(results)
     report = {
         "vlas": a.vlas, "vla": a.vla, "episodes_per_family": a.episodes,
+        "first_episode": a.first_episode, "chunk_size": policies["vlas"].r,
+        "servo_gate": a.servo_gate,
         "phrasings": a.phrasings, "voices": "held_out", "stop_patience": a.stop_patience,
         "cap_factor": a.cap_factor,
         "skipped_expert_failed": skipped, "wall_s": round(time.monotonic() - t0, 1),

@@ -57,11 +57,9 @@ def main(argv=None) -> int:
     torch.set_num_threads(a.threads)
     policy = VLASPolicy.from_checkpoint(a.vlas)
     if a.servo_gate is not None:
-        gate = policy.model.pointer.place.gate if policy.model.cfg.place_servo else None
-        if gate is None:
+        if not policy.model.cfg.place_servo:
             ap.error("--servo-gate: the checkpoint has no servo prior")
-        with torch.no_grad():
-            gate.bias.fill_(a.servo_gate)
+        policy.model.pointer.place.set_gate_bias(a.servo_gate)
     cell = SimCell("ur5", camera_size=(64, 64))
     text = next(c for c in BASIC_CONDITIONS if c.modality == "text")
     rows, target = [], {}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 
 import numpy as np
@@ -447,6 +448,23 @@ def test_servo_prior_steps_toward_the_place_and_counts_the_chunks_own_steps(tok,
     assert again.cfg.place_servo and again.pointer.place.gate is not None
     after, _ = again.decode_chunk(proc2.suffix(), pix, prop, 5, proc2.status_ids, prefix=prefix)
     np.testing.assert_array_equal(tokens, after)
+
+
+def test_set_servo_gate_rewrites_the_checkpoint_and_keeps_the_trained_bias(tok, tmp_path):
+    from vlas_policy.model.pointer import SERVO_GATE_INIT
+    from vlas_policy.train.servo_gate import RECORD, set_servo_gate
+
+    model, proc = tiny_model(tok, seed=3, pointer_weight=1.0, place_weight=1.0, place_servo=True)
+    ck = save_checkpoint(tmp_path / "ck", model, proc)
+    assert set_servo_gate(ck, 1.0) == pytest.approx(SERVO_GATE_INIT)
+    assert set_servo_gate(ck, 2.0) == pytest.approx(1.0)
+    again, _ = load_checkpoint(ck)
+    assert float(again.pointer.place.gate.bias) == 2.0
+    torch.testing.assert_close(again.pointer.place.gate.weight, model.pointer.place.gate.weight)
+    assert json.loads((ck / RECORD).read_text()) == {"bias": 2.0, "trained_bias": SERVO_GATE_INIT}
+    plain = save_checkpoint(tmp_path / "plain", *tiny_model(tok, seed=3))
+    with pytest.raises(ValueError, match="no servo prior"):
+        set_servo_gate(plain, 1.0)
 
 
 def test_servo_gate_opens_where_the_expert_follows_the_offset(tok):

@@ -179,3 +179,31 @@ def test_recipe_rolls_the_pointer_stage_out_then_trains_on_its_dagger_rows(tmp_p
         assert "--place-weight" in train.cmd and "--freeze-vision" in train.cmd
     with pytest.raises(ValueError, match="dagger"):
         RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, dagger_steps=3)
+
+
+def test_recipe_export_sets_the_servo_gate_it_was_given(tmp_path):
+    from vlas_description.robots import load_robot
+    from vlas_policy.model.checkpoint import build, load_checkpoint, save_checkpoint
+    from vlas_policy.model.config import VLASConfig
+    from vlas_policy.model.processor import NormStats
+    from vlas_policy.model.tokenizer import TextTokenizer
+    from vlas_policy.train.recipe import RecipeConfig, export
+    from vlas_policy.train.servo_gate import RECORD
+
+    with pytest.raises(ValueError, match="place_servo"):
+        RecipeConfig(servo_gate_bias="1")
+    with pytest.raises(ValueError):
+        RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
+                     place_servo=True, servo_gate_bias="open")  # fmt: skip
+    tok = TextTokenizer.train(["pick up the red block"], vocab_size=300)
+    joints = list(load_robot("ur5").joint_names)
+    cfg = VLASConfig(proprio_joints=joints, pointer_weight=1.0, place_weight=1.0, place_servo=True)
+    model, proc = build(cfg, tok, NormStats.identity(cfg.proprio_dim))
+    src = save_checkpoint(tmp_path / "run", model, proc)
+    export(src, tmp_path / "shipped", "1.5")
+    assert float(load_checkpoint(tmp_path / "shipped")[0].pointer.place.gate.bias) == 1.5
+    export(src, tmp_path / "shipped")  # as trained: the earlier setting does not linger
+    assert not (tmp_path / "shipped" / RECORD).exists()
+    assert float(load_checkpoint(tmp_path / "shipped")[0].pointer.place.gate.bias) == float(
+        model.pointer.place.gate.bias
+    )

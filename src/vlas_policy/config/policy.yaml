@@ -10,5 +10,5 @@ policy_node:
     image_timeout_s: 1.0
     settle_speed: 0.05      # rad/s (m/s for fingers): the arm is at rest, its chunk has run
     settle_timeout_s: 0.5
-    stop_patience: 1
+    stop_patience: 3
     threads: 2

@@ -24,7 +24,7 @@ from vlas_speech.voices import synthesize
 from vlas_policy.data import paraphrases
 from vlas_policy.data.record import phrasing_key, stage_values
 from vlas_policy.evaluation import run_stage, speakers
-from vlas_policy.policy import VLASPolicy
+from vlas_policy.policy import STOP_PATIENCE, VLASPolicy
 
 CHAIN_LENGTH = 5
 CHAIN_SEED_BASE = 4_000_000_000  # apart from training seeds and the single-task evaluation
@@ -48,7 +48,7 @@ def run_chain(
     index: int,
     modality: str,
     speech_encoder=None,
-    stop_patience: int = 1,
+    stop_patience: int = STOP_PATIENCE,
 ) -> ChainResult:
     """Chain `index` (its scene seed, subtasks, phrasings and voice are fixed by the index,
     so text and speech runs see the same chains)."""

@@ -41,7 +41,7 @@ from voice_rag.knowledge import render_knowledge
 from vlas_policy.action_tokens import decode
 from vlas_policy.data import paraphrases
 from vlas_policy.data.record import phrasing_key, stage_values, task_knowledge
-from vlas_policy.policy import Observation, ProprioBuilder, VLASPolicy
+from vlas_policy.policy import STOP_PATIENCE, Observation, ProprioBuilder, VLASPolicy
 
 EVAL_SEED_BASE = 3_000_000_000  # scene seeds above every seed the generator draws (< 2**31)
 SPEAKERS = 60  # held-out people the benchmarks speak with (the held-out bank has 66)
@@ -164,8 +164,8 @@ def _family_id(family: str) -> int:
 
 
 def run_stage(
-    cell: SimCell, policy: VLASPolicy, max_steps: int, stop_patience: int = 1, on_chunk=None,
-    before_chunk=None,
+    cell: SimCell, policy: VLASPolicy, max_steps: int, stop_patience: int = STOP_PATIENCE,
+    on_chunk=None, before_chunk=None,
 ) -> tuple[bool, int, str, list[float]]:  # fmt: skip
     """Run the policy (its instruction already set) on the cell's current task stage until
     the stage passes, the model stops `stop_patience` chunks in a row, or `max_steps`;
@@ -207,8 +207,8 @@ def run_stage(
 
 
 def run_episode(
-    cell: SimCell, policy: VLASPolicy, spec: EpisodeSpec, cond: Condition, stop_patience: int = 1,
-    on_chunk=None,
+    cell: SimCell, policy: VLASPolicy, spec: EpisodeSpec, cond: Condition,
+    stop_patience: int = STOP_PATIENCE, on_chunk=None,
 ) -> EpisodeResult:  # fmt: skip
     """One episode of `spec` under `cond`: each stage gets its instruction, the step cap is
     shared by the stages (`on_chunk`: see run_stage)."""

@@ -29,6 +29,10 @@ from vlas_policy.model.modeling import VLASModel
 from vlas_policy.model.processor import VLASProcessor
 from vlas_policy.model.speech_encoder import SpeechEncoder
 
+# Chunks in a row that must end in <stop> before a task counts as ended by the model: a lone
+# <stop> was often premature (src/vlas_policy/README.md, *Servo gate and stop patience*).
+STOP_PATIENCE = 3
+
 
 @dataclass
 class Observation:

@@ -33,6 +33,7 @@ from vlas_common.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS, SPEECH_QOS
 from vlas_common.ros import StatusPublisher, run_node
 
 from vlas_common import topics
+from vlas_policy.policy import STOP_PATIENCE
 
 DEFAULT_CHECKPOINT = "checkpoints/default"  # under share/vlas_policy
 
@@ -58,7 +59,9 @@ class PolicyParams:
     settle_timeout_s: float = param(
         0.5, "after the chunk's r / rate s, go on at most this much later even if not at rest"
     )
-    stop_patience: int = param(1, "consecutive chunks ending in <stop> that end the task")
+    stop_patience: int = param(
+        STOP_PATIENCE, "consecutive chunks ending in <stop> that end the task"
+    )
     threads: int = param(2, "CPU threads for torch and the Whisper encoder")
 
 

@@ -31,7 +31,8 @@ stage is `python -m vlas_policy.train.run` in `<out>/<stage>/` with its log in
 `<out>/<stage>.log`; a stage already finished is skipped and one cut off resumes, so the
 same command again continues where it stopped. `recipe.json` and `timings.json` in `<out>`
 record the recipe and the wall time of every stage. `--export` copies the VLAS checkpoint
-(config, weights, tokenizer, normalization, train config, loss curve) to the shipped path.
+(config, weights, tokenizer, normalization, train config, loss curve) to the shipped path,
+with --servo-gate-bias B setting its servo gate there (train/servo_gate.py).
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from vlas_policy.model.checkpoint import FILES
+from vlas_policy.train.servo_gate import RECORD, set_servo_gate
 
 RELABEL = "relabel.npz"  # in the recipe's out directory
 GROUNDING = "grounding.npz"
@@ -83,6 +85,9 @@ class RecipeConfig:
     bf16: bool = True  # bfloat16 autocast in training
     ckpt_every: int = 100  # steps between resume points (and rewritten checkpoints)
     demo_only: bool = True  # stage 0/I on the demos' texts and clips only, no stage II (CPU)
+    # At export: the servo prior's gate bias (train/servo_gate.py), chosen on validation
+    # episodes; "" ships the trained one.
+    servo_gate_bias: str = ""
 
     def __post_init__(self):
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
@@ -96,6 +101,10 @@ class RecipeConfig:
             raise ValueError("place_weight and place_servo need pointer_steps (the pointer)")
         if self.place_servo and not self.place_weight:
             raise ValueError("place_servo needs place_weight (the place head)")
+        if self.servo_gate_bias:
+            if not self.place_servo:
+                raise ValueError("servo_gate_bias needs place_servo (the servo prior)")
+            float(self.servo_gate_bias)  # a ValueError unless it is a number
         if bool(self.dagger_episodes) != bool(self.dagger_steps) or (
             self.dagger_steps and not self.pointer_steps
         ):
@@ -313,12 +322,16 @@ def run_recipe(rc: RecipeConfig, data: Path, out: Path) -> dict:
     return timings
 
 
-def export(src: Path, dst: Path) -> None:
-    """Copy a finished checkpoint (and what documents it) to the shipped location."""
+def export(src: Path, dst: Path, servo_gate_bias: str = "") -> None:
+    """Copy a finished checkpoint (and what documents it) to the shipped location, with the
+    servo gate's bias set when one is given."""
     dst.mkdir(parents=True, exist_ok=True)
     for name in (*FILES, "train_config.json", "loss.png", "loss.csv"):
         if (src / name).exists():
             shutil.copyfile(src / name, dst / name)
+    (dst / RECORD).unlink(missing_ok=True)
+    if servo_gate_bias:
+        set_servo_gate(dst, float(servo_gate_bias))
 
 
 def main(argv=None) -> int:
@@ -340,7 +353,7 @@ def main(argv=None) -> int:
     print(json.dumps(timings))
     if a.export:
         final = a.out / rc.final_stage
-        export(final, a.export)
+        export(final, a.export, rc.servo_gate_bias)
         print(f"exported {final} -> {a.export}")
     return 0
 
