@@ -192,6 +192,10 @@ def section_eval(r: dict) -> list[str]:
                       "average"], rows),
            "", "Paper (VLAS, 7B, 39 voices): VLAS 94.7 / 84.6 / 100 / 100 / 66.7, average 86.5;"
            " VLA 19.2; VLAS without RAG 16.0; VLA + RAG 82.0.", ""]  # fmt: skip
+    missing = [label for cond, label in ROWS if not any(s.get(f, {}).get(cond) for f in PERSONAL)]
+    if missing:
+        out += [f"Not run: {', '.join(missing)} (the run had no checkpoint for them: the VLA "
+                f"baseline is `--vla`, {DEFAULT_VLA} by default).", ""]  # fmt: skip
     basic = [f for f in ("lift", "place_tray", "place_region", "push", "stack", "rotate") if f in s]
     if basic:
         rows = []
@@ -301,8 +305,6 @@ def section_ros_eval(r: dict) -> list[str]:
     videos = sorted((OUT / "ros_eval").glob("*.mp4"))[:VIDEOS]
     if videos:
         IMG.mkdir(parents=True, exist_ok=True)
-        for stale in IMG.glob("trial_*.mp4"):  # an earlier run's episodes
-            stale.unlink()
         out += ["", "Episode videos through the graph (static and wrist views side by side):", ""]
         for v in videos:
             shutil.copyfile(v, IMG / v.name)
@@ -359,7 +361,11 @@ def main(argv=None) -> int:
     if not a.render_only:
         run_parts(a)
     DOC.parent.mkdir(parents=True, exist_ok=True)
-    DOC.write_text(render())
+    text = render()
+    DOC.write_text(text)
+    for stale in IMG.glob("*"):  # an earlier run's plots and episodes
+        if f"img/{stale.name}" not in text:
+            stale.unlink()
     print(f"[report] wrote {DOC}")
     return 0
 

@@ -160,7 +160,9 @@ def test_missing_checkpoint_is_an_error_not_a_crash(ros_graph, ros_client, tmp_p
     ros_graph.start("vlas_policy", "policy_node", params={"checkpoint": str(tmp_path / "none")})
     status = ros_client.collect(topics.STATUS, STATUS_QOS)
     chunks = ros_client.collect(topics.ACTION_TOKENS, COMMAND_QOS)
-    ros_client.wait_for(lambda: events(status, "checkpoint_missing"), STARTUP_S, "the error")
+    # The error is raised while the node is built, before our subscription can have matched
+    # (a volatile event): the node's log has it; /vlas/status says so on every instruction.
+    ros_client.wait_for(lambda: "checkpoint_missing" in ros_graph.logs(), STARTUP_S, "the error")
     text = ros_client.node.create_publisher(String, topics.TEXT_CMD.name, COMMAND_QOS)
     sensors = Sensors(ros_client)
     ros_client.wait_for(lambda: text.get_subscription_count(), 10.0, "discovery")
