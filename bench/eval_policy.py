@@ -66,6 +66,8 @@ def main(argv=None) -> int:
     a.stop_patience = a.stop_patience or STOP_PATIENCE
     policies = {"vlas": VLASPolicy.from_checkpoint(a.vlas, r=a.chunk_size)}
     if a.servo_gate is not None:
+        if not policies["vlas"].model.cfg.place_servo:
+            ap.error("--servo-gate: the VLAS checkpoint has no servo prior")
         policies["vlas"].model.pointer.place.set_gate_bias(a.servo_gate)
     if a.vla:
         policies["vla"] = VLASPolicy.from_checkpoint(a.vla, r=a.chunk_size)
