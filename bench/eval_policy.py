@@ -37,7 +37,7 @@ def main(argv=None) -> int:
         type=float,
         default=None,
         metavar="B",
-        help="set the VLAS servo prior's gate bias to B (TargetPlace.set_gate_bias)",
+        help="set the VLAS servo prior's gate bias to B (VLASModel.set_servo_gate_bias)",
     )
     ap.add_argument("--families", nargs="*", default=[*CALVIN_FAMILIES, *PERSONAL_FAMILIES])
     ap.add_argument(
@@ -66,9 +66,10 @@ def main(argv=None) -> int:
     a.stop_patience = a.stop_patience or STOP_PATIENCE
     policies = {"vlas": VLASPolicy.from_checkpoint(a.vlas, r=a.chunk_size)}
     if a.servo_gate is not None:
-        if not policies["vlas"].model.cfg.place_servo:
-            ap.error("--servo-gate: the VLAS checkpoint has no servo prior")
-        policies["vlas"].model.pointer.place.set_gate_bias(a.servo_gate)
+        try:
+            policies["vlas"].model.set_servo_gate_bias(a.servo_gate)
+        except ValueError as exc:
+            ap.error(f"--servo-gate: {exc}")
     if a.vla:
         policies["vla"] = VLASPolicy.from_checkpoint(a.vla, r=a.chunk_size)
     cfg = policies["vlas"].model.cfg

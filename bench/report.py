@@ -176,10 +176,11 @@ def mean_known(vals: list) -> float | None:
 def section_eval(r: dict) -> list[str]:
     s = r["summary"]
     voices = {e["voice"] for e in r["episodes"] if e["family"] in PERSONAL}
-    rows = []
+    rows, missing = [], []
     for cond, label in ROWS:
         cells = [s.get(f, {}).get(cond) for f in PERSONAL]
         if not any(cells):
+            missing.append(label)
             continue
         vals = [c["rate"] if c else None for c in cells[:3]]
         two = cells[3]
@@ -192,7 +193,6 @@ def section_eval(r: dict) -> list[str]:
                       "average"], rows),
            "", "Paper (VLAS, 7B, 39 voices): VLAS 94.7 / 84.6 / 100 / 100 / 66.7, average 86.5;"
            " VLA 19.2; VLAS without RAG 16.0; VLA + RAG 82.0.", ""]  # fmt: skip
-    missing = [label for cond, label in ROWS if not any(s.get(f, {}).get(cond) for f in PERSONAL)]
     if missing:
         out += [f"Not run: {', '.join(missing)} (the run had no checkpoint for them: the VLA "
                 f"baseline is `--vla`, {DEFAULT_VLA} by default).", ""]  # fmt: skip

@@ -57,9 +57,10 @@ def main(argv=None) -> int:
     torch.set_num_threads(a.threads)
     policy = VLASPolicy.from_checkpoint(a.vlas)
     if a.servo_gate is not None:
-        if not policy.model.cfg.place_servo:
-            ap.error("--servo-gate: the checkpoint has no servo prior")
-        policy.model.pointer.place.set_gate_bias(a.servo_gate)
+        try:
+            policy.model.set_servo_gate_bias(a.servo_gate)
+        except ValueError as exc:
+            ap.error(f"--servo-gate: {exc}")
     cell = SimCell("ur5", camera_size=(64, 64))
     text = next(c for c in BASIC_CONDITIONS if c.modality == "text")
     rows, target = [], {}

@@ -10,10 +10,11 @@ task runs, each chunk [r, 7] is executed for r / control_rate_hz seconds, and on
 has come to rest (`settle_speed`, at most `settle_timeout_s` later) the next one is predicted
 from the first camera frames after that: from the state its predecessor left, as the model
 was trained and is evaluated (an observation taken mid-chunk would be a whole inference
-time behind the arm the new chunk moves). A task ends on
-a new instruction, `task_timeout_s`, the sim's success flag or a sim reset on
-/vlas/scene_state, or the model's own <stop>. Bad input (no checkpoint, undecodable audio, a missing or stale camera,
-no joint states) gives an error on /vlas/status and no chunk: the detokenizer then holds.
+time behind the arm the new chunk moves). A task ends on a new instruction,
+`task_timeout_s`, the sim's success flag or a sim reset on /vlas/scene_state, or the
+model's own <stop> (`stop_patience` chunks in a row). Bad input (no checkpoint, undecodable
+audio, a missing or stale camera, no joint states) gives an error on /vlas/status and no
+chunk: the detokenizer then holds.
 """
 
 from __future__ import annotations

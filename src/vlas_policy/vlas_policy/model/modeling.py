@@ -238,6 +238,17 @@ class VLASModel(nn.Module):
         self.pointer.place.to(self.device)
         return fresh
 
+    @torch.no_grad()
+    def set_servo_gate_bias(self, bias: float) -> float:
+        """Open (or shut) the servo prior by its gate's bias (the gate is softplus(w.h +
+        bias)); returns the bias it had. ValueError without a servo prior."""
+        gate = self.pointer.place.gate if self.cfg.place_servo else None
+        if gate is None:
+            raise ValueError("the checkpoint has no servo prior (place_servo)")
+        before = float(gate.bias)
+        gate.bias.fill_(bias)
+        return before
+
     def _padded(self, seqs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """(n_i, width) sequences -> right-padded (B, n, width) and their attention mask."""
         lengths = torch.tensor([len(s) for s in seqs], device=self.device)

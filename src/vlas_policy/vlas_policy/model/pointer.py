@@ -132,13 +132,6 @@ class TargetPlace(nn.Module):
         nn.init.zeros_(self.gate.weight)
         nn.init.constant_(self.gate.bias, SERVO_GATE_INIT)
 
-    @torch.no_grad()
-    def set_gate_bias(self, bias: float) -> None:
-        """Open (or shut) the servo prior by its gate's bias: the gate is softplus(w.h + bias)."""
-        if self.gate is None:
-            raise ValueError("this place head has no servo prior")
-        self.gate.bias.fill_(bias)
-
     def tcp(self, proprio: torch.Tensor) -> torch.Tensor:
         """(B, 3) the TCP position (m) in the normalized proprio."""
         at = int(self.tcp_at)

@@ -29,11 +29,7 @@ def set_servo_gate(checkpoint: str | Path, bias: float) -> float:
     if not math.isfinite(bias):
         raise ValueError(f"bias={bias}: must be finite")
     model, proc = load_checkpoint(checkpoint)
-    place = model.pointer.place if model.pointer is not None else None
-    if place is None or place.gate is None:
-        raise ValueError(f"{checkpoint}: the checkpoint has no servo prior (place_servo)")
-    before = float(place.gate.bias.detach())
-    place.set_gate_bias(bias)
+    before = model.set_servo_gate_bias(bias)
     save_checkpoint(checkpoint, model, proc)
     record = Path(checkpoint) / RECORD
     trained = json.loads(record.read_text())["trained_bias"] if record.exists() else before
