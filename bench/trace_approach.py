@@ -38,6 +38,10 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--oracle-pointer", action="store_true", help="the true target instead")
+    ap.add_argument("--oracle-place", action="store_true",
+                    help="the place head reads the object's true x, y (its z as predicted)")  # fmt: skip
+    ap.add_argument("--oracle-noise", type=float, default=0.0, metavar="M",
+                    help="with --oracle-place: that x, y off by Gaussian noise of M m per chunk")  # fmt: skip
     ap.add_argument("--servo-gate", type=float, default=None, metavar="B",
                     help="set the servo prior's gate bias to B (TargetPlace.gate): how much "
                          "a wider-open prior would change")  # fmt: skip
@@ -66,6 +70,8 @@ def main(argv=None) -> int:
     rows, target = [], {}
     if a.oracle_pointer:
         oracle_pointer(policy, cell, target)
+    if a.oracle_place:
+        oracle_place(policy, cell, target, a.oracle_noise)
     try:
         for i in range(a.episodes):
             spec = make_spec(cell, a.family, i, "held_out", None)
@@ -160,6 +166,32 @@ def oracle_pointer(policy, cell, target: dict) -> None:
         return token, torch.log(attn + 1e-9), reading
 
     policy.predict_chunk, pointer.forward = predict_chunk, forward
+
+
+def oracle_place(policy, cell, target: dict, noise_m: float = 0.0) -> None:
+    """Make `policy`'s place head read the true x, y of `target["obj"]` in `cell`, off by
+    Gaussian noise of `noise_m` (m) drawn anew at every reading."""
+    import torch
+
+    rng = np.random.default_rng(0)
+
+    place = policy.model.pointer.place
+    if place is None:
+        raise SystemExit("--oracle-place: this checkpoint has no place head")
+
+    def forward(content, where, proprio, fine=None):
+        embedding, reading = type(place).forward(place, content, where, proprio, fine)
+        true = reading.place.clone()
+        xy = cell.scene.pose(target["obj"]).pos[:2] + rng.normal(0, noise_m, 2) * (noise_m > 0)
+        true[:, :2] = torch.as_tensor(xy, dtype=true.dtype)
+        d = true - place.tcp(proprio.to(true.device))
+        feat = torch.cat([(d / POS_SCALE_M).clamp(-1, 1), (d / FAR_M).clamp(-3, 3)], -1)
+        return place.embed(feat.to(content.dtype)), PlaceReading(true, d / POS_SCALE_M)
+
+    from vlas_description.ee_action import POS_SCALE_M
+    from vlas_policy.model.pointer import FAR_M, PlaceReading
+
+    place.forward = forward
 
 
 if __name__ == "__main__":

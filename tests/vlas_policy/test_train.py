@@ -181,6 +181,25 @@ def test_recipe_rolls_the_pointer_stage_out_then_trains_on_its_dagger_rows(tmp_p
         RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, dagger_steps=3)
 
 
+def test_recipe_trains_the_fine_place_last_on_its_own_frames(tmp_path):
+    from vlas_policy.train.recipe import RecipeConfig, plan
+
+    rc = RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
+                      dagger_episodes=4, dagger_steps=3, fine_place_steps=6)  # fmt: skip
+    assert rc.final_stage == "robot_fine"
+    for kind in ("robot", "vla"):
+        fine = plan(rc, tmp_path / "data", tmp_path)["vlas" if kind == "robot" else "vla"][-1]
+        assert fine.name == f"{kind}_fine" and fine.steps == 6
+        assert fine.cmd[fine.cmd.index("--from") + 1] == str(tmp_path / f"{kind}_dagger")
+        assert fine.cmd[fine.cmd.index("--data") + 1] == str(tmp_path / "fine_place.npz")
+    no_dagger = RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
+                             fine_place_steps=6)  # fmt: skip
+    fine = plan(no_dagger, tmp_path / "data", tmp_path)["vlas"][-1]
+    assert fine.cmd[fine.cmd.index("--from") + 1] == str(tmp_path / "robot_pointer")
+    with pytest.raises(ValueError, match="fine_place_steps"):
+        RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, fine_place_steps=6)
+
+
 def test_recipe_export_sets_the_servo_gate_it_was_given(tmp_path):
     from vlas_description.robots import load_robot
     from vlas_policy.model.checkpoint import build, load_checkpoint, save_checkpoint

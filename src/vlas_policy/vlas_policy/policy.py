@@ -172,7 +172,7 @@ class VLASPolicy:
         pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)[None]
         tokens = self.model._modal_tokens(pixels, None)[0]
         proprio = self.proc.proprio(obs.proprio)[None]
-        _, log_attn, reading = self.model.pointer(state[None], tokens, proprio)
+        _, log_attn, reading = self.model.pointer(state[None], tokens, proprio, pixels)
         attn = log_attn.exp()[0].float().numpy()
         return attn, None if reading is None else reading.place[0].float().numpy()
 

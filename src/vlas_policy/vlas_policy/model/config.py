@@ -175,6 +175,9 @@ class VLASConfig:
     place_weight: float = 0.0
     # The place offset as a gated prior on the x, y, z action tokens (TargetPlace.prior).
     place_servo: bool = False
+    # The fine place (model/fine_place.py): the place's x, y from the static view's pixels,
+    # trained after the rest (train/fine_place.py). Needs the place head.
+    fine_place: bool = False
 
     def __post_init__(self):
         for name, cls in (("speech", SpeechConfig), ("vision", VisionConfig), ("llm", LLMConfig)):
@@ -208,6 +211,8 @@ class VLASConfig:
             "needs the pointer (pointer_weight > 0) and the TCP in proprio_keep",
         )
         _check(not self.place_servo or self.place_weight > 0, "place_servo", self.place_servo,
+               "needs the place head (place_weight > 0)")  # fmt: skip
+        _check(not self.fine_place or self.place_weight > 0, "fine_place", self.fine_place,
                "needs the place head (place_weight > 0)")  # fmt: skip
         known = [*self.proprio_joints, "tcp"]
         _check(

@@ -34,6 +34,7 @@ from transformers import DynamicCache, LlamaConfig, LlamaForCausalLM
 
 from vlas_policy.action_tokens import action_token_range, decode
 from vlas_policy.model.config import VLASConfig
+from vlas_policy.model.fine_place import FinePlace
 from vlas_policy.model.pointer import SERVO_DIMS, PlaceReading, TargetPlace, TargetPointer
 from vlas_policy.model.vision import VisionTower
 
@@ -126,6 +127,8 @@ class VLASModel(nn.Module):
         self.register_buffer("action_values", values, persistent=False)  # per action id
         if cfg.place_weight > 0:  # the TCP statistics come with the weights
             self.enable_place(cfg.place_weight, [0.0] * 3, [1.0] * 3, cfg.place_servo)
+        if cfg.fine_place:
+            self.enable_fine_place()
         n_cls = len(cfg.vision.pixel_classes or ())
         # the text ids of each pixel class name (-1: padding), set by set_pixel_classes;
         # saved only by grounded models (older checkpoints have none)
@@ -237,6 +240,20 @@ class VLASModel(nn.Module):
             self.pointer.place.add_gate(width)
         self.pointer.place.to(self.device)
         return fresh
+
+    def enable_fine_place(self, grip_at: int = 0, open_above: float = 0.0) -> bool:
+        """Add the fine place (fine_place.py) to the place head, the jaws read from proprio
+        entry `grip_at` (open above the normalized value `open_above`; a loaded checkpoint
+        brings its own); True when a new one was made (to train and calibrate)."""
+        self.cfg.fine_place = True
+        self.cfg.__post_init__()  # the place head it refines
+        if self.pointer.fine is not None:
+            return False
+        v = self.cfg.vision
+        self.pointer.fine = FinePlace(self.cfg.llm.hidden_size, v.image_size, v.token_side,
+                                      grip_at, open_above)  # fmt: skip
+        self.pointer.fine.to(self.device)
+        return True
 
     @torch.no_grad()
     def set_servo_gate_bias(self, bias: float) -> float:
@@ -442,7 +459,8 @@ class VLASModel(nn.Module):
         img, prop = self._modal_tokens(pixels[None], proprio[None], query)
         ptr = reading = None
         if self.pointer is not None:
-            ptr, _, reading = self.pointer(prefix_state[None], img, proprio[None].to(self.device))
+            ptr, _, reading = self.pointer(prefix_state[None], img, proprio[None].to(self.device),
+                                           pixels[None].to(self.device))  # fmt: skip
         emb = self.embed_parts(suffix, img, prop, ptr)
         cond = self._pointer_of(suffix, ptr)
         if cache is None:

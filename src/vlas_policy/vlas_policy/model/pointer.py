@@ -57,19 +57,21 @@ class TargetPointer(nn.Module):
         self.register_buffer("static_cells", static, persistent=False)
 
         self.place: TargetPlace | None = None
+        self.fine = None  # fine_place.FinePlace: the place's x, y to the pixel (with a place)
 
-    def forward(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None):
+    def forward(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None, pixels=None):
         """Also the PlaceReading, or None without a place head (or proprio)."""
         score = (self.k(tokens) * self.q(state)[:, None]).sum(-1) / tokens.shape[-1] ** 0.5
         log_attn = score.float().log_softmax(-1)
-        token, place = self.read(tokens, log_attn.exp(), proprio=proprio)
+        token, place = self.read(tokens, log_attn.exp(), proprio=proprio, pixels=pixels)
         return token, log_attn, place
 
     def read(self, tokens: torch.Tensor, attn: torch.Tensor, where: torch.Tensor | None = None,
-             proprio: torch.Tensor | None = None):  # fmt: skip
+             proprio: torch.Tensor | None = None, pixels: torch.Tensor | None = None):  # fmt: skip
         """The pointer token of (B, T) attention over `tokens` and the PlaceReading (or None);
         `where` (B, 2), the pointed (row, column) in unit coordinates, defaults to the
-        attention's expected cell; `proprio` (B, P), normalized, gives the TCP."""
+        attention's expected cell; `proprio` (B, P), normalized, gives the TCP; `pixels`
+        (B, 3, S, S), the stacked image, lets a fine place refine the place's x, y."""
         content = (attn.to(tokens.dtype)[..., None] * tokens).sum(1)
         where = (attn.float() @ self.coords if where is None else where).to(content.dtype)
         token = self.out(torch.cat([content, where], -1))
@@ -78,7 +80,10 @@ class TargetPointer(nn.Module):
         # attention leaking onto the gripper view (the arm hides the object) would make the
         # polynomial extrapolate: the place stays within the static view it was fitted on
         inside = where.float().clamp(self.static_cells[0], self.static_cells[1])
-        embedding, reading = self.place(content, inside, proprio)
+        fine = None
+        if self.fine is not None and pixels is not None:
+            fine = self.fine(pixels, attn, content)[0], self.fine.jaws_open(proprio)
+        embedding, reading = self.place(content, inside, proprio, fine)
         return token + embedding, reading
 
 
@@ -148,9 +153,16 @@ class TargetPlace(nn.Module):
         self.calib.bias.copy_(w[-1])
         return float((ones @ w - place).norm(dim=1).mean())
 
-    def forward(self, content: torch.Tensor, where: torch.Tensor, proprio: torch.Tensor):
+    def forward(self, content: torch.Tensor, where: torch.Tensor, proprio: torch.Tensor,
+                fine: tuple[torch.Tensor, torch.Tensor] | None = None):  # fmt: skip
+        """`fine`, a fine place's (B, 2) x, y (fine_place.py) and (B,) where to use it,
+        replaces the place's x, y there."""
         with torch.autocast(where.device.type, enabled=False):  # millimetres matter here
             place = self.calib(poly(where.float())) + self.correct(content.float())
+            if fine is not None:
+                xy, use = fine
+                place = torch.cat([torch.where(use[:, None], xy.float(), place[:, :2]),
+                                   place[:, 2:]], 1)  # fmt: skip
         d = place - self.tcp(proprio.to(place.device))
         feat = torch.cat([(d / POS_SCALE_M).clamp(-1, 1), (d / FAR_M).clamp(-3, 3)], -1)
         return self.embed(feat.to(content.dtype)), PlaceReading(place, d / POS_SCALE_M)

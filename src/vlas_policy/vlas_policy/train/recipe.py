@@ -51,6 +51,7 @@ from vlas_policy.train.servo_gate import RECORD, set_servo_gate
 
 RELABEL = "relabel.npz"  # in the recipe's out directory
 GROUNDING = "grounding.npz"
+FINE_PLACE = "fine_place.npz"
 
 
 @dataclass
@@ -79,6 +80,8 @@ class RecipeConfig:
     dagger_share: float = 0.25  # share of each batch from the DAgger rows
     dagger_workers: int = 2  # processes rolling out the DAgger episodes
     dagger_max_steps: int = 120  # steps per rollout episode
+    fine_place_steps: int = 0  # with place_weight: the fine place (train/fine_place.py) last
+    fine_place_scenes: int = 4000  # scenes of its labeled frames
     speech_fraction: float = 0.5
     seed: int = 0
     threads: int = 1  # per branch
@@ -92,7 +95,8 @@ class RecipeConfig:
     def __post_init__(self):
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
                      "ground_steps", "pointer_steps", "batch_size", "ckpt_every",
-                     "dagger_episodes", "dagger_steps"):  # fmt: skip
+                     "dagger_episodes", "dagger_steps", "fine_place_steps",
+                     "fine_place_scenes"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)}: must be >= 0")
         if self.pointer_steps and not (self.goal_steps and self.ground_steps):
@@ -109,15 +113,23 @@ class RecipeConfig:
             self.dagger_steps and not self.pointer_steps
         ):
             raise ValueError("dagger_episodes and dagger_steps go together, with pointer_steps")
+        if self.fine_place_steps and not self.place_weight:
+            raise ValueError("fine_place_steps needs place_weight (the place head it refines)")
 
     @property
     def final_stage(self) -> str:
         """The VLAS stage whose checkpoint the recipe exports."""
-        if self.dagger_steps:
-            return "robot_dagger"
-        return (
-            "robot_pointer" if self.pointer_steps else "robot_goal" if self.goal_steps else "robot"
-        )
+        return f"robot{self.last_suffix}"
+
+    @property
+    def last_suffix(self) -> str:
+        """The last stage of a branch: "" (stage III), or "_goal", "_pointer", "_dagger",
+        "_fine" after it."""
+        for steps, suffix in ((self.fine_place_steps, "_fine"), (self.dagger_steps, "_dagger"),
+                              (self.pointer_steps, "_pointer"), (self.goal_steps, "_goal")):  # fmt: skip
+            if steps:
+                return suffix
+        return ""
 
 
 def finished(out: Path, steps: int) -> bool:
@@ -248,7 +260,18 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
             stages.append(pointer_stage(kind, "pointer", out / f"{kind}_goal", rc.pointer_steps))
         if rc.dagger_steps:
             stages += dagger(kind)
+        if rc.fine_place_steps:
+            stages.append(fine_place(kind))
         return stages
+
+    def fine_place(kind: str) -> Stage:
+        """`<kind>_fine`: the fine place trained on the branch's last stage, all else frozen."""
+        init = out / f"{kind}{'_dagger' if rc.dagger_steps else '_pointer'}"
+        name = f"{kind}_fine"
+        cmd = [sys.executable, "-m", "vlas_policy.train.fine_place", "train", "--from",
+               str(init), "--data", str(out / FINE_PLACE), "--out", str(out / name), "--steps",
+               str(rc.fine_place_steps), "--seed", str(rc.seed), "--threads", str(rc.threads)]  # fmt: skip
+        return Stage(name, cmd, out / name, rc.fine_place_steps)
 
     def pointer_stage(kind: str, suffix: str, init: Path, steps: int, dagger=None) -> Stage:
         """`<kind>_<suffix>`: the pointer stage's training (tower frozen, relabeled rows,
@@ -295,6 +318,9 @@ def prepare_samples(rc: RecipeConfig, data: Path, out: Path) -> None:
         made[RELABEL] = ["vlas_policy.train.relabel", "--data", demos]
         if rc.ground_steps:
             made[GROUNDING] = ["vlas_policy.train.grounding", "build", "--data", demos]
+    if rc.fine_place_steps:
+        made[FINE_PLACE] = ["vlas_policy.train.fine_place", "build", "--scenes",
+                            str(rc.fine_place_scenes)]  # fmt: skip
     for name, args in made.items():
         if not (out / name).exists():
             cmd = [sys.executable, "-m", *args, "--out", str(out / name), "--seed", str(rc.seed)]

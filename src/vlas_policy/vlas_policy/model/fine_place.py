@@ -1,0 +1,110 @@
+"""The fine place: where the pointed object is, to the pixel of the static view.
+
+The place head (pointer.py TargetPlace) reads the target's place from the pointer's
+attention over vision tokens of 8 x 8 pixels of the stacked image each: about 4 cm off in
+closed loop, where a grasp needs 2 (with the true x, y instead of the read ones, 6 of 10
+unseen lift episodes succeed, against 0: src/vlas_policy/README.md, *Fine place*). This head
+looks at the pixels themselves: a small convolutional net over the static half of the
+stacked image gives every pixel a feature, matched against the pointed content (what the
+pointer attends, so the words have already chosen the object), with the pointer's attention
+as a prior; the heatmap's expected pixel, through a cubic map from the static camera's image
+to the table fitted by least squares (a hand-eye calibration from data), plus a correction
+from the pointed content (a cup is grasped at its centre, not at the centroid of the part
+the camera sees), is the object's x, y in base_link. It is trained on the sim's label maps with the rest of the model frozen
+(train/fine_place.py), on objects waiting to be grasped, and it replaces the place head's
+x, y only while the jaws are open (JAWS_OPEN of the full opening, read from the proprio):
+after a grasp the pointed place is a tray, a region of the table or a block to stack on,
+which the place head was trained on and this head was not.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from vlas_policy.model.pointer import POLY_POWERS, poly, unit_coords
+
+PRIOR_FLOOR = 1e-4  # the pointer's attention as a log prior, floored: a token it missed
+JAWS_OPEN = 0.8  # share of the full opening above which the jaws count as open
+# The reading's window around the heatmap's peak, in pixels of the static half (whose rows
+# are two of the view's): 5 x 9, an object and its rim, not its neighbours.
+PEAK_ROWS, PEAK_COLS = 2, 4
+
+
+class FinePlace(nn.Module):
+    """(B, 3, S, S) stacked pixels (normalized), (B, T) pointer attention, (B, width) pointed
+    content -> (B, 2) x, y (m, base_link) and (B, S/2 * S) log heatmap over the static half.
+
+    `grip_at` is the gripper's index in the proprio and `open_above` the normalized proprio
+    value above which its jaws are open (`jaws_open`); both are saved with the weights."""
+
+    def __init__(self, width: int, image_size: int, token_side: int, grip_at: int = 0,
+                 open_above: float = 0.0, channels: int = 16):  # fmt: skip
+        super().__init__()
+        c = channels
+        self.net = nn.Sequential(
+            nn.Conv2d(3, c, 3, padding=1), nn.GELU(),
+            nn.Conv2d(c, c, 3, padding=1), nn.GELU(),
+            nn.Conv2d(c, c, 3, padding=2, dilation=2), nn.GELU(),
+            nn.Conv2d(c, c, 1),
+        )  # fmt: skip
+        self.query = nn.Linear(width, c)
+        self.prior_scale = nn.Parameter(torch.tensor(1.0))
+        self.calib = nn.Linear(len(POLY_POWERS), 2)
+        self.correct = nn.Linear(width, 2)  # from the pointed content: its kind, its height
+        nn.init.zeros_(self.correct.weight)
+        nn.init.zeros_(self.correct.bias)
+        self.half, self.side, self.token_px = image_size // 2, token_side, image_size // token_side
+        rows, cols = torch.meshgrid(torch.arange(self.half), torch.arange(image_size),
+                                    indexing="ij")  # fmt: skip
+        pix = torch.stack([rows, cols], -1).reshape(-1, 2).float()
+        # pixel (row, column) of the static half in [-1, 1], row-major
+        coords = torch.stack(
+            [unit_coords(pix[:, 0], self.half), unit_coords(pix[:, 1], image_size)], -1
+        )
+        self.register_buffer("coords", coords, persistent=False)
+        window = torch.tensor([PEAK_ROWS * 2 / (self.half - 1), PEAK_COLS * 2 / (image_size - 1)])
+        self.register_buffer("window", window + 1e-6, persistent=False)  # in those units
+        self.register_buffer("grip_at", torch.tensor(int(grip_at)))
+        self.register_buffer("open_above", torch.tensor(float(open_above)))
+
+    def jaws_open(self, proprio: torch.Tensor) -> torch.Tensor:
+        """(B,) bool: whether the (B, P) normalized proprio has the jaws open."""
+        return proprio[:, int(self.grip_at)].float() > self.open_above
+
+    def heatmap(self, pixels: torch.Tensor, attn: torch.Tensor, content: torch.Tensor):
+        """(B, S/2 * S) log softmax over the static half's pixels."""
+        with torch.autocast(pixels.device.type, enabled=False):
+            feat = self.net(pixels[:, :, : self.half].float())
+            q = self.query(content.float())
+            logits = torch.einsum("bchw,bc->bhw", feat, q) / q.shape[-1] ** 0.5
+            n_static = self.side // 2 * self.side
+            prior = attn[:, :n_static].float().reshape(-1, self.side // 2, self.side)
+            prior = prior.repeat_interleave(self.token_px, 1).repeat_interleave(self.token_px, 2)
+            logits = logits + self.prior_scale * torch.log(prior + PRIOR_FLOOR)
+            return logits.flatten(1).log_softmax(-1)
+
+    def where(self, log_heat: torch.Tensor) -> torch.Tensor:
+        """(B, 2) the heatmap's expected pixel (row, column) in [-1, 1], within a window
+        around its peak: where the pointer is unsure between two objects of one kind, the
+        heat has two modes, and their mean would be neither object."""
+        heat = log_heat.exp()
+        peak = self.coords[heat.argmax(1)]  # (B, 2)
+        local = heat * ((self.coords[None] - peak[:, None]).abs() <= self.window).all(-1)
+        return (local / local.sum(1, keepdim=True)) @ self.coords
+
+    def forward(self, pixels, attn, content) -> tuple[torch.Tensor, torch.Tensor]:
+        log_heat = self.heatmap(pixels, attn, content)
+        with torch.autocast(pixels.device.type, enabled=False):
+            xy = self.calib(poly(self.where(log_heat))) + self.correct(content.float())
+            return xy, log_heat
+
+    @torch.no_grad()
+    def calibrate(self, where: torch.Tensor, xy: torch.Tensor) -> float:
+        """Least-squares fit of the cubic map to (N, 2) pixels ([-1, 1]) and their (N, 2)
+        x, y (m); returns the fit's mean distance error (m)."""
+        feats = torch.cat([poly(where.float()), torch.ones(len(where), 1)], 1).double()
+        w = torch.linalg.lstsq(feats, xy.double()).solution
+        self.calib.weight.copy_(w[:-1].T.float())
+        self.calib.bias.copy_(w[-1].float())
+        return float((feats @ w - xy.double()).norm(dim=1).mean())

@@ -1,0 +1,314 @@
+"""Train the fine place (model/fine_place.py) of a VLAS checkpoint on labeled sim frames.
+
+    python -m vlas_policy.train.fine_place build --out data/fine_place.npz --scenes 3000
+    python -m vlas_policy.train.fine_place train --from src/vlas_policy/checkpoints/default \\
+        --data data/fine_place.npz --out runs/fine_place --steps 3000
+
+`build` renders scenes the generator could draw (training seeds, every family's scene
+sampling): per scene its home frame and frames on the way to random objects (the expert's
+first 1 to `--max-steps` steps of lifting one, stepped kinematically: the objects stay
+put), each as the stacked image at the model's resolution with the static view's label map,
+and every object's x, y. `train` keeps the whole model frozen and trains only the head:
+given the pointer's attention on an object (its true share per token, blurred with noise
+as the trained pointer's is) and the content the tower's tokens give under it, the heatmap
+over the static half is matched to the object's pixels (cross-entropy) and the x, y read
+from it to the object's (smooth L1 in cm: where the arm hides part of the object, the
+centroid of what shows is not its centre). The cubic map from pixel to table is fitted
+first, by least squares on the objects' pixel centroids in the home frames (where the arm
+hides none), and kept. The scenes of a fixed share of the frames are held
+out for the x, y error, which is printed beside the error of the same map read from the
+token shares alone (what the place head's resolution allows).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from vlas_policy.model.vision import normalize_image, stacked_image
+
+HELD_SHARE = 0.05  # of the scenes: their frames score the head
+MIN_PIXELS = 2  # of the static view: an object showing fewer is no sample
+XY_UNIT_M = 0.01  # the x, y loss is smooth L1 in centimetres
+
+
+def build_frames(scenes: int, robot: str, previews: int, max_steps: int, size: int,
+                 seed: int = 0, progress: bool = True) -> dict:  # fmt: skip
+    """`scenes` scenes' home frames plus `previews` frames each towards random objects:
+    stacked images (N, size, size, 3), static label maps (N, H, W), scene index (N,) and per
+    scene every PIXEL_CLASSES object's x, y (S, C, 2; NaN: not in the scene)."""
+    from sim_bridge.cell import SimCell
+    from sim_bridge.scene import PIXEL_CLASSES
+    from sim_bridge.tasks import FAMILIES, TaskSamplingError
+
+    from vlas_policy.data.record import quiet_native_output
+    from vlas_policy.train.dagger import TRAIN_SEED_RANGE
+    from vlas_policy.train.relabel import expert_chunk
+
+    rng = np.random.default_rng([seed, 53])
+    out: dict[str, list] = {"image": [], "labels": [], "scene": [], "xy": []}
+    with quiet_native_output():
+        cell = SimCell(robot, camera_size=(size, size))
+    try:
+
+        def grab():
+            obs = cell.observe(images=True)
+            _, bodies = cell.world.render_segmented("static")
+            out["image"].append(stacked_image(obs.static_rgb, obs.gripper_rgb, size))
+            out["labels"].append(cell.scene.label_map(bodies))
+            out["scene"].append(len(out["xy"]))
+
+        for _ in tqdm(range(scenes), desc="fine place frames", disable=not progress):
+            try:
+                cell.reset(
+                    seed=int(rng.integers(TRAIN_SEED_RANGE)), family=str(rng.choice(FAMILIES))
+                )
+            except TaskSamplingError:
+                continue
+            names = cell.scene.object_names()
+            xy = np.full((len(PIXEL_CLASSES), 2), np.nan, np.float32)
+            for n in names:
+                xy[PIXEL_CLASSES.index(n)] = cell.scene.pose(n).pos[:2]
+            grab()
+            for _ in range(previews):
+                expert_chunk(cell, str(rng.choice(names)), int(rng.integers(1, max_steps + 1)))
+                grab()
+            out["xy"].append(xy)
+    finally:
+        cell.close()
+    return {k: np.stack(v) for k, v in out.items()}
+
+
+def static_masks(labels: np.ndarray, half: int, width: int) -> np.ndarray:
+    """(N, H, W) label maps -> (N, C, half, width) float32: each class's share of the pixels
+    of every pixel of the static half of the stacked image (area resize)."""
+    from sim_bridge.scene import PIXEL_CLASSES
+
+    n, h, w = labels.shape
+    if h % half or w % width:
+        raise ValueError(f"label maps {h}x{w} do not tile the {half}x{width} static half")
+    onehot = (
+        labels[:, None] == np.arange(len(PIXEL_CLASSES), dtype=labels.dtype)[None, :, None, None]
+    )
+    a, b = h // half, w // width
+    return onehot.reshape(n, len(PIXEL_CLASSES), half, a, width, b).mean((3, 5), dtype=np.float32)
+
+
+def token_shares(mask: torch.Tensor, side: int, n_tokens: int) -> torch.Tensor:
+    """(B, half, width) masks -> (B, n_tokens) the share of each static token (0 elsewhere)."""
+    b, half, width = mask.shape
+    px = width // side
+    cells = mask.reshape(b, half // px, px, side, px).sum((2, 4)).reshape(b, -1)
+    out = torch.zeros(b, n_tokens)
+    out[:, : cells.shape[1]] = cells / cells.sum(1, keepdim=True).clamp_min(1e-9)
+    return out
+
+
+def centroids(mask: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
+    """(B, half, width) masks -> (B, 2) their pixel centroid in the head's [-1, 1] units."""
+    w = mask.flatten(1)
+    return (w / w.sum(1, keepdim=True)) @ coords
+
+
+def jaws_reading(cfg, stats) -> tuple[int, float]:
+    """The gripper's index in the proprio and the normalized value above which the jaws are
+    open (fine_place.JAWS_OPEN of the robot's full opening)."""
+    from vlas_description.robots import load_robot
+
+    from vlas_policy.model.fine_place import JAWS_OPEN
+
+    robot = load_robot(cfg.robot)
+    name = robot.gripper_joint
+    if name not in cfg.proprio_joints or (
+        cfg.proprio_keep is not None and name not in cfg.proprio_keep
+    ):
+        raise SystemExit(f"the network does not see the gripper ({name}) in its proprio")
+    at = cfg.proprio_joints.index(name)
+    threshold = robot.gripper_closed + JAWS_OPEN * (robot.gripper_open - robot.gripper_closed)
+    return at, (threshold - stats.proprio_mean[at]) / stats.proprio_std[at]
+
+
+def train_fine_place(args) -> dict:
+    from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
+    from vlas_policy.model.pointer import poly
+    from vlas_policy.train.loop import TrainConfig, load_resume, lr_at, plot_losses, save_resume
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    model, proc = load_checkpoint(args.src)
+    if model.pointer is None or model.pointer.place is None:
+        raise SystemExit(f"{args.src} has no place head to refine (place_weight)")
+    fresh = model.enable_fine_place(*jaws_reading(model.cfg, proc.stats))
+    fine, vcfg = model.pointer.fine, model.cfg.vision
+    half, size = vcfg.image_size // 2, vcfg.image_size
+    with np.load(args.data) as f:
+        d = {k: f[k] for k in f.files}
+    if d["image"].shape[1] != size:
+        raise SystemExit(f"{args.data}: frames of {d['image'].shape[1]} px, the model takes {size}")
+    n_cls = int(d["xy"].shape[1])
+    counts = np.stack([np.bincount(lab.ravel(), minlength=n_cls) for lab in d["labels"]])
+    frame, cls = np.nonzero(counts >= MIN_PIXELS)
+    keep = np.isfinite(d["xy"][d["scene"][frame], cls]).all(1)  # the tray has no x, y here
+    frame, cls = frame[keep], cls[keep]
+    scene = d["scene"][frame]
+    held = np.random.default_rng([args.seed, 5]).random(int(scene.max()) + 1) < HELD_SHARE
+    is_held = held[scene]
+    xy = torch.from_numpy(d["xy"][scene, cls])
+    home = np.r_[True, d["scene"][1:] != d["scene"][:-1]][frame]  # the first frame of a scene
+
+    def sample_masks(idx):
+        return torch.from_numpy(static_masks(d["labels"][frame[idx]], half, size)[
+            np.arange(len(idx)), cls[idx]])  # fmt: skip
+
+    if fresh:
+        fit = np.flatnonzero(home & ~is_held)
+        where = torch.cat([centroids(sample_masks(fit[i : i + 512]), fine.coords)
+                           for i in range(0, len(fit), 512)])  # fmt: skip
+        err = fine.calibrate(where, xy[fit])
+        print(f"pixel-to-table map fitted on {len(fit)} home-frame objects: mean error {err:.4f} m")
+
+    model.requires_grad_(False)
+    fine.requires_grad_(True)
+    fine.calib.requires_grad_(False)  # the map stays the least-squares fit
+    trained = [p for p in fine.parameters() if p.requires_grad]
+
+    def batch(idx, rng):
+        """Pixels, the noisy pointer attention, the pointed content, the target heatmap."""
+        pixels = torch.stack([normalize_image(d["image"][frame[i]]) for i in idx])
+        mask = sample_masks(idx)
+        shares = token_shares(mask, vcfg.token_side, vcfg.n_tokens)
+        mix = torch.from_numpy(rng.uniform(0, args.attn_noise, (len(idx), 1))).float()
+        noise = torch.from_numpy(rng.normal(0, 2, shares.shape)).float().softmax(-1)
+        attn = (1 - mix) * shares + mix * noise
+        with torch.no_grad():
+            tokens = model._modal_tokens(pixels, None)[0]
+            content = (attn[..., None] * tokens).sum(1)
+        target = mask.flatten(1) / mask.flatten(1).sum(1, keepdim=True)
+        return pixels, attn, content, target, shares
+
+    opt = torch.optim.AdamW(trained, lr=args.lr, weight_decay=0.0)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "fine_place_config.json").write_text(json.dumps(
+        {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}, indent=2))  # fmt: skip
+    start, log = load_resume(out, fine, opt)
+    train_idx, held_idx = np.flatnonzero(~is_held), np.flatnonzero(is_held)
+
+    @torch.no_grad()
+    def evaluate():
+        if not len(held_idx):
+            return {}
+        fine.eval()
+        rng = np.random.default_rng([args.seed, 9])
+        errs, coarse, loss = [], [], 0.0
+        for i in range(0, len(held_idx), 256):
+            idx = held_idx[i : i + 256]
+            pixels, attn, content, target, shares = batch(idx, rng)
+            got, log_heat = fine(pixels, attn, content)
+            xy_loss = F.smooth_l1_loss((got - xy[idx]) / XY_UNIT_M, torch.zeros_like(got),
+                                       reduction="none").mean(1)  # fmt: skip
+            loss += float((-(target * log_heat).sum(1) + args.xy_weight * xy_loss).sum())
+            errs.append((got - xy[idx]).norm(dim=1))
+            where = shares @ model.pointer.coords  # the expected token cell, as the place head
+            coarse.append((fine.calib(poly(tokens_to_pixels(where, vcfg))) - xy[idx]).norm(dim=1))
+        fine.train()
+        errs, coarse = torch.cat(errs), torch.cat(coarse)
+        return {"val_loss": loss / max(1, len(held_idx)), "val_xy_err": float(errs.mean()),
+                "val_xy_err_median": float(errs.median()),
+                "val_within_2cm": float((errs < 0.02).float().mean()),
+                "val_token_xy_err": float(coarse.mean())}  # fmt: skip
+
+    t0 = time.monotonic()
+    schedule = TrainConfig(stage="robot", out_dir=str(out), steps=args.steps, lr=args.lr)
+    fine.train()
+    for step in tqdm(range(start, args.steps), initial=start, total=args.steps, desc="fine place"):
+        lr = lr_at(step, schedule)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        rng = np.random.default_rng([args.seed, step])
+        idx = rng.choice(train_idx, args.batch_size)
+        pixels, attn, content, target, _ = batch(idx, rng)
+        got, log_heat = fine(pixels, attn, content)
+        heat_loss = -(target * log_heat).sum(1).mean()
+        xy_loss = F.smooth_l1_loss((got - xy[idx]) / XY_UNIT_M, torch.zeros_like(got))
+        loss = heat_loss + args.xy_weight * xy_loss
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(trained, 1.0)
+        opt.step()
+        rec = {"step": step + 1, "loss": float(loss.detach()), "lr": lr,
+               "heat_loss": float(heat_loss.detach()), "xy_loss": float(xy_loss.detach())}  # fmt: skip
+        if (step + 1) % args.eval_every == 0 or step + 1 == args.steps:
+            rec.update(evaluate())
+        log.append(rec)
+        if (step + 1) % args.ckpt_every == 0 or step + 1 == args.steps:
+            save_resume(out, fine, opt, log, step + 1)
+            plot_losses(log, out / "fine_place_loss.png", "fine place")
+    save_checkpoint(out, model, proc)
+    plot_losses(log, out / "fine_place_loss.png", "fine place")
+    last = {**log[-1], "wall_s_this_run": time.monotonic() - t0,
+            "train_samples": int(len(train_idx)), "held_samples": int(len(held_idx))}  # fmt: skip
+    print(json.dumps(last))
+    return last
+
+
+def tokens_to_pixels(where: torch.Tensor, vcfg) -> torch.Tensor:
+    """(B, 2) a token cell in the pointer's [-1, 1] units -> the pixel it centres on in the
+    fine place's [-1, 1] units (static half: rows half the image, columns all of it)."""
+    side, px, half = vcfg.token_side, vcfg.image_size // vcfg.token_side, vcfg.image_size // 2
+    cell = (where + 1) / 2 * (side - 1)  # token row, column
+    pixel = cell * px + (px - 1) / 2
+    return torch.stack([pixel[:, 0] / (half - 1), pixel[:, 1] / (vcfg.image_size - 1)], 1) * 2 - 1
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    b = sub.add_parser("build", help="render labeled frames of training scenes")
+    b.add_argument("--out", type=Path, required=True)
+    b.add_argument("--scenes", type=int, default=3000)
+    b.add_argument("--robot", default="ur5")
+    b.add_argument("--previews", type=int, default=5, help="frames on the way per scene")
+    b.add_argument("--max-steps", type=int, default=25, help="expert steps of a preview, at most")
+    b.add_argument("--image-size", type=int, default=64, help="the model's stacked image side")
+    b.add_argument("--seed", type=int, default=0)
+    t = sub.add_parser("train", help="train the checkpoint's fine place on the frames")
+    t.add_argument("--from", dest="src", required=True, help="VLAS checkpoint with a place head")
+    t.add_argument("--data", type=Path, required=True)
+    t.add_argument("--out", required=True)
+    t.add_argument("--steps", type=int, default=3000)
+    t.add_argument("--batch-size", type=int, default=64)
+    t.add_argument("--lr", type=float, default=2e-3)
+    t.add_argument("--xy-weight", type=float, default=1.0,
+                   help="weight of the x, y loss (smooth L1 in cm) beside the heatmap's")  # fmt: skip
+    t.add_argument("--attn-noise", type=float, default=0.3,
+                   help="the pointer attention given: the true shares mixed with up to this "
+                        "share of random attention")  # fmt: skip
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--eval-every", type=int, default=500)
+    t.add_argument("--ckpt-every", type=int, default=250)
+    a = ap.parse_args(argv)
+    if a.cmd == "build":
+        from vlas_policy.train.relabel import save
+
+        frames = build_frames(a.scenes, a.robot, a.previews, a.max_steps, a.image_size, a.seed)
+        save(frames, a.out)
+        print(f"fine place: {len(frames['image'])} frames of {len(frames['xy'])} scenes -> {a.out}")
+    else:
+        train_fine_place(a)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

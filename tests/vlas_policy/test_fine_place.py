@@ -1,0 +1,156 @@
+"""The fine place: its map from pixel to table, where it may replace the place head's x, y,
+its targets, and a short training run on frames of the real sim."""
+
+from __future__ import annotations
+
+import json
+from argparse import Namespace
+
+import numpy as np
+import pytest
+import torch
+from sim_bridge.scene import PIXEL_CLASSES
+from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
+from vlas_policy.model.fine_place import FinePlace
+from vlas_policy.model.pointer import TargetPlace, poly
+from vlas_policy.train import fine_place as fp
+from vlas_policy.train.relabel import save
+
+
+def tiny_placed_model():
+    """A small random VLAS model of the UR5's proprio with a pointer and its place head."""
+    from vlas_description.robots import load_robot
+    from vlas_policy.model.checkpoint import build
+    from vlas_policy.model.config import LLMConfig, VisionConfig, VLASConfig
+    from vlas_policy.model.processor import MARKERS, NormStats
+    from vlas_policy.model.tokenizer import TextTokenizer
+
+    tok = TextTokenizer.train(["pick up the red block", *MARKERS], vocab_size=200)
+    cfg = VLASConfig(
+        llm=LLMConfig(hidden_size=64, num_layers=2, num_heads=2, intermediate_size=128),
+        vision=VisionConfig(hidden_size=32, num_layers=1, num_heads=2, intermediate_size=64),
+        proprio_joints=list(load_robot("ur5").joint_names), pointer_weight=1.0, place_weight=1.0,
+    )  # fmt: skip
+    return build(cfg, tok, NormStats.identity(cfg.proprio_dim), seed=4)
+
+
+def test_calibration_recovers_a_cubic_camera_map():
+    head = FinePlace(width=16, image_size=64, token_side=8)
+    where = torch.rand(300, 2) * 2 - 1
+    r, c = where[:, 0], where[:, 1]
+    xy = torch.stack([0.5 + 0.2 * r + 0.03 * r**3, 0.3 * c - 0.05 * r * c], 1)
+    assert head.calibrate(where, xy) < 1e-5
+    torch.testing.assert_close(head.calib(poly(where)), xy, atol=1e-5, rtol=0)
+
+
+def test_place_takes_the_fine_xy_only_while_the_jaws_are_open():
+    place = TargetPlace(width=8, tcp_at=0, tcp_mean=[0.0] * 3, tcp_std=[1.0] * 3)
+    with torch.no_grad():  # the place head reads (0.5, 0.0, 0.1) m wherever it looks
+        place.calib.weight.zero_()
+        place.calib.bias.copy_(torch.tensor([0.5, 0.0, 0.1]))
+    head = FinePlace(width=8, image_size=64, token_side=8, grip_at=3, open_above=0.2)
+    proprio = torch.zeros(2, 4)
+    proprio[:, 3] = torch.tensor([0.5, -1.0])  # jaws open, then closed on something
+    content, where = torch.zeros(2, 8), torch.zeros(2, 2)
+    fine = torch.tensor([[0.52, 0.01], [0.3, 0.2]])
+    _, reading = place(content, where, proprio, (fine, head.jaws_open(proprio)))
+    torch.testing.assert_close(reading.place[0], torch.tensor([0.52, 0.01, 0.1]))
+    torch.testing.assert_close(reading.place[1], torch.tensor([0.5, 0.0, 0.1]))  # closed: kept
+    torch.testing.assert_close(reading.offset[0], (reading.place[0] - proprio[0, :3]) / 0.02)
+
+
+def test_reading_takes_the_peak_mode_not_the_mean_of_two():
+    head = FinePlace(width=8, image_size=64, token_side=8)
+    heat = torch.zeros(1, 32, 64)
+    heat[0, 10, 20:22] = 0.3  # one object, a little stronger
+    heat[0, 25, 50] = 0.4  # another of its kind, across the view
+    log_heat = torch.log(heat.flatten(1) / heat.sum() + 1e-12)
+    row, col = head.where(log_heat)[0]  # the single strongest pixel
+    assert (float(row), float(col)) == pytest.approx((25 / 31 * 2 - 1, 50 / 63 * 2 - 1), abs=1e-4)
+    heat[0, 25, 50] = 0.2
+    row, col = head.where(torch.log(heat.flatten(1) / heat.sum() + 1e-12))[0]
+    # both pixels of the first object, nothing of the other
+    assert (float(row), float(col)) == pytest.approx((10 / 31 * 2 - 1, 20.5 / 63 * 2 - 1), abs=1e-4)
+
+
+def test_masks_shares_and_centroid_say_where_the_object_is():
+    labels = np.zeros((1, 64, 64), np.uint8)
+    red = PIXEL_CLASSES.index("red block")
+    labels[0, 16:20, 40:44] = red  # rows 8..9 of the static half, columns 40..43
+    mask = torch.from_numpy(fp.static_masks(labels, 32, 64)[:, red])
+    assert mask.shape == (1, 32, 64) and float(mask.sum()) == pytest.approx(16 / 2)
+    shares = fp.token_shares(mask, side=8, n_tokens=64)
+    assert float(shares[0, 1 * 8 + 5]) == pytest.approx(1.0)  # token row 1, column 5
+    head = FinePlace(width=16, image_size=64, token_side=8)
+    row, col = fp.centroids(mask, head.coords)[0]
+    assert float(row) == pytest.approx(8.5 / 31 * 2 - 1) and float(col) == pytest.approx(
+        41.5 / 63 * 2 - 1
+    )
+    # the token's centre pixel is where the token-level reading puts it
+    from vlas_policy.model.config import VisionConfig
+
+    cell = torch.tensor([[1.0, 5.0]]) / 7 * 2 - 1
+    px = fp.tokens_to_pixels(cell, VisionConfig(token_pool=1))[0]  # 8 x 8 tokens
+    assert float(px[0]) == pytest.approx(11.5 / 31 * 2 - 1) and float(px[1]) == pytest.approx(
+        43.5 / 63 * 2 - 1
+    )
+
+
+@pytest.fixture(scope="module")
+def frames(tmp_path_factory):
+    path = tmp_path_factory.mktemp("fine") / "frames.npz"
+    data = fp.build_frames(scenes=24, robot="ur5", previews=2, max_steps=20, size=64, seed=3,
+                        progress=False)  # fmt: skip
+    save(data, path)
+    return path, data
+
+
+def test_frames_are_stacked_images_with_label_maps_and_object_places(frames):
+    _, d = frames
+    n = len(d["image"])
+    assert d["image"].shape == (n, 64, 64, 3) and d["labels"].shape == (n, 64, 64)
+    assert n == 3 * len(d["xy"]) and d["scene"].max() == len(d["xy"]) - 1
+    in_scene = np.isfinite(d["xy"][:, :, 0])
+    assert in_scene.sum(1).min() >= 4  # every scene has objects, each with its x, y
+    assert not in_scene[:, PIXEL_CLASSES.index("other")].any()
+    seen = {int(c) for c in np.unique(d["labels"][0])} - {0, PIXEL_CLASSES.index("tray")}
+    assert seen and seen <= set(np.flatnonzero(in_scene[0]))
+
+
+def test_training_sharpens_the_heatmap_and_saves_a_checkpoint_that_uses_it(frames, tmp_path):
+    path, d = frames
+    model, proc = tiny_placed_model()
+    save_checkpoint(tmp_path / "src", model.eval(), proc)
+    args = Namespace(src=str(tmp_path / "src"), data=path, out=str(tmp_path / "fine"), steps=100,
+                     batch_size=16, lr=3e-3, xy_weight=1.0, attn_noise=0.3, seed=0, threads=1,
+                     eval_every=100, ckpt_every=50)  # fmt: skip
+    last = fp.train_fine_place(args)
+    log = json.loads((tmp_path / "fine" / "resume" / "progress.json").read_text())["log"]
+    for key, drop in (("heat_loss", 0.85), ("xy_loss", 0.9)):
+        first, end = (np.mean([r[key] for r in part]) for part in (log[:10], log[-10:]))
+        assert end < drop * first, (key, first, end)
+    assert last["train_samples"] > 100
+    again, proc2 = load_checkpoint(tmp_path / "fine")
+    assert again.cfg.fine_place and again.pointer.fine is not None
+    fine = again.pointer.fine  # its map, fitted on the home frames, puts objects on the table
+    objs = [c for c in np.unique(d["labels"][0]) if np.isfinite(d["xy"][0, c]).all()]
+    mask = torch.from_numpy(fp.static_masks(d["labels"][:1], 32, 64)[0, objs])
+    with torch.no_grad():
+        got = fine.calib(poly(fp.centroids(mask, fine.coords)))
+    assert float((got - torch.from_numpy(d["xy"][0, objs])).norm(dim=1).max()) < 0.03
+    # the place head's x, y now comes from the pixels where they agree, else as before
+    pix = torch.from_numpy(d["image"][0]).permute(2, 0, 1).float() / 255  # any pixels will do
+    prop = proc2.proprio(np.random.default_rng(1).standard_normal(again.cfg.proprio_dim))
+    state = again.prefill(proc2.prefix("pick up the red block"))[2]
+    tokens = again._modal_tokens(pix[None], None)[0]
+    with torch.no_grad():
+        _, _, with_fine = again.pointer(state[None], tokens, prop[None], pix[None])
+        _, _, without = again.pointer(state[None], tokens, prop[None])
+    torch.testing.assert_close(with_fine.place[:, 2], without.place[:, 2])
+    assert int(fine.grip_at) == again.cfg.proprio_joints.index("gripper_finger_joint")
+    chunk, _ = again.decode_chunk(proc2.suffix(), pix, prop, 5, proc2.status_ids,
+                                  prefix=proc2.prefix("pick up the red block"))  # fmt: skip
+    assert chunk.shape == (5, 7)
+    # resuming a finished run trains nothing more and writes the same weights
+    again_last = fp.train_fine_place(args)
+    assert again_last["step"] == 100
