@@ -59,6 +59,20 @@ def test_place_takes_the_fine_xy_only_while_the_jaws_are_open():
     torch.testing.assert_close(reading.offset[0], (reading.place[0] - proprio[0, :3]) / 0.02)
 
 
+def test_hold_keeps_the_reading_from_afar_until_the_jaws_close():
+    from vlas_policy.model.fine_place import HOLD_M, PlaceHold
+
+    hold, obj = PlaceHold(), torch.tensor([[0.5, 0.1]])
+    opened, closed = torch.tensor([True]), torch.tensor([False])
+    far, near = torch.tensor([[0.5 + 2 * HOLD_M, 0.1, 0.2]]), torch.tensor([[0.51, 0.1, 0.05]])
+    assert torch.equal(hold(obj, far, opened), obj)
+    moved = torch.tensor([[0.53, 0.12]])  # what shows past the arm over the object
+    assert torch.equal(hold(moved, near, opened), obj)  # held
+    assert torch.equal(hold(moved, far, opened), moved)  # from afar: refreshed
+    assert torch.equal(hold(obj, near, closed), obj)  # a grasp (or a miss) lets it go
+    assert torch.equal(hold(moved, near, opened), moved)  # reopened near it: the live reading
+
+
 def test_reading_takes_the_peak_mode_not_the_mean_of_two():
     head = FinePlace(width=8, image_size=64, token_side=8)
     heat = torch.zeros(1, 32, 64)

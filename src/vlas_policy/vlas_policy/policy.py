@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from vlas_policy.model.checkpoint import load_checkpoint
+from vlas_policy.model.fine_place import PlaceHold
 from vlas_policy.model.modeling import VLASModel
 from vlas_policy.model.processor import VLASProcessor
 from vlas_policy.model.speech_encoder import SpeechEncoder
@@ -89,6 +90,7 @@ class VLASPolicy:
         self._cache = None
         self._prefix_len = 0
         self._prefix_state = None
+        self._hold = PlaceHold()  # the fine place's reading, per instruction
         self.stopped = False
 
     @property
@@ -115,6 +117,7 @@ class VLASPolicy:
         """Knowledge that arrived after the instruction: rebuild the prefix, keep the speech."""
         self._knowledge = knowledge or ""
         self._prefix = self._cache = None
+        self._hold = PlaceHold()  # the pointer may pick another object now
         self.queue.clear()
 
     def _speech_states(self) -> np.ndarray | None:
@@ -154,6 +157,7 @@ class VLASPolicy:
             prefix_len=self._prefix_len,
             prefix=prefix,
             prefix_state=self._prefix_state if self.prefix_cache else None,
+            place_hold=self._hold,
         )
         stop = stop and self.r == self.model.cfg.chunk_size
         self.stopped = self.stopped or stop
@@ -172,7 +176,7 @@ class VLASPolicy:
         pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)[None]
         tokens = self.model._modal_tokens(pixels, None)[0]
         proprio = self.proc.proprio(obs.proprio)[None]
-        _, log_attn, reading = self.model.pointer(state[None], tokens, proprio, pixels)
+        _, log_attn, reading = self.model.pointer(state[None], tokens, proprio, pixels, self._hold)
         attn = log_attn.exp()[0].float().numpy()
         return attn, None if reading is None else reading.place[0].float().numpy()
 

@@ -29,6 +29,7 @@ JAWS_OPEN = 0.8  # share of the full opening above which the jaws count as open
 # The reading's window around the heatmap's peak, in pixels of the static half (whose rows
 # are two of the view's): 5 x 9, an object and its rim, not its neighbours.
 PEAK_ROWS, PEAK_COLS = 2, 4
+HOLD_M = 0.08  # m: a TCP nearer than this to the held place no longer refreshes it
 
 
 class FinePlace(nn.Module):
@@ -108,3 +109,25 @@ class FinePlace(nn.Module):
         self.calib.weight.copy_(w[:-1].T.float())
         self.calib.bias.copy_(w[-1].float())
         return float((feats @ w - xy.double()).norm(dim=1).mean())
+
+
+class PlaceHold:
+    """One instruction's fine place, held while the arm is near it.
+
+    The static camera sees the object past the arm until the gripper is over it; from then
+    the part that shows, and the reading with it, moves with the arm, so the arm chased its
+    own shadow and hovered 1 to 2 cm off, never descending (src/vlas_policy/README.md, *Fine
+    place*). The objects stay put until the gripper acts on them, so the reading taken while
+    the TCP was HOLD_M or more away is held while it is nearer; closing the jaws (a grasp, or
+    a miss that may have moved the object) lets it go. Inference only, batch of one."""
+
+    def __init__(self):
+        self.xy: torch.Tensor | None = None
+
+    def __call__(self, xy: torch.Tensor, tcp: torch.Tensor, jaws_open: torch.Tensor):
+        """(1, 2) the fine reading, (1, >= 2) the TCP (m), (1,) bool -> the x, y to use."""
+        if not bool(jaws_open[0]):
+            self.xy = None
+        elif self.xy is None or float((tcp[0, :2] - self.xy[0]).norm()) >= HOLD_M:
+            self.xy = xy.detach().clone()
+        return xy if self.xy is None else self.xy

@@ -444,11 +444,13 @@ class VLASModel(nn.Module):
         prefix_len: int = 0,
         prefix: list[Part] | None = None,
         prefix_state: torch.Tensor | None = None,
+        place_hold=None,
     ) -> tuple[np.ndarray, bool]:
         """Greedy decode of steps*7 action tokens (constrained to the action range), then the
         status token (constrained to {continue, stop}). With `cache`, the prefix KV is reused
         (cropped back to `prefix_len` first); without, `prefix` is run again. The pointer
-        needs `prefix_state` (prefill's) with the cache."""
+        needs `prefix_state` (prefill's) with the cache; `place_hold` (fine_place.PlaceHold)
+        holds a fine place's reading across the chunks of one instruction."""
         if self.cfg.vision.instruction_gate and prefix is None:
             raise ValueError("the instruction gate needs the prefix parts")
         if self.pointer is not None and prefix_state is None:
@@ -460,7 +462,7 @@ class VLASModel(nn.Module):
         ptr = reading = None
         if self.pointer is not None:
             ptr, _, reading = self.pointer(prefix_state[None], img, proprio[None].to(self.device),
-                                           pixels[None].to(self.device))  # fmt: skip
+                                           pixels[None].to(self.device), place_hold)  # fmt: skip
         emb = self.embed_parts(suffix, img, prop, ptr)
         cond = self._pointer_of(suffix, ptr)
         if cache is None:

@@ -59,19 +59,22 @@ class TargetPointer(nn.Module):
         self.place: TargetPlace | None = None
         self.fine = None  # fine_place.FinePlace: the place's x, y to the pixel (with a place)
 
-    def forward(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None, pixels=None):
+    def forward(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None, pixels=None,
+                hold=None):  # fmt: skip
         """Also the PlaceReading, or None without a place head (or proprio)."""
         score = (self.k(tokens) * self.q(state)[:, None]).sum(-1) / tokens.shape[-1] ** 0.5
         log_attn = score.float().log_softmax(-1)
-        token, place = self.read(tokens, log_attn.exp(), proprio=proprio, pixels=pixels)
+        token, place = self.read(tokens, log_attn.exp(), proprio=proprio, pixels=pixels, hold=hold)
         return token, log_attn, place
 
     def read(self, tokens: torch.Tensor, attn: torch.Tensor, where: torch.Tensor | None = None,
-             proprio: torch.Tensor | None = None, pixels: torch.Tensor | None = None):  # fmt: skip
+             proprio: torch.Tensor | None = None, pixels: torch.Tensor | None = None,
+             hold=None):  # fmt: skip
         """The pointer token of (B, T) attention over `tokens` and the PlaceReading (or None);
         `where` (B, 2), the pointed (row, column) in unit coordinates, defaults to the
         attention's expected cell; `proprio` (B, P), normalized, gives the TCP; `pixels`
-        (B, 3, S, S), the stacked image, lets a fine place refine the place's x, y."""
+        (B, 3, S, S), the stacked image, lets a fine place refine the place's x, y, through
+        `hold` (fine_place.PlaceHold) if given."""
         content = (attn.to(tokens.dtype)[..., None] * tokens).sum(1)
         where = (attn.float() @ self.coords if where is None else where).to(content.dtype)
         token = self.out(torch.cat([content, where], -1))
@@ -82,7 +85,10 @@ class TargetPointer(nn.Module):
         inside = where.float().clamp(self.static_cells[0], self.static_cells[1])
         fine = None
         if self.fine is not None and pixels is not None:
-            fine = self.fine(pixels, attn, content)[0], self.fine.jaws_open(proprio)
+            xy, jaws_open = self.fine(pixels, attn, content)[0], self.fine.jaws_open(proprio)
+            if hold is not None:
+                xy = hold(xy, self.place.tcp(proprio), jaws_open)
+            fine = xy, jaws_open
         embedding, reading = self.place(content, inside, proprio, fine)
         return token + embedding, reading
 

@@ -1,6 +1,6 @@
 """Train the fine place (model/fine_place.py) of a VLAS checkpoint on labeled sim frames.
 
-    python -m vlas_policy.train.fine_place build --out data/fine_place.npz --scenes 3000
+    python -m vlas_policy.train.fine_place build --out data/fine_place.npz --scenes 4000
     python -m vlas_policy.train.fine_place train --from src/vlas_policy/checkpoints/default \\
         --data data/fine_place.npz --out runs/fine_place --steps 3000
 
@@ -278,8 +278,8 @@ def main(argv=None) -> int:
     b.add_argument("--out", type=Path, required=True)
     b.add_argument("--scenes", type=int, default=3000)
     b.add_argument("--robot", default="ur5")
-    b.add_argument("--previews", type=int, default=5, help="frames on the way per scene")
-    b.add_argument("--max-steps", type=int, default=25, help="expert steps of a preview, at most")
+    b.add_argument("--previews", type=int, default=6, help="frames on the way per scene")
+    b.add_argument("--max-steps", type=int, default=40, help="expert steps of a preview, at most")
     b.add_argument("--image-size", type=int, default=64, help="the model's stacked image side")
     b.add_argument("--seed", type=int, default=0)
     t = sub.add_parser("train", help="train the checkpoint's fine place on the frames")

@@ -3,8 +3,8 @@
     python -m vlas_policy.train.recipe --data data --out runs/default \
         --export src/vlas_policy/checkpoints/default
 
-    text (0) ----------------------------------> vla -------> [*_grounded] -> [*_goal] -> [*_pointer] -> [*_dagger]
-    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) -> [*_grounded] -> [*_goal] -> [*_pointer] -> [*_dagger]
+    text (0) ----------------------------------> vla -------> [*_grounded] -> [*_goal] -> [*_pointer] -> [*_dagger] -> [*_fine]
+    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) -> [*_grounded] -> [*_goal] -> [*_pointer] -> [*_dagger] -> [*_fine]
 
 With --goal-steps N (0 by default, which is how the shipped checkpoint was made), stage III
 runs in two parts: `robot` on the action tokens alone, then `robot_goal` from it
@@ -21,7 +21,9 @@ with the tower frozen. With --pointer-steps K as well, `robot_pointer` continues
 --dagger-steps D, `robot_pointer` then rolls out E episodes on training scenes, each chunk
 labeled with the scripted expert's next chunk from that state (train/dagger.py, into
 `<out>/robot_dagger.npz`, in --dagger-workers processes), and `robot_dagger` trains D more steps from it with those rows
-added. The last of these stages is the checkpoint `--export` ships. The VLA trains with the same steps, batch and lr in every part. The
+added. With --fine-place-steps F, `robot_fine` adds the fine place to the last of those
+(model/fine_place.py, train/fine_place.py: F steps with everything else frozen, on labeled
+frames of --fine-place-scenes training scenes made once into `<out>/fine_place.npz`). The last of these stages is the checkpoint `--export` ships. The VLA trains with the same steps, batch and lr in every part. The
 two branches run at the same time as two processes (one thread each, 2 cores); the prefill encodes every
 demo clip with the frozen Whisper once, beside the text stage. With --demo-only (the
 default, for the 2-core budget) stages 0 and I read only the demos' texts and clips and
@@ -352,7 +354,8 @@ def export(src: Path, dst: Path, servo_gate_bias: str = "") -> None:
     """Copy a finished checkpoint (and what documents it) to the shipped location, with the
     servo gate's bias set when one is given."""
     dst.mkdir(parents=True, exist_ok=True)
-    for name in (*FILES, "train_config.json", "loss.png", "loss.csv"):
+    for name in (*FILES, "train_config.json", "loss.png", "loss.csv", "fine_place_config.json",
+                 "fine_place_loss.png"):  # fmt: skip
         if (src / name).exists():
             shutil.copyfile(src / name, dst / name)
     (dst / RECORD).unlink(missing_ok=True)
