@@ -80,8 +80,7 @@ def node_rss(ckpt: str, timeout_s: float = 120.0) -> dict:
     """policy_node as a process: ready, one text task, one published chunk, then VmRSS."""
     from sensor_msgs.msg import Image, JointState
     from std_msgs.msg import String
-    from vlas_common.qos import COMMAND_QOS, SENSOR_QOS, STATUS_QOS
-    from vlas_common.status import decode_event
+    from vlas_common.qos import COMMAND_QOS, SENSOR_QOS
     from vlas_common.testing import RosClient, RosGraph
     from vlas_description.robots import load_robot
 
@@ -91,11 +90,14 @@ def node_rss(ckpt: str, timeout_s: float = 120.0) -> dict:
     client = RosClient(graph.domain_id, "bench_client")
     try:
         node = graph.start("vlas_policy", "policy_node", params={"checkpoint": ckpt})
-        status = client.collect(topics.STATUS, STATUS_QOS)
         chunks = client.collect(topics.ACTION_TOKENS, COMMAND_QOS)
         t0 = time.monotonic()
-        client.wait_for(lambda: any(decode_event(m.data)["event"] in ("ready", "checkpoint_missing")
-                                    for m in status), timeout_s, "policy_node ready")  # fmt: skip
+        # ready by discovery: its chunk publisher comes once the checkpoint has loaded (a
+        # volatile "ready" event sent before this client matched would be lost)
+        client.wait_for(lambda: client.node.count_publishers(topics.ACTION_TOKENS.name) > 0
+                        or not node.alive, timeout_s, "policy_node ready")  # fmt: skip
+        if not node.alive:
+            raise RuntimeError(f"policy_node exited:\n{node.log()}")
         ready_s = time.monotonic() - t0
         rss_ready = _rss_mb(node.proc.pid)
         pubs = {k: client.node.create_publisher(Image, t.name, SENSOR_QOS)
