@@ -23,9 +23,7 @@ token shares alone (what the place head's resolution allows).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -137,9 +135,9 @@ def jaws_reading(cfg, stats) -> tuple[int, float]:
 
 
 def train_fine_place(args) -> dict:
-    from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
+    from vlas_policy.model.checkpoint import load_checkpoint
     from vlas_policy.model.pointer import poly
-    from vlas_policy.train.loop import TrainConfig, load_resume, lr_at, plot_losses, save_resume
+    from vlas_policy.train.loop import run_dir, train_head
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
@@ -195,11 +193,7 @@ def train_fine_place(args) -> dict:
         return pixels, attn, content, target, shares
 
     opt = torch.optim.AdamW(trained, lr=args.lr, weight_decay=0.0)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "fine_place_config.json").write_text(json.dumps(
-        {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}, indent=2))  # fmt: skip
-    start, log = load_resume(out, fine, opt)
+    out = run_dir(args, "fine_place_config.json")
     train_idx, held_idx = np.flatnonzero(~is_held), np.flatnonzero(is_held)
 
     @torch.no_grad()
@@ -226,38 +220,19 @@ def train_fine_place(args) -> dict:
                 "val_within_2cm": float((errs < 0.02).float().mean()),
                 "val_token_xy_err": float(coarse.mean())}  # fmt: skip
 
-    t0 = time.monotonic()
-    schedule = TrainConfig(stage="robot", out_dir=str(out), steps=args.steps, lr=args.lr)
-    fine.train()
-    for step in tqdm(range(start, args.steps), initial=start, total=args.steps, desc="fine place"):
-        lr = lr_at(step, schedule)
-        for g in opt.param_groups:
-            g["lr"] = lr
+    def step_loss(step):
         rng = np.random.default_rng([args.seed, step])
         idx = rng.choice(train_idx, args.batch_size)
         pixels, attn, content, target, _ = batch(idx, rng)
         got, log_heat = fine(pixels, attn, content)
         heat_loss = -(target * log_heat).sum(1).mean()
         xy_loss = F.smooth_l1_loss((got - xy[idx]) / XY_UNIT_M, torch.zeros_like(got))
-        loss = heat_loss + args.xy_weight * xy_loss
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(trained, 1.0)
-        opt.step()
-        rec = {"step": step + 1, "loss": float(loss.detach()), "lr": lr,
-               "heat_loss": float(heat_loss.detach()), "xy_loss": float(xy_loss.detach())}  # fmt: skip
-        if (step + 1) % args.eval_every == 0 or step + 1 == args.steps:
-            rec.update(evaluate())
-        log.append(rec)
-        if (step + 1) % args.ckpt_every == 0 or step + 1 == args.steps:
-            save_resume(out, fine, opt, log, step + 1)
-            plot_losses(log, out / "fine_place_loss.png", "fine place")
-    save_checkpoint(out, model, proc)
-    plot_losses(log, out / "fine_place_loss.png", "fine place")
-    last = {**log[-1], "wall_s_this_run": time.monotonic() - t0,
-            "train_samples": int(len(train_idx)), "held_samples": int(len(held_idx))}  # fmt: skip
-    print(json.dumps(last))
-    return last
+        more = {"heat_loss": float(heat_loss.detach()), "xy_loss": float(xy_loss.detach())}
+        return heat_loss + args.xy_weight * xy_loss, more
+
+    sizes = {"train_samples": int(len(train_idx)), "held_samples": int(len(held_idx))}
+    return train_head(out, model, proc, fine, trained, opt, args.steps, args.lr, step_loss,
+                      evaluate, args.eval_every, args.ckpt_every, ("fine_place_loss.png", "fine place"), sizes)  # fmt: skip
 
 
 def tokens_to_pixels(where: torch.Tensor, vcfg) -> torch.Tensor:

@@ -21,9 +21,7 @@ whole VLAS model with the grounded tower (and the chosen `token_pool`): the star
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
 from itertools import islice
 from pathlib import Path
 
@@ -110,8 +108,8 @@ def object_patch_accuracy(logits: torch.Tensor, target: torch.Tensor) -> tuple[i
 def train_grounding(args) -> dict:
     from sim_bridge.scene import PIXEL_CLASSES
 
-    from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
-    from vlas_policy.train.loop import TrainConfig, load_resume, lr_at, plot_losses, save_resume
+    from vlas_policy.model.checkpoint import load_checkpoint
+    from vlas_policy.train.loop import run_dir, train_head
     from vlas_policy.train.run import split
 
     torch.set_num_threads(args.threads)
@@ -149,11 +147,7 @@ def train_grounding(args) -> dict:
         return tower.class_head(tower.patch_states(pixels))
 
     opt = torch.optim.AdamW(trained, lr=args.lr, weight_decay=0.0)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "grounding_config.json").write_text(json.dumps(
-        {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}, indent=2))  # fmt: skip
-    start, log = load_resume(out, tower, opt)
+    out = run_dir(args, "grounding_config.json")
     train_idx, held_idx = np.flatnonzero(~held), np.flatnonzero(held)
 
     @torch.no_grad()
@@ -172,40 +166,16 @@ def train_grounding(args) -> dict:
         tower.train()
         return {"val_loss": loss / max(1, len(held_idx)), "val_object_acc": ok / max(1, tot)}
 
-    t0 = time.monotonic()
-    schedule = TrainConfig(stage="robot", out_dir=str(out), steps=args.steps, lr=args.lr)
-    tower.train()
-    for step in tqdm(range(start, args.steps), initial=start, total=args.steps, desc="grounding"):
-        lr = lr_at(step, schedule)  # warmup, then cosine, as every stage
-        for g in opt.param_groups:
-            g["lr"] = lr
+    def step_loss(step):
         rng = np.random.default_rng([args.seed, step])
         pixels, target = batch(np.sort(rng.choice(train_idx, args.batch_size)))
         logits = logits_of(pixels)
-        loss = soft_cross_entropy(logits, target)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(trained, 1.0)
-        opt.step()
         c, t = object_patch_accuracy(logits.detach(), target)
-        rec = {
-            "step": step + 1,
-            "loss": float(loss.detach()),
-            "lr": lr,
-            "object_acc": c / max(1, t),
-        }
-        if (step + 1) % args.eval_every == 0 or step + 1 == args.steps:
-            rec.update(evaluate())
-        log.append(rec)
-        if (step + 1) % args.ckpt_every == 0 or step + 1 == args.steps:
-            save_resume(out, tower, opt, log, step + 1)
-            plot_losses(log, out / "grounding_loss.png", "vision grounding")
-    save_checkpoint(out, model, proc)
-    plot_losses(log, out / "grounding_loss.png", "vision grounding")
-    last = {**log[-1], "wall_s_this_run": time.monotonic() - t0,
-            "train_frames": int(len(train_idx)), "held_frames": int(len(held_idx))}  # fmt: skip
-    print(json.dumps(last))
-    return last
+        return soft_cross_entropy(logits, target), {"object_acc": c / max(1, t)}
+
+    sizes = {"train_frames": int(len(train_idx)), "held_frames": int(len(held_idx))}
+    return train_head(out, model, proc, tower, trained, opt, args.steps, args.lr, step_loss,
+                      evaluate, args.eval_every, args.ckpt_every, ("grounding_loss.png", "vision grounding"), sizes)  # fmt: skip
 
 
 def main(argv=None) -> int:

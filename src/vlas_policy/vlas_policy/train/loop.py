@@ -147,6 +147,54 @@ def plot_losses(log: list[dict], path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def run_dir(args, config_name: str) -> Path:
+    """`<args.out>`, made, with the command's arguments (argparse) in `<out>/<config_name>`."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / config_name).write_text(json.dumps(
+        {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}, indent=2))  # fmt: skip
+    return out
+
+
+def train_head(
+    out: Path, model: VLASModel, proc: VLASProcessor, module: torch.nn.Module, params: list,
+    opt, steps: int, lr: float, step_loss: Callable[[int], tuple[torch.Tensor, dict]],
+    evaluate: Callable[[], dict], eval_every: int, ckpt_every: int, plot: tuple[str, str],
+    sizes: dict,
+) -> dict:  # fmt: skip
+    """The loop of the stages that train one part of a model on their own data (the tower's
+    grounding, the fine place): resume `module` and `opt` from `<out>/resume/`, then
+    `steps` steps of `step_loss(step)` -> (loss, more log fields) at the stages' schedule,
+    `evaluate()` every `eval_every`, a resume point and the loss curve (`plot`: file name,
+    title) every `ckpt_every`; then the whole model's checkpoint in `out`. Returns (and
+    prints) the last log record with this run's wall time and `sizes`."""
+    t0 = time.monotonic()
+    start, log = load_resume(out, module, opt)
+    schedule = TrainConfig(stage="robot", out_dir=str(out), steps=steps, lr=lr)
+    module.train()
+    for step in tqdm(range(start, steps), initial=start, total=steps, desc=plot[1]):
+        lr_now = lr_at(step, schedule)  # warmup, then cosine, as every stage
+        for g in opt.param_groups:
+            g["lr"] = lr_now
+        loss, more = step_loss(step)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        rec = {"step": step + 1, "loss": float(loss.detach()), "lr": lr_now, **more}
+        if (step + 1) % eval_every == 0 or step + 1 == steps:
+            rec.update(evaluate())
+        log.append(rec)
+        if (step + 1) % ckpt_every == 0 or step + 1 == steps:
+            save_resume(out, module, opt, log, step + 1)
+            plot_losses(log, out / plot[0], plot[1])
+    save_checkpoint(out, model, proc)
+    plot_losses(log, out / plot[0], plot[1])
+    last = {**log[-1], "wall_s_this_run": time.monotonic() - t0, **sizes}
+    print(json.dumps(last))
+    return last
+
+
 def train(
     cfg: TrainConfig,
     model: VLASModel,
