@@ -15,6 +15,10 @@ the object and fails the grasp looks different here from one that never gets the
 --chunks also prints each chunk: the TCP, the object, the place the pointer reads (with a
 place head) and the chunk's summed move (m).
 
+--oracle-place makes the place head read the object's true x, y (its z as predicted), with
+--oracle-noise M off by Gaussian noise of M m per axis drawn anew each chunk: how precise a
+place the rest of the policy needs.
+
 --oracle-pointer replaces the pointer's attention by the object's true pixel shares per token
 (the sim's label map of the current static view) and its expected (row, column) by the
 object's exact pixel centroid: how far the approach gets when where the object is is known
@@ -172,9 +176,10 @@ def oracle_place(policy, cell, target: dict, noise_m: float = 0.0) -> None:
     """Make `policy`'s place head read the true x, y of `target["obj"]` in `cell`, off by
     Gaussian noise of `noise_m` (m) drawn anew at every reading."""
     import torch
+    from vlas_description.ee_action import POS_SCALE_M
+    from vlas_policy.model.pointer import FAR_M, PlaceReading
 
     rng = np.random.default_rng(0)
-
     place = policy.model.pointer.place
     if place is None:
         raise SystemExit("--oracle-place: this checkpoint has no place head")
@@ -187,9 +192,6 @@ def oracle_place(policy, cell, target: dict, noise_m: float = 0.0) -> None:
         d = true - place.tcp(proprio.to(true.device))
         feat = torch.cat([(d / POS_SCALE_M).clamp(-1, 1), (d / FAR_M).clamp(-3, 3)], -1)
         return place.embed(feat.to(content.dtype)), PlaceReading(true, d / POS_SCALE_M)
-
-    from vlas_description.ee_action import POS_SCALE_M
-    from vlas_policy.model.pointer import FAR_M, PlaceReading
 
     place.forward = forward
 

@@ -1,20 +1,20 @@
 """The fine place: where the pointed object is, to the pixel of the static view.
 
 The place head (pointer.py TargetPlace) reads the target's place from the pointer's
-attention over vision tokens of 8 x 8 pixels of the stacked image each: about 4 cm off in
+attention over vision tokens of 8 x 8 pixels of the stacked image each: about 5 cm off in
 closed loop, where a grasp needs 2 (with the true x, y instead of the read ones, 6 of 10
 unseen lift episodes succeed, against 0: src/vlas_policy/README.md, *Fine place*). This head
 looks at the pixels themselves: a small convolutional net over the static half of the
 stacked image gives every pixel a feature, matched against the pointed content (what the
 pointer attends, so the words have already chosen the object), with the pointer's attention
-as a prior; the heatmap's expected pixel, through a cubic map from the static camera's image
-to the table fitted by least squares (a hand-eye calibration from data), plus a correction
-from the pointed content (a cup is grasped at its centre, not at the centroid of the part
-the camera sees), is the object's x, y in base_link. It is trained on the sim's label maps with the rest of the model frozen
-(train/fine_place.py), on objects waiting to be grasped, and it replaces the place head's
-x, y only while the jaws are open (JAWS_OPEN of the full opening, read from the proprio):
-after a grasp the pointed place is a tray, a region of the table or a block to stack on,
-which the place head was trained on and this head was not.
+as a prior; the heatmap's expected pixel near its peak, through a cubic map from the static
+camera's image to the table fitted by least squares (a hand-eye calibration from data), plus
+a correction from the pointed content (a cup is grasped at its centre, not at the centroid
+of the part the camera sees), is the object's x, y in base_link. It is trained on the sim's
+label maps with the rest of the model frozen (train/fine_place.py), on objects waiting to be
+grasped, and it replaces the place head's x, y only while the jaws are open (JAWS_OPEN of
+the full opening, read from the proprio): after a grasp the pointed place is a destination
+(a tray, a region of the table, a block to stack on), which this head was not trained on.
 """
 
 from __future__ import annotations

@@ -121,17 +121,13 @@ class RecipeConfig:
     @property
     def final_stage(self) -> str:
         """The VLAS stage whose checkpoint the recipe exports."""
-        return f"robot{self.last_suffix}"
-
-    @property
-    def last_suffix(self) -> str:
-        """The last stage of a branch: "" (stage III), or "_goal", "_pointer", "_dagger",
-        "_fine" after it."""
-        for steps, suffix in ((self.fine_place_steps, "_fine"), (self.dagger_steps, "_dagger"),
-                              (self.pointer_steps, "_pointer"), (self.goal_steps, "_goal")):  # fmt: skip
-            if steps:
-                return suffix
-        return ""
+        if self.fine_place_steps:
+            return "robot_fine"
+        if self.dagger_steps:
+            return "robot_dagger"
+        return (
+            "robot_pointer" if self.pointer_steps else "robot_goal" if self.goal_steps else "robot"
+        )
 
 
 def finished(out: Path, steps: int) -> bool:
