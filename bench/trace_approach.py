@@ -174,10 +174,9 @@ def oracle_pointer(policy, cell, target: dict) -> None:
 
 def oracle_place(policy, cell, target: dict, noise_m: float = 0.0) -> None:
     """Make `policy`'s place head read the true x, y of `target["obj"]` in `cell`, off by
-    Gaussian noise of `noise_m` (m) drawn anew at every reading."""
+    Gaussian noise of `noise_m` (m) drawn anew at every reading: given to it as a fine place
+    that is always used (TargetPlace.forward's `fine`)."""
     import torch
-    from vlas_description.ee_action import POS_SCALE_M
-    from vlas_policy.model.pointer import FAR_M, PlaceReading
 
     rng = np.random.default_rng(0)
     place = policy.model.pointer.place
@@ -185,13 +184,10 @@ def oracle_place(policy, cell, target: dict, noise_m: float = 0.0) -> None:
         raise SystemExit("--oracle-place: this checkpoint has no place head")
 
     def forward(content, where, proprio, fine=None):
-        embedding, reading = type(place).forward(place, content, where, proprio, fine)
-        true = reading.place.clone()
         xy = cell.scene.pose(target["obj"]).pos[:2] + rng.normal(0, noise_m, 2) * (noise_m > 0)
-        true[:, :2] = torch.as_tensor(xy, dtype=true.dtype)
-        d = true - place.tcp(proprio.to(true.device))
-        feat = torch.cat([(d / POS_SCALE_M).clamp(-1, 1), (d / FAR_M).clamp(-3, 3)], -1)
-        return place.embed(feat.to(content.dtype)), PlaceReading(true, d / POS_SCALE_M)
+        true = torch.as_tensor(xy, dtype=torch.float32)[None].expand(len(content), 2)
+        use = torch.ones(len(content), dtype=torch.bool)
+        return type(place).forward(place, content, where, proprio, (true, use))
 
     place.forward = forward
 

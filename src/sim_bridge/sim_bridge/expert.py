@@ -36,7 +36,6 @@ MAX_REGRASPS = 3
 SLIP_DISTANCE = 0.05  # m between TCP and a held object's center: it fell out
 APPROACH_HEIGHT = 0.09  # above the grasp
 ALIGNED_XY = 0.01  # m from the grasp point: a take-over goes on with the descent or the close
-JAWS_OPEN = 0.8  # share of the full opening that counts as open jaws
 CARRY_Z = 0.16  # TCP height while carrying: a held cup clears the others
 LIFT_UP = 0.12
 RELEASE_GAP = 0.008  # drop from this far above the support
@@ -128,10 +127,10 @@ class ScriptedExpert:
             return
         height = tcp.pos[2] - grasp[2]
         robot = self.cell.robot
-        open_share = (world.gripper_opening() - robot.gripper_closed) / (
-            robot.gripper_open - robot.gripper_closed
-        )
-        if open_share > JAWS_OPEN and -POS_TOL < height < APPROACH_HEIGHT + POS_TOL:
+        if (
+            world.gripper_opening() > robot.jaws_open_above
+            and -POS_TOL < height < APPROACH_HEIGHT + POS_TOL
+        ):
             self.phase_index = phases.index("descend")
         elif abs(height) < ALIGNED_XY:
             self.phase_index = phases.index("close")

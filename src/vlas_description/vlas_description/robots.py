@@ -21,6 +21,9 @@ from vlas_description.ee_action import Workspace
 ROBOTS = ("ur5", "panda")
 
 
+JAWS_OPEN = 0.8  # share of the full opening above which the jaws count as open
+
+
 @dataclass(frozen=True)
 class JointLimits:
     """Per-joint limits, arm joints then the logical gripper joint (SI units)."""
@@ -67,6 +70,11 @@ class RobotDescription:
     @property
     def gripper_closed(self) -> float:
         return float(self.limits.lower[-1])
+
+    @property
+    def jaws_open_above(self) -> float:
+        """The gripper opening (m) above which the jaws count as open (JAWS_OPEN of full)."""
+        return self.gripper_closed + JAWS_OPEN * (self.gripper_open - self.gripper_closed)
 
 
 def data_path(name: str) -> Path:

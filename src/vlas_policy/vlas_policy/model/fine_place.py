@@ -12,9 +12,10 @@ camera's image to the table fitted by least squares (a hand-eye calibration from
 a correction from the pointed content (a cup is grasped at its centre, not at the centroid
 of the part the camera sees), is the object's x, y in base_link. It is trained on the sim's
 label maps with the rest of the model frozen (train/fine_place.py), on objects waiting to be
-grasped, and it replaces the place head's x, y only while the jaws are open (JAWS_OPEN of
-the full opening, read from the proprio): after a grasp the pointed place is a destination
-(a tray, a region of the table, a block to stack on), which this head was not trained on.
+grasped, and it replaces the place head's x, y only while the jaws are open (above
+RobotDescription.jaws_open_above, read from the proprio): after a grasp the pointed place is
+a destination (a tray, a region of the table, a block to stack on), which this head was not
+trained on.
 """
 
 from __future__ import annotations
@@ -25,7 +26,6 @@ from torch import nn
 from vlas_policy.model.pointer import POLY_POWERS, poly, unit_coords
 
 PRIOR_FLOOR = 1e-4  # the pointer's attention as a log prior, floored: a token it missed
-JAWS_OPEN = 0.8  # share of the full opening above which the jaws count as open
 # The reading's window around the heatmap's peak, in pixels of the static half (whose rows
 # are two of the view's): 5 x 9, an object and its rim, not its neighbours.
 PEAK_ROWS, PEAK_COLS = 2, 4

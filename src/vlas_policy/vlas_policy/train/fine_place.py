@@ -118,10 +118,8 @@ def centroids(mask: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
 
 def jaws_reading(cfg, stats) -> tuple[int, float]:
     """The gripper's index in the proprio and the normalized value above which the jaws are
-    open (fine_place.JAWS_OPEN of the robot's full opening)."""
+    open (RobotDescription.jaws_open_above)."""
     from vlas_description.robots import load_robot
-
-    from vlas_policy.model.fine_place import JAWS_OPEN
 
     robot = load_robot(cfg.robot)
     name = robot.gripper_joint
@@ -130,8 +128,7 @@ def jaws_reading(cfg, stats) -> tuple[int, float]:
     ):
         raise SystemExit(f"the network does not see the gripper ({name}) in its proprio")
     at = cfg.proprio_joints.index(name)
-    threshold = robot.gripper_closed + JAWS_OPEN * (robot.gripper_open - robot.gripper_closed)
-    return at, (threshold - stats.proprio_mean[at]) / stats.proprio_std[at]
+    return at, (robot.jaws_open_above - stats.proprio_mean[at]) / stats.proprio_std[at]
 
 
 def train_fine_place(args) -> dict:
