@@ -41,6 +41,18 @@ def test_every_stage_chains_and_writes_its_files(corpus, tmp_path):
     assert proc.stats.n_steps > 0  # normalization from the demos, saved with the checkpoint
 
 
+def test_a_robot_stage_from_a_robot_checkpoint_keeps_its_normalization(corpus, tmp_path):
+    """Other demos (here: fewer) must not move the statistics the weights were fitted to."""
+    run(cfg(tmp_path / "a", steps=1), corpus, speech_store=tmp_path / "s.h5", progress=False)
+    fewer = type(corpus)(corpus.episodes[: len(corpus.episodes) // 2], corpus.asr, corpus.sqa)
+    run(cfg(tmp_path / "b", steps=1, init_from=str(tmp_path / "a")), fewer,
+        speech_store=tmp_path / "s.h5", progress=False)  # fmt: skip
+    first = load_checkpoint(tmp_path / "a")[1].stats
+    assert load_checkpoint(tmp_path / "b")[1].stats == first
+    run(cfg(tmp_path / "c", steps=1), fewer, speech_store=tmp_path / "s.h5", progress=False)
+    assert load_checkpoint(tmp_path / "c")[1].stats.n_steps < first.n_steps
+
+
 def test_asr_stage_trains_only_the_speech_projector(corpus, tmp_path):
     run(cfg(tmp_path / "text", "text", steps=1), corpus, progress=False)
     run(cfg(tmp_path / "asr", "asr", steps=2, init_from=str(tmp_path / "text")), corpus,
@@ -198,6 +210,29 @@ def test_recipe_trains_the_fine_place_last_on_its_own_frames(tmp_path):
     assert fine.cmd[fine.cmd.index("--from") + 1] == str(tmp_path / "robot_pointer")
     with pytest.raises(ValueError, match="fine_place_steps"):
         RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, fine_place_steps=6)
+
+
+def test_recipe_rolls_the_fine_stage_out_for_a_second_dagger_round(tmp_path):
+    from vlas_policy.train.recipe import RecipeConfig, plan
+
+    rc = RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
+                      dagger_episodes=4, dagger_steps=3, fine_place_steps=6,
+                      fine_dagger_episodes=5, fine_dagger_steps=2, seed=3)  # fmt: skip
+    assert rc.final_stage == "robot_fine_dagger"
+    branch = plan(rc, tmp_path / "data", tmp_path)["vlas"]
+    first, rows, train = branch[-5], branch[-2], branch[-1]
+    assert [rows.name, train.name] == ["robot_fine_dagger_rows", "robot_fine_dagger"]
+    assert rows.cmd[rows.cmd.index("--policy") + 1] == str(tmp_path / "robot_fine")
+    assert rows.cmd[rows.cmd.index("--episodes") + 1] == "5"
+    # other scenes than the first round's
+    assert first.name == "robot_dagger_rows" and first.cmd[first.cmd.index("--seed") + 1] == "3"
+    assert rows.cmd[rows.cmd.index("--seed") + 1] == "4"
+    assert train.cmd[train.cmd.index("--init-from") + 1] == str(tmp_path / "robot_fine")
+    assert train.cmd[train.cmd.index("--dagger") + 1] == str(tmp_path / "robot_fine_dagger.npz")
+    assert train.steps == 2 and "--place-weight" in train.cmd and "--freeze-vision" in train.cmd
+    with pytest.raises(ValueError, match="fine_dagger"):
+        RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
+                     fine_dagger_episodes=5, fine_dagger_steps=2)  # fmt: skip
 
 
 def test_recipe_export_sets_the_servo_gate_it_was_given(tmp_path):

@@ -3,8 +3,8 @@
     python -m vlas_policy.train.recipe --data data --out runs/default \
         --export src/vlas_policy/checkpoints/default
 
-    text (0) ----------------------------------> vla -------> [*_grounded] -> [*_goal] -> [*_pointer] -> [*_dagger] -> [*_fine]
-    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) -> [*_grounded] -> [*_goal] -> [*_pointer] -> [*_dagger] -> [*_fine]
+    text (0) ----------------------------------> vla -------> [*_grounded] -> [*_goal] -> [*_pointer] -> [*_dagger] -> [*_fine] -> [*_fine_dagger]
+    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) -> [*_grounded] -> [*_goal] -> [*_pointer] -> [*_dagger] -> [*_fine] -> [*_fine_dagger]
 
 With --goal-steps N (0 by default, which is how the shipped checkpoint was made), stage III
 runs in two parts: `robot` on the action tokens alone, then `robot_goal` from it
@@ -23,7 +23,10 @@ labeled with the scripted expert's next chunk from that state (train/dagger.py, 
 `<out>/robot_dagger.npz`, in --dagger-workers processes), and `robot_dagger` trains D more steps from it with those rows
 added. With --fine-place-steps F, `robot_fine` adds the fine place to the last of those
 (model/fine_place.py, train/fine_place.py: F steps with everything else frozen, on labeled
-frames of --fine-place-scenes training scenes made once into `<out>/fine_place.npz`). The last of these stages is the checkpoint `--export` ships. The VLA trains with the same steps, batch and lr in every part. The
+frames of --fine-place-scenes training scenes made once into `<out>/fine_place.npz`). With
+--fine-dagger-episodes E2 --fine-dagger-steps D2 as well, `robot_fine` is rolled out the same
+way (on other scenes: seed + 1; into `<out>/robot_fine_dagger.npz`), the fine place now steering
+its grasps, and `robot_fine_dagger` trains D2 steps from it with those rows. The last of these stages is the checkpoint `--export` ships. The VLA trains with the same steps, batch and lr in every part. The
 two branches run at the same time as two processes (one thread each, 2 cores); the prefill encodes every
 demo clip with the frozen Whisper once, beside the text stage. With --demo-only (the
 default, for the 2-core budget) stages 0 and I read only the demos' texts and clips and
@@ -84,6 +87,8 @@ class RecipeConfig:
     dagger_max_steps: int = 120  # steps per rollout episode
     fine_place_steps: int = 0  # with place_weight: the fine place (train/fine_place.py) last
     fine_place_scenes: int = 4000  # scenes of its labeled frames
+    fine_dagger_episodes: int = 0  # with fine_place_steps: DAgger rows from the fine stage's
+    fine_dagger_steps: int = 0  # rollouts, and the pointer stage again on the demos plus them
     speech_fraction: float = 0.5
     seed: int = 0
     threads: int = 1  # per branch
@@ -98,7 +103,7 @@ class RecipeConfig:
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
                      "ground_steps", "pointer_steps", "batch_size", "ckpt_every",
                      "dagger_episodes", "dagger_steps", "fine_place_steps",
-                     "fine_place_scenes"):  # fmt: skip
+                     "fine_place_scenes", "fine_dagger_episodes", "fine_dagger_steps"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)}: must be >= 0")
         if self.pointer_steps and not (self.goal_steps and self.ground_steps):
@@ -117,10 +122,18 @@ class RecipeConfig:
             raise ValueError("dagger_episodes and dagger_steps go together, with pointer_steps")
         if self.fine_place_steps and not self.place_weight:
             raise ValueError("fine_place_steps needs place_weight (the place head it refines)")
+        if bool(self.fine_dagger_episodes) != bool(self.fine_dagger_steps) or (
+            self.fine_dagger_steps and not self.fine_place_steps
+        ):
+            raise ValueError(
+                "fine_dagger_episodes and fine_dagger_steps go together, with fine_place_steps"
+            )
 
     @property
     def final_stage(self) -> str:
         """The VLAS stage whose checkpoint the recipe exports."""
+        if self.fine_dagger_steps:
+            return "robot_fine_dagger"
         if self.fine_place_steps:
             return "robot_fine"
         if self.dagger_steps:
@@ -257,9 +270,13 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
         if rc.pointer_steps:
             stages.append(pointer_stage(kind, "pointer", out / f"{kind}_goal", rc.pointer_steps))
         if rc.dagger_steps:
-            stages += dagger(kind)
+            stages += dagger(kind, "dagger", out / f"{kind}_pointer", rc.dagger_episodes,
+                             rc.dagger_steps, rc.seed)  # fmt: skip
         if rc.fine_place_steps:
             stages.append(fine_place(kind))
+        if rc.fine_dagger_steps:
+            stages += dagger(kind, "fine_dagger", out / f"{kind}_fine", rc.fine_dagger_episodes,
+                             rc.fine_dagger_steps, rc.seed + 1)  # fmt: skip
         return stages
 
     def fine_place(kind: str) -> Stage:
@@ -280,16 +297,17 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
                         dagger=dagger)  # fmt: skip
         return Stage(name, cmd, out / name, steps)
 
-    def dagger(kind: str) -> list[Stage]:
-        """Rollouts of `<kind>_pointer` labeled by the expert, then the pointer stage's
-        training again from it with those rows added."""
-        rows, init = out / f"{kind}_dagger.npz", out / f"{kind}_pointer"
-        collect = Stage(f"{kind}_dagger_rows", [
+    def dagger(kind: str, suffix: str, init: Path, episodes: int, steps: int,
+               seed: int) -> list[Stage]:  # fmt: skip
+        """Rollouts of `init` on the scenes of `seed`, labeled by the expert, then the pointer
+        stage's training again from it with those rows added, as `<kind>_<suffix>`."""
+        rows = out / f"{kind}_{suffix}.npz"
+        collect = Stage(f"{kind}_{suffix}_rows", [
             sys.executable, "-m", "vlas_policy.train.dagger", "--policy", str(init), "--out",
-            str(rows), "--episodes", str(rc.dagger_episodes), "--seed", str(rc.seed), "--beta",
+            str(rows), "--episodes", str(episodes), "--seed", str(seed), "--beta",
             str(rc.dagger_beta), "--max-steps", str(rc.dagger_max_steps), "--threads",
             str(rc.threads), "--workers", str(rc.dagger_workers)], None)  # fmt: skip
-        return [collect, pointer_stage(kind, "dagger", init, rc.dagger_steps, rows)]
+        return [collect, pointer_stage(kind, suffix, init, steps, rows)]
 
     text = (out / "text", rc.text_steps)
     prefill = Stage("prefill", [sys.executable, "-m", "vlas_policy.train.prefill", "--data",
@@ -346,14 +364,16 @@ def run_recipe(rc: RecipeConfig, data: Path, out: Path) -> dict:
     return timings
 
 
-def export(src: Path, dst: Path, servo_gate_bias: str = "") -> None:
+def export(src: Path, dst: Path, servo_gate_bias: str = "", fine: Path | None = None) -> None:
     """Copy a finished checkpoint (and what documents it) to the shipped location, with the
-    servo gate's bias set when one is given."""
+    servo gate's bias set when one is given; the fine place's config and loss curve come
+    from `fine` (the stage that trained it) when given, else from `src`."""
     dst.mkdir(parents=True, exist_ok=True)
-    for name in (*FILES, "train_config.json", "loss.png", "loss.csv", "fine_place_config.json",
-                 "fine_place_loss.png"):  # fmt: skip
-        if (src / name).exists():
-            shutil.copyfile(src / name, dst / name)
+    files = [(src, n) for n in (*FILES, "train_config.json", "loss.png", "loss.csv")]
+    files += [(fine or src, n) for n in ("fine_place_config.json", "fine_place_loss.png")]
+    for where, name in files:
+        if (where / name).exists():
+            shutil.copyfile(where / name, dst / name)
     (dst / RECORD).unlink(missing_ok=True)
     if servo_gate_bias:
         set_servo_gate(dst, float(servo_gate_bias))
@@ -378,7 +398,8 @@ def main(argv=None) -> int:
     print(json.dumps(timings))
     if a.export:
         final = a.out / rc.final_stage
-        export(final, a.export, rc.servo_gate_bias)
+        fine = a.out / "robot_fine" if rc.fine_place_steps else None
+        export(final, a.export, rc.servo_gate_bias, fine)
         print(f"exported {final} -> {a.export}")
     return 0
 

@@ -231,7 +231,11 @@ def run(
                 yield ep
 
         vt = StepTable.from_episodes(held_out(), r, proc, mcfg.robot, pointer) if val_i else None
-        stats = NormStats.from_data(table.proprio, table.chunks[:, 0])  # the demo steps only
+        # The demo steps' statistics, unless the model has been trained on robot data: its
+        # weights and the place heads' buffers (the TCP's mean and std, the jaws' threshold)
+        # were fitted to the normalization it has, whatever demos this stage reads.
+        stats = proc.stats if proc.stats.n_steps else NormStats.from_data(table.proprio,
+                                                                           table.chunks[:, 0])  # fmt: skip
         if cfg.relabel:
             table = concat_tables(table, load_table(Path(cfg.relabel), proc, held, labels))
         n_base, share = len(table), cfg.dagger_share if cfg.dagger else 0.0
