@@ -53,6 +53,17 @@ def test_a_robot_stage_from_a_robot_checkpoint_keeps_its_normalization(corpus, t
     assert load_checkpoint(tmp_path / "c")[1].stats.n_steps < first.n_steps
 
 
+def test_a_stage_from_a_checkpoint_carries_its_fine_place_documents(corpus, tmp_path):
+    """The fine place is not trained by later stages; its config and loss curve stay beside it."""
+    from vlas_policy.model.fine_place import FINE_PLACE_CONFIG
+
+    run(cfg(tmp_path / "a", steps=1), corpus, speech_store=tmp_path / "s.h5", progress=False)
+    (tmp_path / "a" / FINE_PLACE_CONFIG).write_text('{"steps": 3}\n')
+    run(cfg(tmp_path / "b", steps=1, init_from=str(tmp_path / "a")), corpus,
+        speech_store=tmp_path / "s.h5", progress=False)  # fmt: skip
+    assert (tmp_path / "b" / FINE_PLACE_CONFIG).read_text() == '{"steps": 3}\n'
+
+
 def test_asr_stage_trains_only_the_speech_projector(corpus, tmp_path):
     run(cfg(tmp_path / "text", "text", steps=1), corpus, progress=False)
     run(cfg(tmp_path / "asr", "asr", steps=2, init_from=str(tmp_path / "text")), corpus,

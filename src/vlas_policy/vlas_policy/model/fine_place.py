@@ -30,6 +30,9 @@ PRIOR_FLOOR = 1e-4  # the pointer's attention as a log prior, floored: a token i
 # are two of the view's): 5 x 9, an object and its rim, not its neighbours.
 PEAK_ROWS, PEAK_COLS = 2, 4
 HOLD_M = 0.08  # m: a TCP nearer than this to the held place no longer refreshes it
+# Its training's documents beside a checkpoint (train/fine_place.py writes them; a later stage
+# that keeps the head carries them along, train/run.py)
+FINE_PLACE_CONFIG, FINE_PLACE_LOSS = "fine_place_config.json", "fine_place_loss.png"
 
 
 class FinePlace(nn.Module):

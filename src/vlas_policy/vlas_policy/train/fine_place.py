@@ -31,6 +31,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
 from vlas_policy.model.vision import normalize_image, stacked_image
 
 HELD_SHARE = 0.05  # of the scenes: their frames score the head
@@ -190,7 +191,7 @@ def train_fine_place(args) -> dict:
         return pixels, attn, content, target, shares
 
     opt = torch.optim.AdamW(trained, lr=args.lr, weight_decay=0.0)
-    out = run_dir(args, "fine_place_config.json")
+    out = run_dir(args, FINE_PLACE_CONFIG)
     train_idx, held_idx = np.flatnonzero(~is_held), np.flatnonzero(is_held)
 
     @torch.no_grad()
@@ -229,7 +230,7 @@ def train_fine_place(args) -> dict:
 
     sizes = {"train_samples": int(len(train_idx)), "held_samples": int(len(held_idx))}
     return train_head(out, model, proc, fine, trained, opt, args.steps, args.lr, step_loss,
-                      evaluate, args.eval_every, args.ckpt_every, ("fine_place_loss.png", "fine place"), sizes)  # fmt: skip
+                      evaluate, args.eval_every, args.ckpt_every, (FINE_PLACE_LOSS, "fine place"), sizes)  # fmt: skip
 
 
 def tokens_to_pixels(where: torch.Tensor, vcfg) -> torch.Tensor:

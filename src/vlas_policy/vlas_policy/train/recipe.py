@@ -52,6 +52,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from vlas_policy.model.checkpoint import FILES
+from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
 from vlas_policy.train.servo_gate import RECORD, set_servo_gate
 
 RELABEL = "relabel.npz"  # in the recipe's out directory
@@ -364,16 +365,14 @@ def run_recipe(rc: RecipeConfig, data: Path, out: Path) -> dict:
     return timings
 
 
-def export(src: Path, dst: Path, servo_gate_bias: str = "", fine: Path | None = None) -> None:
+def export(src: Path, dst: Path, servo_gate_bias: str = "") -> None:
     """Copy a finished checkpoint (and what documents it) to the shipped location, with the
-    servo gate's bias set when one is given; the fine place's config and loss curve come
-    from `fine` (the stage that trained it) when given, else from `src`."""
+    servo gate's bias set when one is given."""
     dst.mkdir(parents=True, exist_ok=True)
-    files = [(src, n) for n in (*FILES, "train_config.json", "loss.png", "loss.csv")]
-    files += [(fine or src, n) for n in ("fine_place_config.json", "fine_place_loss.png")]
-    for where, name in files:
-        if (where / name).exists():
-            shutil.copyfile(where / name, dst / name)
+    for name in (*FILES, "train_config.json", "loss.png", "loss.csv", FINE_PLACE_CONFIG,
+                 FINE_PLACE_LOSS):  # fmt: skip
+        if (src / name).exists():
+            shutil.copyfile(src / name, dst / name)
     (dst / RECORD).unlink(missing_ok=True)
     if servo_gate_bias:
         set_servo_gate(dst, float(servo_gate_bias))
@@ -398,8 +397,7 @@ def main(argv=None) -> int:
     print(json.dumps(timings))
     if a.export:
         final = a.out / rc.final_stage
-        fine = a.out / "robot_fine" if rc.fine_place_steps else None
-        export(final, a.export, rc.servo_gate_bias, fine)
+        export(final, a.export, rc.servo_gate_bias)
         print(f"exported {final} -> {a.export}")
     return 0
 

@@ -22,6 +22,7 @@ model has none, so stage 0 first teaches the Llama the project's text):
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 from pathlib import Path
 from types import SimpleNamespace
@@ -30,6 +31,7 @@ import numpy as np
 
 from vlas_policy.model.checkpoint import build, load_checkpoint
 from vlas_policy.model.config import VLASConfig
+from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
 from vlas_policy.model.modeling import Batch, Part
 from vlas_policy.model.processor import MARKERS, NormStats, VLASProcessor
 from vlas_policy.model.speech_encoder import SpeechEncoder, cache_dir
@@ -234,8 +236,9 @@ def run(
         # The demo steps' statistics, unless the model has been trained on robot data: its
         # weights and the place heads' buffers (the TCP's mean and std, the jaws' threshold)
         # were fitted to the normalization it has, whatever demos this stage reads.
-        stats = proc.stats if proc.stats.n_steps else NormStats.from_data(table.proprio,
-                                                                           table.chunks[:, 0])  # fmt: skip
+        stats = proc.stats
+        if not stats.n_steps:
+            stats = NormStats.from_data(table.proprio, table.chunks[:, 0])  # the demo steps only
         if cfg.relabel:
             table = concat_tables(table, load_table(Path(cfg.relabel), proc, held, labels))
         n_base, share = len(table), cfg.dagger_share if cfg.dagger else 0.0
@@ -276,7 +279,12 @@ def run(
             for i in range(0, len(idx), bs):
                 evals.append(robot_batch(vt, idx[i : i + bs], proc, store, frac, rng))
     params = trainable_params(model, cfg.stage, cfg.freeze_vision)
-    return train(cfg, model, proc, params, make, evals, progress, stop_after)
+    log = train(cfg, model, proc, params, make, evals, progress, stop_after)
+    if cfg.init_from:  # a fine place trained earlier is kept as it is: so are its documents
+        for name in (FINE_PLACE_CONFIG, FINE_PLACE_LOSS):
+            if (Path(cfg.init_from) / name).exists():
+                shutil.copyfile(Path(cfg.init_from) / name, Path(cfg.out_dir) / name)
+    return log
 
 
 def _fill(store: SpeechStore, wavs: list[bytes], mcfg: VLASConfig, cfg: TrainConfig, progress):
