@@ -5,7 +5,7 @@ import numpy as np
 import pybullet as p
 import pytest
 from sim_bridge.cell import SimCell
-from sim_bridge.expert import ScriptedExpert, run_expert_episode
+from sim_bridge.expert import CARRY_Z, POS_TOL, ScriptedExpert, run_expert_episode
 from sim_bridge.tasks import FAMILIES
 from vlas_description.ee_action import POS_SCALE_M
 from vlas_description.robots import ROBOTS
@@ -98,6 +98,27 @@ def test_the_expert_takes_over_on_the_way_down_and_at_the_grasp(cell):
     expert = ScriptedExpert(cell)
     expert.take_over()
     assert expert.phase in ("close", "lift") and expert.act()[-1] < 0
+    assert run_expert_episode(cell, 300, expert=expert).success
+
+
+def test_the_expert_takes_over_a_held_object_over_its_destination(cell):
+    """Lowering over the tray with the object in the jaws it goes on down and lets go, not
+    back up to the carry height; held low away from it, it lifts."""
+    cell.reset(1000, family="place_tray")
+    first = ScriptedExpert(cell)
+    while first.phase != "lift":
+        cell.step_action(first.act())
+    expert = ScriptedExpert(cell)
+    expert.take_over()
+    assert expert.phase == "lift"
+    while first.phase != "lower":
+        cell.step_action(first.act())
+    for _ in range(2):
+        cell.step_action(first.act())
+    assert cell.world.tcp_pose().pos[2] < CARRY_Z - POS_TOL
+    expert = ScriptedExpert(cell)
+    expert.take_over()
+    assert expert.phase == "lower" and expert.act()[2] < 0
     assert run_expert_episode(cell, 300, expert=expert).success
 
 

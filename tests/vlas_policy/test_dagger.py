@@ -90,3 +90,24 @@ def test_rows_load_as_training_rows_with_pointer_labels(policy_dir, collected):
     pre = np.isin(d["phase"], dagger.PRE_GRASP[:3])
     assert (table.pointer[pre].sum(1) > 0.99).all() and not table.pointer[~pre].any()
     assert np.isfinite(table.place[pre]).all() and np.isnan(table.place[~pre]).all()
+
+
+def test_past_the_grasp_the_expert_executes_its_own_share(policy_dir, tmp_path):
+    """The expert executes every chunk up to the grasp (beta 1); past it, beta_after_grasp 1
+    goes on with the expert's own episode and 0 hands the arm to the policy."""
+    rows = {}
+    for share in (1.0, 0.0):
+        out = tmp_path / f"share{share}.npz"
+        kw = {**COLLECT, "beta": 1.0, "max_steps": 120, "families": ["place_tray"]}
+        dagger.collect(policy_dir, out, episodes=1, beta_after_grasp=share, **kw)
+        with np.load(out) as f:
+            rows[share] = {k: f[k] for k in ("phase", "proprio")}
+    expert, handed = rows[1.0], rows[0.0]
+    k = int(np.flatnonzero(~np.isin(expert["phase"], dagger.PRE_GRASP))[0])
+    # The expert's own episode carries the block to the tray and lowers it there.
+    assert k > 0 and "lower" in expert["phase"][k:] and len(expert["phase"]) > k + 1
+    np.testing.assert_array_equal(handed["proprio"][: k + 1], expert["proprio"][: k + 1])
+    moved_otherwise = len(handed["phase"]) == k + 1 or not np.array_equal(
+        handed["proprio"][k + 1], expert["proprio"][k + 1]
+    )
+    assert moved_otherwise

@@ -36,6 +36,7 @@ MAX_REGRASPS = 3
 SLIP_DISTANCE = 0.05  # m between TCP and a held object's center: it fell out
 APPROACH_HEIGHT = 0.09  # above the grasp
 ALIGNED_XY = 0.01  # m from the grasp point: a take-over goes on with the descent or the close
+OVER_DEST_XY = 0.02  # m from the drop point: a take-over holding the object goes on lowering
 CARRY_Z = 0.16  # TCP height while carrying: a held cup clears the others
 LIFT_UP = 0.12
 RELEASE_GAP = 0.008  # drop from this far above the support
@@ -107,8 +108,9 @@ class ScriptedExpert:
     def take_over(self) -> None:
         """Go on from the state the cell is in now (a policy's, say) instead of from home: at
         the stage the task monitor is at; past the grasp when that stage's object is held
-        between both fingers; from the descent when the TCP is over the object with the jaws
-        open, from the close when it is at the grasp; else from the approach, which opens the
+        between both fingers (lowering when already over its drop point below the carry
+        height, else lifting, which goes on to the carry); from the descent when the TCP is
+        over the object with the jaws open, from the close when it is at the grasp; else from the approach, which opens the
         jaws first (a missed grasp is retried from above, as after a slip)."""
         self.stage_index = self.cell.monitor.stage_index if self.cell.monitor else 0
         self.regrasps = 0
@@ -119,6 +121,8 @@ class ScriptedExpert:
         world = self.cell.world
         if world.fingers_touching(self.cell.scene.objects[self.stage.obj].body_id) == 2:
             self.phase_index = phases.index("close") + 1
+            if "carry" in phases and self._over_destination(world.tcp_pose()):
+                self.phase_index = phases.index("lower")
             return
         # Already over the object, on the way down (jaws open) or closing at the grasp: go on
         # from there, as the expert itself would, rather than back up to the approach.
@@ -259,6 +263,12 @@ class ScriptedExpert:
         if phase in ("pre_push", "descend", "push"):
             return self._push_waypoint(phase, tcp, obj.half_height)
         raise ValueError(f"unknown phase {phase!r}")
+
+    def _over_destination(self, tcp: Pose) -> bool:
+        """The held object is over its drop point (xy) and below the carry height."""
+        dest = self._destination(tcp) + self._held_offset(tcp)
+        low = tcp.pos[2] < CARRY_Z - POS_TOL
+        return bool(low and np.linalg.norm(tcp.pos[:2] - dest[:2]) < OVER_DEST_XY)
 
     def _held_offset(self, tcp: Pose) -> np.ndarray:
         """Where the TCP is relative to the held object in xy (it can slide in the jaws)."""

@@ -11,8 +11,9 @@ policy runs on training scenes (random seeds of the generator's range, training 
 the speaker's knowledge as the generator draws it, text instructions) and before each of
 its chunks the expert, taking over from exactly that state (`ScriptedExpert.take_over`),
 previews its next r actions inside `SimCell.lookahead()` (undone afterwards): the label.
-With probability `beta` that chunk is executed instead of the policy's, so the episodes also
-reach later phases. An episode ends on the task's success, the policy's <stop>, or
+With probability `beta` that chunk is executed instead of the policy's (`beta_after_grasp`
+once the expert is past the grasp, or the push's start), so the episodes also reach later
+phases: the carry, the lowering over the destination, the release. An episode ends on the task's success, the policy's <stop>, or
 `max_steps`.
 
 The file has the layout of train/relabel.py's (one scene per row) plus per row: `done` (the
@@ -75,7 +76,7 @@ def expert_label(cell, r: int):
 
 
 def collect_episode(cell, policy, family: str, seed: int, index: int, beta: float,
-                    max_steps: int) -> list[dict]:  # fmt: skip
+                    max_steps: int, beta_after_grasp: float | None = None) -> list[dict]:  # fmt: skip
     """The rows of episode `index`: policy rollout on a fresh training scene, labeled."""
     from sim_bridge.tasks import TaskSamplingError
     from voice_rag.knowledge import render_knowledge
@@ -95,7 +96,8 @@ def collect_episode(cell, policy, family: str, seed: int, index: int, beta: floa
     rows, steps = [], 0
 
     def label(obs, seen):
-        """Record the expert's chunk from here; execute it (not the policy's) with prob beta."""
+        """Record the expert's chunk from here; execute it (not the policy's) with prob beta
+        (beta_after_grasp past the grasp)."""
         out = expert_label(cell, policy.r)
         if out is None:
             return None
@@ -108,7 +110,8 @@ def collect_episode(cell, policy, family: str, seed: int, index: int, beta: floa
                      "static_labels": labels, "instruction": text, "knowledge": know,
                      "target": task.stages[stage].obj, "family": family, "phase": phase,
                      "seed": scene_seed, "episode": index})  # fmt: skip
-        return chunk if rng.random() < beta else None
+        share = beta if phase in PRE_GRASP or beta_after_grasp is None else beta_after_grasp
+        return chunk if rng.random() < share else None
 
     while not cell.monitor.done and steps < max_steps:
         stage = cell.monitor.stage_index
@@ -143,19 +146,20 @@ def _episode(job) -> list[dict]:
     from vlas_policy.data.record import quiet_native_output
     from vlas_policy.policy import VLASPolicy
 
-    policy_dir, threads, family, seed, index, beta, max_steps = job
+    policy_dir, threads, family, seed, index, beta, max_steps, beta_after_grasp = job
     if not _WORKER:
         torch.set_num_threads(threads)
         _WORKER["policy"] = VLASPolicy.from_checkpoint(policy_dir)
         with quiet_native_output():
             _WORKER["cell"] = SimCell(_WORKER["policy"].model.cfg.robot, camera_size=(64, 64))
     return collect_episode(_WORKER["cell"], _WORKER["policy"], family, seed, index, beta,
-                           max_steps)  # fmt: skip
+                           max_steps, beta_after_grasp)  # fmt: skip
 
 
 def collect(policy_dir: Path, out: Path, episodes: int, seed: int = 0, beta: float = 0.3,
             max_steps: int = 120, families: list[str] | None = None, save_every: int = 10,
-            threads: int = 1, workers: int = 1, progress: bool = True) -> int:  # fmt: skip
+            threads: int = 1, workers: int = 1, progress: bool = True,
+            beta_after_grasp: float | None = None) -> int:  # fmt: skip
     """Collect (or resume) `episodes` episodes into `out`; returns the number of rows.
 
     With `workers` > 1 the episodes run in that many processes (each its own policy and sim)
@@ -168,8 +172,8 @@ def collect(policy_dir: Path, out: Path, episodes: int, seed: int = 0, beta: flo
         with np.load(out) as f:
             rows = from_arrays({k: f[k] for k in f.files})
     start = 1 + max((int(r["episode"]) for r in rows), default=-1)
-    jobs = [(policy_dir, threads, families[i % len(families)], seed, i, beta, max_steps)
-            for i in range(start, episodes)]  # fmt: skip
+    jobs = [(policy_dir, threads, families[i % len(families)], seed, i, beta, max_steps,
+             beta_after_grasp) for i in range(start, episodes)]  # fmt: skip
     pool = None
     if workers > 1 and len(jobs) > 1:
         # Fresh interpreters: a forked child of a process that has run torch's thread pool
@@ -202,6 +206,8 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=160)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--beta", type=float, default=0.3, help="share of chunks the expert executes")
+    ap.add_argument("--beta-after-grasp", type=float, default=None,
+                    help="share once the expert is past the grasp (default: --beta)")  # fmt: skip
     ap.add_argument("--max-steps", type=int, default=120)
     ap.add_argument("--families", nargs="*", default=None)
     ap.add_argument("--save-every", type=int, default=10)
@@ -209,7 +215,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=1, help="processes rolling out episodes")
     a = ap.parse_args(argv)
     n = collect(a.policy, a.out, a.episodes, a.seed, a.beta, a.max_steps, a.families,
-                a.save_every, a.threads, a.workers)  # fmt: skip
+                a.save_every, a.threads, a.workers, beta_after_grasp=a.beta_after_grasp)  # fmt: skip
     print(f"dagger: {n} rows -> {a.out}")
     return 0
 
