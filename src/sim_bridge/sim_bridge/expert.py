@@ -110,8 +110,9 @@ class ScriptedExpert:
         the stage the task monitor is at; past the grasp when that stage's object is held
         between both fingers (lowering when already over its drop point below the carry
         height, else lifting, which goes on to the carry); from the descent when the TCP is
-        over the object with the jaws open, from the close when it is at the grasp; else from the approach, which opens the
-        jaws first (a missed grasp is retried from above, as after a slip)."""
+        over the object with the jaws open, from the close when it is at the grasp; else
+        from the approach, which opens the jaws first (a missed grasp is retried from above,
+        as after a slip)."""
         self.stage_index = self.cell.monitor.stage_index if self.cell.monitor else 0
         self.regrasps = 0
         self._start_stage()

@@ -13,8 +13,8 @@ its chunks the expert, taking over from exactly that state (`ScriptedExpert.take
 previews its next r actions inside `SimCell.lookahead()` (undone afterwards): the label.
 With probability `beta` that chunk is executed instead of the policy's (`beta_after_grasp`
 once the expert is past the grasp, or the push's start), so the episodes also reach later
-phases: the carry, the lowering over the destination, the release. An episode ends on the task's success, the policy's <stop>, or
-`max_steps`.
+phases: the carry, the lowering over the destination, the release. An episode ends on the
+task's success, the policy's <stop>, or `max_steps`.
 
 The file has the layout of train/relabel.py's (one scene per row) plus per row: `done` (the
 expert ends the stage within the chunk), `place` (where the expert grasps the stage's
