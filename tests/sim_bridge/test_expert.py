@@ -7,7 +7,8 @@ import pytest
 from sim_bridge.cell import SimCell
 from sim_bridge.expert import CARRY_Z, POS_TOL, ScriptedExpert, run_expert_episode
 from sim_bridge.tasks import FAMILIES
-from vlas_description.ee_action import POS_SCALE_M
+from vlas_description.ee_action import GRIPPER_CLOSE, GRIPPER_OPEN, POS_SCALE_M, action_toward
+from vlas_description.pose import Pose
 from vlas_description.robots import ROBOTS
 
 SEEDS = (1000, 1001)
@@ -120,6 +121,40 @@ def test_the_expert_takes_over_a_held_object_over_its_destination(cell):
     expert.take_over()
     assert expert.phase == "lower" and expert.act()[2] < 0
     assert run_expert_episode(cell, 300, expert=expert).success
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_expert_takes_over_a_rotation_half_turned(cell, seed):
+    """Past the grasp, half-way through the turn, it aims at the same yaw the expert that
+    grasped did (the grasp's yaw plus the turn), not the turn from the tool's home yaw."""
+    cell.reset(seed, family="rotate")
+    first = ScriptedExpert(cell)
+    while first.phase != "turn":
+        cell.step_action(first.act())
+    for _ in range(3):
+        cell.step_action(first.act())
+    expert = ScriptedExpert(cell)
+    expert.take_over()
+    assert expert.phase == "raise"
+    assert abs(expert._turn_yaw() - first._turn_yaw()) < 0.05
+    assert run_expert_episode(cell, 300, expert=expert).success
+
+
+def test_the_expert_takes_over_a_push_with_the_block_in_the_jaws(cell):
+    """Someone else closed the jaws on the block: the pre-push lets go before it rises, so
+    the block is pushed, not carried off."""
+    task = cell.reset(1000, family="push")
+    body = cell.scene.objects[task.stages[0].obj].body_id
+    r0 = ScriptedExpert(cell).r0
+    block = cell.scene.pose(task.stages[0].obj).pos
+    for dz, grip, n in ((0.09, GRIPPER_OPEN, 25), (0.0, GRIPPER_OPEN, 15), (0.0, GRIPPER_CLOSE, 6)):
+        for _ in range(n):
+            goal = Pose(np.array([block[0], block[1], block[2] + dz]), r0)
+            cell.step_action(action_toward(cell.target, goal, grip))
+    assert cell.world.fingers_touching(body) == 2
+    expert = ScriptedExpert(cell)
+    expert.take_over()
+    assert run_expert_episode(cell, 300, expert=expert).success, task.instructions
 
 
 def test_lookahead_undoes_what_is_stepped_inside(cell):

@@ -25,7 +25,7 @@ from vlas_description.pose import Pose
 
 from sim_bridge.cell import Observation, SimCell
 from sim_bridge.scene import REGIONS, TRAY_TOP
-from sim_bridge.tasks import PUSH_TRAVEL, Stage, drop_spot
+from sim_bridge.tasks import PUSH_TRAVEL, Stage, drop_spot, yaw_change
 
 POS_TOL = 0.007  # m: waypoint reached
 YAW_TOL = 0.05  # rad
@@ -43,6 +43,7 @@ RELEASE_GAP = 0.008  # drop from this far above the support
 RETREAT_UP = 0.08
 ROTATE_BY = 0.9  # rad for "rotate left/right"
 PUSH_Z = 0.02
+PUSH_CLEAR_Z = 0.06  # below this the pre-push rises with the jaws open (never in a demo)
 GRASP_OFFSET = {"block": 0.0, "cup": 0.01}  # TCP above the object's center when grasping
 
 # Phases per primitive; "close"/"open"/"hold" wait, the others move to a waypoint.
@@ -109,10 +110,11 @@ class ScriptedExpert:
         """Go on from the state the cell is in now (a policy's, say) instead of from home: at
         the stage the task monitor is at; past the grasp when that stage's object is held
         between both fingers (lowering when already over its drop point below the carry
-        height, else lifting, which goes on to the carry); from the descent when the TCP is
-        over the object with the jaws open, from the close when it is at the grasp; else
-        from the approach, which opens the jaws first (a missed grasp is retried from above,
-        as after a slip)."""
+        height, else lifting, which goes on to the carry; a rotation turns on from the
+        grasp's yaw: the jaws' yaw less what the object has turned); from the descent when
+        the TCP is over the object with the jaws open, from the close when it is at the
+        grasp; else from the approach, which opens the jaws first (a missed grasp is retried
+        from above, as after a slip; a push's pre-push opens them while low)."""
         self.stage_index = self.cell.monitor.stage_index if self.cell.monitor else 0
         self.regrasps = 0
         self._start_stage()
@@ -122,6 +124,11 @@ class ScriptedExpert:
         world = self.cell.world
         if world.fingers_touching(self.cell.scene.objects[self.stage.obj].body_id) == 2:
             self.phase_index = phases.index("close") + 1
+            if self.stage.primitive == "rotate" and self.cell.monitor:
+                # the jaws' yaw at the grasp: the object has turned with them since then
+                obj = self.stage.obj
+                turned = yaw_change(self.cell.monitor.start_pose(obj), self.cell.scene.pose(obj))
+                self._grasp_yaw = self._tool_yaw(world.tcp_pose()) - turned
             if "carry" in phases and self._over_destination(world.tcp_pose()):
                 self.phase_index = phases.index("lower")
             return
@@ -316,6 +323,8 @@ class ScriptedExpert:
         y_side = y - sign * (half + 0.035)
         if phase == "pre_push":
             pos = np.array([x, y_side, CARRY_Z if abs(tcp.pos[1] - y_side) > 0.02 else 0.08])
+            if tcp.pos[2] < PUSH_CLEAR_Z:  # taken over low, maybe around the block: let go
+                return _Waypoint(pos, self._grasp_yaw, GRIPPER_OPEN)
         elif phase == "descend":
             pos = np.array([x, y_side, PUSH_Z])
         else:

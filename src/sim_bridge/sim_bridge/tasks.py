@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from vlas_description.pose import Pose
 from voice_rag.knowledge import Knowledge, Ownership, Preference, render_knowledge
 
 from sim_bridge.scene import BLOCK_SIZE, REGIONS, TRAY_TOP, Scene, region_contains
@@ -310,6 +311,10 @@ class TaskMonitor:
         """What the person says now: the current stage's instruction."""
         return None if self.done else self.stage.instruction
 
+    def start_pose(self, name: str) -> Pose:
+        """Where object `name` was when the stage began (what its success is measured from)."""
+        return self._start[name]
+
     def update(self) -> bool:
         """Advance past every stage that now succeeds; True once all have."""
         while not self.done and stage_success(self.scene, self.stage, self._start):
@@ -326,7 +331,8 @@ def _resting(scene: Scene, name: str) -> bool:
     return not scene.world.touching(body) and float(np.linalg.norm(vel)) < REST_SPEED
 
 
-def _yaw_change(before, after) -> float:
+def yaw_change(before: Pose, after: Pose) -> float:
+    """The yaw (rad about z) from pose `before` to pose `after`."""
     rel = after.rot @ before.rot.T
     return float(np.arctan2(rel[1, 0], rel[0, 0]))
 
@@ -359,6 +365,6 @@ def stage_success(scene: Scene, stage: Stage, start: dict) -> bool:
         return bool(aligned and on_top) and _resting(scene, stage.obj)
     if kind == "rotate":
         sign = 1.0 if stage.target == "left" else -1.0
-        turned = sign * _yaw_change(start[stage.obj], pose)
+        turned = sign * yaw_change(start[stage.obj], pose)
         return bool(turned >= ROTATE_ANGLE and on_table) and _resting(scene, stage.obj)
     raise ValueError(f"unknown primitive {kind!r}")
