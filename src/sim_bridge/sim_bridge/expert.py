@@ -121,20 +121,20 @@ class ScriptedExpert:
         if self.done or "close" not in PHASES[self.stage.primitive]:
             return
         phases = PHASES[self.stage.primitive]
-        world = self.cell.world
+        world, tcp = self.cell.world, self.cell.world.tcp_pose()
         if world.fingers_touching(self.cell.scene.objects[self.stage.obj].body_id) == 2:
             self.phase_index = phases.index("close") + 1
             if self.stage.primitive == "rotate" and self.cell.monitor:
                 # the jaws' yaw at the grasp: the object has turned with them since then
                 obj = self.stage.obj
                 turned = yaw_change(self.cell.monitor.start_pose(obj), self.cell.scene.pose(obj))
-                self._grasp_yaw = self._tool_yaw(world.tcp_pose()) - turned
-            if "carry" in phases and self._over_destination(world.tcp_pose()):
+                self._grasp_yaw = self._tool_yaw(tcp) - turned
+            if "carry" in phases and self._over_destination(tcp):
                 self.phase_index = phases.index("lower")
             return
         # Already over the object, on the way down (jaws open) or closing at the grasp: go on
         # from there, as the expert itself would, rather than back up to the approach.
-        tcp, grasp = world.tcp_pose(), self.grasp_pos(self.stage.obj)
+        grasp = self.grasp_pos(self.stage.obj)
         if np.linalg.norm(tcp.pos[:2] - grasp[:2]) > ALIGNED_XY:
             return
         height = tcp.pos[2] - grasp[2]

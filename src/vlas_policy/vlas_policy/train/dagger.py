@@ -76,7 +76,7 @@ def expert_label(cell, r: int):
 
 
 def collect_episode(cell, policy, family: str, seed: int, index: int, beta: float,
-                    max_steps: int, beta_after_grasp: float | None = None) -> list[dict]:  # fmt: skip
+                    max_steps: int, beta_after_grasp: float) -> list[dict]:  # fmt: skip
     """The rows of episode `index`: policy rollout on a fresh training scene, labeled."""
     from sim_bridge.tasks import TaskSamplingError
     from voice_rag.knowledge import render_knowledge
@@ -110,7 +110,7 @@ def collect_episode(cell, policy, family: str, seed: int, index: int, beta: floa
                      "static_labels": labels, "instruction": text, "knowledge": know,
                      "target": task.stages[stage].obj, "family": family, "phase": phase,
                      "seed": scene_seed, "episode": index})  # fmt: skip
-        share = beta if phase in PRE_GRASP or beta_after_grasp is None else beta_after_grasp
+        share = beta if phase in PRE_GRASP else beta_after_grasp
         return chunk if rng.random() < share else None
 
     while not cell.monitor.done and steps < max_steps:
@@ -167,6 +167,7 @@ def collect(policy_dir: Path, out: Path, episodes: int, seed: int = 0, beta: flo
     from sim_bridge.tasks import FAMILIES
 
     families = list(families or FAMILIES)
+    beta_after_grasp = beta if beta_after_grasp is None else beta_after_grasp
     rows: list[dict] = []
     if out.exists():
         with np.load(out) as f:
