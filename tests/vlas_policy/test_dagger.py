@@ -89,20 +89,58 @@ def test_rows_load_as_training_rows_with_pointer_labels(policy_dir, collected):
     assert len(table) == len(d["scene"]) and table.place is not None
     pre = np.isin(d["phase"], dagger.PRE_GRASP[:3])
     assert (table.pointer[pre].sum(1) > 0.99).all() and not table.pointer[~pre].any()
-    assert np.isfinite(table.place[pre]).all() and np.isnan(table.place[~pre]).all()
+    carried = np.isin(d["phase"], dagger.CARRIED) & (d["family"] == "place_tray")
+    assert np.isfinite(table.place[pre | carried]).all()
+    assert np.isnan(table.place[~(pre | carried)]).all()
 
 
-def test_past_the_grasp_the_expert_executes_its_own_share(policy_dir, tmp_path):
+EXPERT_ROLLOUT = {**COLLECT, "beta": 1.0, "max_steps": 120, "families": ["place_tray"]}
+
+
+def _rollout(policy_dir, out, share: float) -> dict:
+    dagger.collect(policy_dir, out, episodes=1, beta_after_grasp=share, **EXPERT_ROLLOUT)
+    with np.load(out) as f:
+        return {k: f[k] for k in f.files}
+
+
+@pytest.fixture(scope="module")
+def expert_rows(policy_dir, tmp_path_factory):
+    """The expert's own place_tray episode (it executes every chunk), as DAgger rows."""
+    out = tmp_path_factory.mktemp("expert") / "rows.npz"
+    return out, _rollout(policy_dir, out, 1.0)
+
+
+def test_held_rows_point_at_the_experts_release_over_the_tray(policy_dir, expert_rows):
+    from dataclasses import replace
+
+    from sim_bridge.scene import TRAY_HALF
+    from vlas_policy.model.processor import VLASProcessor
+    from vlas_policy.train.pointer_labels import jaws_closed
+
+    path, d = expert_rows
+    _, proc = load_checkpoint(policy_dir)
+    cfg = replace(proc.cfg, pointer_weight=1.0, place_weight=1.0, fine_place=True,
+                  held_pointer=True)  # fmt: skip
+    plain = load_table(path, proc, labels={})
+    table = load_table(path, VLASProcessor(cfg, proc.tok, proc.stats), labels={})
+    held = np.isin(d["phase"], dagger.CARRIED) & jaws_closed(d["proprio"], cfg)
+    assert held.sum() >= 5 and not plain.pointer[held].any()  # the held pointer's own labels
+    np.testing.assert_allclose(table.pointer[held].sum(1), 1.0, rtol=1e-5)
+    np.testing.assert_array_equal(table.pointer[~held], plain.pointer[~held])
+    cell = SimCell("ur5", camera_size=(64, 64))
+    try:
+        cell.reset(seed=int(d["seed"][0]), family="place_tray")
+        tray = cell.scene.tray_xy
+    finally:
+        cell.close()
+    # where the expert lets the block go: over the tray, whatever the arm does meanwhile
+    assert (np.abs(table.place[held][:, :2] - tray) < TRAY_HALF[:2]).all()
+
+
+def test_past_the_grasp_the_expert_executes_its_own_share(policy_dir, expert_rows, tmp_path):
     """The expert executes every chunk up to the grasp (beta 1); past it, beta_after_grasp 1
     goes on with the expert's own episode and 0 hands the arm to the policy."""
-    rows = {}
-    for share in (1.0, 0.0):
-        out = tmp_path / f"share{share}.npz"
-        kw = {**COLLECT, "beta": 1.0, "max_steps": 120, "families": ["place_tray"]}
-        dagger.collect(policy_dir, out, episodes=1, beta_after_grasp=share, **kw)
-        with np.load(out) as f:
-            rows[share] = {k: f[k] for k in ("phase", "proprio")}
-    expert, handed = rows[1.0], rows[0.0]
+    expert, handed = expert_rows[1], _rollout(policy_dir, tmp_path / "handed.npz", 0.0)
     k = int(np.flatnonzero(~np.isin(expert["phase"], dagger.PRE_GRASP))[0])
     # The expert's own episode carries the block to the tray and lowers it there.
     assert k > 0 and "lower" in expert["phase"][k:] and len(expert["phase"]) > k + 1

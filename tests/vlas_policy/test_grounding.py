@@ -93,6 +93,13 @@ def test_training_lowers_the_patch_loss_and_writes_a_vlas_checkpoint(frames, tmp
     assert (tmp_path / "g" / "grounding_loss.png").exists()
 
 
+def _ur5_config(**kw) -> VLASConfig:
+    from vlas_description.robots import load_robot
+
+    joints = list(load_robot("ur5").joint_names)
+    return VLASConfig(proprio_joints=joints, vision=VisionConfig(token_pool=2), **kw)
+
+
 def test_pointer_targets_cover_the_named_object_until_the_gripper_acts(frames, tmp_path):
     save(frames, tmp_path / "g.npz")
     maps = home_label_maps(tmp_path / "g.npz")
@@ -100,7 +107,7 @@ def test_pointer_targets_cover_the_named_object_until_the_gripper_acts(frames, t
     firsts = [m for m in DemoDataset(FIXTURE).metas if m["stage"] == 0]
     assert sorted(maps) == sorted(m["episode"] for m in firsts)
     for ep in DemoDataset(FIXTURE):
-        t = episode_targets(ep, maps, vcfg)
+        t = episode_targets(ep, maps, _ur5_config())
         assert t.shape == (ep.n_steps, vcfg.n_tokens)
         if ep.meta["stage"] != 0:
             assert not t.any()  # the objects have moved: no labels
@@ -117,6 +124,63 @@ def test_pointer_targets_cover_the_named_object_until_the_gripper_acts(frames, t
         assert t[0, token] > 0 and t[0].argmax() // 4 < 2  # on the static (upper) half
     absent = next(c for c in PIXEL_CLASSES[2:] if PIXEL_CLASSES.index(c) not in lab)
     assert not pointer_target(lab, absent, vcfg).any()  # not in the view: no label
+
+
+def test_held_pointer_targets_are_where_the_held_object_is_let_go(frames, tmp_path):
+    from sim_bridge.scene import REGIONS
+    from vlas_policy.model.pointer import unit_coords
+    from vlas_policy.train.batches import gripper_events, pointer_places
+    from vlas_policy.train.pointer_labels import jaws_closed
+
+    save(frames, tmp_path / "g.npz")
+    maps = home_label_maps(tmp_path / "g.npz")
+    cfg = _ur5_config(pointer_weight=1, place_weight=1, fine_place=True, held_pointer=True)
+    side = cfg.vision.token_side
+    rows, cols = np.meshgrid(np.arange(side), np.arange(side), indexing="ij")
+    cells = unit_coords(np.stack([rows, cols], -1).reshape(-1, 2).astype(float), side)
+    seen = set()
+    for ep in DemoDataset(FIXTURE):
+        t = episode_targets(ep, maps, cfg)
+        j = len(cfg.proprio_joints)
+        proprio = np.stack([ep.proprio(k) for k in range(ep.n_steps)])
+        events = gripper_events(ep.actions[:, 6])
+        end = int(events[1]) if len(events) > 1 else ep.n_steps
+        held = np.arange(ep.n_steps)
+        held = (held >= events[0]) & (held < end) & jaws_closed(proprio, cfg)
+        assert held.sum() > 5  # the object is carried (or shown, a lift) for a while
+        np.testing.assert_allclose(t[held].sum(1), 1.0, rtol=1e-5)
+        assert not t[events[0] :][~held[events[0] :]].any()  # jaws still open, or let go
+        places = pointer_places(proprio[:, j : j + 3], ep.actions[:, 6], held=True)
+        release = proprio[min(end, ep.n_steps - 1), j : j + 3]
+        np.testing.assert_allclose(places[held], np.broadcast_to(release, places[held].shape))
+        stage = ep.meta["task"]["stages"][ep.meta["stage"]]
+        where = t[held][0] @ cells  # the expected cell: one token's extent is 0.67 here
+        if stage["primitive"] == "place_tray":  # the tray's own pixels, at home, are there
+            lab = maps[ep.meta["episode"]]
+            r, c = np.nonzero(lab == PIXEL_CLASSES.index("tray"))
+            tray = unit_coords(np.array([r.mean() / 2 / 16 - 0.5, c.mean() / 16 - 0.5]), side)
+            assert np.abs(where - tray).max() < 0.15, (where, tray)
+        if stage["primitive"] == "place_region":
+            x0, y0, x1, y1 = REGIONS[stage["target"]]
+            assert x0 <= release[0] <= x1 and y0 <= release[1] <= y1
+        seen.add(stage["primitive"])
+    assert seen == {"lift", "place_tray", "place_region"}
+
+
+def test_a_point_target_is_centred_on_the_point_within_the_static_view():
+    from vlas_policy.train.pointer_labels import point_target
+
+    vcfg = VisionConfig(token_pool=2)
+    side = vcfg.token_side
+    rows, cols = np.meshgrid(np.arange(side), np.arange(side), indexing="ij")
+    cells = np.stack([rows, cols], -1).reshape(-1, 2).astype(float)
+    for uv in ([0.3, 0.6], [0.5, 0.5], [0.9, 0.1]):
+        t = point_target(np.array(uv), vcfg)
+        assert t.sum() == pytest.approx(1.0) and (t >= 0).all()
+        want = [uv[1] * side / 2 - 0.5, uv[0] * side - 0.5]  # rows: the static half only
+        want = np.clip(want, 0, [side // 2 - 1, side - 1])
+        np.testing.assert_allclose(t @ cells, want, atol=1e-6)
+    assert not point_target(np.array([0.5, 0.99]), vcfg).reshape(side, side)[side // 2 :].any()
 
 
 def test_robot_stage_trains_the_pointer_on_demo_steps_and_saves_it(frames, tmp_path):

@@ -245,6 +245,21 @@ def test_grasp_places_hold_the_first_event_until_it_and_none_without_one():
     assert np.isnan(grasp_places(tcp, np.ones(6, np.float32))).all()  # a push: no event
 
 
+def test_pointer_places_with_the_held_pointer_add_the_release_point():
+    from vlas_policy.train.batches import grasp_places, pointer_places
+
+    tcp = np.stack([np.arange(7.0), np.ones(7), np.zeros(7)], axis=1)
+    grip = np.array([1, 1, -1, -1, -1, 1, 1], np.float32)  # close at step 2, open at step 5
+    np.testing.assert_array_equal(pointer_places(tcp, grip, held=False), grasp_places(tcp, grip))
+    got = pointer_places(tcp, grip, held=True)
+    np.testing.assert_allclose(got[:2, 0], [2, 2])  # the grasp
+    np.testing.assert_allclose(got[2:5, 0], [5, 5, 5])  # the release
+    assert np.isnan(got[5:]).all()
+    lift = pointer_places(tcp, np.array([1, 1, -1, -1, -1, -1, -1], np.float32), held=True)
+    np.testing.assert_allclose(lift[2:, 0], 6)  # kept to the end: the last step
+    assert np.isnan(pointer_places(tcp, np.ones(7, np.float32), held=True)).all()  # a push
+
+
 def test_place_calibration_recovers_a_cubic_camera_map():
     from vlas_policy.model.pointer import TargetPlace
 
@@ -415,6 +430,33 @@ def test_place_head_learns_where_the_pointed_object_is_and_keeps_a_policy_unchan
     fresh, _ = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, prefix=prefix)
     after, _ = again.decode_chunk(proc2.suffix(), pix, prop, 5, proc2.status_ids, prefix=prefix)
     np.testing.assert_array_equal(fresh, after)
+
+
+def test_held_pointer_reads_its_own_query_while_the_jaws_are_closed(tok, tmp_path):
+    torch.manual_seed(8)
+    model, proc = tiny_model(tok, seed=8, pointer_weight=1.0, place_weight=1.0, fine_place=True)
+    rng = np.random.default_rng(8)
+    pix = torch.stack([proc.pixels(*views(rng)) for _ in range(4)])
+    prop = torch.stack([proc.proprio(rng.standard_normal(13)) for _ in range(4)])
+    prop[:2, 0], prop[2:, 0] = 1.0, -1.0  # the jaws (proprio 0 here): open, open, closed, closed
+    state = torch.randn(4, 64)
+    with torch.no_grad():
+        tokens = model.vision(pix)
+        before = model.pointer(state, tokens, prop, pix)[1]
+        assert model.enable_held_pointer() and not model.enable_held_pointer()
+        same = model.pointer(state, tokens, prop, pix)[1]
+        torch.testing.assert_close(same, before)  # a copy of the query: nothing changes yet
+        model.pointer.held_q.weight.mul_(-3.0)
+        after = model.pointer(state, tokens, prop, pix)[1]
+    torch.testing.assert_close(after[:2], before[:2])  # open jaws: the grasp's query
+    assert (after[2:] - before[2:]).abs().max() > 0.1  # closed: the held query
+    save_checkpoint(tmp_path / "ck", model.eval(), proc)
+    again, _ = load_checkpoint(tmp_path / "ck")
+    assert again.cfg.held_pointer
+    with torch.no_grad():
+        torch.testing.assert_close(again.pointer(state, again.vision(pix), prop, pix)[1], after)
+    with pytest.raises(ValueError, match="held_pointer"):
+        tiny_cfg(pointer_weight=1.0, place_weight=1.0, held_pointer=True)  # no fine place
 
 
 def test_place_head_needs_the_pointer_and_the_tcp(tok):

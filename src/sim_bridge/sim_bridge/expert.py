@@ -251,10 +251,9 @@ class ScriptedExpert:
         if phase == "carry":
             dest = self._destination(tcp) + self._held_offset(tcp)
             return _Waypoint(np.array([*dest[:2], CARRY_Z]), yaw, GRIPPER_CLOSE)
-        if phase == "lower" and stage.primitive == "rotate":
-            return _Waypoint(self._rotate_pos(tcp, 0.003), self._turn_yaw(), GRIPPER_CLOSE)
         if phase == "lower":
-            return _Waypoint(self._destination(tcp) + self._held_offset(tcp), yaw, GRIPPER_CLOSE)
+            yaw = self._turn_yaw() if stage.primitive == "rotate" else yaw
+            return _Waypoint(self.release_pos(), yaw, GRIPPER_CLOSE)
         if phase == "open":
             yaw = self._turn_yaw() if stage.primitive == "rotate" else yaw
             self._release_z = self._release_z or float(tcp.pos[2])
@@ -272,11 +271,21 @@ class ScriptedExpert:
             return self._push_waypoint(phase, tcp, obj.half_height)
         raise ValueError(f"unknown phase {phase!r}")
 
+    def release_pos(self) -> np.ndarray | None:
+        """Where the TCP will let the held object go (base_link, m): over its drop point for
+        a carry, back down at the grasp for a rotation; None for a lift (it keeps the object)
+        and a push (it never holds it)."""
+        tcp, phases = self.cell.world.tcp_pose(), PHASES[self.stage.primitive]
+        if "carry" in phases:
+            return self._destination(tcp) + self._held_offset(tcp)
+        if self.stage.primitive == "rotate":
+            return self._rotate_pos(tcp, 0.003)
+        return None
+
     def _over_destination(self, tcp: Pose) -> bool:
         """The held object is over its drop point (xy) and below the carry height."""
-        dest = self._destination(tcp) + self._held_offset(tcp)
         low = tcp.pos[2] < CARRY_Z - POS_TOL
-        return bool(low and np.linalg.norm(tcp.pos[:2] - dest[:2]) < OVER_DEST_XY)
+        return bool(low and np.linalg.norm(tcp.pos[:2] - self.release_pos()[:2]) < OVER_DEST_XY)
 
     def _held_offset(self, tcp: Pose) -> np.ndarray:
         """Where the TCP is relative to the held object in xy (it can slide in the jaws)."""

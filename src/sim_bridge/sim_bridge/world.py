@@ -57,10 +57,24 @@ class CameraSpec:
 # The static view looks at the table from in front of the robot, like CALVIN's static camera.
 STATIC_EYE = (1.05, 0.0, 0.62)
 STATIC_TARGET = (0.42, 0.0, 0.0)
+
 CAMERA_SPECS = {
     "static": CameraSpec(fov_deg=55.0, near=0.05, far=3.0),
     "gripper": CameraSpec(fov_deg=75.0, near=0.01, far=2.0),
 }
+
+
+def static_view_uv(points: np.ndarray, aspect: float = 1.0) -> np.ndarray:
+    """(N, 3) points (m, base frame) -> (N, 2) where the static camera sees them: (u, v) in
+    [0, 1] of the image's width and height, v from the top row (the images' row order)."""
+    spec = CAMERA_SPECS["static"]
+    view = np.asarray(p.computeViewMatrix(STATIC_EYE, STATIC_TARGET, (0, 0, 1))).reshape(4, 4).T
+    proj = p.computeProjectionMatrixFOV(spec.fov_deg, aspect, spec.near, spec.far)
+    proj = np.asarray(proj).reshape(4, 4).T  # pybullet's matrices are column-major
+    pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    clip = np.concatenate([pts, np.ones((len(pts), 1))], 1) @ (proj @ view).T
+    ndc = clip[:, :2] / clip[:, 3:]
+    return np.stack([(ndc[:, 0] + 1) / 2, (1 - ndc[:, 1]) / 2], 1)
 
 
 class World:

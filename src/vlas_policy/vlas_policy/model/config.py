@@ -178,6 +178,11 @@ class VLASConfig:
     # The fine place (model/fine_place.py): the place's x, y from the static view's pixels,
     # trained after the rest (train/fine_place.py). Needs the place head.
     fine_place: bool = False
+    # The held pointer (model/pointer.py): while the jaws are closed (the fine place's
+    # reading of them) the pointer has its own query, trained to point at where the held
+    # object goes (the tray, the region, the block below), and the place head reads that
+    # destination. Needs the fine place.
+    held_pointer: bool = False
 
     def __post_init__(self):
         for name, cls in (("speech", SpeechConfig), ("vision", VisionConfig), ("llm", LLMConfig)):
@@ -214,6 +219,8 @@ class VLASConfig:
                "needs the place head (place_weight > 0)")  # fmt: skip
         _check(not self.fine_place or self.place_weight > 0, "fine_place", self.fine_place,
                "needs the place head (place_weight > 0)")  # fmt: skip
+        _check(not self.held_pointer or self.fine_place, "held_pointer", self.held_pointer,
+               "needs the fine place (fine_place), which reads the jaws")  # fmt: skip
         known = [*self.proprio_joints, "tcp"]
         _check(
             self.proprio_keep is None or set(self.proprio_keep) <= set(known),

@@ -17,7 +17,8 @@ the chunk in which the demonstration ends. With `goal_weight` > 0 a linear goal 
 hidden state at "action:" is trained beside the tokens (see VLASConfig.goal_weight). With
 `pointer_weight` > 0 the target pointer (pointer.py) adds its token after the vision tokens;
 with `place_weight` > 0 it also reads where its object is (TargetPlace), and with
-`place_servo` the TCP's offset to that place is a gated prior on the x, y, z action tokens.
+`place_servo` the TCP's offset to that place is a gated prior on the x, y, z action tokens;
+with `held_pointer` it reads, while the jaws are closed, where the held object goes.
 """
 
 from __future__ import annotations
@@ -129,6 +130,8 @@ class VLASModel(nn.Module):
             self.enable_place(cfg.place_weight, [0.0] * 3, [1.0] * 3, cfg.place_servo)
         if cfg.fine_place:
             self.enable_fine_place()
+        if cfg.held_pointer:
+            self.enable_held_pointer()
         n_cls = len(cfg.vision.pixel_classes or ())
         # the text ids of each pixel class name (-1: padding), set by set_pixel_classes;
         # saved only by grounded models (older checkpoints have none)
@@ -253,6 +256,16 @@ class VLASModel(nn.Module):
         self.pointer.fine = FinePlace(self.cfg.llm.hidden_size, v.image_size, v.token_side,
                                       grip_at, open_above)  # fmt: skip
         self.pointer.fine.to(self.device)
+        return True
+
+    def enable_held_pointer(self) -> bool:
+        """Add the held pointer's query (TargetPointer.add_held_query; needs the fine place,
+        which reads the jaws); True when a new one was made."""
+        self.cfg.held_pointer = True
+        self.cfg.__post_init__()
+        if self.pointer.held_q is not None:
+            return False
+        self.pointer.add_held_query()
         return True
 
     @torch.no_grad()

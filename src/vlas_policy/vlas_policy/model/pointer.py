@@ -18,10 +18,16 @@ base_link, regressed onto the TCP where the demonstration's gripper first closes
 on it, and the TCP's offset to that place, in action units, joins the conditioning signal:
 the approach then reads a difference that is already made instead of computing it from a
 pixel position and the proprio inside the LLM (src/vlas_policy/README.md).
+
+With the held pointer (VLASConfig.held_pointer) the query is another one while the jaws are
+closed: once the object is in them, what to read is where it goes, not where it was; one
+query per instruction served both, and the policy, holding the object over where it had
+picked it up, lowered it there as if over the tray (src/vlas_policy/README.md).
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import torch
@@ -58,11 +64,25 @@ class TargetPointer(nn.Module):
 
         self.place: TargetPlace | None = None
         self.fine = None  # fine_place.FinePlace: the place's x, y to the pixel (with a place)
+        self.held_q: nn.Linear | None = None  # the query while the jaws are closed
+
+    def add_held_query(self) -> None:
+        """The held pointer's query, a copy of the query: nothing changes until trained."""
+        self.held_q = copy.deepcopy(self.q)
+
+    def query(self, state: torch.Tensor, proprio: torch.Tensor | None) -> torch.Tensor:
+        """(B, width): the held query on rows whose jaws are closed, the query elsewhere."""
+        q = self.q(state)
+        if self.held_q is None or proprio is None:
+            return q
+        held = ~self.fine.jaws_open(proprio.to(state.device))
+        return torch.where(held[:, None], self.held_q(state), q)
 
     def forward(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None, pixels=None,
                 hold=None):  # fmt: skip
         """Also the PlaceReading, or None without a place head (or proprio)."""
-        score = (self.k(tokens) * self.q(state)[:, None]).sum(-1) / tokens.shape[-1] ** 0.5
+        score = (self.k(tokens) * self.query(state, proprio)[:, None]).sum(-1)
+        score = score / tokens.shape[-1] ** 0.5
         log_attn = score.float().log_softmax(-1)
         token, place = self.read(tokens, log_attn.exp(), proprio=proprio, pixels=pixels, hold=hold)
         return token, log_attn, place

@@ -119,6 +119,27 @@ def grasp_places(tcp_xyz: np.ndarray, gripper_cmd: np.ndarray) -> np.ndarray:
     return out
 
 
+def held_span(gripper_cmd: np.ndarray) -> tuple[int, int] | None:
+    """(first, end) steps from the grasp (the first gripper event) to the release (the next,
+    or the episode's end: a lift keeps the object), or None without a grasp (a push). The
+    held steps' place is the TCP at `end` (the last step when it is the episode's end)."""
+    events = gripper_events(gripper_cmd)
+    if not len(events):
+        return None
+    return int(events[0]), int(events[1]) if len(events) > 1 else len(gripper_cmd)
+
+
+def pointer_places(tcp_xyz: np.ndarray, gripper_cmd: np.ndarray, held: bool) -> np.ndarray:
+    """`grasp_places`, and with `held` (the held pointer) on the held steps (`held_span`)
+    the TCP where the object is let go."""
+    out = grasp_places(tcp_xyz, gripper_cmd)
+    span = held_span(gripper_cmd) if held else None
+    if span is not None:
+        first, end = span
+        out[first:end] = np.asarray(tcp_xyz)[min(end, len(out) - 1)]
+    return out
+
+
 @dataclass
 class StepTable:
     """Every demo step flattened: arrays indexed by global step, texts per episode."""
@@ -134,7 +155,7 @@ class StepTable:
     clip: list[str | None]  # clip_id of the spoken instruction
     wavs: dict[str, bytes]  # clip_id -> the WAV (to fill the SpeechStore)
     pointer: np.ndarray | None = None  # (N, T) float32 target pointer labels; zero rows: none
-    place: np.ndarray | None = None  # (N, 3) float32 m: grasp_places per episode; NaN: none
+    place: np.ndarray | None = None  # (N, 3) float32 m: pointer_places per episode; NaN: none
 
     def __len__(self) -> int:
         return len(self.done)
@@ -168,7 +189,8 @@ class StepTable:
             )
             cols["p"].append(np.stack([ep.proprio(t) for t in range(n)]))
             cols["g"].append(goal_offsets(cols["p"][-1][:, j : j + 3], ep.actions[:, 6]))
-            cols["x"].append(grasp_places(cols["p"][-1][:, j : j + 3], ep.actions[:, 6]))
+            cols["x"].append(pointer_places(cols["p"][-1][:, j : j + 3], ep.actions[:, 6],
+                                            proc.cfg.held_pointer))  # fmt: skip
             cols["c"].append(np.stack([ep.action_chunk(t, r) for t in range(n)]))
             cols["d"].append(np.arange(n) + r >= n)
             cols["e"].append(np.full(n, e))

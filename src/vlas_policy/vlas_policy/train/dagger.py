@@ -18,7 +18,8 @@ task's success, the policy's <stop>, or `max_steps`.
 
 The file has the layout of train/relabel.py's (one scene per row) plus per row: `done` (the
 expert ends the stage within the chunk), `place` (where the expert grasps the stage's
-object, NaN after the grasp and for pushes), `static_labels` (the static view's pixel
+object; once it holds it, where it will let it go, `ScriptedExpert.release_pos`; NaN
+otherwise and for pushes), `static_labels` (the static view's pixel
 classes now, for the pointer's target while the object is still to be reached) and the
 row's `family`, `phase` and `seed`. It is rewritten (temp file, rename) every
 `--save-every` episodes; the same command resumes after the episodes already in it, and
@@ -40,14 +41,16 @@ from vlas_policy.train.relabel import save
 
 TRAIN_SEED_RANGE = 2**31 - 1  # scene seeds as the generator draws them (below the evaluation's)
 PRE_GRASP = ("approach", "descend", "close", "pre_push")  # phases with the object still in place
+CARRIED = ("lift", "carry", "lower", "raise", "turn")  # phases with the object in the jaws
 FIELDS = ("static", "gripper", "proprio", "chunk", "done", "place", "static_labels",
           "instruction", "knowledge", "target", "family", "phase", "seed", "episode")  # fmt: skip
 
 
 def expert_label(cell, r: int):
-    """(chunk (r, 7), done, phase, place (3,)) of the expert taking over the cell's state, or
-    None when it has nothing left to do. The chunk ends early when the stage is done and is
-    padded as the demos are (hold still, the last gripper command)."""
+    """(chunk (r, 7), done, phase, place (3,): the grasp, or the release once past it) of the
+    expert taking over the cell's state, or None when it has nothing left to do. The chunk
+    ends early when the stage is done and is padded as the demos are (hold still, the last
+    gripper command)."""
     from sim_bridge.expert import ScriptedExpert
 
     with cell.lookahead():
@@ -59,6 +62,8 @@ def expert_label(cell, r: int):
         place = np.full(3, np.nan, np.float32)
         if phase in PRE_GRASP[:3]:
             place[:] = expert.grasp_pos(expert.stage.obj)
+        elif phase in CARRIED and expert.release_pos() is not None:
+            place[:] = expert.release_pos()
         actions = []
         while len(actions) < r:
             a = expert.act()

@@ -55,6 +55,7 @@ class TrainConfig:
     pointer_labels: str | None = None  # its labels: data/grounding.npz (train/pointer_labels.py)
     place_weight: float = 0.0  # robot and vla: the pointer's place loss (VLASConfig)
     place_servo: bool = False  # robot and vla: its servo prior on the action tokens (VLASConfig)
+    held_pointer: bool = False  # robot and vla: the held pointer's query (VLASConfig)
     seed: int = 0
     ckpt_every: int = 200
     eval_every: int = 100
@@ -82,6 +83,8 @@ class TrainConfig:
               "the servo prior needs the place head")  # fmt: skip
         check(not self.pointer_weight or self.pointer_labels, "pointer_labels",
               "the pointer needs its labels")  # fmt: skip
+        check(not self.held_pointer or self.place_weight, "held_pointer",
+              "the held pointer needs the place head")  # fmt: skip
         check(self.ckpt_every >= 1, "ckpt_every", "must be >= 1")
         check(self.eval_every >= 1, "eval_every", "must be >= 1")
         check(self.threads >= 1, "threads", "must be >= 1")

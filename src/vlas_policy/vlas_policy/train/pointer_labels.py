@@ -7,6 +7,12 @@ demonstration up to that gripper event, and for the relabeled home samples, the 
 target is the share of the target object's static-view pixels in each vision token
 (the gripper half is left out: it moves with the arm). Rows the labels do not cover (later
 steps, second stages, an object hidden at home) are zeros: the pointer loss skips them.
+
+With the held pointer (VLASConfig.held_pointer) the steps that hold the object (jaws closed
+after the grasp, up to the release) are labeled too: their target is where the static camera
+sees the TCP at the release (a lift: at the episode's end), as bilinear shares of the four
+tokens around that point (`point_target`), and their place (batches.pointer_places) that
+TCP; a region of the table has no pixels of its own, a point has.
 """
 
 from __future__ import annotations
@@ -44,21 +50,59 @@ def pointer_target(static_labels: np.ndarray, obj: str, vcfg: VisionConfig) -> n
     return (pooled / total if total > 0 else pooled).astype(np.float32)
 
 
-def episode_targets(ep, maps: dict[int, np.ndarray], vcfg: VisionConfig) -> np.ndarray:
-    """(n_steps, n_tokens) pointer targets of a demo episode: its first stage's object up
-    to the first gripper event, zeros after it and for episodes without a home label map."""
+def point_target(uv: np.ndarray, vcfg: VisionConfig) -> np.ndarray:
+    """(n_tokens,) float32: a point the static camera sees at (u, v) (world.static_view_uv)
+    as bilinear shares of the four static-view tokens around it, so that their expected cell
+    is the point (held within the static half's token centres)."""
+    side, rows = vcfg.token_side, vcfg.token_side // 2  # the static view: the top token rows
+    r = float(np.clip(uv[1] * rows - 0.5, 0, rows - 1))
+    c = float(np.clip(uv[0] * side - 0.5, 0, side - 1))
+    r0, c0 = int(r), int(c)
+    r1, c1 = min(r0 + 1, rows - 1), min(c0 + 1, side - 1)
+    fr, fc = r - r0, c - c0
+    out = np.zeros((side, side), np.float32)
+    for i, wr in ((r0, 1 - fr), (r1, fr)):
+        for j, wc in ((c0, 1 - fc), (c1, fc)):
+            out[i, j] += wr * wc
+    return out.reshape(-1)
+
+
+def jaws_closed(proprio: np.ndarray, cfg) -> np.ndarray:
+    """(N,) bool: the (N, P) raw proprio rows whose jaws are closed (at or below
+    RobotDescription.jaws_open_above): the rows the held pointer reads."""
+    from vlas_description.robots import load_robot
+
+    robot = load_robot(cfg.robot)
+    at = cfg.proprio_joints.index(robot.gripper_joint)
+    return np.asarray(proprio)[:, at] <= robot.jaws_open_above
+
+
+def episode_targets(ep, maps: dict[int, np.ndarray], cfg) -> np.ndarray:
+    """(n_steps, n_tokens) pointer targets of a demo episode (`cfg` its VLASConfig): its
+    first stage's object up to the first gripper event, zeros after it and for episodes
+    without a home label map; with the held pointer also the held steps (module doc)."""
     from sim_bridge.tasks import Task
+    from sim_bridge.world import static_view_uv
 
-    from vlas_policy.train.batches import gripper_events
+    from vlas_policy.train.batches import held_span
 
+    vcfg = cfg.vision
     out = np.zeros((ep.n_steps, vcfg.n_tokens), np.float32)
+    grip = np.asarray(ep.actions)[:, 6]
+    span = held_span(grip)
     labels = maps.get(int(ep.meta.get("episode", -1)))
-    if labels is None or ep.meta.get("stage", 0) != 0:
-        return out
-    obj = Task.from_dict(ep.meta["task"]).stages[0].obj
-    events = gripper_events(np.asarray(ep.actions)[:, 6])
-    until = int(events[0]) if len(events) else ep.n_steps
-    out[:until] = pointer_target(labels, obj, vcfg)
+    if labels is not None and ep.meta.get("stage", 0) == 0:
+        obj = Task.from_dict(ep.meta["task"]).stages[0].obj
+        out[: span[0] if span else ep.n_steps] = pointer_target(labels, obj, vcfg)
+    if cfg.held_pointer and span is not None:
+        first, end = span
+        proprio = np.stack([ep.proprio(t) for t in range(ep.n_steps)])
+        j = len(cfg.proprio_joints)
+        dest = proprio[min(end, ep.n_steps - 1), j : j + 3]
+        h, w = np.asarray(ep.static_rgb).shape[1:3]
+        target = point_target(static_view_uv(dest[None], w / h)[0], vcfg)
+        steps = first + np.flatnonzero(jaws_closed(proprio[first:end], cfg))
+        out[steps] = target
     return out
 
 

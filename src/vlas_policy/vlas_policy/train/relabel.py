@@ -164,7 +164,8 @@ def load_table(path: Path, proc: VLASProcessor, exclude: set[int] = frozenset(),
     leaving out the scenes of the demo episodes in `exclude` (the held-out ones); with
     `labels` (pointer_labels.home_label_maps) also their target pointer labels. A file of
     train/dagger.py's carries its own per-row `done`, `place` and `static_labels` (the
-    pointer's labels then come from those)."""
+    pointer's labels then come from those; with the held pointer, also from its release
+    places)."""
     with np.load(path) as f:
         d = {k: f[k] for k in f.files}
     if d["chunk"].shape[1] != proc.cfg.chunk_size:
@@ -190,6 +191,8 @@ def load_table(path: Path, proc: VLASProcessor, exclude: set[int] = frozenset(),
                 lab = labels.get(int(d["episode"][d["scene"][i]]))
             if lab is not None:
                 pointer[k] = pointer_target(lab, str(d["target"][i]), proc.cfg.vision)
+        if own_labels and proc.cfg.held_pointer:
+            _held_targets(pointer, d, rows, proc.cfg)
     done = d["done"][rows].astype(bool) if "done" in d else np.zeros(n, bool)
     place = d["place"][rows].astype(np.float32) if "place" in d else None
     return StepTable(
@@ -198,6 +201,24 @@ def load_table(path: Path, proc: VLASProcessor, exclude: set[int] = frozenset(),
         [str(d["instruction"][i]) for i in rows], [str(d["knowledge"][i]) for i in rows],
         [None] * n, {}, pointer, place,
     )  # fmt: skip
+
+
+def _held_targets(pointer: np.ndarray, d: dict, rows: np.ndarray, cfg) -> None:
+    """The held pointer's targets of DAgger rows (in place): where the static camera sees
+    the expert's release point (`place` of the rows that hold the object: a carrying phase,
+    jaws closed), as pointer_labels.episode_targets labels the demonstrations' held steps."""
+    from sim_bridge.world import static_view_uv
+
+    from vlas_policy.train.dagger import CARRIED
+    from vlas_policy.train.pointer_labels import jaws_closed, point_target
+
+    scene = d["scene"][rows]
+    held = np.isin(d["phase"][rows], CARRIED) & np.isfinite(d["place"][rows]).all(1)
+    held &= jaws_closed(d["proprio"][scene], cfg)
+    h, w = d["static"].shape[1:3]
+    for k in np.flatnonzero(held):
+        uv = static_view_uv(d["place"][rows[k]][None], w / h)[0]
+        pointer[k] = point_target(uv, cfg.vision)
 
 
 def main(argv=None) -> int:

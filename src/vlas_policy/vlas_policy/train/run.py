@@ -177,6 +177,10 @@ def run(
     else:
         model, proc = new_model(corpus, robot, cfg.seed)
     mcfg = model.cfg
+    if cfg.held_pointer:  # before the tables: their labels follow it
+        if not mcfg.fine_place:
+            raise SystemExit("--held-pointer: the checkpoint has no fine place to read the jaws")
+        model.enable_held_pointer()
     bs = cfg.batch_size
     store = None
     if cfg.stage in ("asr", "sqa", "robot"):
@@ -221,7 +225,7 @@ def run(
             labels = home_label_maps(Path(cfg.pointer_labels))
 
             def pointer(ep):
-                return episode_targets(ep, labels, mcfg.vision)
+                return episode_targets(ep, labels, mcfg)
 
         table = StepTable.from_episodes((eps[i] for i in train_i), r, proc, mcfg.robot, pointer)
         held: set[int] = set()  # demo episode indices of the held-out records, read once
@@ -333,6 +337,9 @@ def main(argv=None) -> int:
                     help="robot/vla: weight of the pointer's place loss (TargetPlace)")  # fmt: skip
     ap.add_argument("--place-servo", action="store_true",
                     help="robot/vla: the place offset as a prior on the x/y/z action tokens")  # fmt: skip
+    ap.add_argument("--held-pointer", action="store_true",
+                    help="robot/vla: the pointer's own query while the jaws are closed, "
+                         "trained on where the held object goes (needs a fine place)")  # fmt: skip
     ap.add_argument("--freeze-vision", action="store_true",
                     help="keep the CLIP tower as --init-from has it (after grounding)")  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
@@ -351,7 +358,7 @@ def main(argv=None) -> int:
         dagger=a.dagger, dagger_share=a.dagger_share,
         freeze_vision=a.freeze_vision, pointer_weight=a.pointer_weight,
         pointer_labels=a.pointer_labels, place_weight=a.place_weight,
-        place_servo=a.place_servo, seed=a.seed,
+        place_servo=a.place_servo, held_pointer=a.held_pointer, seed=a.seed,
         ckpt_every=a.ckpt_every, eval_every=a.eval_every, threads=a.threads, bf16=a.bf16,
     )  # fmt: skip
     if a.synthetic:
