@@ -77,3 +77,24 @@ def test_gripper_camera_looks_along_the_tool_axis(world):
     world.reset_robot()
     p.removeBody(box, physicsClientId=c)
     assert below > 0.02 and away < below / 3
+
+
+@pytest.mark.parametrize("size", [(64, 64), (96, 64)])
+def test_static_view_uv_is_where_the_static_camera_shows_each_object(size):
+    from sim_bridge.scene import Scene
+    from sim_bridge.world import static_view_uv
+
+    world = World("ur5", camera_size=size)
+    try:
+        scene = Scene(world)
+        scene.reset(seed=3)
+        _, bodies = world.render_segmented("static")
+        w, h = size
+        for name in scene.object_names():
+            rows, cols = np.nonzero(bodies == scene.objects[name].body_id)
+            seen = np.array([(cols.mean() + 0.5) / w, (rows.mean() + 0.5) / h])
+            uv = static_view_uv(scene.pose(name).pos[None], w / h)[0]
+            # the centre against the centroid of the part that shows: within a pixel
+            assert np.abs((uv - seen) * [w, h]).max() < 1.0, name
+    finally:
+        world.close()
