@@ -57,7 +57,6 @@ class CameraSpec:
 # The static view looks at the table from in front of the robot, like CALVIN's static camera.
 STATIC_EYE = (1.05, 0.0, 0.62)
 STATIC_TARGET = (0.42, 0.0, 0.0)
-
 CAMERA_SPECS = {
     "static": CameraSpec(fov_deg=55.0, near=0.05, far=3.0),
     "gripper": CameraSpec(fov_deg=75.0, near=0.01, far=2.0),

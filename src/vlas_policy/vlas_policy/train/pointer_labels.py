@@ -84,7 +84,7 @@ def episode_targets(ep, maps: dict[int, np.ndarray], cfg) -> np.ndarray:
     from sim_bridge.tasks import Task
     from sim_bridge.world import static_view_uv
 
-    from vlas_policy.train.batches import held_span
+    from vlas_policy.train.batches import held_span, pointer_places
 
     vcfg = cfg.vision
     out = np.zeros((ep.n_steps, vcfg.n_tokens), np.float32)
@@ -98,7 +98,7 @@ def episode_targets(ep, maps: dict[int, np.ndarray], cfg) -> np.ndarray:
         first, end = span
         proprio = np.stack([ep.proprio(t) for t in range(ep.n_steps)])
         j = len(cfg.proprio_joints)
-        dest = proprio[min(end, ep.n_steps - 1), j : j + 3]
+        dest = pointer_places(proprio[:, j : j + 3], grip, held=True)[first]
         h, w = np.asarray(ep.static_rgb).shape[1:3]
         target = point_target(static_view_uv(dest[None], w / h)[0], vcfg)
         steps = first + np.flatnonzero(jaws_closed(proprio[first:end], cfg))
