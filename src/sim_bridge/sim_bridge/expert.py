@@ -253,7 +253,7 @@ class ScriptedExpert:
             return _Waypoint(np.array([*dest[:2], CARRY_Z]), yaw, GRIPPER_CLOSE)
         if phase == "lower":
             yaw = self._turn_yaw() if stage.primitive == "rotate" else yaw
-            return _Waypoint(self.release_pos(), yaw, GRIPPER_CLOSE)
+            return _Waypoint(self.release_pos(tcp), yaw, GRIPPER_CLOSE)
         if phase == "open":
             yaw = self._turn_yaw() if stage.primitive == "rotate" else yaw
             self._release_z = self._release_z or float(tcp.pos[2])
@@ -271,12 +271,11 @@ class ScriptedExpert:
             return self._push_waypoint(phase, tcp, obj.half_height)
         raise ValueError(f"unknown phase {phase!r}")
 
-    def release_pos(self) -> np.ndarray | None:
-        """Where the TCP will let the held object go (base_link, m): over its drop point for
-        a carry, back down at the grasp for a rotation; None for a lift (it keeps the object)
-        and a push (it never holds it)."""
-        tcp, phases = self.cell.world.tcp_pose(), PHASES[self.stage.primitive]
-        if "carry" in phases:
+    def release_pos(self, tcp: Pose) -> np.ndarray | None:
+        """Where the TCP (now at `tcp`) will let the held object go (base_link, m): over its
+        drop point for a carry, back down at the grasp for a rotation; None for a lift (it
+        keeps the object) and a push (it never holds it)."""
+        if "carry" in PHASES[self.stage.primitive]:
             return self._destination(tcp) + self._held_offset(tcp)
         if self.stage.primitive == "rotate":
             return self._rotate_pos(tcp, 0.003)
@@ -285,7 +284,7 @@ class ScriptedExpert:
     def _over_destination(self, tcp: Pose) -> bool:
         """The held object is over its drop point (xy) and below the carry height."""
         low = tcp.pos[2] < CARRY_Z - POS_TOL
-        return bool(low and np.linalg.norm(tcp.pos[:2] - self.release_pos()[:2]) < OVER_DEST_XY)
+        return bool(low and np.linalg.norm(tcp.pos[:2] - self.release_pos(tcp)[:2]) < OVER_DEST_XY)
 
     def _held_offset(self, tcp: Pose) -> np.ndarray:
         """Where the TCP is relative to the held object in xy (it can slide in the jaws)."""

@@ -60,10 +60,11 @@ def expert_label(cell, r: int):
             return None
         stage, phase = expert.stage_index, expert.phase
         place = np.full(3, np.nan, np.float32)
+        release = expert.release_pos(cell.world.tcp_pose()) if phase in CARRIED else None
         if phase in PRE_GRASP[:3]:
             place[:] = expert.grasp_pos(expert.stage.obj)
-        elif phase in CARRIED and expert.release_pos() is not None:
-            place[:] = expert.release_pos()
+        elif release is not None:
+            place[:] = release
         actions = []
         while len(actions) < r:
             a = expert.act()

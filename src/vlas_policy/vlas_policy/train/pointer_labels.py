@@ -67,6 +67,15 @@ def point_target(uv: np.ndarray, vcfg: VisionConfig) -> np.ndarray:
     return out.reshape(-1)
 
 
+def release_target(xyz: np.ndarray, image_hw: tuple[int, int], vcfg: VisionConfig) -> np.ndarray:
+    """(n_tokens,) float32: the held pointer's target for a release point (m, base frame),
+    `point_target` of where a static view of (height, width) `image_hw` sees it."""
+    from sim_bridge.world import static_view_uv
+
+    h, w = image_hw
+    return point_target(static_view_uv(np.asarray(xyz)[None], w / h)[0], vcfg)
+
+
 def jaws_closed(proprio: np.ndarray, cfg) -> np.ndarray:
     """(N,) bool: the (N, P) raw proprio rows whose jaws are closed (at or below
     RobotDescription.jaws_open_above): the rows the held pointer reads."""
@@ -82,7 +91,6 @@ def episode_targets(ep, maps: dict[int, np.ndarray], cfg) -> np.ndarray:
     first stage's object up to the first gripper event, zeros after it and for episodes
     without a home label map; with the held pointer also the held steps (module doc)."""
     from sim_bridge.tasks import Task
-    from sim_bridge.world import static_view_uv
 
     from vlas_policy.train.batches import held_span, pointer_places
 
@@ -99,8 +107,7 @@ def episode_targets(ep, maps: dict[int, np.ndarray], cfg) -> np.ndarray:
         proprio = np.stack([ep.proprio(t) for t in range(ep.n_steps)])
         j = len(cfg.proprio_joints)
         dest = pointer_places(proprio[:, j : j + 3], grip, held=True)[first]
-        h, w = np.asarray(ep.static_rgb).shape[1:3]
-        target = point_target(static_view_uv(dest[None], w / h)[0], vcfg)
+        target = release_target(dest, np.asarray(ep.static_rgb).shape[1:3], vcfg)
         steps = first + np.flatnonzero(jaws_closed(proprio[first:end], cfg))
         out[steps] = target
     return out

@@ -207,18 +207,14 @@ def _held_targets(pointer: np.ndarray, d: dict, rows: np.ndarray, cfg) -> None:
     """The held pointer's targets of DAgger rows (in place): where the static camera sees
     the expert's release point (`place` of the rows that hold the object: a carrying phase,
     jaws closed), as pointer_labels.episode_targets labels the demonstrations' held steps."""
-    from sim_bridge.world import static_view_uv
-
     from vlas_policy.train.dagger import CARRIED
-    from vlas_policy.train.pointer_labels import jaws_closed, point_target
+    from vlas_policy.train.pointer_labels import jaws_closed, release_target
 
     scene = d["scene"][rows]
     held = np.isin(d["phase"][rows], CARRIED) & np.isfinite(d["place"][rows]).all(1)
     held &= jaws_closed(d["proprio"][scene], cfg)
-    h, w = d["static"].shape[1:3]
     for k in np.flatnonzero(held):
-        uv = static_view_uv(d["place"][rows[k]][None], w / h)[0]
-        pointer[k] = point_target(uv, cfg.vision)
+        pointer[k] = release_target(d["place"][rows[k]], d["static"].shape[1:3], cfg.vision)
 
 
 def main(argv=None) -> int:

@@ -177,9 +177,7 @@ def run(
     else:
         model, proc = new_model(corpus, robot, cfg.seed)
     mcfg = model.cfg
-    if cfg.held_pointer:  # before the tables: their labels follow it
-        if not mcfg.fine_place:
-            raise SystemExit("--held-pointer: the checkpoint has no fine place to read the jaws")
+    if cfg.held_pointer:  # before the tables: their labels follow it (needs a fine place)
         model.enable_held_pointer()
     bs = cfg.batch_size
     store = None
