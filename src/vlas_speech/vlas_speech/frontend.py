@@ -22,6 +22,7 @@ from math import gcd
 
 import numpy as np
 import soundfile as sf
+from scipy.signal import resample_poly  # imported here: 1.5-3 s, not on the first clip
 
 SAMPLE_RATE = 16000
 N_FFT = 400
@@ -112,8 +113,6 @@ def resample(samples: np.ndarray, rate: int, target: int = SAMPLE_RATE) -> np.nd
     samples = np.asarray(samples, dtype=np.float32)
     if rate == target:
         return samples
-    from scipy.signal import resample_poly
-
     g = gcd(int(rate), int(target))
     out = resample_poly(samples, target // g, int(rate) // g)
     return np.clip(out, -1.0, 1.0).astype(np.float32)
