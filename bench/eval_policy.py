@@ -39,6 +39,9 @@ def main(argv=None) -> int:
         metavar="B",
         help="set the VLAS servo prior's gate bias to B (VLASModel.set_servo_gate_bias)",
     )
+    ap.add_argument("--carry-height", type=float, default=None, metavar="Z",
+                    help="set the VLAS held rows' carry height to Z m (VLASConfig.carry_height; "
+                         "0: servo straight at the release point)")  # fmt: skip
     ap.add_argument("--families", nargs="*", default=[*CALVIN_FAMILIES, *PERSONAL_FAMILIES])
     ap.add_argument(
         "--conditions",
@@ -70,6 +73,11 @@ def main(argv=None) -> int:
             policies["vlas"].model.set_servo_gate_bias(a.servo_gate)
         except ValueError as exc:
             ap.error(f"--servo-gate: {exc}")
+    if a.carry_height is not None:
+        try:
+            policies["vlas"].model.set_carry_height(a.carry_height)
+        except ValueError as exc:
+            ap.error(f"--carry-height: {exc}")
     if a.vla:
         policies["vla"] = VLASPolicy.from_checkpoint(a.vla, r=a.chunk_size)
     cfg = policies["vlas"].model.cfg
@@ -101,7 +109,7 @@ def main(argv=None) -> int:
     report = {
         "vlas": a.vlas, "vla": a.vla, "episodes_per_family": a.episodes,
         "first_episode": a.first_episode, "chunk_size": policies["vlas"].r,
-        "servo_gate": a.servo_gate,
+        "servo_gate": a.servo_gate, "carry_height": policies["vlas"].model.cfg.carry_height,
         "phrasings": a.phrasings, "voices": "held_out", "stop_patience": a.stop_patience,
         "cap_factor": a.cap_factor,
         "skipped_expert_failed": skipped, "wall_s": round(time.monotonic() - t0, 1),

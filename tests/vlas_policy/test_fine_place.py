@@ -59,6 +59,54 @@ def test_place_takes_the_fine_xy_only_while_the_jaws_are_open():
     torch.testing.assert_close(reading.offset[0], (reading.place[0] - proprio[0, :3]) / 0.02)
 
 
+def test_held_rows_servo_up_across_then_down_onto_the_release_point():
+    from vlas_policy.model.pointer import NEAR_XY_M, OVER_XY_M, carry_waypoint
+
+    place = TargetPlace(width=8, tcp_at=0, tcp_mean=[0.0] * 3, tcp_std=[1.0] * 3, servo=True)
+    with torch.no_grad():  # the release point it reads: (0.5, 0.2, 0.06) m
+        place.calib.weight.zero_()
+        place.calib.bias.copy_(torch.tensor([0.5, 0.2, 0.06]))
+    release = torch.tensor([0.5, 0.2, 0.06])
+    head = FinePlace(width=8, image_size=64, token_side=8, grip_at=3, open_above=0.2)
+    tcp = torch.tensor([
+        [0.3, -0.1, 0.05],  # just grasped, far and low: straight up
+        [0.35, 0.0, 0.16],  # at the carry height: across to over the release point
+        [0.5 + OVER_XY_M / 2, 0.2, 0.16],  # over it: down onto it
+        [0.5, 0.2 + NEAR_XY_M / 2, 0.09],  # on the way down, the reading moved: still down
+        [0.3, -0.1, 0.05],  # the same as the first, but the jaws open: straight at the place
+    ])  # fmt: skip
+    proprio = torch.cat([tcp, torch.tensor([[-1.0]] * 4 + [[0.5]])], 1)
+    content, where = torch.zeros(5, 8), torch.zeros(5, 2)
+    held = ~head.jaws_open(proprio)
+    place.carry_z = 0.16
+    _, reading = place(content, where, proprio, None, held)
+    way = torch.stack([
+        torch.tensor([0.3, -0.1, 0.16]), torch.tensor([0.5, 0.2, 0.16]), release, release,
+    ])  # fmt: skip
+    torch.testing.assert_close(reading.servo[:4], (way - tcp[:4]) / 0.02)
+    torch.testing.assert_close(carry_waypoint(reading.place[:4], tcp[:4], 0.16), way)
+    torch.testing.assert_close(reading.servo[4], reading.offset[4])  # open: unchanged
+    torch.testing.assert_close(reading.offset[:4], (release - tcp[:4]) / 0.02)  # the embedding's
+    place.carry_z = 0.0
+    torch.testing.assert_close(place(content, where, proprio, None, held)[1].servo, reading.offset)
+
+
+def test_held_place_map_is_fitted_to_release_points_and_read_on_held_rows_only():
+    place = TargetPlace(width=8, tcp_at=0, tcp_mean=[0.0] * 3, tcp_std=[1.0] * 3)
+    place.add_held_place(8)
+    gen = torch.Generator().manual_seed(3)
+    content, where = torch.randn(400, 8, generator=gen), torch.rand(400, 2, generator=gen) * 2 - 1
+    truth = torch.randn(3, 9 + 8, generator=gen) * 0.05  # a release point linear in both
+    release = place.held_features(content, where) @ truth.T + torch.tensor([0.45, 0.0, 0.08])
+    assert place.calibrate_held(content, where, release, ridge=1e-6) < 1e-3
+    proprio = torch.zeros(400, 3)
+    held = torch.arange(400) % 2 == 0
+    _, reading = place(content, where, proprio, None, held)
+    torch.testing.assert_close(reading.place[held], release[held], atol=2e-3, rtol=0)
+    grasp = place.calib(poly(where)) + place.correct(content)  # the grasps' map elsewhere
+    torch.testing.assert_close(reading.place[~held], grasp[~held])
+
+
 def test_hold_keeps_the_reading_from_afar_until_the_jaws_close():
     from vlas_policy.model.fine_place import HOLD_M, PlaceHold
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from argparse import Namespace
 from pathlib import Path
 
@@ -197,3 +198,33 @@ def test_robot_stage_trains_the_pointer_on_demo_steps_and_saves_it(frames, tmp_p
     model, proc = load_checkpoint(tmp_path / "p")
     assert model.pointer is not None and model.cfg.pointer_weight == 1.0
     assert [p.kind for p in proc.suffix()][2] == "pointer"
+
+
+def test_held_place_fit_brings_the_held_reading_to_the_release_points(frames, tmp_path):
+    from vlas_policy.train.fine_place import jaws_reading
+    from vlas_policy.train.held_place import RECORD, fit_held_place
+
+    save(frames, tmp_path / "g.npz")
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "demos").symlink_to(FIXTURE.resolve())
+    tok = TextTokenizer.train([*MARKERS, *(m["instruction"] for m in DemoDataset(FIXTURE).metas)],
+                              vocab_size=300)  # fmt: skip
+    cfg = _ur5_config(pointer_weight=1, place_weight=1)
+    model, proc = build(cfg, tok, NormStats.identity(cfg.proprio_dim), seed=2)
+    model.enable_fine_place(*jaws_reading(cfg, proc.stats))  # the jaws read from the gripper
+    model.enable_held_pointer()
+    save_checkpoint(tmp_path / "src", model, proc)
+    args = Namespace(src=str(tmp_path / "src"), data=tmp_path / "data",
+                     pointer_labels=str(tmp_path / "g.npz"), dagger=None, speech_store=None,
+                     out=str(tmp_path / "held"), ridge=1e-3, speech_fraction=0.5, seed=0,
+                     threads=1)  # fmt: skip
+    record = fit_held_place(args)
+    assert record["fit_rows"] > 20 and record["held_out_rows"] > 5
+    # an untrained place head reads nowhere near; the fitted map, on a held-out episode, much
+    # nearer (a fixture of a few episodes: far from what 380 give); the attention is as it was
+    before, after = record["before"], record["after"]
+    assert record["fit_err"] < 0.05 and after["place_err"] < 0.5 * before["place_err"]
+    assert after["hit"] == before["hit"]
+    fitted, _ = load_checkpoint(tmp_path / "held")
+    assert fitted.cfg.held_place and fitted.pointer.place.held_calib is not None
+    assert json.loads((tmp_path / "held" / RECORD).read_text())["fit_err"] == record["fit_err"]

@@ -492,6 +492,40 @@ def test_servo_prior_steps_toward_the_place_and_counts_the_chunks_own_steps(tok,
     np.testing.assert_array_equal(tokens, after)
 
 
+def test_a_held_object_is_servoed_up_before_it_goes_across(tok, tmp_path):
+    from vlas_policy.action_tokens import decode
+
+    torch.manual_seed(7)
+    model, proc = tiny_model(tok, seed=7, pointer_weight=1.0, place_weight=1.0, place_servo=True,
+                             fine_place=True, held_pointer=True)  # fmt: skip
+    with torch.no_grad():  # the release point (0.1, 0, -0.05) m; a wide-open gate
+        model.pointer.place.calib.weight.zero_()
+        model.pointer.place.calib.bias.copy_(torch.tensor([0.1, 0.0, -0.05]))
+        model.pointer.place.gate.bias.fill_(5000.0)
+    rng = np.random.default_rng(7)
+    pix, prop = proc.pixels(*views(rng)), proc.proprio(np.zeros(13))
+    prop[0], prop[7:10] = -1.0, 0.0  # the jaws (proprio 0 here) closed, the TCP at the origin
+    prefix = proc.prefix("put the red block on the tray")
+
+    def chunk():
+        tokens, _ = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, prefix=prefix)
+        return decode(tokens, model.cfg.vocab_size)[:, :3]
+
+    straight = chunk()  # straight at the release point: across and down at once
+    np.testing.assert_allclose(straight[:, 0], 1, atol=0.02)
+    np.testing.assert_allclose(straight[:, 2], [-1, -1, -0.5, 0, 0], atol=0.02)
+    assert model.set_carry_height(0.03) == 0.0
+    carried = chunk()  # up to the carry height first, in place
+    np.testing.assert_allclose(carried[:, 2], [1, 0.5, 0, 0, 0], atol=0.02)
+    np.testing.assert_allclose(carried[:, :2], 0, atol=0.02)
+    save_checkpoint(tmp_path / "ck", model, proc)
+    again, _ = load_checkpoint(tmp_path / "ck")
+    assert again.cfg.carry_height == 0.03 and again.pointer.place.carry_z == 0.03
+    with pytest.raises(ValueError, match="carry_height"):
+        model.set_carry_height(-0.1)
+    assert model.cfg.carry_height == 0.03  # a refused height leaves the one it had
+
+
 def test_set_servo_gate_rewrites_the_checkpoint_and_keeps_the_trained_bias(tok, tmp_path):
     from vlas_policy.model.pointer import SERVO_GATE_INIT
     from vlas_policy.train.servo_gate import RECORD, set_servo_gate
@@ -504,6 +538,9 @@ def test_set_servo_gate_rewrites_the_checkpoint_and_keeps_the_trained_bias(tok, 
     assert float(again.pointer.place.gate.bias) == 2.0
     torch.testing.assert_close(again.pointer.place.gate.weight, model.pointer.place.gate.weight)
     assert json.loads((ck / RECORD).read_text()) == {"bias": 2.0, "trained_bias": SERVO_GATE_INIT}
+    with pytest.raises(ValueError, match="held pointer"):  # a carry height needs one
+        set_servo_gate(ck, 1.0, carry_height=0.16)
+    assert float(load_checkpoint(ck)[0].pointer.place.gate.bias) == 2.0  # left as it was
     plain = save_checkpoint(tmp_path / "plain", *tiny_model(tok, seed=3))
     with pytest.raises(ValueError, match="no servo prior"):
         set_servo_gate(plain, 1.0)

@@ -183,6 +183,15 @@ class VLASConfig:
     # object goes (the tray, the region, the block below), and the place head reads that
     # destination. Needs the fine place.
     held_pointer: bool = False
+    # The held place map (TargetPlace.add_held_place): the held rows' place from the pointed
+    # cell and content, fitted to the release points (train/held_place.py).
+    # Needs the held pointer.
+    held_place: bool = False
+    # With the held pointer and the servo prior: the TCP height (m, base_link) a held object
+    # is carried at (TargetPlace.carry_z, pointer.carry_waypoint): while the jaws are closed
+    # the servo steps up to it, across to over the release point, then down onto it. 0: the
+    # servo steps straight at the release point. Set after training (train/servo_gate.py).
+    carry_height: float = 0.0
 
     def __post_init__(self):
         for name, cls in (("speech", SpeechConfig), ("vision", VisionConfig), ("llm", LLMConfig)):
@@ -221,6 +230,11 @@ class VLASConfig:
                "needs the place head (place_weight > 0)")  # fmt: skip
         _check(not self.held_pointer or self.fine_place, "held_pointer", self.held_pointer,
                "needs the fine place (fine_place), which reads the jaws")  # fmt: skip
+        _check(not self.held_place or self.held_pointer, "held_place", self.held_place,
+               "needs the held pointer (held_pointer)")  # fmt: skip
+        _check(self.carry_height >= 0, "carry_height", self.carry_height, ">= 0 m")
+        _check(not self.carry_height or (self.held_pointer and self.place_servo), "carry_height",
+               self.carry_height, "needs the held pointer and the servo prior")  # fmt: skip
         known = [*self.proprio_joints, "tcp"]
         _check(
             self.proprio_keep is None or set(self.proprio_keep) <= set(known),

@@ -132,6 +132,10 @@ class VLASModel(nn.Module):
             self.enable_fine_place()
         if cfg.held_pointer:
             self.enable_held_pointer()
+        if cfg.held_place:
+            self.enable_held_place()
+        if cfg.carry_height:
+            self.set_carry_height(cfg.carry_height)
         n_cls = len(cfg.vision.pixel_classes or ())
         # the text ids of each pixel class name (-1: padding), set by set_pixel_classes;
         # saved only by grounded models (older checkpoints have none)
@@ -268,6 +272,18 @@ class VLASModel(nn.Module):
         self.pointer.add_held_query()
         return True
 
+    def enable_held_place(self) -> bool:
+        """Add the held place map (TargetPlace.add_held_place; needs the held pointer); True
+        when a new one was made (to calibrate)."""
+        self.cfg.held_place = True
+        self.cfg.__post_init__()
+        place = self.pointer.place
+        if place.held_calib is not None:
+            return False
+        place.add_held_place(self.cfg.llm.hidden_size)
+        place.held_calib.to(self.device)
+        return True
+
     @torch.no_grad()
     def set_servo_gate_bias(self, bias: float) -> float:
         """Open (or shut) the servo prior by its gate's bias (the gate is softplus(w.h +
@@ -277,6 +293,19 @@ class VLASModel(nn.Module):
             raise ValueError("the checkpoint has no servo prior (place_servo)")
         before = float(gate.bias)
         gate.bias.fill_(bias)
+        return before
+
+    def set_carry_height(self, height: float) -> float:
+        """The held rows' carry height for the servo (VLASConfig.carry_height; 0: none);
+        returns the height it had. ValueError without the held pointer and servo prior."""
+        before = self.cfg.carry_height
+        self.cfg.carry_height = float(height)
+        try:
+            self.cfg.__post_init__()
+        except ValueError:
+            self.cfg.carry_height = before
+            raise
+        self.pointer.place.carry_z = float(height)
         return before
 
     def _padded(self, seqs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -419,7 +448,7 @@ class VLASModel(nn.Module):
             return left
         steps = self.action_values[ids - self.action_lo].reshape(-1, dim)[:, :SERVO_DIMS]
         before = torch.cumsum(steps, 0) - steps  # the chunk's steps before each one
-        rest = reading.offset[b].detach()[None] - before  # (r, 3)
+        rest = reading.servo[b].detach()[None] - before  # (r, 3)
         per_token = torch.full((n // dim, dim), float("nan"), device=self.device)
         per_token[:, :SERVO_DIMS] = rest
         left[:n] = per_token.reshape(-1)
@@ -491,7 +520,7 @@ class VLASModel(nn.Module):
             return h, self.llm.lm_head(h)
 
         hidden, logits = step(emb[None])
-        left = reading.offset[0].clone() if self._servo_on(reading) else None
+        left = reading.servo[0].clone() if self._servo_on(reading) else None
         tokens = []
         for k in range(steps * self.cfg.action_dim):
             act = logits[self.action_lo : self.action_hi + 1].float()

@@ -38,6 +38,9 @@ from vlas_description.ee_action import POS_SCALE_M
 FAR_M = 0.1  # m: the place offset's second, unsaturated scale (clipped at 3 of them)
 SERVO_GATE_INIT = -4.0  # softplus(-4) = 0.018: the servo prior starts almost off
 SERVO_DIMS = 3  # x, y, z: the action dimensions the servo prior shapes
+OVER_XY_M = 0.02  # m: a held object this near its release point (xy) is lowered onto it
+RISEN_M = 0.02  # m: a held object this near the carry height goes across
+NEAR_XY_M = 0.08  # m: a held object below the carry height this near it goes straight at it
 
 
 def unit_coords(cells: torch.Tensor, side: int) -> torch.Tensor:
@@ -70,13 +73,16 @@ class TargetPointer(nn.Module):
         """The held pointer's query, a copy of the query: nothing changes until trained."""
         self.held_q = copy.deepcopy(self.q)
 
+    def held(self, proprio: torch.Tensor) -> torch.Tensor:
+        """(B,) bool: the rows whose jaws are closed (the fine place's reading)."""
+        return ~self.fine.jaws_open(proprio)
+
     def query(self, state: torch.Tensor, proprio: torch.Tensor | None) -> torch.Tensor:
         """(B, width): the held query on rows whose jaws are closed, the query elsewhere."""
         q = self.q(state)
         if self.held_q is None or proprio is None:
             return q
-        held = ~self.fine.jaws_open(proprio.to(state.device))
-        return torch.where(held[:, None], self.held_q(state), q)
+        return torch.where(self.held(proprio)[:, None], self.held_q(state), q)
 
     def forward(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None, pixels=None,
                 hold=None):  # fmt: skip
@@ -109,7 +115,8 @@ class TargetPointer(nn.Module):
             if hold is not None:
                 xy = hold(xy, self.place.tcp(proprio), jaws_open)
             fine = xy, jaws_open
-        embedding, reading = self.place(content, inside, proprio, fine)
+        held = self.held(proprio) if self.held_q is not None else None
+        embedding, reading = self.place(content, inside, proprio, fine, held)
         return token + embedding, reading
 
 
@@ -117,6 +124,23 @@ class TargetPointer(nn.Module):
 class PlaceReading:
     place: torch.Tensor  # (B, 3) m, base_link: where the pointed object is grasped
     offset: torch.Tensor  # (B, 3) the TCP's offset to it in action units (m / POS_SCALE_M)
+    servo: torch.Tensor  # (B, 3) the offset the servo prior steps along (action units)
+
+
+def carry_waypoint(place: torch.Tensor, tcp: torch.Tensor, carry_z: float) -> torch.Tensor:
+    """(B, 3) where a held object's TCP goes next on its way to the release point `place`:
+    straight up to `carry_z` while far from it (xy), then across at that height, then down
+    onto it, as a carry clears the other objects (the expert's lift, carry and lower). Below
+    the carry height and within NEAR_XY_M it goes straight at it: the reading moves as the
+    arm comes down (the view changes), and must not send a lowered object back up."""
+    d_xy = (place[:, :2] - tcp[:, :2]).norm(dim=1)
+    low = tcp[:, 2] < carry_z - RISEN_M
+    straight = (d_xy <= OVER_XY_M) | (low & (d_xy <= NEAR_XY_M))
+    z = torch.full_like(tcp[:, 2], carry_z)
+    up = torch.stack([tcp[:, 0], tcp[:, 1], z], 1)
+    across = torch.stack([place[:, 0], place[:, 1], z], 1)
+    way = torch.where(low[:, None], up, across)
+    return torch.where(straight[:, None], place, way)
 
 
 class TargetPlace(nn.Module):
@@ -145,6 +169,8 @@ class TargetPlace(nn.Module):
     def __init__(self, width: int, tcp_at: int, tcp_mean, tcp_std, servo: bool = False):
         super().__init__()
         self.gate = None
+        self.carry_z = 0.0  # m: the held rows' carry height (0: servo straight at the place)
+        self.held_calib: nn.Linear | None = None  # the held rows' place (add_held_place)
         if servo:
             self.add_gate(width)
         self.calib = nn.Linear(len(POLY_POWERS), 3)
@@ -163,6 +189,35 @@ class TargetPlace(nn.Module):
         nn.init.zeros_(self.gate.weight)
         nn.init.constant_(self.gate.bias, SERVO_GATE_INIT)
 
+    def add_held_place(self, width: int) -> None:
+        """The held rows' own place map, from the pointed cell's monomials and the pointed
+        content (`held_features`), fitted by least squares (`calibrate_held`). The release
+        point is the TCP over the destination, up to 0.14 m above the table: read through
+        the map fitted to grasps at table height, it was 0.17 m off on held-out held steps
+        even with the label itself as the attention (train/held_place.py)."""
+        self.held_calib = nn.Linear(len(POLY_POWERS) + width, 3)
+        nn.init.zeros_(self.held_calib.weight)
+        nn.init.zeros_(self.held_calib.bias)
+
+    @staticmethod
+    def held_features(content: torch.Tensor, where: torch.Tensor) -> torch.Tensor:
+        """(B, 9 + width): what the held place map reads."""
+        return torch.cat([poly(where.float()), content.float()], 1)
+
+    @torch.no_grad()
+    def calibrate_held(self, content: torch.Tensor, where: torch.Tensor, place: torch.Tensor,
+                       ridge: float = 1e-2) -> float:  # fmt: skip
+        """Ridge least squares of the held place map on (N, width) contents, (N, 2) cells and
+        their (N, 3) release points (m); returns the fit's mean distance error (m)."""
+        x = self.held_features(content, where).double()
+        x = torch.cat([x, torch.ones(len(x), 1, dtype=x.dtype)], 1)
+        reg = ridge * len(x) * torch.eye(x.shape[1], dtype=x.dtype)
+        reg[-1, -1] = 0.0  # the intercept is not shrunk
+        w = torch.linalg.solve(x.T @ x + reg, x.T @ place.double())
+        self.held_calib.weight.copy_(w[:-1].T.float())
+        self.held_calib.bias.copy_(w[-1].float())
+        return float((x @ w - place.double()).norm(dim=1).mean())
+
     def tcp(self, proprio: torch.Tensor) -> torch.Tensor:
         """(B, 3) the TCP position (m) in the normalized proprio."""
         at = int(self.tcp_at)
@@ -180,18 +235,29 @@ class TargetPlace(nn.Module):
         return float((ones @ w - place).norm(dim=1).mean())
 
     def forward(self, content: torch.Tensor, where: torch.Tensor, proprio: torch.Tensor,
-                fine: tuple[torch.Tensor, torch.Tensor] | None = None):  # fmt: skip
+                fine: tuple[torch.Tensor, torch.Tensor] | None = None,
+                held: torch.Tensor | None = None):  # fmt: skip
         """`fine`, a fine place's (B, 2) x, y (fine_place.py) and (B,) where to use it,
-        replaces the place's x, y there."""
+        replaces the place's x, y there; `held` (B,) bool, the rows whose jaws are closed,
+        read the held place map (with one) and servo along `carry_waypoint` (with carry_z)."""
         with torch.autocast(where.device.type, enabled=False):  # millimetres matter here
             place = self.calib(poly(where.float())) + self.correct(content.float())
+            if held is not None and self.held_calib is not None:
+                mapped = self.held_calib(self.held_features(content, where))
+                place = torch.where(held[:, None], mapped, place)
             if fine is not None:
                 xy, use = fine
                 place = torch.cat([torch.where(use[:, None], xy.float(), place[:, :2]),
                                    place[:, 2:]], 1)  # fmt: skip
-        d = place - self.tcp(proprio.to(place.device))
+            tcp = self.tcp(proprio.to(place.device))
+            d = place - tcp
+            servo = d
+            if held is not None and self.carry_z > 0:  # the jaws closed: carry, then lower
+                way = carry_waypoint(place, tcp, self.carry_z)
+                servo = torch.where(held[:, None], way - tcp, d)
         feat = torch.cat([(d / POS_SCALE_M).clamp(-1, 1), (d / FAR_M).clamp(-3, 3)], -1)
-        return self.embed(feat.to(content.dtype)), PlaceReading(place, d / POS_SCALE_M)
+        reading = PlaceReading(place, d / POS_SCALE_M, servo / POS_SCALE_M)
+        return self.embed(feat.to(content.dtype)), reading
 
     def prior(self, hidden: torch.Tensor, left: torch.Tensor, values: torch.Tensor):
         """(N, width) LLM states predicting x/y/z action tokens, (N,) the offset left on that
