@@ -68,19 +68,17 @@ def main(argv=None) -> int:
     torch.set_num_threads(a.threads)
     a.stop_patience = a.stop_patience or STOP_PATIENCE
     policies = {"vlas": VLASPolicy.from_checkpoint(a.vlas, r=a.chunk_size)}
-    if a.servo_gate is not None:
+    vlas = policies["vlas"].model
+    for flag, value, setting in (("--servo-gate", a.servo_gate, vlas.set_servo_gate_bias),
+                                 ("--carry-height", a.carry_height, vlas.set_carry_height)):  # fmt: skip
         try:
-            policies["vlas"].model.set_servo_gate_bias(a.servo_gate)
+            if value is not None:
+                setting(value)
         except ValueError as exc:
-            ap.error(f"--servo-gate: {exc}")
-    if a.carry_height is not None:
-        try:
-            policies["vlas"].model.set_carry_height(a.carry_height)
-        except ValueError as exc:
-            ap.error(f"--carry-height: {exc}")
+            ap.error(f"{flag}: {exc}")
     if a.vla:
         policies["vla"] = VLASPolicy.from_checkpoint(a.vla, r=a.chunk_size)
-    cfg = policies["vlas"].model.cfg
+    cfg = vlas.cfg
     with quiet_native_output():
         cell = SimCell(cfg.robot, camera_size=(64, 64))
     a.out.mkdir(parents=True, exist_ok=True)
@@ -109,7 +107,7 @@ def main(argv=None) -> int:
     report = {
         "vlas": a.vlas, "vla": a.vla, "episodes_per_family": a.episodes,
         "first_episode": a.first_episode, "chunk_size": policies["vlas"].r,
-        "servo_gate": a.servo_gate, "carry_height": policies["vlas"].model.cfg.carry_height,
+        "servo_gate": a.servo_gate, "carry_height": vlas.cfg.carry_height,
         "phrasings": a.phrasings, "voices": "held_out", "stop_patience": a.stop_patience,
         "cap_factor": a.cap_factor,
         "skipped_expert_failed": skipped, "wall_s": round(time.monotonic() - t0, 1),

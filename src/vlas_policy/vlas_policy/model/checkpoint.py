@@ -6,6 +6,7 @@ checkpoint the config names); everything trained here is.
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import torch
@@ -17,6 +18,14 @@ from vlas_policy.model.processor import NormStats, VLASProcessor
 from vlas_policy.model.tokenizer import TextTokenizer
 
 FILES = ("config.json", "model.safetensors", "tokenizer.json", "normalization.json")
+
+
+def copy_documents(src: str | Path, dst: str | Path, names) -> None:
+    """Copy those of the files `names` that checkpoint `src` has into `dst`: what documents a
+    checkpoint (a stage's config, a loss curve) goes with the weights made from it."""
+    for name in names:
+        if (Path(src) / name).exists():
+            shutil.copyfile(Path(src) / name, Path(dst) / name)
 
 
 def save_checkpoint(path: str | Path, model: VLASModel, processor: VLASProcessor) -> Path:

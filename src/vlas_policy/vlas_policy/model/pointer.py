@@ -87,11 +87,24 @@ class TargetPointer(nn.Module):
     def forward(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None, pixels=None,
                 hold=None):  # fmt: skip
         """Also the PlaceReading, or None without a place head (or proprio)."""
-        score = (self.k(tokens) * self.query(state, proprio)[:, None]).sum(-1)
-        score = score / tokens.shape[-1] ** 0.5
-        log_attn = score.float().log_softmax(-1)
+        log_attn = self.attend(state, tokens, proprio)
         token, place = self.read(tokens, log_attn.exp(), proprio=proprio, pixels=pixels, hold=hold)
         return token, log_attn, place
+
+    def attend(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None) -> torch.Tensor:
+        """(B, T) log attention of the prefix states over the vision tokens."""
+        score = (self.k(tokens) * self.query(state, proprio)[:, None]).sum(-1)
+        return (score / tokens.shape[-1] ** 0.5).float().log_softmax(-1)
+
+    def look(self, tokens: torch.Tensor, attn: torch.Tensor, where: torch.Tensor | None = None):
+        """What (B, T) attention over `tokens` points at: the (B, width) content, the (B, 2)
+        cell (`where`, default the attention's expected cell) and that cell kept within the
+        static view, as the place head reads it."""
+        content = (attn.to(tokens.dtype)[..., None] * tokens).sum(1)
+        where = (attn.float() @ self.coords if where is None else where).to(content.dtype)
+        # attention leaking onto the gripper view (the arm hides the object) would make the
+        # polynomial extrapolate: the place stays within the static view it was fitted on
+        return content, where, where.float().clamp(self.static_cells[0], self.static_cells[1])
 
     def read(self, tokens: torch.Tensor, attn: torch.Tensor, where: torch.Tensor | None = None,
              proprio: torch.Tensor | None = None, pixels: torch.Tensor | None = None,
@@ -101,21 +114,18 @@ class TargetPointer(nn.Module):
         attention's expected cell; `proprio` (B, P), normalized, gives the TCP; `pixels`
         (B, 3, S, S), the stacked image, lets a fine place refine the place's x, y, through
         `hold` (fine_place.PlaceHold) if given."""
-        content = (attn.to(tokens.dtype)[..., None] * tokens).sum(1)
-        where = (attn.float() @ self.coords if where is None else where).to(content.dtype)
+        content, where, inside = self.look(tokens, attn, where)
         token = self.out(torch.cat([content, where], -1))
         if self.place is None or proprio is None:
             return token, None
-        # attention leaking onto the gripper view (the arm hides the object) would make the
-        # polynomial extrapolate: the place stays within the static view it was fitted on
-        inside = where.float().clamp(self.static_cells[0], self.static_cells[1])
+        jaws_open = self.fine.jaws_open(proprio) if self.fine is not None else None
         fine = None
-        if self.fine is not None and pixels is not None:
-            xy, jaws_open = self.fine(pixels, attn, content)[0], self.fine.jaws_open(proprio)
+        if jaws_open is not None and pixels is not None:
+            xy = self.fine(pixels, attn, content)[0]
             if hold is not None:
                 xy = hold(xy, self.place.tcp(proprio), jaws_open)
             fine = xy, jaws_open
-        held = self.held(proprio) if self.held_q is not None else None
+        held = ~jaws_open if self.held_q is not None else None
         embedding, reading = self.place(content, inside, proprio, fine, held)
         return token + embedding, reading
 

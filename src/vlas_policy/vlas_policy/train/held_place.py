@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 from pathlib import Path
 
@@ -76,11 +75,10 @@ def pointed(model, inp: dict, label: bool = False) -> tuple:
     place head reads it) and (N, 3) place of the rows: with the pointer's own attention, or
     with `label` the label as the attention."""
     ptr = model.pointer
-    attn = inp["target"] if label else ptr(inp["state"], inp["tokens"], inp["proprio"])[1].exp()
-    _, reading = ptr.read(inp["tokens"], attn, proprio=inp["proprio"])
-    content = (attn[..., None] * inp["tokens"]).sum(1)
-    where = (attn @ ptr.coords).clamp(ptr.static_cells[0], ptr.static_cells[1])
-    return attn, content, where, reading.place
+    attn = inp["target"] if label else ptr.attend(inp["state"], inp["tokens"], inp["proprio"]).exp()
+    content, _, inside = ptr.look(inp["tokens"], attn)
+    reading = ptr.read(inp["tokens"], attn, proprio=inp["proprio"])[1]
+    return attn, content, inside, reading.place
 
 
 def score(model, inp: dict) -> dict:
@@ -98,7 +96,7 @@ def score(model, inp: dict) -> dict:
 
 
 def fit_held_place(args) -> dict:
-    from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
+    from vlas_policy.model.checkpoint import copy_documents, load_checkpoint, save_checkpoint
     from vlas_policy.train.batches import SpeechStore, StepTable, concat_tables, encoder_tag
     from vlas_policy.train.pointer_labels import episode_targets, home_label_maps
     from vlas_policy.train.relabel import load_table
@@ -137,9 +135,7 @@ def fit_held_place(args) -> dict:
               "fit_err": fit_err, "before": before, "after": score(model, val_in),
               "args": {k: str(v) for k, v in vars(args).items()}}  # fmt: skip
     out = save_checkpoint(args.out, model, proc)
-    for name in (FINE_PLACE_CONFIG, FINE_PLACE_LOSS, "servo_gate.json"):
-        if (Path(args.src) / name).exists():
-            shutil.copyfile(Path(args.src) / name, out / name)
+    copy_documents(args.src, out, (FINE_PLACE_CONFIG, FINE_PLACE_LOSS, "servo_gate.json"))
     (out / RECORD).write_text(json.dumps(record, indent=1) + "\n")
     print(json.dumps(record))
     return record

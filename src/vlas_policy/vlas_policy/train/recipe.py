@@ -44,14 +44,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from vlas_policy.model.checkpoint import FILES
+from vlas_policy.model.checkpoint import FILES, copy_documents
 from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
 from vlas_policy.train.servo_gate import RECORD, set_servo_gate
 
@@ -369,10 +368,8 @@ def export(src: Path, dst: Path, servo_gate_bias: str = "") -> None:
     """Copy a finished checkpoint (and what documents it) to the shipped location, with the
     servo gate's bias set when one is given."""
     dst.mkdir(parents=True, exist_ok=True)
-    for name in (*FILES, "train_config.json", "loss.png", "loss.csv", FINE_PLACE_CONFIG,
-                 FINE_PLACE_LOSS):  # fmt: skip
-        if (src / name).exists():
-            shutil.copyfile(src / name, dst / name)
+    copy_documents(src, dst, (*FILES, "train_config.json", "loss.png", "loss.csv",
+                              FINE_PLACE_CONFIG, FINE_PLACE_LOSS))  # fmt: skip
     (dst / RECORD).unlink(missing_ok=True)
     if servo_gate_bias:
         set_servo_gate(dst, float(servo_gate_bias))

@@ -22,14 +22,13 @@ model has none, so stage 0 first teaches the Llama the project's text):
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 
-from vlas_policy.model.checkpoint import build, load_checkpoint
+from vlas_policy.model.checkpoint import build, copy_documents, load_checkpoint
 from vlas_policy.model.config import VLASConfig
 from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
 from vlas_policy.model.modeling import Batch, Part
@@ -283,9 +282,7 @@ def run(
     params = trainable_params(model, cfg.stage, cfg.freeze_vision)
     log = train(cfg, model, proc, params, make, evals, progress, stop_after)
     if cfg.init_from:  # a fine place trained earlier is kept as it is: so are its documents
-        for name in (FINE_PLACE_CONFIG, FINE_PLACE_LOSS):
-            if (Path(cfg.init_from) / name).exists():
-                shutil.copyfile(Path(cfg.init_from) / name, Path(cfg.out_dir) / name)
+        copy_documents(cfg.init_from, cfg.out_dir, (FINE_PLACE_CONFIG, FINE_PLACE_LOSS))
     return log
 
 
