@@ -115,7 +115,7 @@ def test_held_rows_point_at_the_experts_release_over_the_tray(policy_dir, expert
 
     from sim_bridge.scene import TRAY_HALF
     from vlas_policy.model.processor import VLASProcessor
-    from vlas_policy.train.pointer_labels import jaws_closed
+    from vlas_policy.train.pointer_labels import holding
 
     path, d = expert_rows
     _, proc = load_checkpoint(policy_dir)
@@ -123,7 +123,7 @@ def test_held_rows_point_at_the_experts_release_over_the_tray(policy_dir, expert
                   held_pointer=True)  # fmt: skip
     plain = load_table(path, proc, labels={})
     table = load_table(path, VLASProcessor(cfg, proc.tok, proc.stats), labels={})
-    held = np.isin(d["phase"], dagger.CARRIED) & jaws_closed(d["proprio"], cfg)
+    held = np.isin(d["phase"], dagger.CARRIED) & holding(d["proprio"], cfg)
     assert held.sum() >= 5 and not plain.pointer[held].any()  # the held pointer's own labels
     np.testing.assert_allclose(table.pointer[held].sum(1), 1.0, rtol=1e-5)
     np.testing.assert_array_equal(table.pointer[~held], plain.pointer[~held])

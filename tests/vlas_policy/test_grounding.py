@@ -127,11 +127,26 @@ def test_pointer_targets_cover_the_named_object_until_the_gripper_acts(frames, t
     assert not pointer_target(lab, absent, vcfg).any()  # not in the view: no label
 
 
+def test_held_rows_are_closed_jaws_or_with_held_with_object_jaws_an_object_stops():
+    from vlas_description.robots import load_robot
+    from vlas_policy.train.pointer_labels import holding
+
+    robot = load_robot("ur5")
+    cfg = _ur5_config(pointer_weight=1, place_weight=1, fine_place=True, held_pointer=True)
+    proprio = np.zeros((4, len(cfg.proprio_joints)))
+    at = cfg.proprio_joints.index(robot.gripper_joint)
+    # open, about to close, a block in the jaws (what the demos hold: 0.017-0.024 m), shut
+    proprio[:, at] = [robot.gripper_open, robot.jaws_open_above, 0.02, robot.gripper_closed]
+    assert holding(proprio, cfg).tolist() == [False, True, True, True]
+    cfg.held_with_object = True
+    assert holding(proprio, cfg).tolist() == [False, True, True, False]  # a push: on nothing
+
+
 def test_held_pointer_targets_are_where_the_held_object_is_let_go(frames, tmp_path):
     from sim_bridge.scene import REGIONS
     from vlas_policy.model.pointer import unit_coords
     from vlas_policy.train.batches import gripper_events, pointer_places
-    from vlas_policy.train.pointer_labels import jaws_closed
+    from vlas_policy.train.pointer_labels import holding
 
     save(frames, tmp_path / "g.npz")
     maps = home_label_maps(tmp_path / "g.npz")
@@ -147,7 +162,7 @@ def test_held_pointer_targets_are_where_the_held_object_is_let_go(frames, tmp_pa
         events = gripper_events(ep.actions[:, 6])
         end = int(events[1]) if len(events) > 1 else ep.n_steps
         held = np.arange(ep.n_steps)
-        held = (held >= events[0]) & (held < end) & jaws_closed(proprio, cfg)
+        held = (held >= events[0]) & (held < end) & holding(proprio, cfg)
         assert held.sum() > 5  # the object is carried (or shown, a lift) for a while
         np.testing.assert_allclose(t[held].sum(1), 1.0, rtol=1e-5)
         assert not t[events[0] :][~held[events[0] :]].any()  # jaws still open, or let go
@@ -211,13 +226,13 @@ def test_held_place_fit_brings_the_held_reading_to_the_release_points(frames, tm
                               vocab_size=300)  # fmt: skip
     cfg = _ur5_config(pointer_weight=1, place_weight=1)
     model, proc = build(cfg, tok, NormStats.identity(cfg.proprio_dim), seed=2)
-    model.enable_fine_place(*jaws_reading(cfg, proc.stats))  # the jaws read from the gripper
+    model.enable_fine_place(*jaws_reading(cfg, proc.stats)[:2])  # the jaws read from the gripper
     model.enable_held_pointer()
     save_checkpoint(tmp_path / "src", model, proc)
     args = Namespace(src=str(tmp_path / "src"), data=tmp_path / "data",
                      pointer_labels=str(tmp_path / "g.npz"), dagger=None, speech_store=None,
                      out=str(tmp_path / "held"), ridge=1e-3, speech_fraction=0.5, seed=0,
-                     threads=1)  # fmt: skip
+                     threads=1, with_object=True)  # fmt: skip
     record = fit_held_place(args)
     assert record["fit_rows"] > 20 and record["held_out_rows"] > 5
     # an untrained place head reads nowhere near; the fitted map, on a held-out episode, much
@@ -227,4 +242,5 @@ def test_held_place_fit_brings_the_held_reading_to_the_release_points(frames, tm
     assert after["hit"] == before["hit"]
     fitted, _ = load_checkpoint(tmp_path / "held")
     assert fitted.cfg.held_place and fitted.pointer.place.held_calib is not None
+    assert fitted.cfg.held_with_object  # the fixture's jaws all close on an object
     assert json.loads((tmp_path / "held" / RECORD).read_text())["fit_err"] == record["fit_err"]

@@ -459,6 +459,35 @@ def test_held_pointer_reads_its_own_query_while_the_jaws_are_closed(tok, tmp_pat
         tiny_cfg(pointer_weight=1.0, place_weight=1.0, held_pointer=True)  # no fine place
 
 
+def test_jaws_closed_on_nothing_read_the_grasp_query_with_held_with_object(tok, tmp_path):
+    torch.manual_seed(9)
+    model, proc = tiny_model(tok, seed=9, pointer_weight=1.0, place_weight=1.0, fine_place=True)
+    rng = np.random.default_rng(9)
+    pix = torch.stack([proc.pixels(*views(rng)) for _ in range(3)])
+    prop = torch.stack([proc.proprio(rng.standard_normal(13)) for _ in range(3)])
+    prop[:, 0] = torch.tensor([1.0, -0.5, -2.0])  # jaws open, stopped by an object, shut
+    state = torch.randn(3, 64)
+    model.enable_held_pointer()
+    with torch.no_grad():
+        model.pointer.held_q.weight.mul_(-3.0)
+        tokens = model.vision(pix)
+        closed = model.pointer(state, tokens, prop, pix)[1]  # every closed row is held
+        model.enable_held_with_object(-1.0)
+        holding = model.pointer(state, tokens, prop, pix)[1]
+        plain = model.pointer.attend(state, tokens)  # the grasp's query on every row
+    assert model.pointer.held(prop).tolist() == [False, True, False]
+    torch.testing.assert_close(holding[:2], closed[:2])
+    torch.testing.assert_close(holding[2], plain[2])  # shut on nothing: the grasp's query
+    assert (holding[2] - closed[2]).abs().max() > 0.1
+    save_checkpoint(tmp_path / "ck", model.eval(), proc)
+    again, _ = load_checkpoint(tmp_path / "ck")
+    assert again.cfg.held_with_object and float(again.pointer.fine.empty_below) == -1.0
+    with torch.no_grad():
+        torch.testing.assert_close(again.pointer(state, again.vision(pix), prop, pix)[1], holding)
+    with pytest.raises(ValueError, match="held_with_object"):
+        tiny_cfg(pointer_weight=1.0, place_weight=1.0, fine_place=True, held_with_object=True)
+
+
 def test_place_head_needs_the_pointer_and_the_tcp(tok):
     with pytest.raises(ValueError, match="place_weight"):
         tiny_cfg(place_weight=1.0)

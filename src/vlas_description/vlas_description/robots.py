@@ -22,6 +22,7 @@ ROBOTS = ("ur5", "panda")
 
 
 JAWS_OPEN = 0.8  # share of the full opening above which the jaws count as open
+JAWS_EMPTY = 0.25  # share of the full opening at or below which closed jaws hold nothing
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,12 @@ class RobotDescription:
     def jaws_open_above(self) -> float:
         """The gripper opening (m) above which the jaws count as open (JAWS_OPEN of full)."""
         return self.gripper_closed + JAWS_OPEN * (self.gripper_open - self.gripper_closed)
+
+    @property
+    def jaws_empty_below(self) -> float:
+        """The gripper opening (m) at or below which closed jaws hold nothing (JAWS_EMPTY of
+        full): the cell's objects stop them at about half (a push closes them on nothing)."""
+        return self.gripper_closed + JAWS_EMPTY * (self.gripper_open - self.gripper_closed)
 
 
 def data_path(name: str) -> Path:

@@ -187,6 +187,11 @@ class VLASConfig:
     # cell and content, fitted to the release points (train/held_place.py).
     # Needs the held pointer.
     held_place: bool = False
+    # With the held pointer: only jaws stopped by an object (the gripper's opening above
+    # RobotDescription.jaws_empty_below) count as holding, not jaws closed on nothing (a
+    # push's), for the held query, the held place map and the carry. Set after training
+    # (train/held_place.py --with-object); the normalized reading comes with the weights.
+    held_with_object: bool = False
     # With the held pointer and the servo prior: the TCP height (m, base_link) a held object
     # is carried at (TargetPlace.carry_z, pointer.carry_waypoint): while the jaws are closed
     # the servo steps up to it, across to over the release point, then down onto it. 0: the
@@ -232,6 +237,8 @@ class VLASConfig:
                "needs the fine place (fine_place), which reads the jaws")  # fmt: skip
         _check(not self.held_place or self.held_pointer, "held_place", self.held_place,
                "needs the held pointer (held_pointer)")  # fmt: skip
+        _check(not self.held_with_object or self.held_pointer, "held_with_object",
+               self.held_with_object, "needs the held pointer (held_pointer)")  # fmt: skip
         _check(self.carry_height >= 0, "carry_height", self.carry_height, ">= 0 m")
         _check(not self.carry_height or (self.held_pointer and self.place_servo), "carry_height",
                self.carry_height, "needs the held pointer and the servo prior")  # fmt: skip

@@ -40,7 +40,8 @@ class FinePlace(nn.Module):
     content -> (B, 2) x, y (m, base_link) and (B, S/2 * S) log heatmap over the static half.
 
     `grip_at` is the gripper's index in the proprio and `open_above` the normalized proprio
-    value above which its jaws are open (`jaws_open`); both are saved with the weights."""
+    value above which its jaws are open (`jaws_open`); both are saved with the weights, as is
+    the empty reading where there is one (`holds`)."""
 
     def __init__(self, width: int, image_size: int, token_side: int, grip_at: int = 0,
                  open_above: float = 0.0, channels: int = 16):  # fmt: skip
@@ -71,10 +72,24 @@ class FinePlace(nn.Module):
         self.register_buffer("window", window + 1e-6, persistent=False)  # in those units
         self.register_buffer("grip_at", torch.tensor(int(grip_at)))
         self.register_buffer("open_above", torch.tensor(float(open_above)))
+        # normalized opening at or below which closed jaws hold nothing (set_empty_below)
+        self.register_buffer("empty_below", None)
 
     def jaws_open(self, proprio: torch.Tensor) -> torch.Tensor:
         """(B,) bool: whether the (B, P) normalized proprio has the jaws open."""
         return proprio[:, int(self.grip_at)].float() > self.open_above
+
+    def set_empty_below(self, value: float) -> None:
+        """Closed jaws then hold something only above the normalized opening `value`."""
+        self.empty_below = torch.tensor(float(value), device=self.open_above.device)
+
+    def holds(self, proprio: torch.Tensor, jaws_open: torch.Tensor | None = None):
+        """(B,) bool: the jaws closed (`jaws_open` if read already) and, with an empty
+        reading (set_empty_below), stopped by an object rather than closed on nothing."""
+        closed = ~(self.jaws_open(proprio) if jaws_open is None else jaws_open)
+        if self.empty_below is None:
+            return closed
+        return closed & (proprio[:, int(self.grip_at)].float() > self.empty_below)
 
     def heatmap(self, pixels: torch.Tensor, attn: torch.Tensor, content: torch.Tensor):
         """(B, S/2 * S) log softmax over the static half's pixels."""

@@ -134,6 +134,8 @@ class VLASModel(nn.Module):
             self.enable_held_pointer()
         if cfg.held_place:
             self.enable_held_place()
+        if cfg.held_with_object:
+            self.enable_held_with_object()
         if cfg.carry_height:
             self.set_carry_height(cfg.carry_height)
         n_cls = len(cfg.vision.pixel_classes or ())
@@ -283,6 +285,14 @@ class VLASModel(nn.Module):
         place.add_held_place(self.cfg.llm.hidden_size)
         place.held_calib.to(self.device)
         return True
+
+    def enable_held_with_object(self, empty_below: float = 0.0) -> None:
+        """Count only jaws stopped by an object as holding (VLASConfig.held_with_object):
+        closed jaws above the normalized opening `empty_below` (a loaded checkpoint brings
+        its own; train/fine_place.jaws_reading gives it)."""
+        self.cfg.held_with_object = True
+        self.cfg.__post_init__()
+        self.pointer.fine.set_empty_below(empty_below)
 
     @torch.no_grad()
     def set_servo_gate_bias(self, bias: float) -> float:

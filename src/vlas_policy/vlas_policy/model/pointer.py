@@ -22,7 +22,9 @@ pixel position and the proprio inside the LLM (src/vlas_policy/README.md).
 With the held pointer (VLASConfig.held_pointer) the query is another one while the jaws are
 closed: once the object is in them, what to read is where it goes, not where it was; one
 query per instruction served both, and the policy, holding the object over where it had
-picked it up, lowered it there as if over the tray (src/vlas_policy/README.md).
+picked it up, lowered it there as if over the tray (src/vlas_policy/README.md). With
+VLASConfig.held_with_object only jaws an object stops count as holding: a push closes them
+on nothing and goes on reading the object it pushes.
 """
 
 from __future__ import annotations
@@ -74,8 +76,8 @@ class TargetPointer(nn.Module):
         self.held_q = copy.deepcopy(self.q)
 
     def held(self, proprio: torch.Tensor) -> torch.Tensor:
-        """(B,) bool: the rows whose jaws are closed (the fine place's reading)."""
-        return ~self.fine.jaws_open(proprio)
+        """(B,) bool: the rows whose jaws hold the object (the fine place's reading)."""
+        return self.fine.holds(proprio)
 
     def query(self, state: torch.Tensor, proprio: torch.Tensor | None) -> torch.Tensor:
         """(B, width): the held query on rows whose jaws are closed, the query elsewhere."""
@@ -125,7 +127,7 @@ class TargetPointer(nn.Module):
             if hold is not None:
                 xy = hold(xy, self.place.tcp(proprio), jaws_open)
             fine = xy, jaws_open
-        held = ~jaws_open if self.held_q is not None else None
+        held = self.fine.holds(proprio, jaws_open) if self.held_q is not None else None
         embedding, reading = self.place(content, inside, proprio, fine, held)
         return token + embedding, reading
 

@@ -117,9 +117,10 @@ def centroids(mask: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
     return (w / w.sum(1, keepdim=True)) @ coords
 
 
-def jaws_reading(cfg, stats) -> tuple[int, float]:
-    """The gripper's index in the proprio and the normalized value above which the jaws are
-    open (RobotDescription.jaws_open_above)."""
+def jaws_reading(cfg, stats) -> tuple[int, float, float]:
+    """The gripper's index in the proprio and the normalized values above which the jaws are
+    open (RobotDescription.jaws_open_above) and at or below which closed jaws hold nothing
+    (jaws_empty_below)."""
     from vlas_description.robots import load_robot
 
     robot = load_robot(cfg.robot)
@@ -129,7 +130,8 @@ def jaws_reading(cfg, stats) -> tuple[int, float]:
     ):
         raise SystemExit(f"the network does not see the gripper ({name}) in its proprio")
     at = cfg.proprio_joints.index(name)
-    return at, (robot.jaws_open_above - stats.proprio_mean[at]) / stats.proprio_std[at]
+    mean, std = stats.proprio_mean[at], stats.proprio_std[at]
+    return at, (robot.jaws_open_above - mean) / std, (robot.jaws_empty_below - mean) / std
 
 
 def train_fine_place(args) -> dict:
@@ -142,7 +144,7 @@ def train_fine_place(args) -> dict:
     model, proc = load_checkpoint(args.src)
     if model.pointer is None or model.pointer.place is None:
         raise SystemExit(f"{args.src} has no place head to refine (place_weight)")
-    fresh = model.enable_fine_place(*jaws_reading(model.cfg, proc.stats))
+    fresh = model.enable_fine_place(*jaws_reading(model.cfg, proc.stats)[:2])
     fine, vcfg = model.pointer.fine, model.cfg.vision
     half, size = vcfg.image_size // 2, vcfg.image_size
     with np.load(args.data) as f:

@@ -17,6 +17,9 @@ attention, half of the rows spoken as in training. Everything else is unchanged.
 rows of the held-out demo episodes (train.run's split) score it before and after: the
 place error to the release point and how often the most attended token is one the label
 covers. The checkpoint goes to --out, the scores to held_place.json beside it.
+
+With --with-object only jaws an object stops count as held (VLASConfig.held_with_object), for
+the fit, the scores and the policy: a push's jaws, closed on nothing, read the pushed object.
 """
 
 from __future__ import annotations
@@ -98,6 +101,7 @@ def score(model, inp: dict) -> dict:
 def fit_held_place(args) -> dict:
     from vlas_policy.model.checkpoint import copy_documents, load_checkpoint, save_checkpoint
     from vlas_policy.train.batches import SpeechStore, StepTable, concat_tables, encoder_tag
+    from vlas_policy.train.fine_place import jaws_reading
     from vlas_policy.train.pointer_labels import episode_targets, home_label_maps
     from vlas_policy.train.relabel import load_table
     from vlas_policy.train.run import Corpus, split
@@ -109,6 +113,8 @@ def fit_held_place(args) -> dict:
         raise SystemExit(f"{args.src} has no held pointer (train.run --held-pointer)")
     if cfg.vision.instruction_gate:
         raise SystemExit("the instruction gate makes the vision tokens per prompt: not supported")
+    if args.with_object:  # before the labels: they too are read on the rows that hold
+        model.enable_held_with_object(jaws_reading(cfg, proc.stats)[2])
     corpus = Corpus.from_dir(args.data, {"demos"})
     train_i, val_i = split(list(range(len(corpus.episodes))), 0)  # train.run's split
     labels = home_label_maps(Path(args.pointer_labels))
@@ -152,6 +158,11 @@ def main(argv=None) -> int:
     ap.add_argument("--dagger", nargs="*", default=None, metavar="NPZ", help="DAgger rows too")
     ap.add_argument("--speech-store", type=Path, default=None, help="HDF5 cache of Whisper states")
     ap.add_argument("--out", required=True)
+    ap.add_argument(
+        "--with-object",
+        action="store_true",
+        help="only jaws stopped by an object count as held (held_with_object)",
+    )
     ap.add_argument("--ridge", type=float, default=1e-2, help="shrinkage, per row")
     ap.add_argument("--speech-fraction", type=float, default=0.5)
     ap.add_argument("--seed", type=int, default=0)

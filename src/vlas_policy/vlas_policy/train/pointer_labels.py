@@ -76,14 +76,16 @@ def release_target(xyz: np.ndarray, image_hw: tuple[int, int], vcfg: VisionConfi
     return point_target(static_view_uv(np.asarray(xyz)[None], w / h)[0], vcfg)
 
 
-def jaws_closed(proprio: np.ndarray, cfg) -> np.ndarray:
-    """(N,) bool: the (N, P) raw proprio rows whose jaws are closed (at or below
-    RobotDescription.jaws_open_above): the rows the held pointer reads."""
+def holding(proprio: np.ndarray, cfg) -> np.ndarray:
+    """(N,) bool: the (N, P) raw proprio rows the held pointer reads: the jaws closed (at or
+    below RobotDescription.jaws_open_above) and, with cfg.held_with_object, stopped by an
+    object (above jaws_empty_below), as the model's TargetPointer.held reads them."""
     from vlas_description.robots import load_robot
 
     robot = load_robot(cfg.robot)
-    at = cfg.proprio_joints.index(robot.gripper_joint)
-    return np.asarray(proprio)[:, at] <= robot.jaws_open_above
+    opening = np.asarray(proprio)[:, cfg.proprio_joints.index(robot.gripper_joint)]
+    held = opening <= robot.jaws_open_above
+    return held & (opening > robot.jaws_empty_below) if cfg.held_with_object else held
 
 
 def episode_targets(ep, maps: dict[int, np.ndarray], cfg) -> np.ndarray:
@@ -108,7 +110,7 @@ def episode_targets(ep, maps: dict[int, np.ndarray], cfg) -> np.ndarray:
         j = len(cfg.proprio_joints)
         dest = pointer_places(proprio[:, j : j + 3], grip, held=True)[first]
         target = release_target(dest, np.asarray(ep.static_rgb).shape[1:3], vcfg)
-        steps = first + np.flatnonzero(jaws_closed(proprio[first:end], cfg))
+        steps = first + np.flatnonzero(holding(proprio[first:end], cfg))
         out[steps] = target
     return out
 

@@ -208,11 +208,11 @@ def _held_targets(pointer: np.ndarray, d: dict, rows: np.ndarray, cfg) -> None:
     the expert's release point (`place` of the rows that hold the object: a carrying phase,
     jaws closed), as pointer_labels.episode_targets labels the demonstrations' held steps."""
     from vlas_policy.train.dagger import CARRIED
-    from vlas_policy.train.pointer_labels import jaws_closed, release_target
+    from vlas_policy.train.pointer_labels import holding, release_target
 
     scene = d["scene"][rows]
     held = np.isin(d["phase"][rows], CARRIED) & np.isfinite(d["place"][rows]).all(1)
-    held &= jaws_closed(d["proprio"][scene], cfg)
+    held &= holding(d["proprio"][scene], cfg)
     for k in np.flatnonzero(held):
         pointer[k] = release_target(d["place"][rows[k]], d["static"].shape[1:3], cfg.vision)
 
