@@ -10,6 +10,8 @@ three set-ups side by side:
     none       neither: Whisper and the prefix run again every chunk
 actions/s = r / chunk latency (the rate the policy alone could sustain). The model was
 trained at r = 5; other r measure speed only (positions past 35 tokens were never trained).
+Then, as in the cell where the sim and the other nodes share the cores, the cached r = 5
+chunk with one core kept busy by a spinning process beside it, at 1 and at 2 torch threads.
 Then policy_node is started as a process with the checkpoint, given a text instruction,
 camera frames and joint states until it publishes a chunk, and its resident memory (VmRSS)
 is read. Wall times on this shared 2-core machine; the load average is printed with them.
@@ -21,6 +23,8 @@ import argparse
 import json
 import os
 import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -62,6 +66,25 @@ def first_chunk(pol, samples, knowledge, frames) -> dict:
     t2 = time.perf_counter()
     return {"whisper_ms": 1000 * (t1 - t0), "first_chunk_ms": 1000 * (t2 - t1),
             "speech_tokens": len(states) // pol.model.cfg.speech.reduction}  # fmt: skip
+
+
+def under_load(base, samples, knowledge, frames, n: int) -> dict:
+    """Torch threads -> the cached r = 5 chunk's median ms with one core kept busy."""
+    import torch
+
+    threads = torch.get_num_threads()
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        out = {}
+        for t in (1, 2):
+            torch.set_num_threads(t)
+            lat = chunk_latencies(base, 5, "cached", samples, knowledge, frames, n)
+            out[t] = round(1000 * statistics.median(lat), 1)
+        return out
+    finally:
+        busy.kill()
+        busy.wait()
+        torch.set_num_threads(threads)
 
 
 def untrimmed(base, samples, knowledge, frames) -> dict:
@@ -173,9 +196,14 @@ def main(argv=None) -> int:
         rows[r] = row
         print(f"{r:>3} " + "".join(f"{row[s]['median_ms']:>20.1f}{row[s]['actions_per_s']:>8.1f}"
                                    for s in SETUPS))  # fmt: skip
+    loaded = under_load(base, samples, knowledge, frames, max(3, a.chunks // 2))
+    print(
+        "r = 5, cached, one core busy beside it: "
+        + ", ".join(f"{t} torch thread(s) {ms:.1f} ms/chunk" for t, ms in loaded.items())
+    )
     report = {"checkpoint": ckpt, "load_average": os.getloadavg()[0], "per_instruction": once,
-              "per_instruction_untrimmed": full,
-              "chunks": rows}  # fmt: skip
+              "per_instruction_untrimmed": full, "chunks": rows,
+              "one_core_busy_ms": loaded}  # fmt: skip
     if not a.no_node:
         report["policy_node"] = node_rss(ckpt)
         n = report["policy_node"]

@@ -241,6 +241,11 @@ def section_latency(r: dict) -> list[str]:
            f"{once['speech_tokens']} speech tokens trimmed to the clip, against "
            f"{full['whisper_ms']:.0f} ms for {full['speech_tokens']} with the full 30 s window.",
            f"Load average during the run: {r['load_average']:.1f}."]  # fmt: skip
+    if "one_core_busy_ms" in r:
+        busy = r["one_core_busy_ms"]
+        out.append(f"With one core kept busy beside it (the cell's other nodes), r = 5 cached: "
+                   f"{busy['1']} ms per chunk at 1 torch thread, {busy['2']} ms at 2 (policy_node "
+                   f"runs 1).")  # fmt: skip
     if "policy_node" in r:
         n = r["policy_node"]
         out.append(f"policy_node with the default checkpoint: {n['rss_running_mb']} MB resident "

@@ -432,14 +432,19 @@ def test_place_head_learns_where_the_pointed_object_is_and_keeps_a_policy_unchan
     np.testing.assert_array_equal(fresh, after)
 
 
+def fine_place_rows(tok, seed: int, n: int):
+    """A tiny model with the fine place, and n random rows: pixels, proprio, prefix states."""
+    torch.manual_seed(seed)
+    model, proc = tiny_model(tok, seed=seed, pointer_weight=1.0, place_weight=1.0, fine_place=True)
+    rng = np.random.default_rng(seed)
+    pix = torch.stack([proc.pixels(*views(rng)) for _ in range(n)])
+    prop = torch.stack([proc.proprio(rng.standard_normal(13)) for _ in range(n)])
+    return model, proc, pix, prop, torch.randn(n, 64)
+
+
 def test_held_pointer_reads_its_own_query_while_the_jaws_are_closed(tok, tmp_path):
-    torch.manual_seed(8)
-    model, proc = tiny_model(tok, seed=8, pointer_weight=1.0, place_weight=1.0, fine_place=True)
-    rng = np.random.default_rng(8)
-    pix = torch.stack([proc.pixels(*views(rng)) for _ in range(4)])
-    prop = torch.stack([proc.proprio(rng.standard_normal(13)) for _ in range(4)])
+    model, proc, pix, prop, state = fine_place_rows(tok, 8, 4)
     prop[:2, 0], prop[2:, 0] = 1.0, -1.0  # the jaws (proprio 0 here): open, open, closed, closed
-    state = torch.randn(4, 64)
     with torch.no_grad():
         tokens = model.vision(pix)
         before = model.pointer(state, tokens, prop, pix)[1]
@@ -460,13 +465,8 @@ def test_held_pointer_reads_its_own_query_while_the_jaws_are_closed(tok, tmp_pat
 
 
 def test_jaws_closed_on_nothing_read_the_grasp_query_with_held_with_object(tok, tmp_path):
-    torch.manual_seed(9)
-    model, proc = tiny_model(tok, seed=9, pointer_weight=1.0, place_weight=1.0, fine_place=True)
-    rng = np.random.default_rng(9)
-    pix = torch.stack([proc.pixels(*views(rng)) for _ in range(3)])
-    prop = torch.stack([proc.proprio(rng.standard_normal(13)) for _ in range(3)])
+    model, proc, pix, prop, state = fine_place_rows(tok, 9, 3)
     prop[:, 0] = torch.tensor([1.0, -0.5, -2.0])  # jaws open, stopped by an object, shut
-    state = torch.randn(3, 64)
     model.enable_held_pointer()
     with torch.no_grad():
         model.pointer.held_q.weight.mul_(-3.0)

@@ -11,4 +11,4 @@ policy_node:
     settle_speed: 0.05      # rad/s (m/s for fingers): the arm is at rest, its chunk has run
     settle_timeout_s: 0.5
     stop_patience: 3
-    threads: 2
+    threads: 1              # torch: the other nodes share the cores (README: threads)

@@ -63,7 +63,9 @@ class PolicyParams:
     stop_patience: int = param(
         STOP_PATIENCE, "consecutive chunks ending in <stop> that end the task"
     )
-    threads: int = param(2, "CPU threads for torch and the Whisper encoder")
+    threads: int = param(
+        1, "CPU threads for torch: on 2 cores with the sim busy, 2 threads wait on each other"
+    )
 
 
 def resolve_checkpoint(path: str) -> Path:
