@@ -29,7 +29,7 @@ def family_scores(model, proc, corpus, episodes: list[int], labels, store) -> di
     """family -> {modality: (rows, hit, place error m)} on the held rows of `episodes`."""
     import torch
     from vlas_policy.train.batches import StepTable
-    from vlas_policy.train.held_place import held_rows, pointed, row_inputs
+    from vlas_policy.train.held_place import held_rows, pointed, row_states, row_views
     from vlas_policy.train.pointer_labels import episode_targets
 
     cfg = model.cfg
@@ -38,8 +38,9 @@ def family_scores(model, proc, corpus, episodes: list[int], labels, store) -> di
     rows = held_rows(table, proc, model)
     fam = np.array([corpus.episodes[i].meta["family"] for i in episodes])[table.episode[rows]]
     out: dict = {}
+    views = row_views(table, rows, proc, model)  # the same for both modalities
     for modality, spoken in (("text", 0.0), ("speech", 1.0)):
-        inp = row_inputs(table, rows, proc, model, store, spoken, 0)
+        inp = {**views, "state": row_states(table, rows, proc, model, store, spoken, 0)}
         attn, _, _, place = pointed(model, inp)
         hit = (inp["target"].gather(1, attn.argmax(1, keepdim=True))[:, 0] > 0).numpy()
         err = torch.linalg.norm(place - inp["place"], dim=1).numpy()

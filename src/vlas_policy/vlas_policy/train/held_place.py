@@ -45,10 +45,10 @@ def held_rows(table, proc, model) -> np.ndarray:
 
 
 @torch.no_grad()
-def row_inputs(table, rows: np.ndarray, proc, model, store, speech_fraction: float,
-               seed: int, batch: int = 256) -> dict:  # fmt: skip
-    """What the pointer reads on `rows` (each spoken with prob `speech_fraction` where its
-    episode has a clip): prefix state, vision tokens, proprio; and the label and place."""
+def row_states(table, rows: np.ndarray, proc, model, store, speech_fraction: float,
+               seed: int) -> torch.Tensor:  # fmt: skip
+    """(N, width) prefix states of `rows`, each spoken with prob `speech_fraction` where its
+    episode has a clip (one LLM run per episode and modality)."""
     rng = np.random.default_rng(seed)
     text, speech = {}, {}
     for e in np.unique(table.episode[rows]):
@@ -56,20 +56,35 @@ def row_inputs(table, rows: np.ndarray, proc, model, store, speech_fraction: flo
         text[e] = model.last_states([proc.prefix(table.instruction[e], None, know)])[0]
         if store is not None and cid is not None and cid in store:
             speech[e] = model.last_states([proc.prefix(None, store.get(cid), know)])[0]
-    states, tokens = [], []
+    states = []
     for j in rows:
         e = table.episode[j]
         spoken = e in speech and rng.random() < speech_fraction
         states.append(speech[e] if spoken else text[e])
+    return torch.stack(states)
+
+
+@torch.no_grad()
+def row_views(table, rows: np.ndarray, proc, model, batch: int = 256) -> dict:
+    """What the pointer reads of `rows` besides the prefix: vision tokens and proprio; and
+    their label and place."""
+    tokens = []
     for i in range(0, len(rows), batch):
         pix = torch.stack([proc.pixels_from_image(table.image[j]) for j in rows[i : i + batch]])
         tokens.append(model._modal_tokens(pix, None)[0])
     return {
-        "state": torch.stack(states), "tokens": torch.cat(tokens),
+        "tokens": torch.cat(tokens),
         "proprio": torch.stack([proc.proprio(table.proprio[j]) for j in rows]),
         "target": torch.from_numpy(table.pointer[rows]),
         "place": torch.from_numpy(table.place[rows]),
     }  # fmt: skip
+
+
+def row_inputs(table, rows: np.ndarray, proc, model, store, speech_fraction: float,
+               seed: int) -> dict:  # fmt: skip
+    """Everything the pointer reads on `rows`: row_views and the prefix states."""
+    state = row_states(table, rows, proc, model, store, speech_fraction, seed)
+    return {"state": state, **row_views(table, rows, proc, model)}
 
 
 @torch.no_grad()
