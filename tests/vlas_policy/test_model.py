@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 import torch
 from vlas_policy.action_tokens import action_token_range, decode
+from vlas_policy.model import modeling
 from vlas_policy.model.checkpoint import build, load_checkpoint, save_checkpoint
 from vlas_policy.model.config import LLMConfig, SpeechConfig, VisionConfig, VLASConfig
+from vlas_policy.model.llama_step import LlamaStepper
 from vlas_policy.model.modeling import Batch, SpeechProjector
 from vlas_policy.model.processor import MARKERS, NormStats
 from vlas_policy.model.speech_encoder import SpeechEncoder, n_states
@@ -146,7 +148,7 @@ def test_decode_chunk_in_range_and_prefix_cache_is_exact(tok):
     )
     cache, n, _ = model.prefill(prefix)
     lo, hi = action_token_range(model.cfg.vocab_size)
-    for _ in range(2):  # the second chunk reuses the cropped cache
+    for _ in range(2):  # the second chunk reuses the same cache
         pix, prop = proc.pixels(*views(rng)), proc.proprio(rng.standard_normal(13))
         cached, stop_c = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, cache, n)
         fresh, stop_f = model.decode_chunk(
@@ -155,10 +157,40 @@ def test_decode_chunk_in_range_and_prefix_cache_is_exact(tok):
         assert cached.shape == (5, 7) and ((cached >= lo) & (cached <= hi)).all()
         np.testing.assert_array_equal(cached, fresh)
         assert stop_c == stop_f
-        assert (
-            cache.get_seq_length()
-            == n + len(proc.suffix()[0].value) + 16 + 1 + len(proc.suffix()[3].value) + 35
-        )
+        assert cache.get_seq_length() == n  # the prefix cache is only read
+
+
+def test_drafted_decoding_gives_the_one_token_greedy_chunk_in_fewer_forwards(tok, monkeypatch):
+    torch.manual_seed(0)
+    model, proc = tiny_model(tok)
+    batch = robot_batch(proc, np.random.default_rng(0))
+    fit(model, batch, 25, 5e-3)  # the batch's chunks repeat one step five times
+    model.eval()
+    forwards = []
+    feed = LlamaStepper.__call__
+    monkeypatch.setattr(
+        LlamaStepper, "__call__", lambda s, x: forwards.append(len(x)) or feed(s, x)
+    )
+
+    def chunk(b, draft=None):
+        forwards.clear()
+        pix, prop = batch.pixels[b], batch.proprio[b]
+        out = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids,
+                                 prefix=batch.prompts[b][:3], draft=draft)  # fmt: skip
+        return out, len(forwards)
+
+    for b in range(len(batch.prompts)):
+        monkeypatch.setattr(modeling, "DRAFT_TOKENS", 0)  # one token per forward
+        (greedy, stop), n_plain = chunk(b)
+        assert n_plain == 5 * 7 + 1
+        monkeypatch.setattr(modeling, "DRAFT_TOKENS", 7)
+        for draft in (None, greedy[0], np.full(7, model.action_lo)):
+            (tokens, stop_d), n = chunk(b, draft)
+            np.testing.assert_array_equal(tokens, greedy)
+            assert stop_d == stop
+            if (greedy == greedy[0]).all():  # a repeated step: each forward checks a step
+                assert n <= (6 if draft is greedy[0] else 13), (b, n)
+    assert (greedy == greedy[0]).all()  # the fit repeats its steps
 
 
 def test_checkpoint_round_trip_gives_the_same_chunk(tok, tmp_path):

@@ -91,6 +91,7 @@ class VLASPolicy:
         self._prefix_len = 0
         self._prefix_state = None
         self._hold = PlaceHold()  # the fine place's reading, per instruction
+        self._last_step = None  # the last chunk's last row: the decoder's first guess
         self.stopped = False
 
     @property
@@ -158,7 +159,9 @@ class VLASPolicy:
             prefix=prefix,
             prefix_state=self._prefix_state if self.prefix_cache else None,
             place_hold=self._hold,
+            draft=self._last_step,
         )
+        self._last_step = tokens[-1]
         stop = stop and self.r == self.model.cfg.chunk_size
         self.stopped = self.stopped or stop
         return Chunk(tokens, stop)

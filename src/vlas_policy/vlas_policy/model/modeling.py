@@ -7,8 +7,8 @@ Prompt order (one sequence; see processor.py for the exact text markers):
     -> 7*r action tokens, then one status token (<go> continue, <stop> task done)
 
 The per-instruction part comes first, so its KV cache is computed once per instruction and
-reused for every chunk (`prefill` then `decode_chunk`, which crops the cache back to the
-prefix); only the suffix and the 7*r+1 generated tokens run per chunk.
+reused for every chunk (`prefill` then `decode_chunk`, which only reads it); only the suffix
+and the 7*r+1 generated tokens run per chunk.
 
 Speech: frozen Whisper states (T, D) are regrouped 5 along time -> (T/5, 5D) and go through
 a 2-layer GELU MLP. Vision: see vision.py. Proprioception: joint positions through a linear
@@ -36,12 +36,14 @@ from transformers import DynamicCache, LlamaConfig, LlamaForCausalLM
 from vlas_policy.action_tokens import action_token_range, decode
 from vlas_policy.model.config import VLASConfig
 from vlas_policy.model.fine_place import FinePlace
+from vlas_policy.model.llama_step import LlamaStepper
 from vlas_policy.model.pointer import SERVO_DIMS, PlaceReading, TargetPlace, TargetPointer
 from vlas_policy.model.vision import VisionTower
 
 IGNORE = -100
 GOAL_SCALE = 0.1  # m: goal offsets are regressed in tenths of a metre
 CLASS_NAME_TOKENS = 4  # text ids kept per pixel class name ("red block": 2 here)
+DRAFT_TOKENS = 7  # guessed action tokens verified per decoding forward (one step)
 
 
 class SpeechProjector(nn.Module):
@@ -497,10 +499,13 @@ class VLASModel(nn.Module):
         prefix: list[Part] | None = None,
         prefix_state: torch.Tensor | None = None,
         place_hold=None,
+        draft: np.ndarray | None = None,
     ) -> tuple[np.ndarray, bool]:
         """Greedy decode of steps*7 action tokens (constrained to the action range), then the
-        status token (constrained to {continue, stop}). With `cache`, the prefix KV is reused
-        (cropped back to `prefix_len` first); without, `prefix` is run again. The pointer
+        status token (constrained to {continue, stop}). With `cache`, the prefix KV (its first
+        `prefix_len` positions) is reused and left as it is; without, `prefix` is run again.
+        The chunk's positions run through LlamaStepper (llama_step.py); `draft`, the 7 tokens
+        of the step before this chunk, speeds the first step up (see _greedy). The pointer
         needs `prefix_state` (prefill's) with the cache; `place_hold` (fine_place.PlaceHold)
         holds a fine place's reading across the chunks of one instruction."""
         if self.cfg.vision.instruction_gate and prefix is None:
@@ -518,35 +523,60 @@ class VLASModel(nn.Module):
         emb = self.embed_parts(suffix, img, prop, ptr)
         cond = self._pointer_of(suffix, ptr)
         if cache is None:
-            cache = DynamicCache()
+            prefix_len = 0
             emb = torch.cat([self.embed_parts(prefix, None, None), emb], dim=0)
-        elif cache.get_seq_length() > prefix_len:
-            cache.crop(prefix_len - cache.get_seq_length())  # drop the last chunk's tokens
-        table = self.llm.get_input_embeddings()
-
-        def step(x):
-            h = self.llm.model(inputs_embeds=x, past_key_values=cache, use_cache=True)
-            h = h.last_hidden_state[0, -1]
-            return h, self.llm.lm_head(h)
-
-        hidden, logits = step(emb[None])
+        n_tokens = steps * self.cfg.action_dim
+        stepper = LlamaStepper(self.llm.model, cache, prefix_len, len(emb) + n_tokens)
         left = reading.servo[0].clone() if self._servo_on(reading) else None
-        tokens = []
-        for k in range(steps * self.cfg.action_dim):
-            act = logits[self.action_lo : self.action_hi + 1].float()
-            axis = k % self.cfg.action_dim
+        tokens, done = self._greedy(stepper, emb, cond, n_tokens, left, status_ids, draft)
+        return np.asarray(tokens, dtype=np.int64).reshape(steps, self.cfg.action_dim), done
+
+    def _greedy(self, stepper: LlamaStepper, emb, cond, n_tokens: int, left, status_ids, draft):
+        """Greedy action tokens after the suffix `emb`, then the status, with drafts verified
+        in one forward (speculative decoding, lossless): the guess for each token is the
+        same axis's token one step before (`draft`, the step before the chunk, for the first
+        step), which a smooth motion repeats. Each forward feeds the last token and up to
+        DRAFT_TOKENS guesses; the guesses up to the first wrong one stand, and the model's
+        own pick replaces that one. `left`: the servo prior's offsets (modified)."""
+        dim, lo, table = self.cfg.action_dim, self.action_lo, self.llm.get_input_embeddings()
+        go, stop = status_ids
+
+        def pick(hidden, logits) -> int:
+            k = len(tokens)
+            act = logits[lo : self.action_hi + 1].float()
+            axis = k % dim
             servo = left is not None and axis < SERVO_DIMS
             if servo:
                 act = act + self.pointer.place.prior(hidden[None], left[axis : axis + 1],
                                                      self.action_values)[0]  # fmt: skip
-            tok = int(act.argmax()) + self.action_lo
+            tok = int(act.argmax()) + lo
             if servo:  # the offset this step leaves for the next ones on the axis
-                left[axis] -= self.action_values[tok - self.action_lo]
-            tokens.append(tok)
-            hidden, logits = step(table(torch.tensor([[tok]], device=self.device)) + cond)
-        go, stop = status_ids
-        done = bool(logits[stop] > logits[go])
-        return np.asarray(tokens, dtype=np.int64).reshape(steps, self.cfg.action_dim), done
+                left[axis] -= self.action_values[tok - lo]
+            return tok
+
+        tokens: list[int] = []
+        x, guesses = emb, []
+        while True:
+            at = stepper.length
+            hidden = stepper(x)[-1 - len(guesses) :]  # row i: after x's first part, guesses[:i]
+            logits = self.llm.lm_head(hidden)
+            for i in range(len(hidden)):
+                if len(tokens) == n_tokens:
+                    return tokens, bool(logits[i, stop] > logits[i, go])
+                tokens.append(pick(hidden[i], logits[i]))
+                if i == len(guesses) or tokens[-1] != guesses[i]:
+                    break
+            stepper.length = at + len(x) - len(guesses) + i  # the fed positions that stand
+            guesses = []
+            for k in range(len(tokens), min(n_tokens, len(tokens) + DRAFT_TOKENS)):
+                before = (tokens + guesses)[k - dim] if k >= dim else None
+                if before is None and draft is not None:
+                    before = int(draft[k])
+                if before is None:
+                    break
+                guesses.append(before)
+            ids = torch.tensor([tokens[-1], *guesses], device=self.device)
+            x = table(ids) + cond
 
     @torch.no_grad()
     def generate_text(self, parts: list[Part], eos_id: int, max_tokens: int) -> list[int]:
