@@ -11,8 +11,9 @@ three set-ups side by side:
 actions/s = r / chunk latency (the rate the policy alone could sustain). The model was
 trained at r = 5; other r measure speed only (positions past 35 tokens were never trained).
 Then, as in the cell where the sim and the other nodes share the cores, the cached r = 5
-chunk with one core kept busy by a spinning process beside it, at 1 and at 2 torch threads.
-Then policy_node is started as a process with the checkpoint, given a text instruction,
+chunk with one core kept busy by a spinning process beside it, at 1 and at 2 torch threads,
+and the cached r = 5 chunk decoded one token per forward against the drafted decoding (the
+forwards per chunk of each). Then policy_node is started as a process with the checkpoint, given a text instruction,
 camera frames and joint states until it publishes a chunk, and its resident memory (VmRSS)
 is read. Wall times on this shared 2-core machine; the load average is printed with them.
 """
@@ -87,6 +88,27 @@ def under_load(base, samples, knowledge, frames, n: int) -> dict:
         torch.set_num_threads(threads)
 
 
+def undrafted(base, samples, knowledge, frames, n: int) -> dict:
+    """The cached r = 5 chunk with drafted decoding (VLASModel._greedy) and with one token per
+    forward: median ms and forwards per chunk of each."""
+    from vlas_policy.model import modeling
+    from vlas_policy.model.llama_step import LlamaStepper
+
+    feed, forwards, drafts = LlamaStepper.__call__, [], modeling.DRAFT_TOKENS
+    LlamaStepper.__call__ = lambda s, x: forwards.append(1) or feed(s, x)
+    out = {}
+    try:
+        for name, tokens in (("drafted", drafts), ("one_token", 0)):
+            modeling.DRAFT_TOKENS = tokens
+            forwards.clear()
+            lat = chunk_latencies(base, 5, "cached", samples, knowledge, frames, n)
+            out[name] = {"median_ms": round(1000 * statistics.median(lat), 1),
+                         "forwards": round(len(forwards) / (n + 1), 1)}  # fmt: skip
+    finally:
+        LlamaStepper.__call__, modeling.DRAFT_TOKENS = feed, drafts
+    return out
+
+
 def untrimmed(base, samples, knowledge, frames) -> dict:
     """The same with the full 30 s window and all 1500 states (300 speech tokens)."""
     import dataclasses
@@ -158,7 +180,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--checkpoint", default="", help="default: the shipped checkpoint")
     ap.add_argument("--chunks", type=int, default=10)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (policy_node runs 1)")
     ap.add_argument("--no-node", action="store_true")
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
@@ -201,9 +223,12 @@ def main(argv=None) -> int:
         "r = 5, cached, one core busy beside it: "
         + ", ".join(f"{t} torch thread(s) {ms:.1f} ms/chunk" for t, ms in loaded.items())
     )
+    drafted = undrafted(base, samples, knowledge, frames, a.chunks)
+    print("r = 5, cached, " + ", ".join(f"{k.replace('_', ' ')}: {v['median_ms']:.1f} ms/chunk, "
+                                        f"{v['forwards']} forwards" for k, v in drafted.items()))  # fmt: skip
     report = {"checkpoint": ckpt, "load_average": os.getloadavg()[0], "per_instruction": once,
               "per_instruction_untrimmed": full, "chunks": rows,
-              "one_core_busy_ms": loaded}  # fmt: skip
+              "one_core_busy_ms": loaded, "decoding": drafted}  # fmt: skip
     if not a.no_node:
         report["policy_node"] = node_rss(ckpt)
         n = report["policy_node"]

@@ -76,9 +76,19 @@ def weights_id(ckpt: str | Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:12] if path.exists() else "none"
 
 
+def code_version() -> str:
+    """The commit the parts run at, "+changes" when the tree differs from it."""
+
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout
+
+    head = git("rev-parse", "--short", "HEAD").strip() or "unknown"
+    return head + ("+changes" if git("status", "--porcelain", "--untracked-files=no") else "")
+
+
 def run_parts(a) -> None:
     env = dict(os.environ, OMP_NUM_THREADS="2")
-    weights = weights_id(a.vlas)
+    weights, code = weights_id(a.vlas), code_version()
     for part in a.only or PARTS:
         # a clean folder: nothing of an earlier run reaches the report
         shutil.rmtree(OUT / part, ignore_errors=True)
@@ -89,7 +99,8 @@ def run_parts(a) -> None:
         with open(OUT / part / "log.txt", "w") as log:
             rc = subprocess.call(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
         took = round(time.monotonic() - t0, 1)
-        run = {"cmd": cmd, "rc": rc, "wall_s": took, "weights": weights}
+        run = {"cmd": cmd, "rc": rc, "wall_s": took, "weights": weights, "code": code,
+               "date": time.strftime("%Y-%m-%d", time.gmtime())}  # fmt: skip
         (OUT / part / "run.json").write_text(json.dumps(run))
         print(f"[report] {part}: exit {rc} after {took} s (log: {OUT / part / 'log.txt'})")
 
@@ -116,8 +127,10 @@ def import_eval(dirs: list[Path]) -> None:
             shutil.copyfile(png, OUT / "eval" / f"{d.name}_{png.name}")
     (OUT / "eval" / "results.json").write_text(json.dumps(merged, indent=1))
     weights = sorted({weights_id(c) for c in checkpoints})
+    newest = max((d / "results.json").stat().st_mtime for d in dirs)
     run = {"text": " and ".join(f"`python {c}`" for c in merged["cmds"]), "rc": 0,
-           "wall_s": merged["wall_s"], "weights": ", ".join(weights)}  # fmt: skip
+           "wall_s": merged["wall_s"], "weights": ", ".join(weights),
+           "date": time.strftime("%Y-%m-%d", time.gmtime(newest))}  # fmt: skip
     (OUT / "eval" / "run.json").write_text(json.dumps(run))
 
 
@@ -130,8 +143,10 @@ def ran(part: str) -> str:
     info = load(part, "run.json")
     if not info:
         return ""
-    # Which weights the part measured (the header names the shipped default's).
+    # Which weights the part measured (the header names the shipped default's), when, at
+    # which commit (runs before these were recorded lack them).
     weights = "" if part == "voice" else f", weights {info.get('weights', 'not recorded')}"
+    weights += "".join(f", {k} {info[k]}" for k in ("date", "code") if k in info)
     if "text" in info:
         return f"{info['text']} ({info['wall_s'] / 60:.0f} min{weights})"
     cmd = " ".join(Path(c).name if i == 0 else c for i, c in enumerate(info["cmd"]))
@@ -246,6 +261,12 @@ def section_latency(r: dict) -> list[str]:
         out.append(f"With one core kept busy beside it (the cell's other nodes), r = 5 cached: "
                    f"{busy['1']} ms per chunk at 1 torch thread, {busy['2']} ms at 2 (policy_node "
                    f"runs 1).")  # fmt: skip
+    if "decoding" in r:
+        d = r["decoding"]
+        out.append(f"Drafted decoding, r = 5 cached: {d['drafted']['median_ms']} ms per chunk in "
+                   f"{d['drafted']['forwards']} forwards of the LLM, against "
+                   f"{d['one_token']['median_ms']} ms in {d['one_token']['forwards']} one token "
+                   f"per forward (the same tokens).")  # fmt: skip
     if "policy_node" in r:
         n = r["policy_node"]
         out.append(f"policy_node with the default checkpoint: {n['rss_running_mb']} MB resident "

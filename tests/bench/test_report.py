@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -39,8 +41,17 @@ def test_each_part_states_its_weights_and_the_header_the_shipped_ones(report, tm
     write_run(report, "chains", {"cmd": cmd, "rc": 0, "wall_s": 120.0, "weights": first})
     write_run(report, "latency", {"cmd": cmd, "rc": 0, "wall_s": 60.0})  # before digests
     write_run(report, "voice", {"cmd": cmd, "rc": 0, "wall_s": 60.0, "weights": first})
+    write_run(report, "graph", {"cmd": cmd, "rc": 0, "wall_s": 60.0, "weights": first,
+                                "date": "2026-12-18", "code": "d34fb92+changes"})  # fmt: skip
     assert report.ran("chains") == (
         f"`python bench/eval_chains.py --out out/report/chains` (2 min, exit 0, weights {first})"
+    )
+    assert report.ran("graph").endswith(f"weights {first}, date 2026-12-18, code d34fb92+changes)")
+    assert (
+        report.code_version().split("+")[0]
+        == subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+        ).stdout.strip()
     )
     assert "weights not recorded" in report.ran("latency")
     assert "weights" not in report.ran("voice")  # speaker identification uses no policy
@@ -63,4 +74,5 @@ def test_imported_evaluations_name_a_command_that_runs_their_conditions(report, 
     text = report.ran("eval")
     assert "--conditions text speech --families lift" in text
     assert "--conditions vlas_rag vla_asr_rag --families ownership" in text
-    assert text.endswith(f"(2 min, weights {report.weights_id(ckpt)})")
+    today = time.strftime("%Y-%m-%d", time.gmtime())  # of the newest results.json
+    assert text.endswith(f"(2 min, weights {report.weights_id(ckpt)}, date {today})")

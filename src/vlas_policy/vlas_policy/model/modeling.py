@@ -533,7 +533,8 @@ class VLASModel(nn.Module):
 
     def _greedy(self, stepper: LlamaStepper, emb, cond, n_tokens: int, left, status_ids, draft):
         """Greedy action tokens after the suffix `emb`, then the status, with drafts verified
-        in one forward (speculative decoding, lossless): the guess for each token is the
+        in one forward (speculative decoding: the greedy tokens up to float rounding, since a
+        forward of several positions sums in another order): the guess for each token is the
         same axis's token one step before (`draft`, the step before the chunk, for the first
         step), which a smooth motion repeats. Each forward feeds the last token and up to
         DRAFT_TOKENS guesses; the guesses up to the first wrong one stand, and the model's
