@@ -13,9 +13,9 @@ trained at r = 5; other r measure speed only (positions past 35 tokens were neve
 Then, as in the cell where the sim and the other nodes share the cores, the cached r = 5
 chunk with one core kept busy by a spinning process beside it, at 1 and at 2 torch threads,
 and the cached r = 5 chunk decoded one token per forward against the drafted decoding (the
-forwards per chunk of each). Then policy_node is started as a process with the checkpoint, given a text instruction,
-camera frames and joint states until it publishes a chunk, and its resident memory (VmRSS)
-is read. Wall times on this shared 2-core machine; the load average is printed with them.
+forwards per chunk of each). Then policy_node is started as a process with the checkpoint,
+given a text instruction, camera frames and joint states until it publishes a chunk, and its
+resident memory (VmRSS) is read. Wall times on this shared 2-core machine; the load average is printed with them.
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ def under_load(base, samples, knowledge, frames, n: int) -> dict:
         torch.set_num_threads(threads)
 
 
-def undrafted(base, samples, knowledge, frames, n: int) -> dict:
+def drafting(base, samples, knowledge, frames, n: int) -> dict:
     """The cached r = 5 chunk with drafted decoding (VLASModel._greedy) and with one token per
     forward: median ms and forwards per chunk of each."""
     from vlas_policy.model import modeling
@@ -223,7 +223,7 @@ def main(argv=None) -> int:
         "r = 5, cached, one core busy beside it: "
         + ", ".join(f"{t} torch thread(s) {ms:.1f} ms/chunk" for t, ms in loaded.items())
     )
-    drafted = undrafted(base, samples, knowledge, frames, a.chunks)
+    drafted = drafting(base, samples, knowledge, frames, a.chunks)
     print("r = 5, cached, " + ", ".join(f"{k.replace('_', ' ')}: {v['median_ms']:.1f} ms/chunk, "
                                         f"{v['forwards']} forwards" for k, v in drafted.items()))  # fmt: skip
     report = {"checkpoint": ckpt, "load_average": os.getloadavg()[0], "per_instruction": once,

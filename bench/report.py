@@ -266,7 +266,7 @@ def section_latency(r: dict) -> list[str]:
         out.append(f"Drafted decoding, r = 5 cached: {d['drafted']['median_ms']} ms per chunk in "
                    f"{d['drafted']['forwards']} forwards of the LLM, against "
                    f"{d['one_token']['median_ms']} ms in {d['one_token']['forwards']} one token "
-                   f"per forward (the same tokens).")  # fmt: skip
+                   f"per forward (the same tokens up to float rounding).")  # fmt: skip
     if "policy_node" in r:
         n = r["policy_node"]
         out.append(f"policy_node with the default checkpoint: {n['rss_running_mb']} MB resident "
