@@ -578,30 +578,3 @@ class VLASModel(nn.Module):
                 guesses.append(before)
             ids = torch.tensor([tokens[-1], *guesses], device=self.device)
             x = table(ids) + cond
-
-    @torch.no_grad()
-    def generate_text(self, parts: list[Part], eos_id: int, max_tokens: int) -> list[int]:
-        """Greedy text continuation (ASR / SQA evaluation), stopping at eos."""
-        cache = DynamicCache()
-        table = self.llm.get_input_embeddings()
-        pixels_needed = any(p.kind in ("image", "proprio") for p in parts)
-        if pixels_needed:
-            raise ValueError("generate_text takes speech/text prompts only")
-        logits = self.llm(
-            inputs_embeds=self.embed_parts(parts, None, None)[None],
-            past_key_values=cache,
-            use_cache=True,
-        ).logits[0, -1]
-        out = []
-        for _ in range(max_tokens):
-            logits[self.action_lo :] = -float("inf")
-            tok = int(logits.argmax())
-            if tok == eos_id:
-                break
-            out.append(tok)
-            logits = self.llm(
-                inputs_embeds=table(torch.tensor([[tok]], device=self.device)),
-                past_key_values=cache,
-                use_cache=True,
-            ).logits[0, -1]
-        return out
