@@ -3,8 +3,9 @@
     source env.sh && python bench/bench_decode_step.py [--checkpoint DIR] [--demos data/demos]
 
 1. One decoding step (one position after a 60-position cache) of the checkpoint's LLM through
-   transformers' LlamaModel forward and through LlamaStepper (model/llama_step.py), best and
-   median over --chunks x 36 steps, 1 torch thread.
+   transformers' LlamaModel forward and through LlamaStepper (model/llama_step.py), and one
+   LlamaStepper forward of 8 positions (a drafted one), best and median over --chunks x 36
+   steps, 1 torch thread.
 2. A matrix-vector product over as many bytes as the LLM's weights and LM head, in GB/s: the
    rate a step that reads every weight once is bound by.
 3. From every 10th demonstration episode: the share of action tokens equal to the same axis's
@@ -31,13 +32,17 @@ def step_times(llm, chunks: int) -> dict:
     cache = DynamicCache()
     with torch.no_grad():
         llm.model(inputs_embeds=x[None], past_key_values=cache, use_cache=True)
-    times = {"transformers": [], "stepper": []}
+    times = {"transformers": [], "stepper": [], "stepper, 8 positions": []}
     for _ in range(chunks):
-        stepper = LlamaStepper(llm.model, cache, 60, 36)
+        stepper = LlamaStepper(llm.model, cache, 60, 36 + 8)
         own = DynamicCache()
         with torch.no_grad():
             llm.model(inputs_embeds=x[None], past_key_values=own, use_cache=True)
             for _ in range(36):
+                t0 = time.perf_counter()
+                stepper(x[:8])  # a drafted forward: the last token and 7 guesses
+                times["stepper, 8 positions"].append(time.perf_counter() - t0)
+                stepper.length -= 8
                 t0 = time.perf_counter()
                 stepper(x[:1])
                 times["stepper"].append(time.perf_counter() - t0)
@@ -109,7 +114,7 @@ def main(argv=None) -> int:
     head = llm.lm_head.weight.numel()
     print(f"LLM blocks {layers / 1e6:.2f} M parameters, LM head {head / 1e6:.2f} M (float32)")
     for name, t in step_times(llm, a.chunks).items():
-        print(f"one step, {name:>12}: best {t['best_ms']:.2f} ms, median {t['median_ms']:.2f} ms")
+        print(f"one step, {name:>20}: best {t['best_ms']:.2f} ms, median {t['median_ms']:.2f} ms")
     n_bytes = 4 * (layers + head)
     print(f"matrix-vector over {n_bytes / 2**20:.1f} MB: {read_rate(n_bytes):.1f} GB/s; "
           f"over 1 MB: {read_rate(2**20):.1f} GB/s")  # fmt: skip
