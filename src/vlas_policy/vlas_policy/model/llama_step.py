@@ -1,11 +1,13 @@
 """A lean KV-cached forward of transformers' LlamaModel, for decoding action chunks.
 
 The same weights and arithmetic as `LlamaModel.forward` with a cache, without its per-call
-work (mask building, cache objects, output containers): at the default config's size that
-work costs several times the arithmetic of a one-token step, and a chunk is 7*r + 1 steps.
-The keys and values live in buffers preallocated for the chunk, started from the first
-`length` positions of a prefix's DynamicCache, which is only read: the prefix cache stays
-as prefill made it, for the next chunk.
+work (mask building, cache objects, output containers: about a seventh of a one-position
+step at the default config's size, bench/bench_decode_step.py). It feeds any number of
+positions and goes back by setting `length`, which drops the positions of wrong guesses: what
+the drafted decoding (VLASModel._greedy) needs. The keys and values live in buffers
+preallocated for the chunk, started from the first `length` positions of a prefix's
+DynamicCache, which is only read: the prefix cache stays as prefill made it, for the next
+chunk.
 """
 
 from __future__ import annotations
