@@ -35,12 +35,13 @@ RS = (1, 5, 12, 20)
 SETUPS = {"cached": (True, True), "no_prefix": (False, True), "none": (False, False)}
 
 
-def chunk_latencies(base, r, setup, samples, knowledge, frames, n) -> list[float]:
+def chunk_latencies(base, r, setup, samples, knowledge, frames, n, **kw) -> list[float]:
+    """`kw`: more VLASPolicy options (draft_tokens)."""
     from vlas_policy.policy import Observation, VLASPolicy
 
     prefix_cache, speech_cache = SETUPS[setup]
     pol = VLASPolicy(base.model, base.proc, base.speech_encoder, r=r,
-                     prefix_cache=prefix_cache, speech_cache=speech_cache)  # fmt: skip
+                     prefix_cache=prefix_cache, speech_cache=speech_cache, **kw)  # fmt: skip
     pol.set_instruction(speech_samples=samples, knowledge=knowledge)
     prop = np.zeros(pol.model.cfg.proprio_dim, np.float32)
     out = []
@@ -91,21 +92,21 @@ def under_load(base, samples, knowledge, frames, n: int) -> dict:
 def drafting(base, samples, knowledge, frames, n: int) -> dict:
     """The cached r = 5 chunk with drafted decoding (VLASModel._greedy) and with one token per
     forward: median ms and forwards per chunk of each."""
-    from vlas_policy.model import modeling
     from vlas_policy.model.llama_step import LlamaStepper
+    from vlas_policy.model.modeling import DRAFT_TOKENS
 
-    feed, forwards, drafts = LlamaStepper.__call__, [], modeling.DRAFT_TOKENS
-    LlamaStepper.__call__ = lambda s, x: forwards.append(1) or feed(s, x)
+    feed, forwards = LlamaStepper.__call__, []
+    LlamaStepper.__call__ = lambda s, x: forwards.append(1) or feed(s, x)  # counts forwards
     out = {}
     try:
-        for name, tokens in (("drafted", drafts), ("one_token", 0)):
-            modeling.DRAFT_TOKENS = tokens
+        for name, tokens in (("drafted", DRAFT_TOKENS), ("one_token", 0)):
             forwards.clear()
-            lat = chunk_latencies(base, 5, "cached", samples, knowledge, frames, n)
+            lat = chunk_latencies(base, 5, "cached", samples, knowledge, frames, n,
+                                  draft_tokens=tokens)  # fmt: skip
             out[name] = {"median_ms": round(1000 * statistics.median(lat), 1),
                          "forwards": round(len(forwards) / (n + 1), 1)}  # fmt: skip
     finally:
-        LlamaStepper.__call__, modeling.DRAFT_TOKENS = feed, drafts
+        LlamaStepper.__call__ = feed
     return out
 
 

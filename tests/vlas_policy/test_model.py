@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import torch
 from vlas_policy.action_tokens import action_token_range, decode
-from vlas_policy.model import modeling
 from vlas_policy.model.checkpoint import build, load_checkpoint, save_checkpoint
 from vlas_policy.model.config import LLMConfig, SpeechConfig, VisionConfig, VLASConfig
 from vlas_policy.model.llama_step import LlamaStepper
@@ -172,18 +171,17 @@ def test_drafted_decoding_gives_the_one_token_greedy_chunk_in_fewer_forwards(tok
         LlamaStepper, "__call__", lambda s, x: forwards.append(len(x)) or feed(s, x)
     )
 
-    def chunk(b, draft=None):
+    def chunk(b, draft=None, draft_tokens=7):
         forwards.clear()
         pix, prop = batch.pixels[b], batch.proprio[b]
         out = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids,
-                                 prefix=batch.prompts[b][:3], draft=draft)  # fmt: skip
+                                 prefix=batch.prompts[b][:3], draft=draft,
+                                 draft_tokens=draft_tokens)  # fmt: skip
         return out, len(forwards)
 
     for b in range(len(batch.prompts)):
-        monkeypatch.setattr(modeling, "DRAFT_TOKENS", 0)  # one token per forward
-        (greedy, stop), n_plain = chunk(b)
+        (greedy, stop), n_plain = chunk(b, draft_tokens=0)  # one token per forward
         assert n_plain == 5 * 7 + 1
-        monkeypatch.setattr(modeling, "DRAFT_TOKENS", 7)
         for draft in (None, greedy[0], np.full(7, model.action_lo)):
             (tokens, stop_d), n = chunk(b, draft)
             np.testing.assert_array_equal(tokens, greedy)

@@ -26,7 +26,7 @@ import torch
 
 from vlas_policy.model.checkpoint import load_checkpoint
 from vlas_policy.model.fine_place import PlaceHold
-from vlas_policy.model.modeling import VLASModel
+from vlas_policy.model.modeling import DRAFT_TOKENS, VLASModel
 from vlas_policy.model.processor import VLASProcessor
 from vlas_policy.model.speech_encoder import SpeechEncoder
 
@@ -57,6 +57,7 @@ class VLASPolicy:
         r: int | None = None,
         prefix_cache: bool = True,
         speech_cache: bool = True,
+        draft_tokens: int = DRAFT_TOKENS,
     ):
         self.model, self.proc = model.eval(), processor
         self.speech_encoder = speech_encoder
@@ -64,6 +65,7 @@ class VLASPolicy:
         if not 1 <= self.r <= 64:
             raise ValueError(f"r={self.r}: must be in 1..64")
         self.prefix_cache, self.speech_cache = prefix_cache, speech_cache
+        self.draft_tokens = draft_tokens  # guesses per decoding forward (0: one token each)
         self.queue: deque[np.ndarray] = deque(maxlen=self.r)
         self.reset()
 
@@ -160,6 +162,7 @@ class VLASPolicy:
             prefix_state=self._prefix_state if self.prefix_cache else None,
             place_hold=self._hold,
             draft=self._last_step,
+            draft_tokens=self.draft_tokens,
         )
         self._last_step = tokens[-1]
         stop = stop and self.r == self.model.cfg.chunk_size

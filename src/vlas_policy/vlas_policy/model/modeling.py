@@ -500,14 +500,16 @@ class VLASModel(nn.Module):
         prefix_state: torch.Tensor | None = None,
         place_hold=None,
         draft: np.ndarray | None = None,
+        draft_tokens: int = DRAFT_TOKENS,
     ) -> tuple[np.ndarray, bool]:
         """Greedy decode of steps*7 action tokens (constrained to the action range), then the
-        status token (constrained to {continue, stop}). With `cache`, the prefix KV (its first
-        `prefix_len` positions) is reused and left as it is; without, `prefix` is run again.
-        The chunk's positions run through LlamaStepper (llama_step.py); `draft`, the 7 tokens
-        of the step before this chunk, speeds the first step up (see _greedy). The pointer
-        needs `prefix_state` (prefill's) with the cache; `place_hold` (fine_place.PlaceHold)
-        holds a fine place's reading across the chunks of one instruction."""
+                status token (constrained to {continue, stop}). With `cache`, the prefix KV (its first
+                `prefix_len` positions) is reused and left as it is; without, `prefix` is run again.
+                The chunk's positions run through LlamaStepper (llama_step.py); `draft`, the 7 tokens
+                of the step before this chunk, speeds the first step up; `draft_tokens` guesses are checked
+        per forward (0: one token per forward; see _greedy). The pointer
+                needs `prefix_state` (prefill's) with the cache; `place_hold` (fine_place.PlaceHold)
+                holds a fine place's reading across the chunks of one instruction."""
         if self.cfg.vision.instruction_gate and prefix is None:
             raise ValueError("the instruction gate needs the prefix parts")
         if self.pointer is not None and prefix_state is None:
@@ -528,16 +530,18 @@ class VLASModel(nn.Module):
         n_tokens = steps * self.cfg.action_dim
         stepper = LlamaStepper(self.llm.model, cache, prefix_len, len(emb) + n_tokens)
         left = reading.servo[0].clone() if self._servo_on(reading) else None
-        tokens, done = self._greedy(stepper, emb, cond, n_tokens, left, status_ids, draft)
+        tokens, done = self._greedy(stepper, emb, cond, n_tokens, left, status_ids, draft,
+                                    draft_tokens)  # fmt: skip
         return np.asarray(tokens, dtype=np.int64).reshape(steps, self.cfg.action_dim), done
 
-    def _greedy(self, stepper: LlamaStepper, emb, cond, n_tokens: int, left, status_ids, draft):
+    def _greedy(self, stepper: LlamaStepper, emb, cond, n_tokens: int, left, status_ids, draft,
+                draft_tokens: int):  # fmt: skip
         """Greedy action tokens after the suffix `emb`, then the status, with drafts verified
         in one forward (speculative decoding: the greedy tokens up to float rounding, since a
         forward of several positions sums in another order): the guess for each token is the
         same axis's token one step before (`draft`, the step before the chunk, for the first
         step), which a smooth motion repeats. Each forward feeds the last token and up to
-        DRAFT_TOKENS guesses; the guesses up to the first wrong one stand, and the model's
+        `draft_tokens` guesses; the guesses up to the first wrong one stand, and the model's
         own pick replaces that one. `left`: the servo prior's offsets (modified)."""
         dim, lo, table = self.cfg.action_dim, self.action_lo, self.llm.get_input_embeddings()
         go, stop = status_ids
@@ -569,7 +573,7 @@ class VLASModel(nn.Module):
                     break
             stepper.length = at + len(x) - len(guesses) + i  # the fed positions that stand
             guesses = []
-            for k in range(len(tokens), min(n_tokens, len(tokens) + DRAFT_TOKENS)):
+            for k in range(len(tokens), min(n_tokens, len(tokens) + draft_tokens)):
                 before = (tokens + guesses)[k - dim] if k >= dim else None
                 if before is None and draft is not None:
                     before = int(draft[k])
