@@ -494,6 +494,43 @@ def test_held_pointer_reads_its_own_query_while_the_jaws_are_closed(tok, tmp_pat
         tiny_cfg(pointer_weight=1.0, place_weight=1.0, held_pointer=True)  # no fine place
 
 
+def test_a_read_region_moves_the_held_release_point_and_survives_a_checkpoint(tok, tmp_path):
+    from vlas_policy.model.destination import DestinationReading
+
+    model, proc, pix, prop, state = fine_place_rows(tok, 10, 2)
+    prop[:, 0] = torch.tensor([1.0, -1.0])  # the jaws open, then closed
+    model.enable_held_pointer()
+    model.enable_destination(["left", "right"])
+    right = torch.tensor([0.47, -0.24, 0.04])
+    with torch.no_grad():
+        model.destination.places.copy_(torch.stack([right * torch.tensor([1, -1, 1]), right]))
+        model.destination.out[-1].bias.copy_(torch.tensor([0.0, 50.0, 0.0]))  # reads "right"
+    prefix = proc.prefix("put the red block on the right")
+    dest = model.destination_of(prefix)
+    assert dest.region.tolist() == [True]
+    both = DestinationReading(dest.place.expand(2, 3), dest.region.expand(2))
+    with torch.no_grad():
+        tokens = model.vision(pix)
+        plain = model.pointer(state, tokens, prop, pix)[2].place
+        read = model.pointer(state, tokens, prop, pix, destination=both)[2].place
+    torch.testing.assert_close(read[1], right)  # held: the region's release point
+    torch.testing.assert_close(read[0], plain[0])  # open jaws: the pointer's place
+    model.eval()
+    save_checkpoint(tmp_path / "ck", model, proc)
+    again, proc2 = load_checkpoint(tmp_path / "ck")
+    assert again.cfg.destination_regions == ["left", "right"]
+    torch.testing.assert_close(again.destination_of(prefix).place, dest.place)
+    for p in prop:  # the decode reads the destination from the prefix itself
+        fresh, _ = model.decode_chunk(proc.suffix(), pix[0], p, 5, proc.status_ids, prefix=prefix)
+        after, _ = again.decode_chunk(proc2.suffix(), pix[0], p, 5, proc2.status_ids,
+                                      prefix=prefix)  # fmt: skip
+        np.testing.assert_array_equal(fresh, after)
+    with pytest.raises(ValueError, match="destination_regions"):
+        tiny_cfg(
+            pointer_weight=1.0, place_weight=1.0, fine_place=True, destination_regions=["left"]
+        )
+
+
 def test_jaws_closed_on_nothing_read_the_grasp_query_with_held_with_object(tok, tmp_path):
     model, proc, pix, prop, state = fine_place_rows(tok, 9, 3)
     prop[:, 0] = torch.tensor([1.0, -0.5, -2.0])  # jaws open, stopped by an object, shut

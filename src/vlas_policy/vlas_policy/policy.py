@@ -92,6 +92,7 @@ class VLASPolicy:
         self._cache = None
         self._prefix_len = 0
         self._prefix_state = None
+        self._destination = None
         self._hold = PlaceHold()  # the fine place's reading, per instruction
         self._last_step = None  # the last chunk's last row: the decoder's first guess
         self.stopped = False
@@ -148,6 +149,7 @@ class VLASPolicy:
         prefix = self._prefix_parts()
         if self.prefix_cache and self._cache is None:
             self._cache, self._prefix_len, self._prefix_state = self.model.prefill(prefix)
+            self._destination = self.model.destination_of(prefix)
         pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)
         proprio = self.proc.proprio(obs.proprio)
         tokens, stop = self.model.decode_chunk(
@@ -163,6 +165,7 @@ class VLASPolicy:
             place_hold=self._hold,
             draft=self._last_step,
             draft_tokens=self.draft_tokens,
+            destination=self._destination if self.prefix_cache else None,
         )
         self._last_step = tokens[-1]
         stop = stop and self.r == self.model.cfg.chunk_size
@@ -179,10 +182,12 @@ class VLASPolicy:
         prefix = self._prefix_parts()  # the cached prefix state, if predict_chunk made one
         cached = self.prefix_cache and self._cache is not None
         state = self._prefix_state if cached else self.model.prefill(prefix)[2]
+        dest = self._destination if cached else self.model.destination_of(prefix)
         pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)[None]
         tokens = self.model._modal_tokens(pixels, None)[0]
         proprio = self.proc.proprio(obs.proprio)[None]
-        _, log_attn, reading = self.model.pointer(state[None], tokens, proprio, pixels, self._hold)
+        _, log_attn, reading = self.model.pointer(state[None], tokens, proprio, pixels, self._hold,
+                                                  dest)  # fmt: skip
         attn = log_attn.exp()[0].float().numpy()
         return attn, None if reading is None else reading.place[0].float().numpy()
 

@@ -197,6 +197,11 @@ class VLASConfig:
     # the servo steps up to it, across to over the release point, then down onto it. 0: the
     # servo steps straight at the release point. Set after training (train/servo_gate.py).
     carry_height: float = 0.0
+    # The destination reading (model/destination.py): the regions a held object can be told
+    # to go to, read from the instruction and the knowledge; while the jaws hold and a region
+    # is read, the release point is that region's. Empty: none. Needs the held pointer.
+    # Set after training (train/destination.py).
+    destination_regions: list[str] = field(default_factory=list)
 
     def __post_init__(self):
         for name, cls in (("speech", SpeechConfig), ("vision", VisionConfig), ("llm", LLMConfig)):
@@ -242,6 +247,8 @@ class VLASConfig:
         _check(self.carry_height >= 0, "carry_height", self.carry_height, ">= 0 m")
         _check(not self.carry_height or (self.held_pointer and self.place_servo), "carry_height",
                self.carry_height, "needs the held pointer and the servo prior")  # fmt: skip
+        _check(not self.destination_regions or self.held_pointer, "destination_regions",
+               self.destination_regions, "needs the held pointer (held_pointer)")  # fmt: skip
         known = [*self.proprio_joints, "tcp"]
         _check(
             self.proprio_keep is None or set(self.proprio_keep) <= set(known),

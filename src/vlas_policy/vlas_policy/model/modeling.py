@@ -35,6 +35,7 @@ from transformers import DynamicCache, LlamaConfig, LlamaForCausalLM
 
 from vlas_policy.action_tokens import action_token_range, decode
 from vlas_policy.model.config import VLASConfig
+from vlas_policy.model.destination import DestinationHead, DestinationReading
 from vlas_policy.model.fine_place import FinePlace
 from vlas_policy.model.llama_step import LlamaStepper
 from vlas_policy.model.pointer import SERVO_DIMS, PlaceReading, TargetPlace, TargetPointer
@@ -140,6 +141,9 @@ class VLASModel(nn.Module):
             self.enable_held_with_object()
         if cfg.carry_height:
             self.set_carry_height(cfg.carry_height)
+        self.destination = None
+        if cfg.destination_regions:
+            self.enable_destination(cfg.destination_regions)
         n_cls = len(cfg.vision.pixel_classes or ())
         # the text ids of each pixel class name (-1: padding), set by set_pixel_classes;
         # saved only by grounded models (older checkpoints have none)
@@ -287,6 +291,26 @@ class VLASModel(nn.Module):
         place.add_held_place(self.cfg.llm.hidden_size)
         place.held_calib.to(self.device)
         return True
+
+    def enable_destination(self, regions: list[str]) -> None:
+        """Add the destination reading (model/destination.py) for `regions`, untrained."""
+        self.cfg.destination_regions = list(regions)
+        self.cfg.__post_init__()
+        self.destination = DestinationHead(self.cfg.llm.hidden_size, len(regions)).to(self.device)
+
+    def prefix_features(self, prefixes: list[list[Part]]) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, T, 2 width) each prefix position's input embedding and last hidden state, and
+        the (B, T) mask: what the destination head reads."""
+        x, mask = self._padded([self.embed_parts(p, None, None) for p in prefixes])
+        out = self.llm.model(inputs_embeds=x, attention_mask=mask, output_hidden_states=True)
+        return torch.cat([out.hidden_states[0], out.last_hidden_state], -1), mask.bool()
+
+    @torch.no_grad()
+    def destination_of(self, prefix: list[Part]) -> DestinationReading | None:
+        """The destination read from one prefix, or None without the head."""
+        if self.destination is None:
+            return None
+        return self.destination.reading(self.destination(*self.prefix_features([prefix])))
 
     def enable_held_with_object(self, empty_below: float = 0.0) -> None:
         """Count only jaws stopped by an object as holding (VLASConfig.held_with_object):
@@ -501,6 +525,7 @@ class VLASModel(nn.Module):
         place_hold=None,
         draft: np.ndarray | None = None,
         draft_tokens: int = DRAFT_TOKENS,
+        destination: DestinationReading | None = None,
     ) -> tuple[np.ndarray, bool]:
         """Greedy decode of steps*7 action tokens (constrained to the action range), then the
                 status token (constrained to {continue, stop}). With `cache`, the prefix KV (its first
@@ -509,19 +534,24 @@ class VLASModel(nn.Module):
                 of the step before this chunk, speeds the first step up; `draft_tokens` guesses are checked
         per forward (0: one token per forward; see _greedy). The pointer
                 needs `prefix_state` (prefill's) with the cache; `place_hold` (fine_place.PlaceHold)
-                holds a fine place's reading across the chunks of one instruction."""
+                holds a fine place's reading across the chunks of one instruction; `destination`
+                (destination_of the prefix, read from it when not given) sets a held object's
+                release point to the region it names."""
         if self.cfg.vision.instruction_gate and prefix is None:
             raise ValueError("the instruction gate needs the prefix parts")
         if self.pointer is not None and prefix_state is None:
             if prefix is None:
                 raise ValueError("the target pointer needs the prefix state or parts")
             cache, prefix_len, prefix_state = self.prefill(prefix)
+        if self.destination is not None and destination is None and prefix is not None:
+            destination = self.destination_of(prefix)
         query = self.instruction_query([prefix]) if prefix is not None else None
         img, prop = self._modal_tokens(pixels[None], proprio[None], query)
         ptr = reading = None
         if self.pointer is not None:
             ptr, _, reading = self.pointer(prefix_state[None], img, proprio[None].to(self.device),
-                                           pixels[None].to(self.device), place_hold)  # fmt: skip
+                                           pixels[None].to(self.device), place_hold,
+                                           destination)  # fmt: skip
         emb = self.embed_parts(suffix, img, prop, ptr)
         cond = self._pointer_of(suffix, ptr)
         if cache is None:

@@ -87,10 +87,11 @@ class TargetPointer(nn.Module):
         return torch.where(self.held(proprio)[:, None], self.held_q(state), q)
 
     def forward(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None, pixels=None,
-                hold=None):  # fmt: skip
+                hold=None, destination=None):  # fmt: skip
         """Also the PlaceReading, or None without a place head (or proprio)."""
         log_attn = self.attend(state, tokens, proprio)
-        token, place = self.read(tokens, log_attn.exp(), proprio=proprio, pixels=pixels, hold=hold)
+        token, place = self.read(tokens, log_attn.exp(), proprio=proprio, pixels=pixels, hold=hold,
+                                 destination=destination)  # fmt: skip
         return token, log_attn, place
 
     def attend(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None) -> torch.Tensor:
@@ -110,12 +111,13 @@ class TargetPointer(nn.Module):
 
     def read(self, tokens: torch.Tensor, attn: torch.Tensor, where: torch.Tensor | None = None,
              proprio: torch.Tensor | None = None, pixels: torch.Tensor | None = None,
-             hold=None):  # fmt: skip
+             hold=None, destination=None):  # fmt: skip
         """The pointer token of (B, T) attention over `tokens` and the PlaceReading (or None);
         `where` (B, 2), the pointed (row, column) in unit coordinates, defaults to the
         attention's expected cell; `proprio` (B, P), normalized, gives the TCP; `pixels`
         (B, 3, S, S), the stacked image, lets a fine place refine the place's x, y, through
-        `hold` (fine_place.PlaceHold) if given."""
+        `hold` (fine_place.PlaceHold) if given; `destination` (destination.DestinationReading)
+        gives held rows the release point of the region it read."""
         content, where, inside = self.look(tokens, attn, where)
         token = self.out(torch.cat([content, where], -1))
         if self.place is None or proprio is None:
@@ -128,7 +130,7 @@ class TargetPointer(nn.Module):
                 xy = hold(xy, self.place.tcp(proprio), jaws_open)
             fine = xy, jaws_open
         held = self.fine.holds(proprio, jaws_open) if self.held_q is not None else None
-        embedding, reading = self.place(content, inside, proprio, fine, held)
+        embedding, reading = self.place(content, inside, proprio, fine, held, destination)
         return token + embedding, reading
 
 
@@ -248,15 +250,19 @@ class TargetPlace(nn.Module):
 
     def forward(self, content: torch.Tensor, where: torch.Tensor, proprio: torch.Tensor,
                 fine: tuple[torch.Tensor, torch.Tensor] | None = None,
-                held: torch.Tensor | None = None):  # fmt: skip
+                held: torch.Tensor | None = None, destination=None):  # fmt: skip
         """`fine`, a fine place's (B, 2) x, y (fine_place.py) and (B,) where to use it,
         replaces the place's x, y there; `held` (B,) bool, the rows whose jaws are closed,
-        read the held place map (with one) and servo along `carry_waypoint` (with carry_z)."""
+        read the held place map (with one) and servo along `carry_waypoint` (with carry_z);
+        on those, a `destination` that read a region puts the place at that region's."""
         with torch.autocast(where.device.type, enabled=False):  # millimetres matter here
             place = self.calib(poly(where.float())) + self.correct(content.float())
             if held is not None and self.held_calib is not None:
                 mapped = self.held_calib(self.held_features(content, where))
                 place = torch.where(held[:, None], mapped, place)
+            if held is not None and destination is not None:
+                to_region = held & destination.region.to(held.device)
+                place = torch.where(to_region[:, None], destination.place.to(place), place)
             if fine is not None:
                 xy, use = fine
                 place = torch.cat([torch.where(use[:, None], xy.float(), place[:, :2]),

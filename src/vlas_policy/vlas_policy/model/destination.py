@@ -1,0 +1,56 @@
+"""The destination reading: which named region (if any) a held object goes to, from words.
+
+A region ("on the left", or "where i like" with the knowledge "i like things put on the
+left") has no pixels of its own, so the held pointer, which points at vision tokens, had to
+tie words to a place on bare table; with 40 demonstrations per family it learned the
+training scenes and hit no region of a new one (src/vlas_policy/README.md, *Held pointer*).
+This head reads the region from the instruction and the knowledge instead: attention
+pooling over the prefix's positions (each position its input embedding and the LLM's last
+hidden state: the words and their context, so an instruction's region can win over the
+knowledge's), then an MLP to one class per region or `none` (the tray, a block, no place).
+While the jaws hold an object and a region is read, the place head's release point is that
+region's place (`places`: the demonstrations' mean release point there), not the pointer's.
+Trained on the frozen LLM's states of re-rendered demo prompts (train/destination.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn as nn
+
+
+@dataclass
+class DestinationReading:
+    place: torch.Tensor  # (B, 3) m, base_link: the read region's release point
+    region: torch.Tensor  # (B,) bool: a region was read (else the pointer's place stands)
+
+
+class DestinationHead(nn.Module):
+    """(B, T, 2 width) prefix features and (B, T) mask -> (B, n_regions + 1) logits, the
+    last class `none`."""
+
+    def __init__(self, width: int, n_regions: int, heads: int = 4, dim: int = 64,
+                 hidden: int = 128):  # fmt: skip
+        super().__init__()
+        self.norm = nn.LayerNorm(2 * width)
+        self.score = nn.Linear(2 * width, heads)
+        self.value = nn.Linear(2 * width, dim)
+        self.out = nn.Sequential(
+            nn.Linear(heads * dim, hidden), nn.GELU(), nn.Linear(hidden, n_regions + 1)
+        )
+        # each region's release point (m), fitted to the demonstrations (train/destination.py)
+        self.register_buffer("places", torch.zeros(n_regions, 3))
+
+    def forward(self, feats: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        x = self.norm(feats.float())
+        attn = self.score(x).masked_fill(~mask[..., None], float("-inf")).softmax(1)
+        pooled = torch.einsum("bth,btd->bhd", attn, self.value(x))
+        return self.out(pooled.flatten(1))
+
+    def reading(self, logits: torch.Tensor) -> DestinationReading:
+        cls = logits.argmax(-1)
+        region = cls < len(self.places)
+        place = self.places[cls.clamp(max=len(self.places) - 1)]
+        return DestinationReading(place, region)

@@ -1,0 +1,265 @@
+"""Train the destination reading (model/destination.py) of a VLAS checkpoint, LLM frozen.
+
+    python -m vlas_policy.train.destination --from src/vlas_policy/checkpoints/default \\
+        --data data --speech-store runs/destination_speech.h5 --out runs/ft/destination
+
+The prompts are the demos' own, re-rendered: per training record, `--variants` times a
+random training phrasing of its stage (sim_bridge.tasks' renderer with
+data/paraphrases.py), a random region where the stage names one, a random preferred region
+in the knowledge (so the region and the scene are independent, and the instruction's
+region must beat the knowledge's), with probability `--noise` some words, never a region's
+name, made up anew and a few made-up words put in (a new phrasing's words are ones the
+tokenizer has never seen and fall apart into letters), and half of them spoken in the
+record's training voice (encoded by the frozen Whisper into `--speech-store`, once). The
+label is the region the stage's object goes to, or `none`. Scored on the held-out records
+(train.run's split) in held-out phrasings, half spoken in held-out voices. Each region's
+release point is the mean TCP where the training demonstrations let go in it. The
+checkpoint (the default's plus the head) goes to --out with destination.json (the scores)
+and the run's arguments beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import string
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
+
+CONFIG, LOSS, RECORD = "destination_config.json", "destination_loss.png", "destination.json"
+
+
+@dataclass
+class Prompt:
+    text: str
+    knowledge: str
+    label: int  # index into the regions; len(regions): none
+    voice: str | None  # spoken in this voice (key), else typed
+
+
+def regions_of(metas: list[dict]) -> list[str]:
+    """The regions the demos' stages name, sorted: the head's classes."""
+    return sorted({s["target"] for m in metas for s in m["task"]["stages"]
+                   if s["primitive"] == "place_region"})  # fmt: skip
+
+
+def noisy(text: str, keep: set[str], rng: np.random.Generator, swap: float = 0.2) -> str:
+    """`text` with each word not in `keep` made up anew with probability `swap`, and one or
+    two made-up words put in between its words."""
+
+    def made_up() -> str:
+        return "".join(rng.choice(list(string.ascii_lowercase), int(rng.integers(3, 9))))
+
+    words = [w if w in keep or rng.random() >= swap else made_up() for w in text.split()]
+    for _ in range(int(rng.integers(1, 3))):
+        words.insert(int(rng.integers(len(words) + 1)), made_up())
+    return " ".join(words)
+
+
+def variant(meta: dict, regions: list[str], rng: np.random.Generator, split: str,
+            noise: float) -> tuple[str, str, int]:  # fmt: skip
+    """A re-rendered (instruction, knowledge, label) of a demo record's stage."""
+    from sim_bridge.tasks import Task
+    from voice_rag.knowledge import Knowledge, render_knowledge
+
+    from vlas_policy.data import paraphrases
+    from vlas_policy.data.record import phrasing_key, stage_values
+
+    task, i = json.loads(json.dumps(meta["task"])), meta["stage"]
+    know = json.loads(json.dumps(meta["knowledge_data"]))
+    prefs = [p for p in know["preferences"] if p["key"] != "place"]
+    liked = None
+    if len(prefs) < len(know["preferences"]) or rng.random() < 0.5:
+        liked = regions[int(rng.integers(len(regions)))]
+        prefs.append({"key": "place", "value": liked})
+    know["preferences"] = prefs
+    stage, label = task["stages"][i], len(regions)
+    if stage["primitive"] == "place_region":
+        if "prefers_region" in task["knowledge"]:  # "where i like": the knowledge says
+            if liked is None:
+                liked = regions[int(rng.integers(len(regions)))]
+                know["preferences"].append({"key": "place", "value": liked})
+            task["knowledge"]["prefers_region"] = stage["target"] = liked
+        else:
+            stage["target"] = regions[int(rng.integers(len(regions)))]
+        label = regions.index(stage["target"])
+    t = Task.from_dict(task)
+    aliases = {o["object"]: o["alias"] for o in know["ownership"]}
+    kinds = {kind: aliases.get(obj, kind) for kind, obj in t.knowledge.get("owns", {}).items()}
+    text = paraphrases.render(phrasing_key(t, i), stage_values(t, i, kinds), rng, split)[0]
+    if rng.random() < noise:
+        text = noisy(text, set(regions), rng)
+    return text, render_knowledge(Knowledge.from_dict(know)), label
+
+
+def prompts_of(metas: list[dict], regions: list[str], variants: int, split: str,
+               voices: list[str] | None, noise: float, seed: int) -> list[Prompt]:  # fmt: skip
+    """`variants` prompts per record, half spoken: in the record's voice, or one of `voices`."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for m in metas:
+        for _ in range(variants):
+            text, know, label = variant(m, regions, rng, split, noise)
+            voice = None
+            if rng.random() < 0.5:
+                voice = m["voice"] if voices is None else voices[int(rng.integers(len(voices)))]
+            out.append(Prompt(text, know, label, voice))
+    return out
+
+
+def spoken_states(prompts: list[Prompt], store, speech_cfg) -> list[np.ndarray | None]:
+    """The Whisper states of each spoken prompt (None for typed), through `store`."""
+    from vlas_speech.frontend import clip_id, decode_audio, encode_wav
+    from vlas_speech.voices import Voice, synthesize
+
+    from vlas_policy.model.speech_encoder import SpeechEncoder
+
+    wavs = [None if p.voice is None else
+            encode_wav(decode_audio(synthesize(p.text, Voice.from_key(p.voice)))[0])
+            for p in prompts]  # fmt: skip
+    store.fill([w for w in wavs if w is not None], SpeechEncoder(speech_cfg))
+    return [None if w is None else store.get(clip_id(w)) for w in wavs]
+
+
+@torch.no_grad()
+def features(model, proc, prompts: list[Prompt], states: list, batch: int = 64):
+    """(N, T, 2 width) padded prefix features and (N, T) mask of the prompts."""
+    feats, masks = [], []
+    for i in range(0, len(prompts), batch):
+        parts = [proc.prefix(None if s is not None else p.text, s, p.knowledge)
+                 for p, s in zip(prompts[i : i + batch], states[i : i + batch], strict=True)]  # fmt: skip
+        f, m = model.prefix_features(parts)
+        feats.append(f.float())
+        masks.append(m)
+    n = max(f.shape[1] for f in feats)
+    return (torch.cat([F.pad(f, (0, 0, 0, n - f.shape[1])) for f in feats]),
+            torch.cat([F.pad(m, (0, n - m.shape[1])) for m in masks]))  # fmt: skip
+
+
+def release_places(ds, records: list[int], regions: list[str]) -> np.ndarray:
+    """(K, 3) per region the mean TCP (m) where the demonstrations' jaws open last."""
+    sums, counts = np.zeros((len(regions), 3)), np.zeros(len(regions))
+    for j in records:
+        stage = ds.meta(j)["task"]["stages"][ds.meta(j)["stage"]]
+        if stage["primitive"] != "place_region":
+            continue
+        arrays = ds.record(j, names=("actions", "tcp_pose")).arrays
+        grip = arrays["actions"][:, 6]
+        opens = np.flatnonzero((grip[1:] > 0) & (grip[:-1] <= 0)) + 1
+        if len(opens):
+            k = regions.index(stage["target"])
+            sums[k] += arrays["tcp_pose"][opens[-1], :3]
+            counts[k] += 1
+    if (counts == 0).any():
+        raise SystemExit(
+            f"no release seen in {[r for r, c in zip(regions, counts, strict=True) if not c]}"
+        )
+    return sums / counts[:, None]
+
+
+def scores(head, feats, mask, prompts: list[Prompt], n_regions: int) -> dict:
+    """Accuracy of the head on the prompts: all, typed, spoken; on region and none rows."""
+    with torch.no_grad():
+        got = torch.cat([head(feats[i : i + 256], mask[i : i + 256]).argmax(1)
+                         for i in range(0, len(feats), 256)]).numpy()  # fmt: skip
+    label = np.array([p.label for p in prompts])
+    spoken = np.array([p.voice is not None for p in prompts])
+    ok, region = got == label, label < n_regions
+    rows = {"all": ok, "typed": ok[~spoken], "spoken": ok[spoken],
+            "region_typed": ok[region & ~spoken], "region_spoken": ok[region & spoken],
+            "none": ok[~region]}  # fmt: skip
+    return {f"val_acc_{k}": float(v.mean()) if len(v) else float("nan") for k, v in rows.items()}
+
+
+def train_destination(args) -> dict:
+    from vlas_speech.voices import sample_voices
+
+    from vlas_policy.data.loader import DemoDataset
+    from vlas_policy.model.checkpoint import copy_documents, load_checkpoint
+    from vlas_policy.train.batches import SpeechStore, encoder_tag
+    from vlas_policy.train.loop import run_dir, train_head
+    from vlas_policy.train.run import split
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    out = run_dir(args, CONFIG)
+    model, proc = load_checkpoint(args.src)
+    model.requires_grad_(False)
+    ds = DemoDataset(args.data / "demos", successful_only=True)
+    train_i, val_i = split(list(range(len(ds.metas))), 0)  # train.run's split
+    regions = regions_of(ds.metas)
+    model.enable_destination(regions)
+    head = model.destination
+    head.places.copy_(torch.as_tensor(release_places(ds, train_i, regions), dtype=torch.float32))
+    store = SpeechStore(args.speech_store, encoder_tag(model.cfg.speech))
+    held_voices = [v.key for v in sample_voices("held_out", 60, seed=args.seed)]
+    sets = {}
+    for name, idx, phrasings, voices, n, noise in (
+        ("train", train_i, "train", None, args.variants, args.noise),
+        ("val", val_i, "held_out", held_voices, args.val_variants, 0.0),
+    ):
+        prompts = prompts_of([ds.metas[j] for j in idx], regions, n, phrasings, voices, noise,
+                             args.seed + len(sets))  # fmt: skip
+        sets[name] = (
+            prompts,
+            *features(model, proc, prompts, spoken_states(prompts, store, model.cfg.speech)),
+        )
+    (tr_p, tr_x, tr_m), (va_p, va_x, va_m) = sets["train"], sets["val"]
+    labels = torch.tensor([p.label for p in tr_p])
+    params = list(head.parameters())
+    opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=0.01)
+
+    def step_loss(step):
+        idx = torch.from_numpy(np.random.default_rng([args.seed, step]).choice(
+            len(tr_p), args.batch_size))  # fmt: skip
+        return F.cross_entropy(head(tr_x[idx], tr_m[idx]), labels[idx]), {}
+
+    def evaluate():
+        head.eval()
+        out = scores(head, va_x, va_m, va_p, len(regions))
+        head.train()
+        return out
+
+    sizes = {"train_prompts": len(tr_p), "val_prompts": len(va_p), "regions": regions}
+    last = train_head(out, model, proc, head, params, opt, args.steps, args.lr, step_loss,
+                      evaluate, args.eval_every, args.ckpt_every, (LOSS, "destination"), sizes)  # fmt: skip
+    copy_documents(args.src, out, (FINE_PLACE_CONFIG, FINE_PLACE_LOSS, "servo_gate.json",
+                                   "held_place.json"))  # fmt: skip
+    record = {**last, "places": head.places.tolist()}
+    (out / RECORD).write_text(json.dumps(record, indent=1) + "\n")
+    return record
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--from", dest="src", required=True, help="VLAS checkpoint, held pointer")
+    ap.add_argument("--data", type=Path, required=True, help="directory with demos/")
+    ap.add_argument("--speech-store", type=Path, required=True,
+                    help="HDF5 cache of the spoken prompts' Whisper states")  # fmt: skip
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--variants", type=int, default=10, help="prompts per training record")
+    ap.add_argument("--val-variants", type=int, default=6, help="prompts per held-out record")
+    ap.add_argument("--noise", type=float, default=0.5,
+                    help="share of training prompts with made-up words put in")  # fmt: skip
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--batch-size", type=int, default=64)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--eval-every", type=int, default=250)
+    ap.add_argument("--ckpt-every", type=int, default=250)
+    train_destination(ap.parse_args(argv))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,103 @@
+"""The destination reading: its head, the held place it sets, and its training prompts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from sim_bridge.scene import region_contains
+from sim_bridge.tasks import REGION_PHRASES
+from vlas_policy.data.loader import DemoDataset
+from vlas_policy.model.destination import DestinationHead, DestinationReading
+from vlas_policy.model.pointer import TargetPlace
+from vlas_policy.train.destination import noisy, release_places, variant
+
+FIXTURE = Path(__file__).parent / "fixtures" / "data_demos"
+REGIONS = sorted(REGION_PHRASES)
+
+
+def test_head_learns_which_position_names_the_region_and_reads_its_place():
+    """A toy prefix: the class is written at one of the positions, the rest is noise."""
+    torch.manual_seed(0)
+    width, n, t = 8, 512, 6
+    feats = torch.randn(n, t, 2 * width) * 0.1
+    label = torch.randint(0, 4, (n,))  # 3 regions and none
+    at = torch.randint(0, t, (n,))
+    feats[torch.arange(n), at, label] += 3.0
+    mask = torch.ones(n, t, dtype=torch.bool)
+    mask[: n // 2, -1] = False  # padded prompts: nothing read from there
+    feats[: n // 2, -1] = 100.0
+    head = DestinationHead(width, 3)
+    head.places.copy_(torch.tensor([[0.4, 0.2, 0.05], [0.4, -0.2, 0.05], [0.6, 0.0, 0.05]]))
+    opt = torch.optim.Adam(head.parameters(), 3e-3)
+    for _ in range(300):
+        loss = torch.nn.functional.cross_entropy(head(feats, mask), label)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    logits = head(feats, mask)
+    assert float((logits.argmax(1) == label).float().mean()) > 0.95
+    reading = head.reading(logits.detach())
+    assert torch.equal(reading.region, logits.argmax(1) < 3)
+    assert torch.equal(reading.place[reading.region], head.places[logits.argmax(1)[reading.region]])
+
+
+def test_a_read_region_sets_the_release_point_of_held_rows_only():
+    place = TargetPlace(width=8, tcp_at=0, tcp_mean=[0.0] * 3, tcp_std=[1.0] * 3)
+    content, where, proprio = torch.randn(4, 8), torch.zeros(4, 2), torch.zeros(4, 3)
+    held = torch.tensor([True, True, False, False])
+    region = torch.tensor([True, False, True, False])
+    left = torch.tensor([0.47, 0.24, 0.04])
+    dest = DestinationReading(left.expand(4, 3), region)
+    plain = place(content, where, proprio, None, held)[1].place
+    got = place(content, where, proprio, None, held, dest)[1]
+    torch.testing.assert_close(got.place[0], left)  # held, a region read
+    torch.testing.assert_close(got.place[1:], plain[1:])  # no region, or the jaws open
+    torch.testing.assert_close(got.offset[0], (left - proprio[0]) / 0.02)
+
+
+def test_prompts_name_the_region_their_label_says():
+    """Re-rendered stages: an instruction's region (place_region) or the knowledge's (where i
+    like), random and independent of the scene; none elsewhere."""
+    metas = DemoDataset(FIXTURE).metas
+    rng = np.random.default_rng(0)
+    seen = {m["family"]: set() for m in metas}
+    for _ in range(40):
+        for m in metas:
+            text, know, label = variant(m, REGIONS, rng, "train", noise=0.0)
+            stage = m["task"]["stages"][m["stage"]]
+            if stage["primitive"] != "place_region":
+                assert label == len(REGIONS)
+                continue
+            assert f"i like things put on the {REGIONS[label]}" in know
+            assert not any(phrase in text for phrase in REGION_PHRASES.values())  # "where i like"
+            seen[m["family"]].add(label)
+    assert len(seen["two_stage"]) == len(REGIONS)  # every region drawn
+    # place_region stages name it in the instruction, whatever the knowledge likes
+    meta = dict(metas[0], task={"family": "place_region", "knowledge": {}, "needs": [], "stages": [
+        {"instruction": "", "obj": "black cup", "primitive": "place_region", "target": "left"}]},
+        knowledge_data={"notes": [], "ownership": [], "preferences": []}, stage=0,
+        family="place_region")  # fmt: skip
+    for _ in range(20):
+        text, know, label = variant(meta, REGIONS, rng, "held_out", noise=0.0)
+        assert REGION_PHRASES[REGIONS[label]] in text and "black cup" in text
+
+
+def test_noise_makes_up_words_but_keeps_the_region_names():
+    rng = np.random.default_rng(1)
+    words = "put the red block on the left".split()
+    for _ in range(20):
+        kept = noisy(" ".join(words), {"left"}, rng, swap=0.0).split()
+        assert len(kept) in (8, 9)
+        assert [w for w in kept if w in words] == words  # in order, one or two put in
+        swapped = noisy(" ".join(words), {"left"}, rng, swap=1.0).split()
+        assert [w for w in swapped if w in words] == ["left"]
+
+
+def test_release_places_are_where_the_demonstrations_let_go():
+    ds = DemoDataset(FIXTURE, successful_only=True)
+    places = release_places(ds, list(range(len(ds.metas))), ["right"])
+    assert places.shape == (1, 3)
+    assert region_contains("right", places[0, :2], margin=0.02)
+    assert 0.0 < places[0, 2] < 0.2
