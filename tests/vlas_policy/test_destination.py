@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+from argparse import Namespace
 from pathlib import Path
 
 import numpy as np
@@ -101,3 +103,44 @@ def test_release_places_are_where_the_demonstrations_let_go():
     assert places.shape == (1, 3)
     assert region_contains("right", places[0, :2], margin=0.02)
     assert 0.0 < places[0, 2] < 0.2
+
+
+def test_training_writes_a_checkpoint_that_reads_the_demos_regions(tmp_path):
+    """On the fixture (one region, 'right'): real speech for the spoken prompts, the LLM
+    frozen, the head's loss falling, and a checkpoint whose reading is used by the policy."""
+    from vlas_description.robots import load_robot
+    from vlas_policy.model.checkpoint import build, load_checkpoint, save_checkpoint
+    from vlas_policy.model.config import VisionConfig, VLASConfig
+    from vlas_policy.model.processor import MARKERS, NormStats
+    from vlas_policy.model.tokenizer import TextTokenizer
+    from vlas_policy.train.destination import CONFIG, LOSS, RECORD, train_destination
+    from vlas_policy.train.fine_place import jaws_reading
+
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "demos").symlink_to(FIXTURE.resolve())
+    metas = DemoDataset(FIXTURE).metas
+    tok = TextTokenizer.train([*MARKERS, *(m["instruction"] for m in metas),
+                               *(m["knowledge"] for m in metas)], vocab_size=300)  # fmt: skip
+    cfg = VLASConfig(proprio_joints=list(load_robot("ur5").joint_names),
+                     vision=VisionConfig(token_pool=2), pointer_weight=1, place_weight=1)  # fmt: skip
+    model, proc = build(cfg, tok, NormStats.identity(cfg.proprio_dim), seed=3)
+    model.enable_fine_place(*jaws_reading(cfg, proc.stats)[:2])
+    model.enable_held_pointer()
+    save_checkpoint(tmp_path / "src", model.eval(), proc)
+    llm = {k: v.clone() for k, v in model.llm.state_dict().items()}
+    args = Namespace(src=str(tmp_path / "src"), data=tmp_path / "data",
+                     speech_store=tmp_path / "speech.h5", out=str(tmp_path / "dest"), variants=4,
+                     val_variants=2, noise=0.5, steps=40, batch_size=8, lr=3e-3, seed=0,
+                     threads=1, eval_every=20, ckpt_every=20)  # fmt: skip
+    record = train_destination(args)
+    assert record["regions"] == ["right"] and record["train_prompts"] == 12
+    assert 0.0 <= record["val_acc_all"] <= 1.0
+    log = json.loads((tmp_path / "dest" / "resume" / "progress.json").read_text())["log"]
+    assert np.mean([r["loss"] for r in log[-5:]]) < np.mean([r["loss"] for r in log[:5]])
+    for name in (CONFIG, LOSS, RECORD):
+        assert (tmp_path / "dest" / name).exists()
+    trained, _ = load_checkpoint(tmp_path / "dest")
+    assert trained.cfg.destination_regions == ["right"]
+    assert region_contains("right", trained.destination.places[0, :2].numpy(), margin=0.02)
+    for k, v in trained.llm.state_dict().items():
+        torch.testing.assert_close(v, llm[k])  # frozen

@@ -230,8 +230,10 @@ def train_destination(args) -> dict:
     sizes = {"train_prompts": len(tr_p), "val_prompts": len(va_p), "regions": regions}
     last = train_head(out, model, proc, head, params, opt, args.steps, args.lr, step_loss,
                       evaluate, args.eval_every, args.ckpt_every, (LOSS, "destination"), sizes)  # fmt: skip
+    # what documents the weights it leaves as they were
     copy_documents(args.src, out, (FINE_PLACE_CONFIG, FINE_PLACE_LOSS, "servo_gate.json",
-                                   "held_place.json"))  # fmt: skip
+                                   "held_place.json", "train_config.json", "loss.csv", "loss.png",
+                                   "recipe.json"))  # fmt: skip
     record = {**last, "places": head.places.tolist()}
     (out / RECORD).write_text(json.dumps(record, indent=1) + "\n")
     return record
