@@ -4,8 +4,8 @@
         --data data --speech-store runs/destination_speech.h5 --out runs/ft/destination
 
 The prompts are the demos' own, re-rendered: per training record, `--variants` times a
-random training phrasing of its stage (sim_bridge.tasks' renderer with
-data/paraphrases.py), a random region where the stage names one, a random preferred region
+random training phrasing of its stage (data/paraphrases.py, with the data generator's slot
+values), a random region where the stage names one, a random preferred region
 in the knowledge (so the region and the scene are independent, and the instruction's
 region must beat the knowledge's), with probability `--noise` some words, never a region's
 name, made up anew and a few made-up words put in (a new phrasing's words are ones the
@@ -14,7 +14,7 @@ record's training voice (encoded by the frozen Whisper into `--speech-store`, on
 label is the region the stage's object goes to, or `none`. Scored on the held-out records
 (train.run's split) in held-out phrasings, half spoken in held-out voices. Each region's
 release point is the mean TCP where the training demonstrations let go in it. The
-checkpoint (the default's plus the head) goes to --out with destination.json (the scores)
+checkpoint (the source's weights and the head) goes to --out with destination.json (the scores)
 and the run's arguments beside it.
 """
 
@@ -251,7 +251,7 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", type=int, default=10, help="prompts per training record")
     ap.add_argument("--val-variants", type=int, default=6, help="prompts per held-out record")
     ap.add_argument("--noise", type=float, default=0.5,
-                    help="share of training prompts with made-up words put in")  # fmt: skip
+                    help="share of training prompts with words made up and put in")  # fmt: skip
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--lr", type=float, default=1e-3)
