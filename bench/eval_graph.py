@@ -98,14 +98,16 @@ def main(argv=None) -> int:
     for name, voice in voices.items():
         rag.enroll(name, enrollment_clips(voice))
     cond = next(c for c in ev.PERSONAL_CONDITIONS if c.name == "vlas_rag")
-    given, retrieved, heard_in = [], [], []
+    given, retrieved, heard_in, ended_in = [], [], [], []
     for spec in specs:
         given.append(ev.run_episode(cell, policy, spec, cond).success)
         rag.tell(people[spec.voice.key], Knowledge.from_dict(spec.profile), replace=True)
         ctx = rag.context(synthesize(spec.instructions[0], spec.voice))
         heard_in.append(ctx["speaker"])
         spec_rag = dataclasses.replace(spec, knowledge=ctx["knowledge"])
-        retrieved.append(ev.run_episode(cell, policy, spec_rag, cond).success)
+        result = ev.run_episode(cell, policy, spec_rag, cond)
+        retrieved.append(result.success)
+        ended_in.append(result.ended_by)
     cell.close()
     rag.store.close()
     del policy, rag
@@ -113,7 +115,7 @@ def main(argv=None) -> int:
     db = tmp / "profiles.db"
     proc = CellProcess("--checkpoint", a.vlas, "--profiles", str(db),
                        "--log-dir", str(a.out / "logs"))  # fmt: skip
-    graph, heard, t0 = [], [], time.monotonic()
+    graph, heard, ended, t0 = [], [], [], time.monotonic()
     try:
         if proc.wait_ready() is None:
             print("the graph did not come up", file=sys.stderr)
@@ -135,18 +137,21 @@ def main(argv=None) -> int:
                           a.timeout, spec.instructions, spec.profile)  # fmt: skip
             graph.append(r.success)
             heard.append(r.speaker_heard)
+            ended.append(r.ended_by)
             print(f"{spec.family} #{spec.index} ({person}): graph {r.success} ({r.ended_by}, "
-                  f"heard {r.speaker_heard}); in-process retrieved {retrieved[k]} (heard "
-                  f"{heard_in[k]}), given {given[k]}", flush=True)  # fmt: skip
+                  f"heard {r.speaker_heard}); in-process retrieved {retrieved[k]} "
+                  f"({ended_in[k]}, heard {heard_in[k]}), given {given[k]}", flush=True)  # fmt: skip
         node.destroy_node()
         rclpy.try_shutdown()
     finally:
         proc.stop()
     episodes = [{"family": spec.family, "index": spec.index, "seed": spec.seed,
-                 "voice": spec.voice.key, "graph": g, "graph_heard": h,
-                 "inprocess_retrieved": r, "inprocess_heard": hi, "inprocess_given": gv}
-                for spec, g, h, r, hi, gv
-                in zip(specs, graph, heard, retrieved, heard_in, given, strict=True)]  # fmt: skip
+                 "voice": spec.voice.key, "graph": g, "graph_heard": h, "graph_ended_by": e,
+                 "inprocess_retrieved": r, "inprocess_heard": hi, "inprocess_ended_by": ei,
+                 "inprocess_given": gv}
+                for spec, g, h, e, r, hi, ei, gv
+                in zip(specs, graph, heard, ended, retrieved, heard_in, ended_in, given,
+                       strict=True)]  # fmt: skip
     families = summarize(episodes, people)
     report = {"vlas": a.vlas, "wall_s": round(time.monotonic() - t0, 1), "families": families,
               "episodes": episodes}  # fmt: skip
