@@ -145,7 +145,7 @@ def test_decode_chunk_in_range_and_prefix_cache_is_exact(tok):
     prefix = proc.prefix(
         None, rng.standard_normal((50, 512)).astype(np.float32), "alice owns the blue cup"
     )
-    cache, n, _ = model.prefill(prefix)
+    cache, n, _, _ = model.prefill(prefix)
     lo, hi = action_token_range(model.cfg.vocab_size)
     for _ in range(2):  # the second chunk reuses the same cache
         pix, prop = proc.pixels(*views(rng)), proc.proprio(rng.standard_normal(13))
@@ -403,7 +403,7 @@ def test_target_pointer_learns_which_token_the_instruction_names(tok, tmp_path):
     assert float(out["pointer_acc"]) == 1.0 and float(out["pointer_loss"]) < 0.5
     model.eval()
     prefix = proc.prefix("open the drawer")
-    cache, n, state = model.prefill(prefix)
+    cache, n, state, _ = model.prefill(prefix)
     with torch.no_grad():
         attn = model.pointer(state[None], model.vision(pix[None]))[1].exp()[0]
     assert int(attn.argmax()) == 12 and float(attn[12]) > 0.5
@@ -506,7 +506,7 @@ def test_a_read_region_moves_the_held_release_point_and_survives_a_checkpoint(to
         model.destination.places.copy_(torch.stack([right * torch.tensor([1, -1, 1]), right]))
         model.destination.out[-1].bias.copy_(torch.tensor([0.0, 50.0, 0.0]))  # reads "right"
     prefix = proc.prefix("put the red block on the right")
-    dest = model.destination_of(prefix)
+    dest = model.prefill(prefix)[3]
     assert dest.region.tolist() == [True]
     both = DestinationReading(dest.place.expand(2, 3), dest.region.expand(2))
     with torch.no_grad():
@@ -519,7 +519,7 @@ def test_a_read_region_moves_the_held_release_point_and_survives_a_checkpoint(to
     save_checkpoint(tmp_path / "ck", model, proc)
     again, proc2 = load_checkpoint(tmp_path / "ck")
     assert again.cfg.destination_regions == ["left", "right"]
-    torch.testing.assert_close(again.destination_of(prefix).place, dest.place)
+    torch.testing.assert_close(again.prefill(prefix)[3].place, dest.place)
     for p in prop:  # the decode reads the destination from the prefix itself
         fresh, _ = model.decode_chunk(proc.suffix(), pix[0], p, 5, proc.status_ids, prefix=prefix)
         after, _ = again.decode_chunk(proc2.suffix(), pix[0], p, 5, proc2.status_ids,

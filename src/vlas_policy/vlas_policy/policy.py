@@ -148,8 +148,9 @@ class VLASPolicy:
             raise RuntimeError("predict_chunk before set_instruction")
         prefix = self._prefix_parts()
         if self.prefix_cache and self._cache is None:
-            self._cache, self._prefix_len, self._prefix_state = self.model.prefill(prefix)
-            self._destination = self.model.destination_of(prefix)
+            self._cache, self._prefix_len, self._prefix_state, self._destination = (
+                self.model.prefill(prefix)
+            )
         pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)
         proprio = self.proc.proprio(obs.proprio)
         tokens, stop = self.model.decode_chunk(
@@ -181,8 +182,10 @@ class VLASPolicy:
             return None
         prefix = self._prefix_parts()  # the cached prefix state, if predict_chunk made one
         cached = self.prefix_cache and self._cache is not None
-        state = self._prefix_state if cached else self.model.prefill(prefix)[2]
-        dest = self._destination if cached else self.model.destination_of(prefix)
+        if cached:
+            state, dest = self._prefix_state, self._destination
+        else:
+            state, dest = self.model.prefill(prefix)[2:]
         pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)[None]
         tokens = self.model._modal_tokens(pixels, None)[0]
         proprio = self.proc.proprio(obs.proprio)[None]

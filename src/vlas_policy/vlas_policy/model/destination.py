@@ -27,6 +27,11 @@ class DestinationReading:
     region: torch.Tensor  # (B,) bool: a region was read (else the pointer's place stands)
 
 
+def features(embeds: torch.Tensor, hidden: torch.Tensor) -> torch.Tensor:
+    """(B, T, 2 width): each prefix position's input embedding beside its last hidden state."""
+    return torch.cat([embeds, hidden], -1)
+
+
 class DestinationHead(nn.Module):
     """(B, T, 2 width) prefix features and (B, T) mask -> (B, n_regions + 1) logits, the
     last class `none`."""

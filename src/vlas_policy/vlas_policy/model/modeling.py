@@ -36,6 +36,7 @@ from transformers import DynamicCache, LlamaConfig, LlamaForCausalLM
 from vlas_policy.action_tokens import action_token_range, decode
 from vlas_policy.model.config import VLASConfig
 from vlas_policy.model.destination import DestinationHead, DestinationReading
+from vlas_policy.model.destination import features as destination_features
 from vlas_policy.model.fine_place import FinePlace
 from vlas_policy.model.llama_step import LlamaStepper
 from vlas_policy.model.pointer import SERVO_DIMS, PlaceReading, TargetPlace, TargetPointer
@@ -299,18 +300,11 @@ class VLASModel(nn.Module):
         self.destination = DestinationHead(self.cfg.llm.hidden_size, len(regions)).to(self.device)
 
     def prefix_features(self, prefixes: list[list[Part]]) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, T, 2 width) each prefix position's input embedding and last hidden state, and
-        the (B, T) mask: what the destination head reads."""
+        """(B, T, 2 width) destination.features of each prefix position, and the (B, T) mask:
+        what the destination head reads (batched, for its training)."""
         x, mask = self._padded([self.embed_parts(p, None, None) for p in prefixes])
-        out = self.llm.model(inputs_embeds=x, attention_mask=mask, output_hidden_states=True)
-        return torch.cat([out.hidden_states[0], out.last_hidden_state], -1), mask.bool()
-
-    @torch.no_grad()
-    def destination_of(self, prefix: list[Part]) -> DestinationReading | None:
-        """The destination read from one prefix, or None without the head."""
-        if self.destination is None:
-            return None
-        return self.destination.reading(self.destination(*self.prefix_features([prefix])))
+        out = self.llm.model(inputs_embeds=x, attention_mask=mask)
+        return destination_features(x, out.last_hidden_state), mask.bool()
 
     def enable_held_with_object(self, empty_below: float = 0.0) -> None:
         """Count only jaws stopped by an object as holding (VLASConfig.held_with_object):
@@ -502,13 +496,21 @@ class VLASModel(nn.Module):
 
     # ---- inference -------------------------------------------------------------------
     @torch.no_grad()
-    def prefill(self, parts: list[Part]) -> tuple[DynamicCache, int, torch.Tensor]:
-        """Run the per-instruction prefix once; returns its KV cache, its length and its last
-        hidden state (the pointer's query)."""
+    def prefill(
+        self, parts: list[Part]
+    ) -> tuple[DynamicCache, int, torch.Tensor, DestinationReading | None]:
+        """Run the per-instruction prefix once; returns its KV cache, its length, its last
+        hidden state (the pointer's query) and the DestinationReading read from the same
+        forward (None without the head)."""
         emb = self.embed_parts(parts, None, None)[None]
         cache = DynamicCache()
         out = self.llm.model(inputs_embeds=emb, past_key_values=cache, use_cache=True)
-        return cache, emb.shape[1], out.last_hidden_state[0, -1]
+        dest = None
+        if self.destination is not None:
+            feats = destination_features(emb, out.last_hidden_state)
+            mask = torch.ones(feats.shape[:2], dtype=torch.bool, device=feats.device)
+            dest = self.destination.reading(self.destination(feats, mask))
+        return cache, emb.shape[1], out.last_hidden_state[0, -1], dest
 
     @torch.no_grad()
     def decode_chunk(
@@ -535,16 +537,16 @@ class VLASModel(nn.Module):
         per forward (0: one token per forward; see _greedy). The pointer
                 needs `prefix_state` (prefill's) with the cache; `place_hold` (fine_place.PlaceHold)
                 holds a fine place's reading across the chunks of one instruction; `destination`
-                (destination_of the prefix, read from it when not given) sets a held object's
-                release point to the region it names."""
+                (prefill's, read from the prefix when not given) sets a held object's release
+                point to the region it names."""
         if self.cfg.vision.instruction_gate and prefix is None:
             raise ValueError("the instruction gate needs the prefix parts")
         if self.pointer is not None and prefix_state is None:
             if prefix is None:
                 raise ValueError("the target pointer needs the prefix state or parts")
-            cache, prefix_len, prefix_state = self.prefill(prefix)
-        if self.destination is not None and destination is None and prefix is not None:
-            destination = self.destination_of(prefix)
+            cache, prefix_len, prefix_state, destination = self.prefill(prefix)
+        elif self.destination is not None and destination is None and prefix is not None:
+            destination = self.prefill(prefix)[3]  # a prefix state given without it
         query = self.instruction_query([prefix]) if prefix is not None else None
         img, prop = self._modal_tokens(pixels[None], proprio[None], query)
         ptr = reading = None

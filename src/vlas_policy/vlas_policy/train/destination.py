@@ -21,6 +21,7 @@ and the run's arguments beside it.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import string
 import sys
@@ -72,8 +73,8 @@ def variant(meta: dict, regions: list[str], rng: np.random.Generator, split: str
     from vlas_policy.data import paraphrases
     from vlas_policy.data.record import phrasing_key, stage_values
 
-    task, i = json.loads(json.dumps(meta["task"])), meta["stage"]
-    know = json.loads(json.dumps(meta["knowledge_data"]))
+    task, i = copy.deepcopy(meta["task"]), meta["stage"]
+    know = copy.deepcopy(meta["knowledge_data"])
     prefs = [p for p in know["preferences"] if p["key"] != "place"]
     liked = None
     if len(prefs) < len(know["preferences"]) or rng.random() < 0.5:
@@ -114,17 +115,15 @@ def prompts_of(metas: list[dict], regions: list[str], variants: int, split: str,
     return out
 
 
-def spoken_states(prompts: list[Prompt], store, speech_cfg) -> list[np.ndarray | None]:
+def spoken_states(prompts: list[Prompt], store, encoder) -> list[np.ndarray | None]:
     """The Whisper states of each spoken prompt (None for typed), through `store`."""
     from vlas_speech.frontend import clip_id, decode_audio, encode_wav
     from vlas_speech.voices import Voice, synthesize
 
-    from vlas_policy.model.speech_encoder import SpeechEncoder
-
     wavs = [None if p.voice is None else
             encode_wav(decode_audio(synthesize(p.text, Voice.from_key(p.voice)))[0])
             for p in prompts]  # fmt: skip
-    store.fill([w for w in wavs if w is not None], SpeechEncoder(speech_cfg))
+    store.fill([w for w in wavs if w is not None], encoder)
     return [None if w is None else store.get(clip_id(w)) for w in wavs]
 
 
@@ -147,7 +146,8 @@ def release_places(ds, records: list[int], regions: list[str]) -> np.ndarray:
     """(K, 3) per region the mean TCP (m) where the demonstrations' jaws open last."""
     sums, counts = np.zeros((len(regions), 3)), np.zeros(len(regions))
     for j in records:
-        stage = ds.meta(j)["task"]["stages"][ds.meta(j)["stage"]]
+        meta = ds.meta(j)
+        stage = meta["task"]["stages"][meta["stage"]]
         if stage["primitive"] != "place_region":
             continue
         arrays = ds.record(j, names=("actions", "tcp_pose")).arrays
@@ -183,6 +183,7 @@ def train_destination(args) -> dict:
 
     from vlas_policy.data.loader import DemoDataset
     from vlas_policy.model.checkpoint import copy_documents, load_checkpoint
+    from vlas_policy.model.speech_encoder import SpeechEncoder
     from vlas_policy.train.batches import SpeechStore, encoder_tag
     from vlas_policy.train.loop import run_dir, train_head
     from vlas_policy.train.run import split
@@ -199,6 +200,7 @@ def train_destination(args) -> dict:
     head = model.destination
     head.places.copy_(torch.as_tensor(release_places(ds, train_i, regions), dtype=torch.float32))
     store = SpeechStore(args.speech_store, encoder_tag(model.cfg.speech))
+    encoder = SpeechEncoder(model.cfg.speech)
     held_voices = [v.key for v in sample_voices("held_out", 60, seed=args.seed)]
     sets = {}
     for name, idx, phrasings, voices, n, noise in (
@@ -209,7 +211,7 @@ def train_destination(args) -> dict:
                              args.seed + len(sets))  # fmt: skip
         sets[name] = (
             prompts,
-            *features(model, proc, prompts, spoken_states(prompts, store, model.cfg.speech)),
+            *features(model, proc, prompts, spoken_states(prompts, store, encoder)),
         )
     (tr_p, tr_x, tr_m), (va_p, va_x, va_m) = sets["train"], sets["val"]
     labels = torch.tensor([p.label for p in tr_p])
