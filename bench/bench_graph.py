@@ -10,7 +10,9 @@ lift task, speaks its instruction in a held-out voice on /speech_cmd and times t
 /vlas/context, the first /vlas/action_tokens chunk and the first /joint_cmd that moves the
 arm after that chunk; the same for the ASR cascade (faster-whisper on the same Whisper-base
 transcribes the clip, the transcript goes on /text_cmd; its transcription time counts) and for
-the text itself, side by side in one run. Prints one table and writes the JSON.
+the text itself, side by side in one run; and the sim's real-time factor over the trials
+(its /clock against the wall: the graph slows down alike where the machine cannot keep up).
+Prints one table and writes the JSON.
 """
 
 from __future__ import annotations
@@ -70,6 +72,7 @@ class Probe:
 
     def __init__(self):
         import rclpy
+        from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Int32MultiArray, String, UInt8MultiArray
         from vlas_common.qos import COMMAND_QOS, SPEECH_QOS
@@ -95,6 +98,18 @@ class Probe:
         )
         self.node.create_subscription(JointState, topics.JOINT_CMD.name, self._on_cmd, COMMAND_QOS)
         self.node.create_subscription(String, topics.STATUS.name, self._on_status, 100)
+        self.clock: list[tuple[float, float]] = []  # (wall s, sim s) of each /clock
+        self.node.create_subscription(Clock, "/clock", self._on_clock, 10)
+
+    def _on_clock(self, msg) -> None:
+        self.clock.append((time.monotonic(), msg.clock.sec + 1e-9 * msg.clock.nanosec))
+
+    def real_time_factor(self) -> float | None:
+        """Sim seconds per wall second from the first trial's /clock to the last's."""
+        if len(self.clock) < 2:
+            return None
+        (w0, s0), (w1, s1) = self.clock[0], self.clock[-1]
+        return round((s1 - s0) / (w1 - w0), 3) if w1 > w0 else None
 
     def _mark(self, what: str) -> None:
         """Chunks and motion count from the new task's start (the last task may still run)."""
@@ -193,10 +208,12 @@ def main(argv=None) -> int:
         # Warm-up, as a running cascade would be.
         asr.transcribe(decode_audio(speak("lift the red block"))[0])
         rows = {k: [] for k in paths}
+        probe.clock.clear()
         for i in range(args.trials):
             for k, (name, (prepare, send)) in enumerate(paths.items()):
                 rows[name].append(probe.trial(100 * (k + 1) + i, prepare, send, args.timeout))
         rss_after = {p: rss_mb(p) for p in procs}
+        rtf = probe.real_time_factor()
         probe.close()
     finally:
         cell.stop()
@@ -225,6 +242,7 @@ def main(argv=None) -> int:
         },
         "moved": {k: f"{sum('motion' in r for r in rows[k])} of {len(rows[k])}" for k in rows},
         "processes_left": len(left),
+        "sim_real_time_factor": rtf,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2))
@@ -237,6 +255,7 @@ def main(argv=None) -> int:
     for k, m in report["median_s"].items():
         print(f"{k:<14} {m['context']!s:>10} {m['started']!s:>13} {m['tokens']!s:>12} "
               f"{m['motion']!s:>13} {report['moved'][k]:>8}")  # fmt: skip
+    print(f"sim real-time factor over the trials: {rtf}")
     print(f"processes left after stop: {len(left)}")
     return 0
 

@@ -58,6 +58,9 @@ def node_spec(
 
 def build_graph(args) -> list[NodeSpec]:
     robot = "ur5" if args.no_sim else args.robot
+    # The nodes that drive the sim follow its /clock: a machine too slow for real time slows
+    # the whole loop down alike instead of leaving the arm behind the commands.
+    clock = {} if args.no_sim else {"use_sim_time": True}
     specs = []
     if args.no_sim:
         specs.append(
@@ -87,6 +90,7 @@ def build_graph(args) -> list[NodeSpec]:
             "detokenizer_node",
             (topics.JOINT_CMD,),
             f"detokenizer_{robot}.yaml",
+            clock,
         )
     )
     rag_params = {"db_path": args.profiles} if args.profiles else {}
@@ -101,6 +105,7 @@ def build_graph(args) -> list[NodeSpec]:
         )
     )
     policy_params = {"checkpoint": args.checkpoint} if args.checkpoint else {}
+    policy_params.update(clock)
     specs.append(
         node_spec(
             "policy_node",
@@ -192,7 +197,7 @@ def parse_args(argv=None):
     d.add_argument("--demo", action="store_true", help="run the voice demo, then stop")
     d.add_argument("--out", default="out/demo_cell", help="demo videos, clips and results")
     d.add_argument("--trials", type=int, default=4, help="demo trials")
-    d.add_argument("--trial-timeout", type=float, default=60.0, help="seconds per demo trial")
+    d.add_argument("--trial-timeout", type=float, default=60.0, help="sim seconds per demo trial")
     args = p.parse_args(argv)
     if args.demo and not args.profiles:
         args.profiles = str(Path(args.out) / "voice_profiles.db")

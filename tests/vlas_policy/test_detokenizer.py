@@ -350,3 +350,69 @@ def test_a_chunk_run_to_its_end_finishes_its_last_target_at_the_timeout():
     assert not detok.streamer.braking
     p0 = detok.kin.fk(detok.robot.home).pos
     np.testing.assert_allclose(tcp(detok, cmds[-1]) - p0, [0, 5 * POS_SCALE_M, 0], atol=1e-3)
+
+
+def lagging(detok, n_ticks, chunks=None, t0=0.0, lag=0.5, every=1):
+    """`drive` on an arm that covers only `1 - lag` of the way to each command, and whose
+    joint states (stamped) arrive every `every` ticks: a slow sim, a sparse stream."""
+    chunks = chunks or {}
+    q = detok.measured.copy()
+    for k in range(n_ticks):
+        now = t0 + k * DT
+        if k in chunks:
+            detok.submit_chunk(*chunks[k], now)
+        cmd = detok.tick(now)
+        q = q + (1 - lag) * (cmd.position - q)
+        if k % every == 0:
+            detok.set_joint_state(detok.joint_names, q, now)
+    return q
+
+
+def test_a_late_chunk_goes_on_from_the_last_target_not_the_lagging_arm():
+    """The demonstrations accumulate actions on the commanded target; a chunk after the
+    timeout must not lose what an arm behind its commands has not yet covered."""
+    detok = make(chunk_timeout_s=0.45)
+    a = np.zeros(7)
+    a[1], a[6] = 1.0, 1.0
+    p0 = detok.kin.fk(detok.robot.home).pos
+    # The second chunk comes after the timeout, with the joint states arriving sparsely.
+    lagging(detok, 150, {0: chunk([a] * 5), 70: chunk([a] * 5)}, lag=0.9, every=25)
+    timeouts = [e for e in detok.drain_events() if e.name == "chunk_timeout"]
+    assert len(timeouts) == 2 and all(e.details["dropped_steps"] == 0 for e in timeouts)
+    step = tok.decode(chunk([a])[0], VOCAB)[0, 1] * POS_SCALE_M  # one step, as quantized
+    np.testing.assert_allclose(detok.target_pose.pos - p0, [0, 10 * step, 0], atol=1e-6)
+
+
+def test_an_arm_still_on_its_way_is_not_resynced_but_a_blocked_one_is():
+    detok = make(chunk_timeout_s=0.45, resync_still_s=0.2)
+    a = np.zeros(7)
+    a[0], a[6] = 1.0, 1.0
+    target = drive(detok, 100, {0: chunk([a] * 5)})[-1].position.copy()  # run to rest
+    t = 100 * DT
+    for k in range(60):  # 0.2 rad short of the command, closing in at 0.5 rad/s
+        q = target.copy()
+        q[1] -= max(0.0, 0.2 - 0.5 * k * DT)
+        detok.set_joint_state(detok.joint_names, q)
+        detok.tick(t := t + DT)
+    assert "resynced" not in [e.name for e in detok.drain_events()]
+    blocked = target.copy()
+    blocked[1] -= 0.1  # stopped short, and the states show it still: re-anchor there
+    for _ in range(60):
+        detok.set_joint_state(detok.joint_names, blocked)
+        cmd = detok.tick(t := t + DT)
+    assert [e.name for e in detok.drain_events()].count("resynced") == 1
+    np.testing.assert_allclose(cmd.position[:6], blocked[:6], atol=1e-9)
+
+
+def test_a_joint_state_stream_that_stops_does_not_resync():
+    detok = make(chunk_timeout_s=0.45)
+    a = np.zeros(7)
+    a[0], a[6] = 1.0, 1.0
+    lagging(detok, 30, {0: chunk([a] * 5)}, lag=0.9)  # then no more states
+    cmds = drive_ticks_only(detok, 200, t0=30 * DT)
+    assert "resynced" not in [e.name for e in detok.drain_events()]
+    np.testing.assert_allclose(cmds[-1].position[:6], detok.joint_target[:6], atol=1e-9)
+
+
+def drive_ticks_only(detok, n_ticks, t0):
+    return [detok.tick(t0 + k * DT) for k in range(n_ticks)]

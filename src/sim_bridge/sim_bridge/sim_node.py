@@ -1,13 +1,14 @@
 """sim_node: the pybullet cell on ROS 2 topics (see README.md for the full interface).
 
 Physics runs in real time on a steady wall-clock timer (the node is the /clock source, so its
-own loop must not wait on sim time); every stamp it publishes is sim time.
+own loop must not wait on sim time); every stamp it publishes is sim time. A machine too slow
+for real time makes it run slower (each tick steps at most `max_catch_up_s`); the nodes that
+drive it then follow /clock (use_sim_time), as scripts/cell.py starts them.
 """
 
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 
 from rclpy.clock import Clock, ClockType
@@ -22,12 +23,12 @@ from vlas_common.ros import StatusPublisher, run_node
 
 from sim_bridge.cell import SimCell
 from sim_bridge.commands import CommandRejected, merge_joint_command
+from sim_bridge.pacing import steps_due
 from sim_bridge.tasks import FAMILIES, Task, TaskSamplingError
 from vlas_common import topics
 
 RESET_SERVICE = "/vlas/sim/reset"
 SUCCESS_SERVICE = "/vlas/sim/task_success"
-MAX_CATCH_UP_S = 0.5  # catch up at most this much sim time per tick; a longer stall is dropped
 
 
 @dataclass(frozen=True)
@@ -43,11 +44,17 @@ class SimParams:
     camera_height: int = param(128, "image height, px")
     joint_state_rate_hz: float = param(50.0, "/joint_states messages per second")
     scene_state_rate_hz: float = param(2.0, "/vlas/scene_state messages per second")
+    max_catch_up_s: float = param(
+        0.01,
+        "most sim time one tick steps (about one tick): a machine too slow for real time runs "
+        "the sim slower, on an even /clock, rather than in bursts the commands cannot steer",
+    )
 
     def __post_init__(self):
         if self.task and self.task not in FAMILIES:
             raise ValueError(f"task must be one of {FAMILIES} or '', got {self.task!r}")
-        for name in ("physics_rate_hz", "control_rate_hz", "camera_rate_hz", "joint_state_rate_hz"):
+        for name in ("physics_rate_hz", "control_rate_hz", "camera_rate_hz", "joint_state_rate_hz",
+                     "max_catch_up_s"):  # fmt: skip
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.camera_width < 16 or self.camera_height < 16:
@@ -180,11 +187,10 @@ class SimNode(Node):
         wall = self._wall.now().nanoseconds * 1e-9 - self._wall_start
         behind = wall - (self.world.time - self._sim_start)
         dt = 1.0 / self.params.physics_rate_hz
-        n = min(int(math.floor(behind / dt)), int(MAX_CATCH_UP_S / dt))
+        n, dropped = steps_due(behind, dt, self.params.max_catch_up_s)
         if n > 0:
             self.world.step(n)
-        if n * dt >= MAX_CATCH_UP_S:  # stalled: do not try to make up the lost time
-            self._sim_start += behind - MAX_CATCH_UP_S
+        self._sim_start -= dropped  # forgotten: the sim runs on from here, slower than the wall
         now = self.world.time
         stamp = _stamp(now)
         self.pub_clock.publish(ClockMsg(clock=stamp))

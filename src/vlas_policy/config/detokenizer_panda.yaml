@@ -11,5 +11,6 @@ detokenizer_node:
     max_chunk_steps: 64
     max_joint_step_rad: 0.5
     resync_threshold_rad: 0.05
+    resync_still_s: 0.2         # ... only once the joint states show the arm still this long
     jump_threshold_rad: 0.1     # a jump past the velocity limits (a sim reset): hold there
     realtime_priority: 0        # e.g. 10: SCHED_FIFO control loop (needs CAP_SYS_NICE)

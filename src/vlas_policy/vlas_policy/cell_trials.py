@@ -33,6 +33,7 @@ DEMO_PEOPLE = ("alice", "bob", "carol")
 DEMO_FAMILIES = ("ownership", "compound", "preference", "two_stage")
 ENROLL_CLIPS = 20  # as the threshold was calibrated (bench/train_voice_scoring.py n_enroll)
 VIDEO_FPS = 10.0
+SIM_STALL_FACTOR = 4.0  # wall seconds per sim second of timeout before a stopped sim ends a trial
 
 
 def demo_voices() -> dict[str, Voice]:
@@ -195,7 +196,9 @@ def run_trial(
 ) -> TrialResult:
     """One trial: reset to `task_request` (a family, or a task dict), give `person` the
     `profile` knowledge (default: the task's own, each object called by its kind), speak
-    `instructions` (default: the task's canonical ones) in `voice`, wait for the end."""
+    `instructions` (default: the task's canonical ones) in `voice`, wait for the end.
+    `timeout_s` is sim time (/vlas/scene_state's clock: the graph may run slower than real
+    time), the stages sharing it; a sim that stops ends the trial after SIM_STALL_FACTOR as long."""
     since = len(client.events)
     request = {"seed": seed, "task": task_request}
     client.reset.publish(client.String(data=json.dumps(request)))
@@ -215,7 +218,7 @@ def run_trial(
     ev = client.wait_event("knowledge_updated", since, 10.0, speaker=person)
     instructions = instructions or [s["instruction"] for s in task["stages"]]
     video = VideoRecorder(out / f"trial_{seed}_{person}_{family}.mp4")
-    t0 = time.monotonic()
+    t0, sim_t0 = time.monotonic(), client.scene.get("time", 0.0)
     heard, ended_by, success = "", "timeout", False
     for stage, text in enumerate(instructions):
         wav = synthesize(text, voice)
@@ -224,8 +227,9 @@ def run_trial(
         n_ctx = len(client.contexts)
         client.publish_audio(client.speech, wav)
         print(f'[demo] {person} ({voice.key}): "{text}"', flush=True)
-        deadline = t0 + timeout_s * (stage + 1) / len(instructions)
-        while time.monotonic() < deadline:
+        deadline = sim_t0 + timeout_s * (stage + 1) / len(instructions)
+        stalled = time.monotonic() + SIM_STALL_FACTOR * timeout_s
+        while client.scene.get("time", sim_t0) < deadline and time.monotonic() < stalled:
             client.spin(0.05)
             video.maybe_add(client.frames)
             if len(client.contexts) > n_ctx and not heard:

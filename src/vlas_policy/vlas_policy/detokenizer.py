@@ -11,12 +11,18 @@ A chunk is r steps of 7 token ids; it replaces whatever was left of the previous
 streamer's state carries over, so the command does not jump). Steps are consumed at the policy
 rate: each decodes to a CALVIN-scaled relative action that advances a target TCP pose (anchored
 at the measured pose, kept in the workspace box), solved by IK, and streamed by ruckig at the
-control rate. No chunk within `chunk_timeout_s`: the steps left are dropped and the arm
-decelerates to a stop and holds (a chunk run to its end just finishes its last target, at
-rest). `reset()` (a new instruction) drops the queue and decelerates to a stop. Bad chunks, bad
-joint states and IK failures are rejected with an event; the arm keeps its last good target.
-Measured joints that jump faster than the arm can move (the sim reset it, someone moved it)
-void the trajectory: the queue is dropped and the command restarts where the arm now is.
+control rate. The target pose carries over from chunk to chunk, as the demonstrations and the
+in-process evaluation accumulate it: a chunk run to its end finishes its last target at rest,
+and the next one (however late) continues from that target, not from a measured pose that may
+still lag it. No chunk within `chunk_timeout_s` while steps are left: they are dropped and the
+arm decelerates to a stop and holds (the next chunk anchors where it stopped). `reset()` (a new
+instruction) drops the queue and decelerates to a stop. Bad chunks, bad joint states and IK
+failures are rejected with an event; the arm keeps its last good target. At rest, an arm that
+has itself been still for `resync_still_s` this far from the command (blocked, or moved by
+hand) re-anchors the stream where it is; one still on its way (joint states late or sparse, a
+sim behind the clock) does not. Measured joints that jump faster than the arm can move (the
+sim reset it, someone moved it) void the trajectory: the queue is dropped and the command
+restarts where the arm now is.
 """
 
 from __future__ import annotations
@@ -64,6 +70,11 @@ class DetokenizerParams:
     resync_threshold_rad: float = param(
         0.05, "at rest, measured joints this far from the command re-anchor the stream"
     )
+    resync_still_s: float = param(
+        0.2,
+        "... only once the joint states have shown the arm still (within a tenth of "
+        "resync_threshold_rad) for this long: an arm still on its way does not re-anchor",
+    )
     jump_threshold_rad: float = param(
         0.1,
         "a joint that moves this much more between two stamped /joint_states than its velocity "
@@ -88,6 +99,7 @@ class DetokenizerParams:
             ("max_chunk_steps", self.max_chunk_steps >= 1, ">= 1"),
             ("max_joint_step_rad", self.max_joint_step_rad > 0, "> 0"),
             ("resync_threshold_rad", self.resync_threshold_rad > 0, "> 0"),
+            ("resync_still_s", self.resync_still_s >= 0, ">= 0"),
             ("jump_threshold_rad", self.jump_threshold_rad > 0, "> 0"),
             ("realtime_priority", 0 <= self.realtime_priority <= 99, "in 0..99"),
         )
@@ -160,6 +172,8 @@ class Detokenizer:
         self.queue: deque[np.ndarray] = deque(maxlen=params.max_chunk_steps)
         self.measured: np.ndarray | None = None  # arm joints + gripper
         self._measured_stamp: float | None = None  # its /joint_states stamp (s), if any
+        self._still_ref: tuple[np.ndarray, float] | None = None  # arm joints, since when (s)
+        self._still_s = 0.0  # how long the joint states have shown the arm near them
         self.joint_target: np.ndarray | None = None
         self.target_pose: Pose | None = None  # None: re-anchor at the measured pose
         self.active = False  # a chunk is being executed (timeout applies)
@@ -199,6 +213,7 @@ class Detokenizer:
         self._bad_state = False
         jumped = self._jumped(q, stamp)
         self.measured, self._measured_stamp = q, stamp
+        self._track_stillness(q[: self.n_arm], stamp)
         if jumped is not None:
             self._emit(
                 "joint_jump", "warn", jump_rad=round(jumped, 4), dropped_steps=len(self.queue)
@@ -217,6 +232,15 @@ class Detokenizer:
         move = np.abs(q - last)[: self.n_arm]
         reach = self.robot.limits.velocity[: self.n_arm] * dt + self.params.jump_threshold_rad
         return float(move.max()) if np.any(move > reach) else None
+
+    def _track_stillness(self, q: np.ndarray, stamp: float | None) -> None:
+        """How long the states (by their stamps, else the last tick's time) have kept the arm
+        within a tenth of `resync_threshold_rad`: a stream that stops or lags shows no rest."""
+        t = stamp if stamp is not None else max(self._last_now, 0.0)
+        ref = self._still_ref
+        if ref is None or np.max(np.abs(q - ref[0])) > self.params.resync_threshold_rad / 10:
+            self._still_ref = ref = (q.copy(), t)
+        self._still_s = t - ref[1]
 
     def submit_chunk(self, data, dims=None, now: float = 0.0) -> bool:
         """Queue a chunk of token ids, replacing the rest of the current one."""
@@ -273,7 +297,11 @@ class Detokenizer:
             return None
         if not self.streamer.initialized:
             self._start_at_measured()
-        elif not self.active and self.streamer.at_rest:
+        elif (
+            not self.active
+            and self.streamer.at_rest
+            and self._still_s >= self.params.resync_still_s
+        ):
             drift = np.max(np.abs(self.measured - self.streamer.last.position)[: self.n_arm])
             if drift > self.params.resync_threshold_rad:
                 self._emit("resynced", "info", drift_rad=float(drift))
@@ -284,7 +312,10 @@ class Detokenizer:
             level = "warn" if dropped else "info"
             timeout = self.params.chunk_timeout_s
             self._emit("chunk_timeout", level, timeout_s=timeout, dropped_steps=dropped)
-            self._stop(brake=bool(dropped))
+            if dropped:
+                self._stop()
+            else:  # run to its end: it arrives at its last target, where the next one goes on
+                self.active = False
         if self.queue and now >= self._next_step_t:
             self._apply(self.queue.popleft())
             # Keep the step schedule, unless the loop fell more than a step behind.

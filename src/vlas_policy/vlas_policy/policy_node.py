@@ -12,7 +12,9 @@ from the first camera frames after that: from the state its predecessor left, as
 was trained and is evaluated (an observation taken mid-chunk would be a whole inference
 time behind the arm the new chunk moves). A task ends on a new instruction,
 `task_timeout_s`, the sim's success flag or a sim reset on /vlas/scene_state, or the
-model's own <stop> (`stop_patience` chunks in a row). Bad input (no checkpoint, undecodable
+model's own <stop> (`stop_patience` chunks in a row). The schedule, the timeouts and image
+ages run on the node clock: sim time under use_sim_time (scripts/cell.py sets it with the
+sim). Bad input (no checkpoint, undecodable
 audio, a missing or stale camera, no joint states) gives an error on /vlas/status and no
 chunk: the detokenizer then holds.
 """
@@ -150,6 +152,11 @@ class PolicyNode(Node):
             "ready", checkpoint=str(path), r=self.policy.r, vocab_size=self.policy.vocab_size
         )
 
+    def now(self) -> float:
+        """The node clock (s): sim time under use_sim_time, as the chunk schedule, the
+        timeouts and the image ages must be when the sim runs slower than real time."""
+        return self.get_clock().now().nanoseconds * 1e-9
+
     # ---- instructions ----------------------------------------------------------------
     def on_text(self, msg: String) -> None:
         text = msg.data.strip()
@@ -177,7 +184,7 @@ class PolicyNode(Node):
         self.status("speech_encoded", clip_id=cid, seconds=info.duration_s, tokens=len(states) // 5,
                     encode_s=round(time.monotonic() - t0, 3))  # fmt: skip
         self.pending = {"speech_states": states, "clip_id": cid}
-        knowledge = self.gate.wait(cid, time.monotonic())
+        knowledge = self.gate.wait(cid, self.now())
         if knowledge is not None:
             self._start(knowledge=knowledge, **self.pending)
 
@@ -222,7 +229,7 @@ class PolicyNode(Node):
     def _start(self, text=None, speech_states=None, clip_id=None, knowledge="") -> None:
         self._end("new instruction")
         self.policy.set_instruction(text=text, speech_states=speech_states, knowledge=knowledge)
-        now = time.monotonic()
+        now = self.now()
         self.task = {"started": now, "next": now, "settled": None, "chunks": 0, "stops": 0,
                      "clip_id": clip_id, "knowledge": knowledge}  # fmt: skip
         self.hold_reason = None
@@ -233,7 +240,7 @@ class PolicyNode(Node):
         self.gate.clear()
         if self.task is not None:
             self.status("task_ended", reason=reason, chunks=self.task["chunks"],
-                        seconds=round(time.monotonic() - self.task["started"], 2))  # fmt: skip
+                        seconds=round(self.now() - self.task["started"], 2))  # fmt: skip
             self.task = None
         if self.policy is not None:
             self.policy.reset()
@@ -241,7 +248,7 @@ class PolicyNode(Node):
     # ---- observations ----------------------------------------------------------------
     def on_image(self, key: str, msg: Image) -> None:
         try:
-            self.images[key] = (image_to_rgb(msg), time.monotonic())
+            self.images[key] = (image_to_rgb(msg), self.now())
         except ValueError as exc:
             self.images.pop(key, None)
             self.bad_image = f"{key}: {exc}"
@@ -261,7 +268,7 @@ class PolicyNode(Node):
         such frames or holding (a missing or stale camera, bad joint states: one event)."""
         from vlas_policy.policy import Observation
 
-        now = time.monotonic()
+        now = self.now()
         for key in ("static", "gripper"):
             if key not in self.images:
                 return self._hold("missing_camera", camera=key, last_error=self.bad_image)
@@ -280,12 +287,14 @@ class PolicyNode(Node):
 
     # ---- control ---------------------------------------------------------------------
     def on_tick(self) -> None:
-        now = time.monotonic()
+        now = self.now()
         if self.gate.expired(now):
             self.gate.clear()
             self.status("context_timeout", "warn", clip_id=self.pending["clip_id"])
             self._start(knowledge="", **self.pending)
         task = self.task
+        if task is not None and now < task["started"]:
+            return self._end("clock jumped back")  # the sim restarted: its schedule is void
         if task is None or now < task["next"]:
             return
         if now - task["started"] > self.params.task_timeout_s:
@@ -311,7 +320,7 @@ class PolicyNode(Node):
         msg.data = chunk.tokens.reshape(-1).astype(int).tolist()
         self.pub.publish(msg)
         task["chunks"] += 1
-        task["next"] = time.monotonic() + self.period_s  # its r steps are out
+        task["next"] = self.now() + self.period_s  # its r steps are out
         task["settled"] = None
         task["stops"] = task["stops"] + 1 if chunk.stop else 0
         if task["stops"] >= self.params.stop_patience:
