@@ -1,6 +1,6 @@
 """sim_node's real-time factor with both cameras on, and its resident memory.
 
-    python bench/bench_sim.py [--seconds 20] [--robot ur5] [--size 128]
+    python bench/bench_sim.py [--seconds 20] [--robot ur5] [--size 128] [--max-catch-up 0.025]
 
 Starts sim_node as a real process on a private ROS domain, listens to /clock and both camera
 topics from an independent client, and prints sim-time advance / wall time, the camera
@@ -32,6 +32,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="measurement window (wall s)")
     ap.add_argument("--robot", default="ur5", choices=("ur5", "panda"))
+    ap.add_argument(
+        "--max-catch-up", type=float, default=None, help="sim_node's max_catch_up_s (s)"
+    )
     ap.add_argument("--size", type=int, default=128, help="camera width = height, px")
     ap.add_argument("--warmup", type=float, default=5.0, help="seconds ignored after startup")
     args = ap.parse_args()
@@ -48,6 +51,7 @@ def main() -> None:
                 "camera_height": args.size,
                 "seed": 1,
                 "task": "place_tray",
+                **({} if args.max_catch_up is None else {"max_catch_up_s": args.max_catch_up}),
             },
         )
         client = RosClient(graph.domain_id, "bench_sim")

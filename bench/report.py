@@ -310,7 +310,9 @@ def section_graph(r: dict) -> list[str]:
                            "first motion on /joint_cmd", "trials that moved"], paths),
             "", "A trial moved when a /joint_cmd after the task's first chunk was 1 mrad "
             "from the first one within the bench's 20 s; the motion medians are over those.",
-            ""]  # fmt: skip
+            "", *([f"The sim ran at {r['sim_real_time_factor']} of real time over the trials "
+                   "(its /clock against the wall; the detokenizer and the policy follow it)."]
+                  if r.get("sim_real_time_factor") else []), ""]  # fmt: skip
 
 
 def section_ros_eval(r: dict) -> list[str]:

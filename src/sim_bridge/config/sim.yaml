@@ -12,4 +12,4 @@ sim_node:
     camera_height: 128
     joint_state_rate_hz: 50.0
     scene_state_rate_hz: 2.0
-    max_catch_up_s: 0.01    # sim time per tick at most: slower than real time, never in bursts
+    max_catch_up_s: 0.025   # sim time per tick at most: slower than real time, never in bursts

@@ -45,9 +45,9 @@ class SimParams:
     joint_state_rate_hz: float = param(50.0, "/joint_states messages per second")
     scene_state_rate_hz: float = param(2.0, "/vlas/scene_state messages per second")
     max_catch_up_s: float = param(
-        0.01,
-        "most sim time one tick steps (about one tick): a machine too slow for real time runs "
-        "the sim slower, on an even /clock, rather than in bursts the commands cannot steer",
+        0.025,
+        "most sim time one tick steps (a few ticks' worth): a machine too slow for real time "
+        "runs the sim slower, on an even /clock, rather than in bursts the commands cannot steer",
     )
 
     def __post_init__(self):
