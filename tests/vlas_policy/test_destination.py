@@ -67,7 +67,8 @@ def test_prompts_name_the_region_their_label_says():
     seen = {m["family"]: set() for m in metas}
     for _ in range(40):
         for m in metas:
-            text, know, label = variant(m, REGIONS, rng, "train", noise=0.0)
+            text, know, label, unknown = variant(m, REGIONS, rng, "train", noise=0.0)
+            assert not unknown
             stage = m["task"]["stages"][m["stage"]]
             if stage["primitive"] != "place_region":
                 assert label == len(REGIONS)
@@ -82,8 +83,22 @@ def test_prompts_name_the_region_their_label_says():
         knowledge_data={"notes": [], "ownership": [], "preferences": []}, stage=0,
         family="place_region")  # fmt: skip
     for _ in range(20):
-        text, know, label = variant(meta, REGIONS, rng, "held_out", noise=0.0)
+        text, know, label, _ = variant(meta, REGIONS, rng, "held_out", noise=0.0, unknown=1.0)
         assert REGION_PHRASES[REGIONS[label]] in text and "black cup" in text
+
+
+def test_where_i_like_with_no_preference_known_reads_none():
+    """A stage that defers to the person's preference, with none stored: nothing says where."""
+    metas = [m for m in DemoDataset(FIXTURE).metas
+             if "prefers_region" in m["task"]["knowledge"]
+             and m["task"]["stages"][m["stage"]]["primitive"] == "place_region"]  # fmt: skip
+    assert metas
+    rng = np.random.default_rng(2)
+    for m in metas:
+        for _ in range(10):
+            text, know, label, unknown = variant(m, REGIONS, rng, "train", 0.0, unknown=1.0)
+            assert unknown and label == len(REGIONS)
+            assert "i like things put on the" not in know
 
 
 def test_noise_makes_up_words_but_keeps_the_region_names():
@@ -130,8 +145,8 @@ def test_training_writes_a_checkpoint_that_reads_the_demos_regions(tmp_path):
     llm = {k: v.clone() for k, v in model.llm.state_dict().items()}
     args = Namespace(src=str(tmp_path / "src"), data=tmp_path / "data",
                      speech_store=tmp_path / "speech.h5", out=str(tmp_path / "dest"), variants=4,
-                     val_variants=2, noise=0.5, steps=40, batch_size=8, lr=3e-3, seed=0,
-                     threads=1, eval_every=20, ckpt_every=20)  # fmt: skip
+                     val_variants=2, noise=0.5, unknown=0.25, steps=40, batch_size=8, lr=3e-3,
+                     seed=0, threads=1, eval_every=20, ckpt_every=20)  # fmt: skip
     record = train_destination(args)
     assert record["regions"] == ["right"] and record["train_prompts"] == 12
     assert 0.0 <= record["val_acc_all"] <= 1.0

@@ -7,7 +7,9 @@ The prompts are the demos' own, re-rendered: per training record, `--variants` t
 random training phrasing of its stage (data/paraphrases.py, with the data generator's slot
 values), a random region where the stage names one, a random preferred region
 in the knowledge (so the region and the scene are independent, and the instruction's
-region must beat the knowledge's), with probability `--noise` some words, never a region's
+region must beat the knowledge's; for a stage that goes "where i like", with probability
+`--unknown` no preferred region at all, labelled `none`: nothing says where, so the head
+must not guess one), with probability `--noise` some words, never a region's
 name, made up anew and a few made-up words put in (a new phrasing's words are ones the
 tokenizer has never seen and fall apart into letters), and half of them spoken in the
 record's training voice (encoded by the frozen Whisper into `--speech-store`, once). The
@@ -43,6 +45,7 @@ class Prompt:
     knowledge: str
     label: int  # index into the regions; len(regions): none
     voice: str | None  # spoken in this voice (key), else typed
+    unknown: bool = False  # "where i like" with no preferred region known: label none
 
 
 def regions_of(metas: list[dict]) -> list[str]:
@@ -65,8 +68,8 @@ def noisy(text: str, keep: set[str], rng: np.random.Generator, swap: float = 0.2
 
 
 def variant(meta: dict, regions: list[str], rng: np.random.Generator, split: str,
-            noise: float) -> tuple[str, str, int]:  # fmt: skip
-    """A re-rendered (instruction, knowledge, label) of a demo record's stage."""
+            noise: float, unknown: float = 0.0) -> tuple[str, str, int, bool]:  # fmt: skip
+    """A re-rendered (instruction, knowledge, label, unknown) of a demo record's stage."""
     from sim_bridge.tasks import Task
     from voice_rag.knowledge import Knowledge, render_knowledge
 
@@ -81,37 +84,41 @@ def variant(meta: dict, regions: list[str], rng: np.random.Generator, split: str
         liked = regions[int(rng.integers(len(regions)))]
         prefs.append({"key": "place", "value": liked})
     know["preferences"] = prefs
-    stage, label = task["stages"][i], len(regions)
+    stage, label, unknown_place = task["stages"][i], len(regions), False
     if stage["primitive"] == "place_region":
-        if "prefers_region" in task["knowledge"]:  # "where i like": the knowledge says
+        if "prefers_region" in task["knowledge"] and rng.random() < unknown:
+            know["preferences"] = [p for p in know["preferences"] if p["key"] != "place"]
+            unknown_place = True  # the instruction defers to a preference nobody stated
+        elif "prefers_region" in task["knowledge"]:  # "where i like": the knowledge says
             if liked is None:
                 liked = regions[int(rng.integers(len(regions)))]
                 know["preferences"].append({"key": "place", "value": liked})
             task["knowledge"]["prefers_region"] = stage["target"] = liked
         else:
             stage["target"] = regions[int(rng.integers(len(regions)))]
-        label = regions.index(stage["target"])
+        label = len(regions) if unknown_place else regions.index(stage["target"])
     t = Task.from_dict(task)
     aliases = {o["object"]: o["alias"] for o in know["ownership"]}
     kinds = {kind: aliases.get(obj, kind) for kind, obj in t.knowledge.get("owns", {}).items()}
     text = paraphrases.render(phrasing_key(t, i), stage_values(t, i, kinds), rng, split)[0]
     if rng.random() < noise:
         text = noisy(text, set(regions), rng)
-    return text, render_knowledge(Knowledge.from_dict(know)), label
+    return text, render_knowledge(Knowledge.from_dict(know)), label, unknown_place
 
 
 def prompts_of(metas: list[dict], regions: list[str], variants: int, split: str,
-               voices: list[str] | None, noise: float, seed: int) -> list[Prompt]:  # fmt: skip
+               voices: list[str] | None, noise: float, seed: int,
+               unknown: float = 0.0) -> list[Prompt]:  # fmt: skip
     """`variants` prompts per record, half spoken: in the record's voice, or one of `voices`."""
     rng = np.random.default_rng(seed)
     out = []
     for m in metas:
         for _ in range(variants):
-            text, know, label = variant(m, regions, rng, split, noise)
+            text, know, label, unknown_place = variant(m, regions, rng, split, noise, unknown)
             voice = None
             if rng.random() < 0.5:
                 voice = m["voice"] if voices is None else voices[int(rng.integers(len(voices)))]
-            out.append(Prompt(text, know, label, voice))
+            out.append(Prompt(text, know, label, voice, unknown_place))
     return out
 
 
@@ -171,10 +178,11 @@ def scores(head, feats, mask, prompts: list[Prompt], n_regions: int) -> dict:
                          for i in range(0, len(feats), 256)]).numpy()  # fmt: skip
     label = np.array([p.label for p in prompts])
     spoken = np.array([p.voice is not None for p in prompts])
+    unknown = np.array([p.unknown for p in prompts])
     ok, region = got == label, label < n_regions
     rows = {"all": ok, "typed": ok[~spoken], "spoken": ok[spoken],
             "region_typed": ok[region & ~spoken], "region_spoken": ok[region & spoken],
-            "none": ok[~region]}  # fmt: skip
+            "none": ok[~region], "unknown_place": ok[unknown]}  # fmt: skip
     return {f"val_acc_{k}": float(v.mean()) if len(v) else float("nan") for k, v in rows.items()}
 
 
@@ -208,7 +216,7 @@ def train_destination(args) -> dict:
         ("val", val_i, "held_out", held_voices, args.val_variants, 0.0),
     ):
         prompts = prompts_of([ds.metas[j] for j in idx], regions, n, phrasings, voices, noise,
-                             args.seed + len(sets))  # fmt: skip
+                             args.seed + len(sets), args.unknown)  # fmt: skip
         sets[name] = (
             prompts,
             *features(model, proc, prompts, spoken_states(prompts, store, encoder)),
@@ -254,6 +262,8 @@ def main(argv=None) -> int:
     ap.add_argument("--val-variants", type=int, default=6, help="prompts per held-out record")
     ap.add_argument("--noise", type=float, default=0.5,
                     help="share of training prompts with words made up and put in")  # fmt: skip
+    ap.add_argument("--unknown", type=float, default=0.25,
+                    help='share of "where i like" prompts with no preferred region (none)')  # fmt: skip
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--lr", type=float, default=1e-3)
