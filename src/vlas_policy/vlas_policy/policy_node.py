@@ -14,9 +14,8 @@ time behind the arm the new chunk moves). A task ends on a new instruction,
 `task_timeout_s`, the sim's success flag or a sim reset on /vlas/scene_state, or the
 model's own <stop> (`stop_patience` chunks in a row). The schedule, the timeouts and image
 ages run on the node clock: sim time under use_sim_time (scripts/cell.py sets it with the
-sim). Bad input (no checkpoint, undecodable
-audio, a missing or stale camera, no joint states) gives an error on /vlas/status and no
-chunk: the detokenizer then holds.
+sim). Bad input (no checkpoint, undecodable audio, a missing or stale camera, no joint
+states) gives an error on /vlas/status and no chunk: the detokenizer then holds.
 """
 
 from __future__ import annotations
