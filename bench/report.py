@@ -106,13 +106,16 @@ def run_parts(a) -> None:
 
 
 def import_eval(dirs: list[Path]) -> None:
-    """Merge results.json of separate eval_policy.py runs (disjoint families) as the eval part."""
+    """Merge results.json of separate eval_policy.py runs (disjoint families or conditions)."""
     merged: dict = {"summary": {}, "episodes": [], "skipped_expert_failed": {}, "cmds": []}
-    checkpoints = set()
+    checkpoints, vla_weights = set(), set()
     for d in dirs:
         r = json.loads((d / "results.json").read_text())
         checkpoints.add(r["vlas"])
-        merged["summary"].update(r["summary"])
+        if r.get("vla"):
+            vla_weights.add(weights_id(r["vla"]))
+        for family, conds in r["summary"].items():
+            merged["summary"].setdefault(family, {}).update(conds)
         merged["episodes"] += r["episodes"]
         merged["skipped_expert_failed"].update(r["skipped_expert_failed"])
         merged["episodes_per_family"] = r["episodes_per_family"]
@@ -125,8 +128,9 @@ def import_eval(dirs: list[Path]) -> None:
         )
         for png in d.glob("*.png"):
             shutil.copyfile(png, OUT / "eval" / f"{d.name}_{png.name}")
-    (OUT / "eval" / "results.json").write_text(json.dumps(merged, indent=1))
     weights = sorted({weights_id(c) for c in checkpoints})
+    merged["weights"], merged["vla_weights"] = weights, sorted(vla_weights)
+    (OUT / "eval" / "results.json").write_text(json.dumps(merged, indent=1))
     newest = max((d / "results.json").stat().st_mtime for d in dirs)
     run = {"text": " and ".join(f"`python {c}`" for c in merged["cmds"]), "rc": 0,
            "wall_s": merged["wall_s"], "weights": ", ".join(weights),
@@ -208,9 +212,15 @@ def section_eval(r: dict) -> list[str]:
                       "average"], rows),
            "", "Paper (VLAS, 7B, 39 voices): VLAS 94.7 / 84.6 / 100 / 100 / 66.7, average 86.5;"
            " VLA 19.2; VLAS without RAG 16.0; VLA + RAG 82.0.", ""]  # fmt: skip
+    if r.get("vla_weights") and r["vla_weights"] == r.get("weights"):
+        out += ["The VLA rows ran the VLAS weights themselves on the typed instruction (`--vla` "
+                "= `--vlas`; stage III gave them the typed instruction in half of its samples), "
+                "not a separately trained text-only VLA.", ""]  # fmt: skip
     if missing:
-        out += [f"Not run: {', '.join(missing)} (the run had no checkpoint for them: the VLA "
-                f"baseline is `--vla`, {DEFAULT_VLA} by default).", ""]  # fmt: skip
+        why = "" if r.get("vla_weights") else (
+            f" (the run had no checkpoint for them: the VLA baseline is `--vla`, {DEFAULT_VLA} "
+            "by default)")  # fmt: skip
+        out += [f"Not run: {', '.join(missing)}{why}.", ""]
     basic = [f for f in ("lift", "place_tray", "place_region", "push", "stack", "rotate") if f in s]
     if basic:
         rows = []

@@ -76,3 +76,28 @@ def test_imported_evaluations_name_a_command_that_runs_their_conditions(report, 
     assert "--conditions vlas_rag vla_asr_rag --families ownership" in text
     today = time.strftime("%Y-%m-%d", time.gmtime())  # of the newest results.json
     assert text.endswith(f"(2 min, weights {report.weights_id(ckpt)}, date {today})")
+
+
+def test_runs_of_other_conditions_on_the_same_families_merge_and_say_what_the_vla_was(
+    report, tmp_path
+):
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    (ckpt / "model.safetensors").write_bytes(b"weights")
+    rate = {"rate": 0.5, "stage1_rate": 0.5}
+    runs = {"vlas": ({"vlas_rag": rate}, None), "vla": ({"vla": rate, "vla_rag": rate}, ckpt)}
+    for name, (conds, vla) in runs.items():
+        (tmp_path / name).mkdir()
+        summary = {f: conds for f in report.PERSONAL}
+        result = {"vlas": str(ckpt), "vla": vla and str(vla), "episodes_per_family": 3,
+                  "summary": summary, "episodes": [], "skipped_expert_failed": {},
+                  "wall_s": 60.0}  # fmt: skip
+        (tmp_path / name / "results.json").write_text(json.dumps(result))
+    (report.OUT / "eval").mkdir(parents=True)
+    report.import_eval([tmp_path / "vlas", tmp_path / "vla"])
+    merged = json.loads((report.OUT / "eval" / "results.json").read_text())
+    assert set(merged["summary"]["ownership"]) == {"vlas_rag", "vla", "vla_rag"}
+    text = "\n".join(report.section_eval(merged))
+    assert "| VLAS (speech + Voice RAG) | 50.0 |" in text and "| VLA + RAG (text) | 50.0 |" in text
+    assert "ran the VLAS weights themselves" in text
+    assert "Not run: VLAS without RAG, VLA + ASR + RAG (faster-whisper).\n" in text
