@@ -126,8 +126,9 @@ def import_eval(dirs: list[Path]) -> None:
             f"bench/eval_policy.py --vlas {r['vlas']}{vla} --episodes {r['episodes_per_family']}"
             f" --conditions {' '.join(conds)} --families {' '.join(r['summary'])} --out {d}"
         )
-        for png in d.glob("*.png"):
-            shutil.copyfile(png, OUT / "eval" / f"{d.name}_{png.name}")
+    from vlas_policy.evaluation import plot
+
+    plot(merged["summary"], OUT / "eval" / "success.png")  # every row of the runs in one
     weights = sorted({weights_id(c) for c in checkpoints})
     merged["weights"], merged["vla_weights"] = weights, sorted(vla_weights)
     (OUT / "eval" / "results.json").write_text(json.dumps(merged, indent=1))

@@ -62,8 +62,9 @@ def test_imported_evaluations_name_a_command_that_runs_their_conditions(report, 
     ckpt = tmp_path / "ckpt"
     ckpt.mkdir()
     (ckpt / "model.safetensors").write_bytes(b"weights")
-    runs = {"basic": {"lift": {"text": {}, "speech": {}}},
-            "personal": {"ownership": {"vlas_rag": {}, "vla_asr_rag": {}}}}  # fmt: skip
+    rate = {"rate": 0.5, "stage1_rate": 0.5}
+    runs = {"basic": {"lift": {"text": rate, "speech": rate}},
+            "personal": {"ownership": {"vlas_rag": rate, "vla_asr_rag": rate}}}  # fmt: skip
     for name, summary in runs.items():
         (tmp_path / name).mkdir()
         result = {"vlas": str(ckpt), "vla": None, "episodes_per_family": 3, "summary": summary,
@@ -97,6 +98,7 @@ def test_runs_of_other_conditions_on_the_same_families_merge_and_say_what_the_vl
     report.import_eval([tmp_path / "vlas", tmp_path / "vla"])
     merged = json.loads((report.OUT / "eval" / "results.json").read_text())
     assert set(merged["summary"]["ownership"]) == {"vlas_rag", "vla", "vla_rag"}
+    assert [p.name for p in (report.OUT / "eval").glob("*.png")] == ["success.png"]
     text = "\n".join(report.section_eval(merged))
     assert "| VLAS (speech + Voice RAG) | 50.0 |" in text and "| VLA + RAG (text) | 50.0 |" in text
     assert "ran the VLAS weights themselves" in text
