@@ -19,6 +19,10 @@ place head) and the chunk's summed move (m).
 --oracle-noise M off by Gaussian noise of M m per axis drawn anew each chunk: how precise a
 place the rest of the policy needs.
 
+--oracle-grasp-z makes the place's z, while the jaws are open, the height the scripted expert
+grasps the object at (its centre plus sim_bridge.expert.GRASP_OFFSET): how much the read
+grasp height costs.
+
 --oracle-pointer replaces the pointer's attention by the object's true pixel shares per token
 (the sim's label map of the current static view) and its expected (row, column) by the
 object's exact pixel centroid: how far the approach gets when where the object is is known
@@ -44,6 +48,8 @@ def main(argv=None) -> int:
     ap.add_argument("--oracle-pointer", action="store_true", help="the true target instead")
     ap.add_argument("--oracle-place", action="store_true",
                     help="the place head reads the object's true x, y (its z as predicted)")  # fmt: skip
+    ap.add_argument("--oracle-grasp-z", action="store_true",
+                    help="the place's z, jaws open: the expert's grasp height")  # fmt: skip
     ap.add_argument("--oracle-noise", type=float, default=0.0, metavar="M",
                     help="with --oracle-place: that x, y off by Gaussian noise of M m per chunk")  # fmt: skip
     ap.add_argument("--servo-gate", type=float, default=None, metavar="B",
@@ -76,6 +82,8 @@ def main(argv=None) -> int:
         oracle_pointer(policy, cell, target)
     if a.oracle_place:
         oracle_place(policy, cell, target, a.oracle_noise)
+    if a.oracle_grasp_z:
+        oracle_grasp_z(policy, cell, target)
     try:
         for i in range(a.episodes):
             spec = make_spec(cell, a.family, i, "held_out", None)
@@ -190,6 +198,34 @@ def oracle_place(policy, cell, target: dict, noise_m: float = 0.0) -> None:
         return type(place).forward(place, content, where, proprio, (true, use))
 
     place.forward = forward
+
+
+def oracle_grasp_z(policy, cell, target: dict) -> None:
+    """Make `policy`'s place, on the rows whose jaws are open, sit at the height the scripted
+    expert grasps `target["obj"]` at; the offset, its embedding and the servo follow."""
+    import torch
+    from sim_bridge.expert import GRASP_OFFSET
+    from vlas_description.ee_action import POS_SCALE_M
+    from vlas_policy.model.pointer import FAR_M, PlaceReading
+
+    place_head, fine_head = policy.model.pointer.place, policy.model.pointer.fine
+    if place_head is None or fine_head is None:
+        raise SystemExit("--oracle-grasp-z: this checkpoint has no place head and fine place")
+    inner = place_head.forward
+
+    def forward(content, where, proprio, *args, **kwargs):
+        _, r = inner(content, where, proprio, *args, **kwargs)
+        obj = target["obj"]
+        z = cell.scene.pose(obj).pos[2] + GRASP_OFFSET[cell.scene.objects[obj].kind]
+        use = fine_head.jaws_open(proprio)[:, None]
+        place = torch.where(use, torch.cat([r.place[:, :2], torch.full_like(r.place[:, 2:], z)],
+                                           1), r.place)  # fmt: skip
+        d = place - place_head.tcp(proprio.to(place.device))
+        servo = torch.where(use, d / POS_SCALE_M, r.servo)
+        feat = torch.cat([(d / POS_SCALE_M).clamp(-1, 1), (d / FAR_M).clamp(-3, 3)], -1)
+        return place_head.embed(feat.to(content.dtype)), PlaceReading(place, d / POS_SCALE_M, servo)
+
+    place_head.forward = forward
 
 
 if __name__ == "__main__":

@@ -59,6 +59,27 @@ def test_place_takes_the_fine_xy_only_while_the_jaws_are_open():
     torch.testing.assert_close(reading.offset[0], (reading.place[0] - proprio[0, :3]) / 0.02)
 
 
+def test_grasp_height_is_fitted_to_the_content_and_sets_the_z_while_the_jaws_are_open():
+    head = FinePlace(width=8, image_size=64, token_side=8, grip_at=3, open_above=0.2)
+    head.add_height(8)
+    content = torch.randn(300, 8)
+    z = 0.03 + 0.01 * content[:, 0] - 0.005 * content[:, 5]
+    assert head.calibrate_height(content, z, ridge=1e-6) < 1e-4
+    torch.testing.assert_close(head.grasp_z(content)[:, 0], z, atol=1e-4, rtol=0)
+    place = TargetPlace(width=8, tcp_at=0, tcp_mean=[0.0] * 3, tcp_std=[1.0] * 3)
+    with torch.no_grad():  # the place head reads (0.5, 0.0, 0.1) m wherever it looks
+        place.calib.weight.zero_()
+        place.calib.bias.copy_(torch.tensor([0.5, 0.0, 0.1]))
+    proprio = torch.zeros(2, 4)
+    proprio[:, 3] = torch.tensor([0.5, -1.0])  # jaws open, then closed on something
+    fine = torch.tensor([[0.52, 0.01, 0.02], [0.3, 0.2, 0.05]])
+    _, reading = place(torch.zeros(2, 8), torch.zeros(2, 2), proprio,
+                       (fine, head.jaws_open(proprio)))  # fmt: skip
+    torch.testing.assert_close(reading.place[0], fine[0])
+    torch.testing.assert_close(reading.place[1], torch.tensor([0.5, 0.0, 0.1]))  # closed: kept
+    torch.testing.assert_close(reading.servo[0], (fine[0] - proprio[0, :3]) / 0.02)
+
+
 def test_held_rows_servo_up_across_then_down_onto_the_release_point():
     from vlas_policy.model.pointer import NEAR_XY_M, OVER_XY_M, carry_waypoint
 
@@ -119,6 +140,9 @@ def test_hold_keeps_the_reading_from_afar_until_the_jaws_close():
     assert torch.equal(hold(moved, far, opened), moved)  # from afar: refreshed
     assert torch.equal(hold(obj, near, closed), obj)  # a grasp (or a miss) lets it go
     assert torch.equal(hold(moved, near, opened), moved)  # reopened near it: the live reading
+    with_z = torch.tensor([[0.5, 0.1, 0.02]])  # with the grasp height: held alike
+    assert torch.equal(hold(with_z, far, opened), with_z)
+    assert torch.equal(hold(torch.tensor([[0.53, 0.12, 0.05]]), near, opened), with_z)
 
 
 def test_reading_takes_the_peak_mode_not_the_mean_of_two():
@@ -177,6 +201,11 @@ def test_frames_are_stacked_images_with_label_maps_and_object_places(frames):
     assert not in_scene[:, PIXEL_CLASSES.index("other")].any()
     seen = {int(c) for c in np.unique(d["labels"][0])} - {0, PIXEL_CLASSES.index("tray")}
     assert seen and seen <= set(np.flatnonzero(in_scene[0]))
+    assert np.array_equal(np.isfinite(d["grasp_z"]), in_scene)  # the expert's grasp height:
+    kind = np.array([name.split()[-1] for name in PIXEL_CLASSES])
+    blocks, cups = d["grasp_z"][:, kind == "block"], d["grasp_z"][:, kind == "cup"]
+    assert 0.015 < np.nanmin(blocks) and np.nanmax(blocks) < 0.03  # a block at its centre,
+    assert np.nanmin(cups) > np.nanmax(blocks) + 0.01  # a cup higher up
 
 
 def test_training_sharpens_the_heatmap_and_saves_a_checkpoint_that_uses_it(frames, tmp_path):
@@ -216,3 +245,35 @@ def test_training_sharpens_the_heatmap_and_saves_a_checkpoint_that_uses_it(frame
     # resuming a finished run trains nothing more and writes the same weights
     again_last = fp.train_fine_place(args)
     assert again_last["step"] == 100
+
+
+def test_grasp_height_fit_writes_a_checkpoint_that_reads_the_z_from_the_fine_place(
+    frames, tmp_path
+):
+    path, d = frames
+    model, proc = tiny_placed_model()
+    model.enable_fine_place(*fp.jaws_reading(model.cfg, proc.stats)[:2])
+    save_checkpoint(tmp_path / "src", model.eval(), proc)
+    (tmp_path / "src" / "destination.json").write_text("{}")  # a document that goes along
+    args = Namespace(src=str(tmp_path / "src"), data=path, out=str(tmp_path / "height"),
+                     rows=2000, ridge=1e-2, attn_noise=0.3, seed=0, threads=1)  # fmt: skip
+    record = fp.fit_grasp_height(args)
+    assert record["fit_rows"] > 100 and record["held_out_rows"] > 0
+    assert 0 < record["val_err"] < 0.05 and 0 < record["val_err_constant"] < 0.05
+    assert (tmp_path / "height" / "destination.json").exists()
+    again, proc2 = load_checkpoint(tmp_path / "height")
+    assert again.cfg.grasp_height and again.pointer.fine.height is not None
+    pix = torch.from_numpy(d["image"][0]).permute(2, 0, 1).float() / 255
+    prop = proc2.proprio(np.zeros(again.cfg.proprio_dim))
+    grip = again.cfg.proprio_joints.index("gripper_finger_joint")
+    state = again.prefill(proc2.prefix("pick up the red block"))[2]
+    tokens = again._modal_tokens(pix[None], None)[0]
+    with torch.no_grad():
+        for opening, from_fine in ((0.08, True), (0.0, False)):  # jaws open, then closed
+            raw = np.zeros(again.cfg.proprio_dim)
+            raw[grip] = opening
+            prop = proc2.proprio(raw)[None]
+            _, log_attn, reading = again.pointer(state[None], tokens, prop, pix[None])
+            content = again.pointer.look(tokens, log_attn.exp())[0]
+            z = again.pointer.fine.grasp_z(content)[0, 0]
+            assert torch.isclose(reading.place[0, 2], z).item() == from_fine

@@ -178,6 +178,10 @@ class VLASConfig:
     # The fine place (model/fine_place.py): the place's x, y from the static view's pixels,
     # trained after the rest (train/fine_place.py). Needs the place head.
     fine_place: bool = False
+    # The fine place's grasp height (FinePlace.add_height): while the jaws are open the place's
+    # z is read from the pointed content (a cup is grasped higher than a block), fitted after
+    # the fine place (train/fine_place.py height). Needs the fine place.
+    grasp_height: bool = False
     # The held pointer (model/pointer.py): while the jaws are closed (the fine place's
     # reading of them) the pointer has its own query, trained to point at where the held
     # object goes (the tray, the region, the block below), and the place head reads that
@@ -238,6 +242,8 @@ class VLASConfig:
                "needs the place head (place_weight > 0)")  # fmt: skip
         _check(not self.fine_place or self.place_weight > 0, "fine_place", self.fine_place,
                "needs the place head (place_weight > 0)")  # fmt: skip
+        _check(not self.grasp_height or self.fine_place, "grasp_height", self.grasp_height,
+               "needs the fine place (fine_place)")  # fmt: skip
         _check(not self.held_pointer or self.fine_place, "held_pointer", self.held_pointer,
                "needs the fine place (fine_place), which reads the jaws")  # fmt: skip
         _check(not self.held_place or self.held_pointer, "held_place", self.held_place,

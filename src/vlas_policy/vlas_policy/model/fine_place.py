@@ -59,6 +59,7 @@ class FinePlace(nn.Module):
         self.correct = nn.Linear(width, 2)  # from the pointed content: its kind, its height
         nn.init.zeros_(self.correct.weight)
         nn.init.zeros_(self.correct.bias)
+        self.height: nn.Linear | None = None  # the grasp height (add_height)
         self.half, self.side, self.token_px = image_size // 2, token_side, image_size // token_side
         rows, cols = torch.meshgrid(torch.arange(self.half), torch.arange(image_size),
                                     indexing="ij")  # fmt: skip
@@ -74,6 +75,31 @@ class FinePlace(nn.Module):
         self.register_buffer("open_above", torch.tensor(float(open_above)))
         # normalized opening at or below which closed jaws hold nothing (set_empty_below)
         self.register_buffer("empty_below", None)
+
+    def add_height(self, width: int) -> None:
+        """The grasp height from the pointed content (`grasp_z`), fitted by ridge least
+        squares (`calibrate_height`). The place head's z, read through the LLM, was 5 cm
+        above a block at the grasp in closed loop, where the jaws then closed on nothing."""
+        self.height = nn.Linear(width, 1)
+        nn.init.zeros_(self.height.weight)
+        nn.init.zeros_(self.height.bias)
+
+    def grasp_z(self, content: torch.Tensor) -> torch.Tensor:
+        """(B, width) pointed content -> (B, 1) the TCP height (m) to grasp the object at."""
+        with torch.autocast(content.device.type, enabled=False):
+            return self.height(content.float())
+
+    @torch.no_grad()
+    def calibrate_height(self, content: torch.Tensor, z: torch.Tensor, ridge: float = 1e-2):
+        """Ridge least squares of the grasp height on (N, width) contents and their (N,)
+        grasp heights (m); returns the fit's mean absolute error (m)."""
+        x = torch.cat([content.double(), torch.ones(len(content), 1, dtype=torch.float64)], 1)
+        reg = ridge * len(x) * torch.eye(x.shape[1], dtype=x.dtype)
+        reg[-1, -1] = 0.0  # the intercept is not shrunk
+        w = torch.linalg.solve(x.T @ x + reg, x.T @ z.double()[:, None])
+        self.height.weight.copy_(w[:-1].T.float())
+        self.height.bias.copy_(w[-1].float())
+        return float((x @ w - z.double()[:, None]).abs().mean())
 
     def jaws_open(self, proprio: torch.Tensor) -> torch.Tensor:
         """(B,) bool: whether the (B, P) normalized proprio has the jaws open."""
@@ -143,9 +169,10 @@ class PlaceHold:
         self.xy: torch.Tensor | None = None
 
     def __call__(self, xy: torch.Tensor, tcp: torch.Tensor, jaws_open: torch.Tensor):
-        """(1, 2) the fine reading, (1, >= 2) the TCP (m), (1,) bool -> the x, y to use."""
+        """(1, 2) the fine reading (x, y; with the grasp height (1, 3)), (1, >= 2) the TCP
+        (m), (1,) bool -> the reading to use."""
         if not bool(jaws_open[0]):
             self.xy = None
-        elif self.xy is None or float((tcp[0, :2] - self.xy[0]).norm()) >= HOLD_M:
+        elif self.xy is None or float((tcp[0, :2] - self.xy[0, :2]).norm()) >= HOLD_M:
             self.xy = xy.detach().clone()
         return xy if self.xy is None else self.xy

@@ -134,6 +134,8 @@ class VLASModel(nn.Module):
             self.enable_place(cfg.place_weight, [0.0] * 3, [1.0] * 3, cfg.place_servo)
         if cfg.fine_place:
             self.enable_fine_place()
+        if cfg.grasp_height:
+            self.enable_grasp_height()
         if cfg.held_pointer:
             self.enable_held_pointer()
         if cfg.held_place:
@@ -269,6 +271,17 @@ class VLASModel(nn.Module):
         self.pointer.fine = FinePlace(self.cfg.llm.hidden_size, v.image_size, v.token_side,
                                       grip_at, open_above)  # fmt: skip
         self.pointer.fine.to(self.device)
+        return True
+
+    def enable_grasp_height(self) -> bool:
+        """Add the fine place's grasp height (FinePlace.add_height); True when a new one was
+        made (to calibrate)."""
+        self.cfg.grasp_height = True
+        self.cfg.__post_init__()
+        if self.pointer.fine.height is not None:
+            return False
+        self.pointer.fine.add_height(self.cfg.llm.hidden_size)
+        self.pointer.fine.height.to(self.device)
         return True
 
     def enable_held_pointer(self) -> bool:

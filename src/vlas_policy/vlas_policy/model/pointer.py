@@ -126,6 +126,8 @@ class TargetPointer(nn.Module):
         fine = None
         if jaws_open is not None and pixels is not None:
             xy = self.fine(pixels, attn, content)[0]
+            if self.fine.height is not None:
+                xy = torch.cat([xy, self.fine.grasp_z(content)], 1)
             if hold is not None:
                 xy = hold(xy, self.place.tcp(proprio), jaws_open)
             fine = xy, jaws_open
@@ -251,8 +253,8 @@ class TargetPlace(nn.Module):
     def forward(self, content: torch.Tensor, where: torch.Tensor, proprio: torch.Tensor,
                 fine: tuple[torch.Tensor, torch.Tensor] | None = None,
                 held: torch.Tensor | None = None, destination=None):  # fmt: skip
-        """`fine`, a fine place's (B, 2) x, y (fine_place.py) and (B,) where to use it,
-        replaces the place's x, y there; `held` (B,) bool, the rows whose jaws are closed,
+        """`fine`, a fine place's (B, 2) x, y (fine_place.py; (B, 3) with its grasp height)
+        and (B,) where to use it, replaces the place's x, y (and z) there; `held` (B,) bool, the rows whose jaws are closed,
         read the held place map (with one) and servo along `carry_waypoint` (with carry_z);
         on those, a `destination` that read a region puts the place at that region's."""
         with torch.autocast(where.device.type, enabled=False):  # millimetres matter here
@@ -265,8 +267,9 @@ class TargetPlace(nn.Module):
                 place = torch.where(to_region[:, None], destination.place.to(place), place)
             if fine is not None:
                 xy, use = fine
-                place = torch.cat([torch.where(use[:, None], xy.float(), place[:, :2]),
-                                   place[:, 2:]], 1)  # fmt: skip
+                k = xy.shape[1]
+                place = torch.cat([torch.where(use[:, None], xy.float(), place[:, :k]),
+                                   place[:, k:]], 1)  # fmt: skip
             tcp = self.tcp(proprio.to(place.device))
             d = place - tcp
             servo = d

@@ -23,6 +23,7 @@ token shares alone (what the place head's resolution allows).
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -37,14 +38,17 @@ from vlas_policy.model.vision import normalize_image, stacked_image
 HELD_SHARE = 0.05  # of the scenes: their frames score the head
 MIN_PIXELS = 2  # of the static view: an object showing fewer is no sample
 XY_UNIT_M = 0.01  # the x, y loss is smooth L1 in centimetres
+GRASP_HEIGHT_RECORD = "grasp_height.json"  # the height fit's record, beside the checkpoint
 
 
 def build_frames(scenes: int, robot: str, previews: int, max_steps: int, size: int,
                  seed: int = 0, progress: bool = True) -> dict:  # fmt: skip
     """`scenes` scenes' home frames plus `previews` frames each towards random objects:
     stacked images (N, size, size, 3), static label maps (N, H, W), scene index (N,) and per
-    scene every PIXEL_CLASSES object's x, y (S, C, 2; NaN: not in the scene)."""
+    scene every PIXEL_CLASSES object's x, y (S, C, 2; NaN: not in the scene) and the height
+    the scripted expert grasps it at (S, C; its centre plus expert.GRASP_OFFSET)."""
     from sim_bridge.cell import SimCell
+    from sim_bridge.expert import GRASP_OFFSET
     from sim_bridge.scene import PIXEL_CLASSES
     from sim_bridge.tasks import FAMILIES, TaskSamplingError
 
@@ -53,7 +57,7 @@ def build_frames(scenes: int, robot: str, previews: int, max_steps: int, size: i
     from vlas_policy.train.relabel import expert_chunk
 
     rng = np.random.default_rng([seed, 53])
-    out: dict[str, list] = {"image": [], "labels": [], "scene": [], "xy": []}
+    out: dict[str, list] = {"image": [], "labels": [], "scene": [], "xy": [], "grasp_z": []}
     with quiet_native_output():
         cell = SimCell(robot, camera_size=(size, size))
     try:
@@ -74,13 +78,17 @@ def build_frames(scenes: int, robot: str, previews: int, max_steps: int, size: i
                 continue
             names = cell.scene.object_names()
             xy = np.full((len(PIXEL_CLASSES), 2), np.nan, np.float32)
+            grasp_z = np.full(len(PIXEL_CLASSES), np.nan, np.float32)
             for n in names:
-                xy[PIXEL_CLASSES.index(n)] = cell.scene.pose(n).pos[:2]
+                pos = cell.scene.pose(n).pos
+                xy[PIXEL_CLASSES.index(n)] = pos[:2]
+                grasp_z[PIXEL_CLASSES.index(n)] = pos[2] + GRASP_OFFSET[cell.scene.objects[n].kind]
             grab()
             for _ in range(previews):
                 expert_chunk(cell, str(rng.choice(names)), int(rng.integers(1, max_steps + 1)))
                 grab()
             out["xy"].append(xy)
+            out["grasp_z"].append(grasp_z)
     finally:
         cell.close()
     return {k: np.stack(v) for k, v in out.items()}
@@ -146,25 +154,17 @@ def train_fine_place(args) -> dict:
         raise SystemExit(f"{args.src} has no place head to refine (place_weight)")
     fresh = model.enable_fine_place(*jaws_reading(model.cfg, proc.stats)[:2])
     fine, vcfg = model.pointer.fine, model.cfg.vision
-    half, size = vcfg.image_size // 2, vcfg.image_size
+    size = vcfg.image_size
     with np.load(args.data) as f:
         d = {k: f[k] for k in f.files}
     if d["image"].shape[1] != size:
         raise SystemExit(f"{args.data}: frames of {d['image'].shape[1]} px, the model takes {size}")
-    n_cls = int(d["xy"].shape[1])
-    counts = np.stack([np.bincount(lab.ravel(), minlength=n_cls) for lab in d["labels"]])
-    frame, cls = np.nonzero(counts >= MIN_PIXELS)
-    keep = np.isfinite(d["xy"][d["scene"][frame], cls]).all(1)  # the tray has no x, y here
-    frame, cls = frame[keep], cls[keep]
-    scene = d["scene"][frame]
-    held = np.random.default_rng([args.seed, 5]).random(int(scene.max()) + 1) < HELD_SHARE
-    is_held = held[scene]
+    frame, cls, scene, is_held = object_views(d, args.seed)
     xy = torch.from_numpy(d["xy"][scene, cls])
     home = np.r_[True, d["scene"][1:] != d["scene"][:-1]][frame]  # the first frame of a scene
 
     def sample_masks(idx):
-        return torch.from_numpy(static_masks(d["labels"][frame[idx]], half, size)[
-            np.arange(len(idx)), cls[idx]])  # fmt: skip
+        return view_masks(d, frame, cls, idx, vcfg)
 
     if fresh:
         fit = np.flatnonzero(home & ~is_held)
@@ -179,18 +179,7 @@ def train_fine_place(args) -> dict:
     trained = [p for p in fine.parameters() if p.requires_grad]
 
     def batch(idx, rng):
-        """Pixels, the noisy pointer attention, the pointed content, the target heatmap."""
-        pixels = torch.stack([normalize_image(d["image"][frame[i]]) for i in idx])
-        mask = sample_masks(idx)
-        shares = token_shares(mask, vcfg.token_side, vcfg.n_tokens)
-        mix = torch.from_numpy(rng.uniform(0, args.attn_noise, (len(idx), 1))).float()
-        noise = torch.from_numpy(rng.normal(0, 2, shares.shape)).float().softmax(-1)
-        attn = (1 - mix) * shares + mix * noise
-        with torch.no_grad():
-            tokens = model._modal_tokens(pixels, None)[0]
-            content = (attn[..., None] * tokens).sum(1)
-        target = mask.flatten(1) / mask.flatten(1).sum(1, keepdim=True)
-        return pixels, attn, content, target, shares
+        return pointed_views(model, d, frame, cls, idx, rng, args.attn_noise)
 
     opt = torch.optim.AdamW(trained, lr=args.lr, weight_decay=0.0)
     out = run_dir(args, FINE_PLACE_CONFIG)
@@ -235,6 +224,86 @@ def train_fine_place(args) -> dict:
                       evaluate, args.eval_every, args.ckpt_every, (FINE_PLACE_LOSS, "fine place"), sizes)  # fmt: skip
 
 
+def object_views(d: dict, seed: int):
+    """The frames' object views a head learns from: (frame, class) pairs whose object shows
+    in MIN_PIXELS or more static pixels and has an x, y, their scenes, and whether the scene
+    is held out (HELD_SHARE of them, drawn from `seed`)."""
+    n_cls = int(d["xy"].shape[1])
+    counts = np.stack([np.bincount(lab.ravel(), minlength=n_cls) for lab in d["labels"]])
+    frame, cls = np.nonzero(counts >= MIN_PIXELS)
+    keep = np.isfinite(d["xy"][d["scene"][frame], cls]).all(1)  # the tray has no x, y here
+    frame, cls = frame[keep], cls[keep]
+    scene = d["scene"][frame]
+    held = np.random.default_rng([seed, 5]).random(int(scene.max()) + 1) < HELD_SHARE
+    return frame, cls, scene, held[scene]
+
+
+def view_masks(d: dict, frame, cls, idx, vcfg) -> torch.Tensor:
+    """(B, half, width) the static pixels the views `idx` of `object_views` cover."""
+    half, size = vcfg.image_size // 2, vcfg.image_size
+    masks = static_masks(d["labels"][frame[idx]], half, size)
+    return torch.from_numpy(masks[np.arange(len(idx)), cls[idx]])
+
+
+def pointed_views(model, d: dict, frame, cls, idx, rng, attn_noise: float):
+    """For the views `idx`: pixels, the pointer's attention on the object (its true token
+    shares mixed with up to `attn_noise` of random attention, as a trained pointer's is
+    blurred), the content the tower's tokens give under it, the target heatmap, the shares."""
+    vcfg = model.cfg.vision
+    pixels = torch.stack([normalize_image(d["image"][frame[i]]) for i in idx])
+    mask = view_masks(d, frame, cls, idx, vcfg)
+    shares = token_shares(mask, vcfg.token_side, vcfg.n_tokens)
+    mix = torch.from_numpy(rng.uniform(0, attn_noise, (len(idx), 1))).float()
+    noise = torch.from_numpy(rng.normal(0, 2, shares.shape)).float().softmax(-1)
+    attn = (1 - mix) * shares + mix * noise
+    with torch.no_grad():
+        tokens = model._modal_tokens(pixels, None)[0]
+        content = (attn[..., None] * tokens).sum(1)
+    target = mask.flatten(1) / mask.flatten(1).sum(1, keepdim=True)
+    return pixels, attn, content, target, shares
+
+
+def fit_grasp_height(args) -> dict:
+    """Add the grasp height to a checkpoint's fine place (FinePlace.add_height), fitted by
+    ridge least squares on the pointed content of the frames' object views, into --out."""
+    from vlas_policy.model.checkpoint import FILES, copy_documents, load_checkpoint, save_checkpoint
+
+    torch.set_num_threads(args.threads)
+    model, proc = load_checkpoint(args.src)
+    if not model.cfg.fine_place:
+        raise SystemExit(f"{args.src} has no fine place (train it first: fine_place train)")
+    with np.load(args.data) as f:
+        d = {k: f[k] for k in f.files}
+    if "grasp_z" not in d:
+        raise SystemExit(f"{args.data} has no grasp heights: build it again")
+    frame, cls, scene, is_held = object_views(d, args.seed)
+    z = torch.from_numpy(d["grasp_z"][scene, cls])
+    rng = np.random.default_rng([args.seed, 11])
+    fit = np.flatnonzero(~is_held)
+    fit = np.sort(rng.choice(fit, min(args.rows, len(fit)), replace=False))
+    held = np.flatnonzero(is_held)
+
+    def contents(idx):
+        return torch.cat([pointed_views(model, d, frame, cls, idx[i : i + 256], rng,
+                                        args.attn_noise)[2] for i in range(0, len(idx), 256)])  # fmt: skip
+
+    model.enable_grasp_height()
+    height = model.pointer.fine
+    fit_err = height.calibrate_height(contents(fit), z[fit], args.ridge)
+    with torch.no_grad():
+        err = (height.grasp_z(contents(held))[:, 0] - z[held]).abs()
+    record = {"fit_rows": len(fit), "held_out_rows": len(held), "fit_err": fit_err,
+              "val_err": float(err.mean()), "val_within_1cm": float((err < 0.01).float().mean()),
+              "val_err_constant": float((z[held] - z[fit].mean()).abs().mean()),
+              "args": {k: str(v) for k, v in vars(args).items()}}  # fmt: skip
+    out = save_checkpoint(args.out, model, proc)
+    copy_documents(args.src, out, [p.name for p in Path(args.src).iterdir()
+                                   if p.is_file() and p.name not in FILES])  # fmt: skip
+    (out / GRASP_HEIGHT_RECORD).write_text(json.dumps(record, indent=1) + "\n")
+    print(json.dumps(record))
+    return record
+
+
 def tokens_to_pixels(where: torch.Tensor, vcfg) -> torch.Tensor:
     """(B, 2) a token cell in the pointer's [-1, 1] units -> the pixel it centres on in the
     fine place's [-1, 1] units (static half: rows half the image, columns all of it)."""
@@ -273,6 +342,15 @@ def main(argv=None) -> int:
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--eval-every", type=int, default=500)
     t.add_argument("--ckpt-every", type=int, default=250)
+    h = sub.add_parser("height", help="fit the fine place's grasp height on the frames")
+    h.add_argument("--from", dest="src", required=True, help="VLAS checkpoint with a fine place")
+    h.add_argument("--data", type=Path, required=True)
+    h.add_argument("--out", required=True)
+    h.add_argument("--rows", type=int, default=20000, help="object views fitted, at most")
+    h.add_argument("--ridge", type=float, default=1e-2, help="shrinkage, per row")
+    h.add_argument("--attn-noise", type=float, default=0.3, help="as for train")
+    h.add_argument("--seed", type=int, default=0)
+    h.add_argument("--threads", type=int, default=2)
     a = ap.parse_args(argv)
     if a.cmd == "build":
         from vlas_policy.train.relabel import save
@@ -280,6 +358,8 @@ def main(argv=None) -> int:
         frames = build_frames(a.scenes, a.robot, a.previews, a.max_steps, a.image_size, a.seed)
         save(frames, a.out)
         print(f"fine place: {len(frames['image'])} frames of {len(frames['xy'])} scenes -> {a.out}")
+    elif a.cmd == "height":
+        fit_grasp_height(a)
     else:
         train_fine_place(a)
     return 0
