@@ -44,6 +44,8 @@ def main(argv=None) -> int:
     ap.add_argument("--vlas", required=True)
     ap.add_argument("--family", default="lift")
     ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--first-episode", type=int, default=0,
+                    help="as eval_policy.py's: 1000 on for episodes the benchmark never sees")  # fmt: skip
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--oracle-pointer", action="store_true", help="the true target instead")
     ap.add_argument("--oracle-place", action="store_true",
@@ -85,7 +87,7 @@ def main(argv=None) -> int:
     if a.oracle_grasp_z:
         oracle_grasp_z(policy, cell, target)
     try:
-        for i in range(a.episodes):
+        for i in range(a.first_episode, a.first_episode + a.episodes):
             spec = make_spec(cell, a.family, i, "held_out", None)
             if spec is None:
                 continue
