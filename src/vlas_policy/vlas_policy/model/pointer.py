@@ -254,9 +254,10 @@ class TargetPlace(nn.Module):
                 fine: tuple[torch.Tensor, torch.Tensor] | None = None,
                 held: torch.Tensor | None = None, destination=None):  # fmt: skip
         """`fine`, a fine place's (B, 2) x, y (fine_place.py; (B, 3) with its grasp height)
-        and (B,) where to use it, replaces the place's x, y (and z) there; `held` (B,) bool, the rows whose jaws are closed,
-        read the held place map (with one) and servo along `carry_waypoint` (with carry_z);
-        on those, a `destination` that read a region puts the place at that region's."""
+        and (B,) where to use it, replaces the place's x, y (and z) there; `held` (B,) bool,
+        the rows whose jaws are closed, read the held place map (with one) and servo along
+        `carry_waypoint` (with carry_z); on those, a `destination` that read a region puts
+        the place at that region's."""
         with torch.autocast(where.device.type, enabled=False):  # millimetres matter here
             place = self.calib(poly(where.float())) + self.correct(content.float())
             if held is not None and self.held_calib is not None:

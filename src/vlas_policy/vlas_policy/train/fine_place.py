@@ -3,6 +3,8 @@
     python -m vlas_policy.train.fine_place build --out data/fine_place.npz --scenes 4000
     python -m vlas_policy.train.fine_place train --from src/vlas_policy/checkpoints/default \\
         --data data/fine_place.npz --out runs/fine_place --steps 3000
+    python -m vlas_policy.train.fine_place height --from runs/fine_place \
+        --data data/fine_place.npz --out runs/grasp_height
 
 `build` renders scenes the generator could draw (training seeds, every family's scene
 sampling): per scene its home frame and frames on the way to random objects (the expert's
@@ -17,7 +19,9 @@ centroid of what shows is not its centre). The cubic map from pixel to table is 
 first, by least squares on the objects' pixel centroids in the home frames (where the arm
 hides none), and kept. The scenes of a fixed share of the frames are held
 out for the x, y error, which is printed beside the error of the same map read from the
-token shares alone (what the place head's resolution allows).
+token shares alone (what the place head's resolution allows). `height` adds the grasp height
+(FinePlace.add_height) to a checkpoint with a fine place: a ridge fit of the expert's grasp
+height of each object view on the content pointed at it, scored on the held-out scenes.
 """
 
 from __future__ import annotations
@@ -288,10 +292,10 @@ def fit_grasp_height(args) -> dict:
                                         args.attn_noise)[2] for i in range(0, len(idx), 256)])  # fmt: skip
 
     model.enable_grasp_height()
-    height = model.pointer.fine
-    fit_err = height.calibrate_height(contents(fit), z[fit], args.ridge)
+    fine = model.pointer.fine
+    fit_err = fine.calibrate_height(contents(fit), z[fit], args.ridge)
     with torch.no_grad():
-        err = (height.grasp_z(contents(held))[:, 0] - z[held]).abs()
+        err = (fine.grasp_z(contents(held))[:, 0] - z[held]).abs()
     record = {"fit_rows": len(fit), "held_out_rows": len(held), "fit_err": fit_err,
               "val_err": float(err.mean()), "val_within_1cm": float((err < 0.01).float().mean()),
               "val_err_constant": float((z[held] - z[fit].mean()).abs().mean()),
