@@ -20,6 +20,7 @@ def report(tmp_path, monkeypatch):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     monkeypatch.setattr(mod, "OUT", tmp_path / "out")
+    monkeypatch.setattr(mod, "IMG", tmp_path / "img")  # the plots it copies stay out of docs/
     return mod
 
 
