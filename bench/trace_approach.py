@@ -204,30 +204,25 @@ def oracle_place(policy, cell, target: dict, noise_m: float = 0.0) -> None:
 
 def oracle_grasp_z(policy, cell, target: dict) -> None:
     """Make `policy`'s place, on the rows whose jaws are open, sit at the height the scripted
-    expert grasps `target["obj"]` at; the offset, its embedding and the servo follow."""
+    expert grasps `target["obj"]` at: given to the place head as the fine place's z
+    (TargetPlace.forward's `fine` of three columns)."""
     import torch
     from sim_bridge.expert import GRASP_OFFSET
-    from vlas_description.ee_action import POS_SCALE_M
-    from vlas_policy.model.pointer import FAR_M, PlaceReading
 
-    place_head, fine_head = policy.model.pointer.place, policy.model.pointer.fine
-    if place_head is None or fine_head is None:
+    place = policy.model.pointer.place
+    if place is None or policy.model.pointer.fine is None:
         raise SystemExit("--oracle-grasp-z: this checkpoint has no place head and fine place")
-    inner = place_head.forward
+    inner = place.forward
 
-    def forward(content, where, proprio, *args, **kwargs):
-        _, r = inner(content, where, proprio, *args, **kwargs)
-        obj = target["obj"]
-        z = cell.scene.pose(obj).pos[2] + GRASP_OFFSET[cell.scene.objects[obj].kind]
-        use = fine_head.jaws_open(proprio)[:, None]
-        place = torch.where(use, torch.cat([r.place[:, :2], torch.full_like(r.place[:, 2:], z)],
-                                           1), r.place)  # fmt: skip
-        d = place - place_head.tcp(proprio.to(place.device))
-        servo = torch.where(use, d / POS_SCALE_M, r.servo)
-        feat = torch.cat([(d / POS_SCALE_M).clamp(-1, 1), (d / FAR_M).clamp(-3, 3)], -1)
-        return place_head.embed(feat.to(content.dtype)), PlaceReading(place, d / POS_SCALE_M, servo)
+    def forward(content, where, proprio, fine=None, *args, **kwargs):
+        if fine is not None:
+            xy, use = fine
+            obj = target["obj"]
+            z = cell.scene.pose(obj).pos[2] + GRASP_OFFSET[cell.scene.objects[obj].kind]
+            fine = torch.cat([xy[:, :2], torch.full_like(xy[:, :1], float(z))], 1), use
+        return inner(content, where, proprio, fine, *args, **kwargs)
 
-    place_head.forward = forward
+    place.forward = forward
 
 
 if __name__ == "__main__":
