@@ -23,7 +23,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from vlas_policy.model.pointer import POLY_POWERS, poly, unit_coords
+from vlas_policy.model.pointer import POLY_POWERS, poly, ridge_fit, unit_coords
 
 PRIOR_FLOOR = 1e-4  # the pointer's attention as a log prior, floored: a token it missed
 # The reading's window around the heatmap's peak, in pixels of the static half (whose rows
@@ -93,13 +93,8 @@ class FinePlace(nn.Module):
     def calibrate_height(self, content: torch.Tensor, z: torch.Tensor, ridge: float = 1e-2):
         """Ridge least squares of the grasp height on (N, width) contents and their (N,)
         grasp heights (m); returns the fit's mean absolute error (m)."""
-        x = torch.cat([content.double(), torch.ones(len(content), 1, dtype=torch.float64)], 1)
-        reg = ridge * len(x) * torch.eye(x.shape[1], dtype=x.dtype)
-        reg[-1, -1] = 0.0  # the intercept is not shrunk
-        w = torch.linalg.solve(x.T @ x + reg, x.T @ z.double()[:, None])
-        self.height.weight.copy_(w[:-1].T.float())
-        self.height.bias.copy_(w[-1].float())
-        return float((x @ w - z.double()[:, None]).abs().mean())
+        fit = ridge_fit(self.height, content, z[:, None], ridge)
+        return float((fit - z.double()[:, None]).abs().mean())
 
     def jaws_open(self, proprio: torch.Tensor) -> torch.Tensor:
         """(B,) bool: whether the (B, P) normalized proprio has the jaws open."""

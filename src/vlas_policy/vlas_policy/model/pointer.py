@@ -225,14 +225,8 @@ class TargetPlace(nn.Module):
                        ridge: float = 1e-2) -> float:  # fmt: skip
         """Ridge least squares of the held place map on (N, width) contents, (N, 2) cells and
         their (N, 3) release points (m); returns the fit's mean distance error (m)."""
-        x = self.held_features(content, where).double()
-        x = torch.cat([x, torch.ones(len(x), 1, dtype=x.dtype)], 1)
-        reg = ridge * len(x) * torch.eye(x.shape[1], dtype=x.dtype)
-        reg[-1, -1] = 0.0  # the intercept is not shrunk
-        w = torch.linalg.solve(x.T @ x + reg, x.T @ place.double())
-        self.held_calib.weight.copy_(w[:-1].T.float())
-        self.held_calib.bias.copy_(w[-1].float())
-        return float((x @ w - place.double()).norm(dim=1).mean())
+        fit = ridge_fit(self.held_calib, self.held_features(content, where), place, ridge)
+        return float((fit - place.double()).norm(dim=1).mean())
 
     def tcp(self, proprio: torch.Tensor) -> torch.Tensor:
         """(B, 3) the TCP position (m) in the normalized proprio."""
@@ -286,6 +280,19 @@ class TargetPlace(nn.Module):
         axis (action units), (V,) the action ids' values -> (N, V) logit prior."""
         gate = F.softplus(self.gate(hidden).float())
         return -gate * (values[None] - left.clamp(-1, 1)[:, None]) ** 2
+
+
+@torch.no_grad()
+def ridge_fit(layer: nn.Linear, x: torch.Tensor, y: torch.Tensor, ridge: float) -> torch.Tensor:
+    """Set `layer` to the ridge least squares of (N, out) `y` on (N, in) `x`, `ridge` per row
+    (the intercept not shrunk); returns the fit's (N, out) values, float64."""
+    x = torch.cat([x.double(), torch.ones(len(x), 1, dtype=torch.float64)], 1)
+    reg = ridge * len(x) * torch.eye(x.shape[1], dtype=x.dtype)
+    reg[-1, -1] = 0.0
+    w = torch.linalg.solve(x.T @ x + reg, x.T @ y.double())
+    layer.weight.copy_(w[:-1].T.float())
+    layer.bias.copy_(w[-1].float())
+    return x @ w
 
 
 POLY_POWERS = [(i, j) for i in range(4) for j in range(4 - i) if i + j > 0]  # cubic, no constant
