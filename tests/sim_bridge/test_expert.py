@@ -29,6 +29,27 @@ def test_expert_solves_seeded_episodes(cell, family):
         assert result.success, (cell.robot.name, family, seed, task.instructions, result)
 
 
+def test_a_seeded_episode_runs_the_same_whatever_ran_before_it(cell):
+    """The module's cell has run other episodes; a fresh cell has not. Bullet keeps state
+    across removed bodies, so without a fresh physics world per scene the two drift apart."""
+
+    def final(c):
+        c.reset(1002, family="place_region")
+        steps = run_expert_episode(c).steps
+        return steps, [c.scene.pose(n).pos for n in sorted(c.scene.objects)]
+
+    cell.reset(1003, family="stack")
+    run_expert_episode(cell)
+    fresh = SimCell(cell.robot.name)
+    try:
+        first = final(fresh)
+    finally:
+        fresh.close()
+    after = final(cell)
+    assert after[0] == first[0]
+    np.testing.assert_array_equal(np.array(after[1]), np.array(first[1]))
+
+
 def test_one_action_moves_the_tcp_by_the_ee_action_scale(cell):
     cell.reset(3)
     before = cell.world.tcp_pose().pos

@@ -97,12 +97,9 @@ class Scene:
 
     # --- reset --------------------------------------------------------------------------
     def reset(self, seed: int) -> None:
-        """Remove the old objects and spawn a new random scene; the robot is not touched."""
-        c = self.world.client
-        for obj in self.objects.values():
-            p.removeBody(obj.body_id, physicsClientId=c)
-        if self.tray_id is not None:
-            p.removeBody(self.tray_id, physicsClientId=c)
+        """A new random scene in a fresh physics world (World.rebuild: the robot back home),
+        so that a seed's scene behaves the same whatever ran before it."""
+        self.world.rebuild()
         self.objects = {}
         self.seed = int(seed)
         rng = np.random.default_rng(self.seed)

@@ -92,15 +92,25 @@ class World:
         self.camera_size = (int(camera_size[0]), int(camera_size[1]))  # (width, height)
         self.client = p.connect(p.GUI if gui else p.DIRECT)
         self._renderer = p.ER_BULLET_HARDWARE_OPENGL if gui else p.ER_TINY_RENDERER
-        p.setGravity(0, 0, -9.81, physicsClientId=self.client)
-        p.setTimeStep(1.0 / self.physics_hz, physicsClientId=self.client)
         self._steps = 0
-        self._build_table()
-        self._load_robot()
+        self._urdf = light_visual_urdf(self.robot.urdf_path)  # once: it writes a file
         self._static_view = p.computeViewMatrix(STATIC_EYE, STATIC_TARGET, (0, 0, 1))
-        self.reset_robot()
+        self.rebuild()
 
     # --- construction -------------------------------------------------------------------
+    def rebuild(self) -> None:
+        """A fresh physics world: the table and the robot (at home) loaded anew, nothing
+        else. Bullet keeps state across bodies removed and added (contact caches, body
+        order), so the same scene run after others drifted from the same scene run first
+        (2e-5 m after two episodes, enough to flip an outcome); from here it does not."""
+        c = self.client
+        p.resetSimulation(physicsClientId=c)
+        p.setGravity(0, 0, -9.81, physicsClientId=c)
+        p.setTimeStep(1.0 / self.physics_hz, physicsClientId=c)
+        self._build_table()
+        self._load_robot()
+        self.reset_robot()
+
     def _build_table(self) -> None:
         c = self.client
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=TABLE_HALF_EXTENTS, physicsClientId=c)
@@ -118,7 +128,7 @@ class World:
         c = self.client
         with _quiet_stdout():  # pybullet prints a warning per frame link without inertia
             self.robot_id = p.loadURDF(
-                str(light_visual_urdf(self.robot.urdf_path)),
+                str(self._urdf),
                 useFixedBase=True,
                 flags=p.URDF_USE_INERTIA_FROM_FILE,
                 physicsClientId=c,
