@@ -42,6 +42,9 @@ def main(argv=None) -> int:
     ap.add_argument("--carry-height", type=float, default=None, metavar="Z",
                     help="set the VLAS held rows' carry height to Z m (VLASConfig.carry_height; "
                          "0: servo straight at the release point)")  # fmt: skip
+    ap.add_argument("--approach-height", type=float, default=None, metavar="Z",
+                    help="set the VLAS open jaws' approach height to Z m "
+                         "(VLASConfig.approach_height; 0: servo straight at the grasp)")  # fmt: skip
     ap.add_argument("--families", nargs="*", default=[*CALVIN_FAMILIES, *PERSONAL_FAMILIES])
     ap.add_argument(
         "--conditions",
@@ -50,6 +53,9 @@ def main(argv=None) -> int:
         help="default: all that apply but the ASR cascade (vla_asr_rag)",
     )
     ap.add_argument("--phrasings", choices=("held_out", "train"), default="held_out")
+    ap.add_argument("--needed-knowledge", action="store_true",
+                    help="give only the facts the task relies on (evaluation.needed_knowledge), "
+                         "not the speaker's whole profile")  # fmt: skip
     ap.add_argument("--stop-patience", type=int, default=None, help="default: policy_node's")
     ap.add_argument("--cap-factor", type=float, default=1.5, help="step cap / expert steps")
     ap.add_argument("--threads", type=int, default=1)
@@ -70,7 +76,9 @@ def main(argv=None) -> int:
     policies = {"vlas": VLASPolicy.from_checkpoint(a.vlas, r=a.chunk_size)}
     vlas = policies["vlas"].model
     for flag, value, setting in (("--servo-gate", a.servo_gate, vlas.set_servo_gate_bias),
-                                 ("--carry-height", a.carry_height, vlas.set_carry_height)):  # fmt: skip
+                                 ("--carry-height", a.carry_height, vlas.set_carry_height),
+                                 ("--approach-height", a.approach_height,
+                                  vlas.set_approach_height)):  # fmt: skip
         try:
             if value is not None:
                 setting(value)
@@ -101,6 +109,8 @@ def main(argv=None) -> int:
         if spec is None:
             skipped[family] = skipped.get(family, 0) + 1
             continue
+        if a.needed_knowledge:
+            spec.knowledge = ev.needed_knowledge(spec)
         for c in conds:
             results.append(ev.run_episode(cell, policies[c.policy], spec, c, a.stop_patience))
     summary = ev.summarize(results)
@@ -108,7 +118,9 @@ def main(argv=None) -> int:
         "vlas": a.vlas, "vla": a.vla, "episodes_per_family": a.episodes,
         "first_episode": a.first_episode, "chunk_size": policies["vlas"].r,
         "servo_gate": a.servo_gate, "carry_height": vlas.cfg.carry_height,
+        "approach_height": vlas.cfg.approach_height,
         "phrasings": a.phrasings, "voices": "held_out", "stop_patience": a.stop_patience,
+        "needed_knowledge": a.needed_knowledge,
         "cap_factor": a.cap_factor,
         "skipped_expert_failed": skipped, "wall_s": round(time.monotonic() - t0, 1),
         "summary": summary, "averages": ev.averages(summary),

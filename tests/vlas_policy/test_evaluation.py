@@ -39,3 +39,30 @@ def test_every_episode_of_a_group_has_another_held_out_person():
         assert all(v.split == "held_out" for v in voices)
         assert all(distinct(a, b) for i, a in enumerate(voices) for b in voices[i + 1 :])
     assert ev.episode_voice("lift", 3) == ev.episode_voice("lift", 3)
+
+
+def test_needed_knowledge_keeps_only_the_facts_the_task_relies_on():
+    from sim_bridge.tasks import Stage, Task
+
+    profile = {
+        "ownership": [{"object": "pink cup", "alias": "mug"}, {"object": "red block", "alias": ""}],
+        "preferences": [{"key": "color", "value": "green"}, {"key": "place", "value": "left"}],
+        "notes": ["i am left handed"],
+    }
+    knowledge = {"owns": {"cup": "pink cup", "block": "red block"}, "prefers_region": "left"}
+
+    def spec(family, stage, needs):
+        task = Task(family, (stage,), knowledge, needs)
+        voice = ev.episode_voice(family, 0)
+        return ev.EpisodeSpec(
+            family, 0, 1, task, voice, [stage.instruction], "", 10, profile=profile
+        )
+
+    put = Stage("place_region", "blue block", "left", "put the blue block where i like")
+    assert ev.needed_knowledge(spec("preference", put, ("prefers_region",))) == (
+        "i like things put on the left."
+    )
+    mine = Stage("place_region", "pink cup", "left", "put my mug where i like")
+    both = ev.needed_knowledge(spec("compound", mine, ("owns", "prefers_region")))
+    assert "pink cup" in both and "red block" in both and "left." in both
+    assert "green" not in both and "handed" not in both

@@ -143,6 +143,19 @@ def make_spec(
     )  # fmt: skip
 
 
+def needed_knowledge(spec: EpisodeSpec) -> str:
+    """The episode's knowledge text with only the facts its task relies on (Task.needs: the
+    owned objects, the place preference), an ablation of the rest of the speaker's profile
+    (objects the task does not use, a favorite color)."""
+    needs, prof = spec.task.needs, spec.profile
+    return render_knowledge({
+        "ownership": prof["ownership"] if "owns" in needs else [],
+        "preferences": [p for p in prof["preferences"]
+                        if p["key"] == "place" and "prefers_region" in needs],
+        "notes": [],
+    })  # fmt: skip
+
+
 @functools.cache
 def speakers() -> tuple[Voice, ...]:
     """The benchmarks' speakers: SPEAKERS pairwise `distinct` held-out voices, people who
