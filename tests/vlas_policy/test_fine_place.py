@@ -112,32 +112,6 @@ def test_held_rows_servo_up_across_then_down_onto_the_release_point():
     torch.testing.assert_close(place(content, where, proprio, None, held)[1].servo, reading.offset)
 
 
-def test_open_jaws_servo_across_at_the_approach_height_then_down_onto_the_grasp():
-    from vlas_policy.model.pointer import OVER_XY_M
-
-    place = TargetPlace(width=8, tcp_at=0, tcp_mean=[0.0] * 3, tcp_std=[1.0] * 3, servo=True)
-    head = FinePlace(width=8, image_size=64, token_side=8, grip_at=3, open_above=0.2)
-    grasp = torch.tensor([0.5, 0.2, 0.03])  # the fine place's x, y and grasp height
-    tcp = torch.tensor([
-        [0.3, -0.1, 0.30],  # from home, high: across at the approach height
-        [0.3, -0.1, 0.05],  # a missed grasp, far and low: straight up first
-        [0.5 + OVER_XY_M / 2, 0.2, 0.16],  # over the object: down onto the grasp
-        [0.3, -0.1, 0.30],  # as the first, but the jaws closed: straight at the place
-    ])  # fmt: skip
-    proprio = torch.cat([tcp, torch.tensor([[0.5]] * 3 + [[-1.0]])], 1)
-    content, where = torch.zeros(4, 8), torch.zeros(4, 2)
-    fine = (grasp.expand(4, 3), head.jaws_open(proprio))
-    place.approach_z = 0.16
-    _, reading = place(content, where, proprio, fine)
-    way = torch.tensor([[0.5, 0.2, 0.16], [0.3, -0.1, 0.16], [0.5, 0.2, 0.03]])
-    torch.testing.assert_close(reading.place[:3], grasp.expand(3, 3))
-    torch.testing.assert_close(reading.servo[:3], (way - tcp[:3]) / 0.02)
-    torch.testing.assert_close(reading.servo[3], reading.offset[3])  # closed: unchanged
-    torch.testing.assert_close(reading.offset[:3], (grasp - tcp[:3]) / 0.02)  # the embedding's
-    place.approach_z = 0.0
-    torch.testing.assert_close(place(content, where, proprio, fine)[1].servo, reading.offset)
-
-
 def test_held_place_map_is_fitted_to_release_points_and_read_on_held_rows_only():
     place = TargetPlace(width=8, tcp_at=0, tcp_mean=[0.0] * 3, tcp_std=[1.0] * 3)
     place.add_held_place(8)

@@ -614,18 +614,12 @@ def test_a_held_object_is_servoed_up_before_it_goes_across(tok, tmp_path):
     carried = chunk()  # up to the carry height first, in place
     np.testing.assert_allclose(carried[:, 2], [1, 0.5, 0, 0, 0], atol=0.02)
     np.testing.assert_allclose(carried[:, :2], 0, atol=0.02)
-    assert model.set_approach_height(0.3) == 0.0
-    np.testing.assert_array_equal(chunk(), carried)  # the open jaws' approach: not these
     save_checkpoint(tmp_path / "ck", model, proc)
     again, _ = load_checkpoint(tmp_path / "ck")
     assert again.cfg.carry_height == 0.03 and again.pointer.place.carry_z == 0.03
-    assert again.cfg.approach_height == 0.3 and again.pointer.place.approach_z == 0.3
-    for setting, name in ((model.set_carry_height, "carry_height"),
-                          (model.set_approach_height, "approach_height")):  # fmt: skip
-        with pytest.raises(ValueError, match=name):
-            setting(-0.1)
-    # a refused height leaves the one it had
-    assert model.cfg.carry_height == 0.03 and model.cfg.approach_height == 0.3
+    with pytest.raises(ValueError, match="carry_height"):
+        model.set_carry_height(-0.1)
+    assert model.cfg.carry_height == 0.03  # a refused height leaves the one it had
 
 
 def test_set_servo_gate_rewrites_the_checkpoint_and_keeps_the_trained_bias(tok, tmp_path):
@@ -642,8 +636,6 @@ def test_set_servo_gate_rewrites_the_checkpoint_and_keeps_the_trained_bias(tok, 
     assert json.loads((ck / RECORD).read_text()) == {"bias": 2.0, "trained_bias": SERVO_GATE_INIT}
     with pytest.raises(ValueError, match="held pointer"):  # a carry height needs one
         set_servo_gate(ck, 1.0, carry_height=0.16)
-    with pytest.raises(ValueError, match="fine place"):  # an approach height needs one
-        set_servo_gate(ck, 1.0, approach_height=0.16)
     assert float(load_checkpoint(ck)[0].pointer.place.gate.bias) == 2.0  # left as it was
     plain = save_checkpoint(tmp_path / "plain", *tiny_model(tok, seed=3))
     with pytest.raises(ValueError, match="no servo prior"):

@@ -201,12 +201,6 @@ class VLASConfig:
     # the servo steps up to it, across to over the release point, then down onto it. 0: the
     # servo steps straight at the release point. Set after training (train/servo_gate.py).
     carry_height: float = 0.0
-    # With the fine place and the servo prior: the TCP height (m, base_link) the open jaws
-    # approach the object at (TargetPlace.approach_z, pointer.carry_waypoint, as the expert's
-    # approach keeps its jaws above the others): while the jaws are open and the TCP is not
-    # over the place the servo steps up to it, across, then down onto the place. 0: straight
-    # at the place. Set after training (train/servo_gate.py).
-    approach_height: float = 0.0
     # The destination reading (model/destination.py): the regions a held object can be told
     # to go to, read from the instruction and the knowledge; while the jaws hold and a region
     # is read, the release point is that region's. Empty: none. Needs the held pointer.
@@ -259,10 +253,6 @@ class VLASConfig:
         _check(self.carry_height >= 0, "carry_height", self.carry_height, ">= 0 m")
         _check(not self.carry_height or (self.held_pointer and self.place_servo), "carry_height",
                self.carry_height, "needs the held pointer and the servo prior")  # fmt: skip
-        _check(self.approach_height >= 0, "approach_height", self.approach_height, ">= 0 m")
-        _check(not self.approach_height or (self.fine_place and self.place_servo),
-               "approach_height", self.approach_height,
-               "needs the fine place (its jaws reading) and the servo prior")  # fmt: skip
         _check(not self.destination_regions or self.held_pointer, "destination_regions",
                self.destination_regions, "needs the held pointer (held_pointer)")  # fmt: skip
         known = [*self.proprio_joints, "tcp"]

@@ -144,8 +144,6 @@ class VLASModel(nn.Module):
             self.enable_held_with_object()
         if cfg.carry_height:
             self.set_carry_height(cfg.carry_height)
-        if cfg.approach_height:
-            self.set_approach_height(cfg.approach_height)
         self.destination = None
         if cfg.destination_regions:
             self.enable_destination(cfg.destination_regions)
@@ -343,24 +341,14 @@ class VLASModel(nn.Module):
     def set_carry_height(self, height: float) -> float:
         """The held rows' carry height for the servo (VLASConfig.carry_height; 0: none);
         returns the height it had. ValueError without the held pointer and servo prior."""
-        return self._set_servo_height("carry_height", "carry_z", height)
-
-    def set_approach_height(self, height: float) -> float:
-        """The open jaws' approach height for the servo (VLASConfig.approach_height; 0: none);
-        returns the height it had. ValueError without the fine place and servo prior."""
-        return self._set_servo_height("approach_height", "approach_z", height)
-
-    def _set_servo_height(self, field: str, attr: str, height: float) -> float:
-        """Set config `field` and the place head's `attr` to `height`, validated by the config;
-        a refused height leaves the one it had."""
-        before = getattr(self.cfg, field)
-        setattr(self.cfg, field, float(height))
+        before = self.cfg.carry_height
+        self.cfg.carry_height = float(height)
         try:
             self.cfg.__post_init__()
         except ValueError:
-            setattr(self.cfg, field, before)
+            self.cfg.carry_height = before
             raise
-        setattr(self.pointer.place, attr, float(height))
+        self.pointer.place.carry_z = float(height)
         return before
 
     def _padded(self, seqs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:

@@ -144,10 +144,9 @@ class PlaceReading:
 
 
 def carry_waypoint(place: torch.Tensor, tcp: torch.Tensor, carry_z: float) -> torch.Tensor:
-    """(B, 3) where the TCP goes next on its way to `place`, a held object's release point (or
-    the open jaws' grasp): straight up to `carry_z` while far from it (xy), then across at
-    that height, then down onto it, as a carry clears the other objects (the expert's lift,
-    carry and lower; its approach keeps the open jaws as high until over the object). Below
+    """(B, 3) where a held object's TCP goes next on its way to the release point `place`:
+    straight up to `carry_z` while far from it (xy), then across at that height, then down
+    onto it, as a carry clears the other objects (the expert's lift, carry and lower). Below
     the carry height and within NEAR_XY_M it goes straight at it: the reading moves as the
     arm comes down (the view changes), and must not send a lowered object back up."""
     d_xy = (place[:, :2] - tcp[:, :2]).norm(dim=1)
@@ -187,7 +186,6 @@ class TargetPlace(nn.Module):
         super().__init__()
         self.gate = None
         self.carry_z = 0.0  # m: the held rows' carry height (0: servo straight at the place)
-        self.approach_z = 0.0  # m: the open jaws' approach height (0: straight at the place)
         self.held_calib: nn.Linear | None = None  # the held rows' place (add_held_place)
         if servo:
             self.add_gate(width)
@@ -250,8 +248,7 @@ class TargetPlace(nn.Module):
                 fine: tuple[torch.Tensor, torch.Tensor] | None = None,
                 held: torch.Tensor | None = None, destination=None):  # fmt: skip
         """`fine`, a fine place's (B, 2) x, y (fine_place.py; (B, 3) with its grasp height)
-        and (B,) where to use it (the jaws open), replaces the place's x, y (and z) there,
-        and those rows servo along `carry_waypoint` at approach_z (with one); `held` (B,) bool,
+        and (B,) where to use it, replaces the place's x, y (and z) there; `held` (B,) bool,
         the rows whose jaws are closed, read the held place map (with one) and servo along
         `carry_waypoint` (with carry_z); on those, a `destination` that read a region puts
         the place at that region's."""
@@ -271,12 +268,9 @@ class TargetPlace(nn.Module):
             tcp = self.tcp(proprio.to(place.device))
             d = place - tcp
             servo = d
-            if fine is not None and self.approach_z > 0:  # the jaws open: over it, then down
-                way = carry_waypoint(place, tcp, self.approach_z)
-                servo = torch.where(fine[1][:, None], way - tcp, d)
             if held is not None and self.carry_z > 0:  # the jaws closed: carry, then lower
                 way = carry_waypoint(place, tcp, self.carry_z)
-                servo = torch.where(held[:, None], way - tcp, servo)
+                servo = torch.where(held[:, None], way - tcp, d)
         feat = torch.cat([(d / POS_SCALE_M).clamp(-1, 1), (d / FAR_M).clamp(-3, 3)], -1)
         reading = PlaceReading(place, d / POS_SCALE_M, servo / POS_SCALE_M)
         return self.embed(feat.to(content.dtype)), reading

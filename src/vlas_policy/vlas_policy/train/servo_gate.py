@@ -1,8 +1,7 @@
 """Set a checkpoint's servo-prior gate bias: a calibration of the trained model, chosen by
 closed-loop success on validation episodes, not by a loss.
 
-    python -m vlas_policy.train.servo_gate --checkpoint DIR --bias 1.0 [--carry-height 0.16] \
-        [--approach-height 0.16]
+    python -m vlas_policy.train.servo_gate --checkpoint DIR --bias 1.0 [--carry-height 0.16]
 
 The gate (model/pointer.py, TargetPlace) scales how strongly the offset to the read place
 pulls the x, y, z action tokens: softplus(w . h + bias). Trained with the rest, its bias
@@ -11,9 +10,7 @@ bound), so the prior hardly acts; `bench/eval_policy.py --first-episode 1000 --s
 measures a value on episodes the benchmark never sees (src/vlas_policy/README.md,
 *Servo gate and stop patience*). `--carry-height` sets, for a held pointer, the height the
 servo carries a held object at (VLASConfig.carry_height; `--carry-height` of eval_policy.py
-measures it); `--approach-height`, for a fine place, the height the open jaws approach
-an object at (VLASConfig.approach_height). The checkpoint is rewritten in place, its
-earlier bias kept in
+measures it). The checkpoint is rewritten in place, its earlier bias kept in
 `servo_gate.json` beside it.
 """
 
@@ -29,26 +26,21 @@ from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
 RECORD = "servo_gate.json"
 
 
-def set_servo_gate(checkpoint: str | Path, bias: float, carry_height: float | None = None,
-                   approach_height: float | None = None):  # fmt: skip
-    """Rewrite `checkpoint` with the gate bias set to `bias` (and the carry and approach
-    heights, where given); returns the bias it had."""
+def set_servo_gate(checkpoint: str | Path, bias: float, carry_height: float | None = None):
+    """Rewrite `checkpoint` with the gate bias set to `bias` (and the carry height, if given);
+    returns the bias it had."""
     if not math.isfinite(bias):
         raise ValueError(f"bias={bias}: must be finite")
     model, proc = load_checkpoint(checkpoint)
     before = model.set_servo_gate_bias(bias)
     if carry_height is not None:
         model.set_carry_height(carry_height)
-    if approach_height is not None:
-        model.set_approach_height(approach_height)
     save_checkpoint(checkpoint, model, proc)
     record = Path(checkpoint) / RECORD
     trained = json.loads(record.read_text())["trained_bias"] if record.exists() else before
     out = {"bias": bias, "trained_bias": trained}
     if model.cfg.carry_height:
         out["carry_height"] = model.cfg.carry_height
-    if model.cfg.approach_height:
-        out["approach_height"] = model.cfg.approach_height
     record.write_text(json.dumps(out, indent=1) + "\n")
     return before
 
@@ -59,14 +51,10 @@ def main(argv=None) -> int:
     ap.add_argument("--bias", type=float, required=True)
     ap.add_argument("--carry-height", type=float, default=None, metavar="Z",
                     help="m: the held rows' carry height (held pointer; 0: none)")  # fmt: skip
-    ap.add_argument("--approach-height", type=float, default=None, metavar="Z",
-                    help="m: the open jaws' approach height (fine place; 0: none)")  # fmt: skip
     a = ap.parse_args(argv)
-    before = set_servo_gate(a.checkpoint, a.bias, a.carry_height, a.approach_height)
-    heights = "".join(f", {name} height {z} m" for name, z in
-                      (("carry", a.carry_height), ("approach", a.approach_height))
-                      if z is not None)  # fmt: skip
-    print(f"{a.checkpoint}: servo gate bias {before:.4f} -> {a.bias:.4f}{heights}")
+    before = set_servo_gate(a.checkpoint, a.bias, a.carry_height)
+    carry = "" if a.carry_height is None else f", carry height {a.carry_height} m"
+    print(f"{a.checkpoint}: servo gate bias {before:.4f} -> {a.bias:.4f}{carry}")
     return 0
 
 
