@@ -3,11 +3,13 @@
 
     python bench/report.py                      # everything (about an hour on 2 cores)
     python bench/report.py --episodes 5 --chains 10 --only eval chains
-    python bench/report.py --render-only        # rewrite the report from out/report/*
+    python bench/report.py --render-only        # rewrite the report from docs/report/*
 
 Each part runs as its own process (its own script, which can also be run alone) and leaves
-its JSON and PNGs in out/report/<part>/; the report takes every number from those files and
-copies the plots to docs/img/. A part that was not run is reported as such.
+its JSON, PNGs and log in out/report/<part>/; its run.json and result JSON are kept in
+docs/report/<part>/ (committed with the report, so any checkout can re-render it or re-run
+one part and keep the others), its plots and videos in docs/img/. The report takes every
+number from docs/report. A part that was not run is reported as such.
 
     eval     bench/eval_policy.py   customization and basic families, in-process sim
     open_loop bench/eval_open_loop.py   action error on stored demonstrations vs predicting 0
@@ -33,6 +35,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "out" / "report"
+RESULTS = ROOT / "docs" / "report"  # each part's run.json and result file, kept
 DOC = ROOT / "docs" / "BENCHMARKS.md"
 IMG = ROOT / "docs" / "img"
 DEFAULT_VLAS = "src/vlas_policy/checkpoints/default"
@@ -100,9 +103,20 @@ def run_parts(a) -> None:
             rc = subprocess.call(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
         took = round(time.monotonic() - t0, 1)
         run = {"cmd": cmd, "rc": rc, "wall_s": took, "weights": weights, "code": code,
-               "date": time.strftime("%Y-%m-%d", time.gmtime())}  # fmt: skip
+               "date": time.strftime("%Y-%m-%d", time.gmtime()), "machine": machine()}  # fmt: skip
         (OUT / part / "run.json").write_text(json.dumps(run))
+        keep(part)
         print(f"[report] {part}: exit {rc} after {took} s (log: {OUT / part / 'log.txt'})")
+
+
+def keep(part: str) -> None:
+    """A part's run.json and result file from out/report to RESULTS, replacing what an
+    earlier run of it left there."""
+    shutil.rmtree(RESULTS / part, ignore_errors=True)
+    (RESULTS / part).mkdir(parents=True)
+    for name in ("run.json", RESULT_FILES[part]):
+        if (OUT / part / name).exists():
+            shutil.copyfile(OUT / part / name, RESULTS / part / name)
 
 
 def import_eval(dirs: list[Path]) -> None:
@@ -135,12 +149,13 @@ def import_eval(dirs: list[Path]) -> None:
     newest = max((d / "results.json").stat().st_mtime for d in dirs)
     run = {"text": " and ".join(f"`python {c}`" for c in merged["cmds"]), "rc": 0,
            "wall_s": merged["wall_s"], "weights": ", ".join(weights),
-           "date": time.strftime("%Y-%m-%d", time.gmtime(newest))}  # fmt: skip
+           "date": time.strftime("%Y-%m-%d", time.gmtime(newest)), "machine": machine()}  # fmt: skip
     (OUT / "eval" / "run.json").write_text(json.dumps(run))
+    keep("eval")
 
 
 def load(part: str, name: str) -> dict | None:
-    path = OUT / part / name
+    path = RESULTS / part / name
     return json.loads(path.read_text()) if path.exists() else None
 
 
@@ -164,12 +179,15 @@ def pct(x) -> str:
 
 
 def copy_plot(part: str, name: str) -> str:
-    src = OUT / part / name
-    if not src.exists():
-        return ""
-    IMG.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(src, IMG / f"{part}_{name}")
-    return f"\n![{part} {name}](img/{part}_{name})\n"
+    """The plot's link, copied to docs/img from the part's run here; with no run here (a
+    checkout of the report) the copy docs/img already holds."""
+    src, dst = OUT / part / name, IMG / f"{part}_{name}"
+    if (OUT / part).exists():
+        if not src.exists():
+            return ""
+        IMG.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, dst)
+    return f"\n![{part} {name}](img/{part}_{name})\n" if dst.exists() else ""
 
 
 def machine() -> str:
@@ -230,7 +248,7 @@ def section_eval(r: dict) -> list[str]:
             rows.append([cond, *map(pct, vals), pct(mean_known(vals))])
         out += ["### Basic families (VLAS, text and speech instructions)", "",
                 *md_table(["", *basic, "average"], rows), ""]  # fmt: skip
-    out += [copy_plot("eval", png.name) for png in sorted((OUT / "eval").glob("*.png"))]
+    out.append(copy_plot("eval", "success.png"))
     return out
 
 
@@ -341,13 +359,16 @@ def section_ros_eval(r: dict) -> list[str]:
            *md_table(["family", "episodes", "ROS graph", "in-process, retrieved",
                       "in-process, given", "identified (graph)", "identified (in-process)",
                       "same outcome"], rows)]  # fmt: skip
-    videos = sorted((OUT / "ros_eval").glob("*.mp4"))[:VIDEOS]
-    if videos:
+    if (OUT / "ros_eval").exists():
+        videos = sorted((OUT / "ros_eval").glob("*.mp4"))[:VIDEOS]
         IMG.mkdir(parents=True, exist_ok=True)
-        out += ["", "Episode videos through the graph (static and wrist views side by side):", ""]
         for v in videos:
             shutil.copyfile(v, IMG / v.name)
-            out.append(f"- [{v.stem}](img/{v.name})")
+    else:  # a checkout of the report: the videos docs/img holds (only this part adds any)
+        videos = sorted(IMG.glob("*.mp4"))
+    if videos:
+        out += ["", "Episode videos through the graph (static and wrist views side by side):", ""]
+        out += [f"- [{v.stem}](img/{v.name})" for v in videos]
     return [*out, ""]
 
 
@@ -363,13 +384,17 @@ SECTIONS = (  # (title, part, result file, renderer)
     ("A part of the benchmark through the full ROS graph", "ros_eval", "ros_eval.json",
      section_ros_eval),
 )  # fmt: skip
+RESULT_FILES = {part: name for _, part, name, _ in SECTIONS}
 
 
 def render() -> str:
+    runs = [load(part, "run.json") or {} for part in PARTS]
+    # where the parts ran (kept in their run.json), else this machine
+    machines = sorted({r["machine"] for r in runs if "machine" in r}) or [machine()]
     parts = [
         "# Benchmarks", "",
         f"Generated by `python bench/report.py` on {time.strftime('%Y-%m-%d')}; machine: "
-        f"{machine()}. Every number below comes from out/report/<part>/, made by the command "
+        f"{'; '.join(machines)}. Every number below comes from docs/report/<part>/, made by the command "
         "each section names (parts can run alone: `--only`, `--import-eval`), with the digest "
         "of the policy weights it measured; the shipped default's is "
         f"{weights_id(DEFAULT_VLAS)}.", "",

@@ -21,12 +21,16 @@ def report(tmp_path, monkeypatch):
     spec.loader.exec_module(mod)
     monkeypatch.setattr(mod, "OUT", tmp_path / "out")
     monkeypatch.setattr(mod, "IMG", tmp_path / "img")  # the plots it copies stay out of docs/
+    monkeypatch.setattr(mod, "RESULTS", tmp_path / "results")
     return mod
 
 
-def write_run(report, part: str, run: dict) -> None:
+def write_run(report, part: str, run: dict, result: dict | None = None) -> None:
     (report.OUT / part).mkdir(parents=True)
     (report.OUT / part / "run.json").write_text(json.dumps(run))
+    if result is not None:
+        (report.OUT / part / report.RESULT_FILES[part]).write_text(json.dumps(result))
+    report.keep(part)
 
 
 def test_each_part_states_its_weights_and_the_header_the_shipped_ones(report, tmp_path):
@@ -104,3 +108,36 @@ def test_runs_of_other_conditions_on_the_same_families_merge_and_say_what_the_vl
     assert "| VLAS (speech + Voice RAG) | 50.0 |" in text and "| VLA + RAG (text) | 50.0 |" in text
     assert "ran the VLAS weights themselves" in text
     assert "Not run: VLAS without RAG, VLA + ASR + RAG (faster-whisper).\n" in text
+
+
+def test_a_kept_part_renders_the_same_in_a_checkout_without_its_run(report, tmp_path):
+    import shutil
+
+    chains = {"rows": {"text r=5": {"success_in_a_row": [0.5, 0.2, 0.0, 0.0, 0.0], "len": 0.7,
+                                    "n": 10, "chunk_ms_mean": 110.0}}}  # fmt: skip
+    run = {"cmd": ["python", "bench/eval_chains.py"], "rc": 0, "wall_s": 60.0,
+           "weights": "abc", "machine": "the measuring machine"}  # fmt: skip
+    write_run(report, "chains", run, chains)
+    (report.OUT / "chains" / "chains.png").write_bytes(b"png")
+    rates = (
+        "graph_rate",
+        "inprocess_retrieved_rate",
+        "inprocess_given_rate",
+        "graph_identified_rate",
+        "inprocess_identified_rate",
+        "same_outcome_rate",
+    )
+    write_run(
+        report, "ros_eval", run, {"families": {"lift": {"n": 4, **dict.fromkeys(rates, 0.5)}}}
+    )
+    (report.OUT / "ros_eval" / "trial_lift.mp4").write_bytes(b"mp4")
+    first = report.render()
+    assert "| text r=5 | 50.0 | 20.0 | 0.0 | 0.0 | 0.0 | 0.70 | 10 | 110.0 |" in first
+    assert "machine: the measuring machine." in first and "img/chains_chains.png" in first
+    assert "- [trial_lift](img/trial_lift.mp4)" in first
+    assert (report.RESULTS / "chains" / "chains.json").exists()
+    shutil.rmtree(report.OUT)  # a checkout: docs/report and docs/img, no out/
+    assert report.render() == first
+    write_run(report, "chains", {**run, "wall_s": 120.0}, chains)  # the part again, no plot
+    again = report.render()
+    assert "(2 min, exit 0" in again and "chains_chains.png" not in again
