@@ -53,23 +53,25 @@ ROWS = (  # customization table rows: (condition, label)
 
 
 def commands(a) -> dict[str, list[str]]:
-    py = sys.executable
+    """Each part's command line as run.json records it: `python` and paths relative to the
+    repository (the parts run there; the report is committed)."""
+    py, out = "python", Path(os.path.relpath(OUT, ROOT))
     # The VLA rows need the recipe's VLA branch; without it the eval part runs the VLAS rows.
     vla = ["--vla", a.vla] if (ROOT / a.vla / "config.json").exists() else []
     return {
         "eval": [py, "bench/eval_policy.py", "--vlas", a.vlas, *vla, "--episodes",
                  str(a.episodes), "--conditions", "text", "speech", *(c for c, _ in ROWS),
-                 "--threads", "2", "--out", str(OUT / "eval")],
+                 "--threads", "2", "--out", str(out / "eval")],
         "open_loop": [py, "bench/eval_open_loop.py", "--vlas", a.vlas,
-                      "--json", str(OUT / "open_loop" / "open_loop.json")],
+                      "--json", str(out / "open_loop" / "open_loop.json")],
         "chains": [py, "bench/eval_chains.py", "--vlas", a.vlas, "--chains", str(a.chains),
-                   "--r", *map(str, a.chain_r), "--out", str(OUT / "chains")],
+                   "--r", *map(str, a.chain_r), "--out", str(out / "chains")],
         "latency": [py, "bench/bench_policy_latency.py", "--checkpoint", a.vlas,
-                    "--json", str(OUT / "latency" / "latency.json")],
-        "voice": [py, "bench/bench_voice_id.py", "--json", str(OUT / "voice" / "voice.json")],
-        "graph": [py, "bench/bench_graph.py", "--out", str(OUT / "graph" / "graph.json")],
+                    "--json", str(out / "latency" / "latency.json")],
+        "voice": [py, "bench/bench_voice_id.py", "--json", str(out / "voice" / "voice.json")],
+        "graph": [py, "bench/bench_graph.py", "--out", str(out / "graph" / "graph.json")],
         "ros_eval": [py, "bench/eval_graph.py", "--episodes", str(a.ros_episodes),
-                     "--out", str(OUT / "ros_eval")],
+                     "--out", str(out / "ros_eval")],
     }  # fmt: skip
 
 
@@ -100,7 +102,8 @@ def run_parts(a) -> None:
         print(f"[report] {part}: {' '.join(cmd)}", flush=True)
         t0 = time.monotonic()
         with open(OUT / part / "log.txt", "w") as log:
-            rc = subprocess.call(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+            rc = subprocess.call([sys.executable, *cmd[1:]], cwd=ROOT, env=env, stdout=log,
+                                 stderr=subprocess.STDOUT)  # fmt: skip
         took = round(time.monotonic() - t0, 1)
         run = {"cmd": cmd, "rc": rc, "wall_s": took, "weights": weights, "code": code,
                "date": time.strftime("%Y-%m-%d", time.gmtime()), "machine": machine()}  # fmt: skip

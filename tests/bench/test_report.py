@@ -141,3 +141,15 @@ def test_a_kept_part_renders_the_same_in_a_checkout_without_its_run(report, tmp_
     write_run(report, "chains", {**run, "wall_s": 120.0}, chains)  # the part again, no plot
     again = report.render()
     assert "(2 min, exit 0" in again and "chains_chains.png" not in again
+
+
+def test_part_commands_are_recorded_relative_to_the_repository(report, monkeypatch):
+    import argparse
+
+    monkeypatch.setattr(report, "OUT", report.ROOT / "out" / "report")
+    a = argparse.Namespace(vlas=report.DEFAULT_VLAS, vla=report.DEFAULT_VLA, episodes=2,
+                           chains=2, chain_r=[5], ros_episodes=1)  # fmt: skip
+    for part, cmd in report.commands(a).items():
+        assert cmd[0] == "python", part
+        assert not any(Path(c).is_absolute() or str(report.ROOT) in c for c in cmd), cmd
+    assert report.commands(a)["chains"][-1] == "out/report/chains"
