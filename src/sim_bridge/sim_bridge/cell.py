@@ -69,8 +69,7 @@ class SimCell:
 
     def reset(self, seed: int, family: str | None = None, task: Task | None = None) -> Task | None:
         """Robot home, a new scene from `seed`, and a task: given, sampled from `family`
-        (deterministic per seed), or none."""
-        self.world.reset_robot()
+        (deterministic per seed), or none. The scene's fresh world puts the robot home."""
         self.scene.reset(seed)
         if task is None and family is not None:
             task = self._sample(seed, family)
