@@ -81,6 +81,16 @@ def stage_values(task: Task, stage_index: int, aliases: dict[str, str]) -> dict[
     }
 
 
+def stage_phrasing(task: Task, stage_index: int, ownership: list[dict],
+                   rng: np.random.Generator, split: str = "train") -> str:  # fmt: skip
+    """A random `split` phrasing of one stage, its owned objects called as in `ownership`
+    (the knowledge's {"object", "alias"} entries)."""
+    aliases = {o["object"]: o["alias"] for o in ownership}
+    kinds = {kind: aliases.get(obj, kind) for kind, obj in task.knowledge.get("owns", {}).items()}
+    values = stage_values(task, stage_index, kinds)
+    return paraphrases.render(phrasing_key(task, stage_index), values, rng, split)[0]
+
+
 def stage_phrasings(task: Task, aliases: dict[str, str], rng: np.random.Generator):
     """[(instruction, template id)] per stage, in training phrasings."""
     return [

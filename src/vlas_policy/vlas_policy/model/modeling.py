@@ -86,6 +86,18 @@ class Batch:
     place: torch.Tensor | None = None  # (B, 3) m: where the target is grasped; NaN rows: none
 
 
+@dataclass
+class TeacherForced:
+    """VLASModel.teacher_forced's outputs for one batch."""
+
+    logits: torch.Tensor  # (n_targets, V) the target tokens' logits, the servo prior added
+    gold: torch.Tensor  # (n_targets,) the target ids
+    hidden: torch.Tensor  # (B, n, width) the LLM's last hidden states, right-padded
+    last: list[int]  # per prompt, its last position
+    log_attn: torch.Tensor | None  # (B, T) the pointer's log attention, or None
+    reading: PlaceReading | None  # the place head's reading, or None
+
+
 def has_pointer(parts: list[Part]) -> bool:
     """Whether a prompt has the target pointer's token (the robot prompts of pointer models)."""
     return any(p.kind == "pointer" for p in parts)
@@ -398,9 +410,9 @@ class VLASModel(nn.Module):
             self.goal_head = nn.Linear(self.cfg.llm.hidden_size, 3).to(self.device)
 
     # ---- training --------------------------------------------------------------------
-    def forward(self, batch: Batch) -> dict:
-        """Teacher-forced cross-entropy on the target tokens (plus the weighted goal loss when
-        the batch has goals and the model a goal head); also action-token accuracy."""
+    def teacher_forced(self, batch: Batch) -> TeacherForced:
+        """The batch's prompts and targets through the model, teacher-forced: the logits of
+        every target token (with the servo prior), what the losses and a distillation read."""
         query = self.instruction_query(batch.prompts) if batch.pixels is not None else None
         img, prop = self._modal_tokens(batch.pixels, batch.proprio, query)
         ptr, log_attn, reading = self._pointer_tokens(batch.prompts, img, batch.proprio)
@@ -425,7 +437,14 @@ class VLASModel(nn.Module):
         logits = self.llm.lm_head(states)
         if servo_on:
             logits = self._with_servo(logits, states, torch.cat(servo))
-        gold = gold[where]
+        return TeacherForced(logits, gold[where], hidden, last, log_attn, reading)
+
+    def forward(self, batch: Batch) -> dict:
+        """Teacher-forced cross-entropy on the target tokens (plus the weighted goal loss when
+        the batch has goals and the model a goal head); also action-token accuracy."""
+        tf = self.teacher_forced(batch)
+        logits, gold, hidden, last = tf.logits, tf.gold, tf.hidden, tf.last
+        log_attn, reading = tf.log_attn, tf.reading
         loss = F.cross_entropy(logits.float(), gold)
         out = {}
         if self.goal_head is not None and batch.goal is not None:

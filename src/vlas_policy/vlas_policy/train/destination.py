@@ -73,8 +73,7 @@ def variant(meta: dict, regions: list[str], rng: np.random.Generator, split: str
     from sim_bridge.tasks import Task
     from voice_rag.knowledge import Knowledge, render_knowledge
 
-    from vlas_policy.data import paraphrases
-    from vlas_policy.data.record import phrasing_key, stage_values
+    from vlas_policy.data.record import stage_phrasing
 
     task, i = copy.deepcopy(meta["task"]), meta["stage"]
     know = copy.deepcopy(meta["knowledge_data"])
@@ -97,10 +96,7 @@ def variant(meta: dict, regions: list[str], rng: np.random.Generator, split: str
         else:
             stage["target"] = regions[int(rng.integers(len(regions)))]
         label = len(regions) if unknown_place else regions.index(stage["target"])
-    t = Task.from_dict(task)
-    aliases = {o["object"]: o["alias"] for o in know["ownership"]}
-    kinds = {kind: aliases.get(obj, kind) for kind, obj in t.knowledge.get("owns", {}).items()}
-    text = paraphrases.render(phrasing_key(t, i), stage_values(t, i, kinds), rng, split)[0]
+    text = stage_phrasing(Task.from_dict(task), i, know["ownership"], rng, split)
     if rng.random() < noise:
         text = noisy(text, set(regions), rng)
     return text, render_knowledge(Knowledge.from_dict(know)), label, unknown_place

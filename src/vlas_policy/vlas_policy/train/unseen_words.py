@@ -1,0 +1,219 @@
+"""Teach a VLAS checkpoint to read past typed words its training never showed, LLM frozen.
+
+    python -m vlas_policy.train.unseen_words --from src/vlas_policy/checkpoints/default \\
+        --data data --out runs/ft/unseen_words
+
+The tokenizer is made from the project's text, so a new phrasing's words ("could", "relocate")
+fall apart into letters and pieces that no training prompt held; typed, such an instruction
+moved the arm less well than the same instruction spoken (src/vlas_policy/README.md, *Typed
+words the tokenizer never saw*). This stage trains only the input embeddings of the text ids
+no training prompt uses (`unseen_ids`: every id of the demos' typed instructions and
+knowledge, the training phrasings' words and the objects' and regions' names is frozen), by
+distillation: the model on a demo step's own prompt is the teacher, the same model on that
+prompt with made-up words put in (`destination.noisy`, no word taken out) the student, which
+should act, point and read the destination as the teacher does (KL divergences of the action
+logits, the pointer's attention and the destination reading, and the place's distance). A
+prompt of known ids alone runs exactly as before, whatever this stage learns. Scored on the
+held-out demo records typed in the held-out phrasings (which training never sees), before and
+after: the action tokens' accuracy and how often the pointer's top token and the destination
+read the same as the teacher on the record's own prompt. The checkpoint (the source's weights,
+these rows changed) goes to --out with unseen_words.json (the scores) beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
+from vlas_policy.model.processor import MARKERS
+from vlas_policy.model.tokenizer import SPECIAL_TOKENS
+
+CONFIG, LOSS, RECORD = "unseen_words_config.json", "unseen_words_loss.png", "unseen_words.json"
+KEEP_DOCUMENTS = (FINE_PLACE_CONFIG, FINE_PLACE_LOSS, "servo_gate.json", "held_place.json",
+                  "destination.json", "destination_config.json", "destination_loss.png",
+                  "train_config.json", "loss.csv", "loss.png", "recipe.json")  # fmt: skip
+
+
+def known_texts(metas: list[dict], names: list[str]) -> list[str]:
+    """What training prompts are made of: the demos' typed instructions and knowledge, every
+    training phrasing's words, the objects' and regions' names and the prompt markers."""
+    from sim_bridge.tasks import REGION_PHRASES
+
+    from vlas_policy.data.paraphrases import TEMPLATES
+
+    texts = [t for m in metas for t in (m["instruction"], m.get("knowledge") or "") if t]
+    for train, _ in TEMPLATES.values():
+        texts += [t.replace("{", " ").replace("}", " ") for t in train]
+    return texts + list(names) + list(REGION_PHRASES.values()) + list(MARKERS)
+
+
+def unseen_ids(tok, texts: list[str], n_text: int) -> torch.Tensor:
+    """(n_text,) bool: the text ids none of `texts` encodes to. The special ids stay frozen
+    (the status tokens `<go>` and `<stop>` are the policy's own, never typed)."""
+    seen = torch.zeros(n_text, dtype=torch.bool)
+    for t in texts:
+        seen[torch.as_tensor(tok.encode(t), dtype=torch.long)] = True
+    seen[[tok.token_id(t) for t in SPECIAL_TOKENS]] = True
+    return ~seen
+
+
+def kl(teacher_logits: torch.Tensor, student_logits: torch.Tensor) -> torch.Tensor:
+    """Mean over rows of KL(teacher || student), both (N, C) logits."""
+    t = teacher_logits.float().log_softmax(-1)
+    return (t.exp() * (t - student_logits.float().log_softmax(-1))).sum(-1).mean()
+
+
+PREFIX_PARTS = 3  # VLASProcessor.prefix: the marker, the instruction, the knowledge
+
+
+def with_texts(batch, proc, texts: list[str], knowledge: list[str]):
+    """`batch` with each prompt's instruction text replaced (the suffix kept)."""
+    prompts = [proc.prefix(t, None, k) + p[PREFIX_PARTS:] for t, k, p in
+               zip(texts, knowledge, batch.prompts, strict=True)]  # fmt: skip
+    return replace(batch, prompts=prompts)
+
+
+def destination_logits(model, batch) -> torch.Tensor | None:
+    """The destination reading's logits of each prompt's prefix (None without the head)."""
+    if model.destination is None:
+        return None
+    return model.destination(*model.prefix_features([p[:PREFIX_PARTS] for p in batch.prompts]))
+
+
+def distill_loss(model, clean, noisy) -> tuple[torch.Tensor, dict]:
+    """The student (`noisy` batch) against the teacher (`clean`, no gradient)."""
+    with torch.no_grad():
+        t, t_dest = model.teacher_forced(clean), destination_logits(model, clean)
+    s = model.teacher_forced(noisy)
+    parts = {"action_kl": kl(t.logits, s.logits)}
+    if t.log_attn is not None:
+        parts["pointer_kl"] = kl(t.log_attn, s.log_attn)
+    if t.reading is not None:  # in cm
+        parts["place_l1"] = F.smooth_l1_loss(100 * s.reading.place.float(),
+                                             100 * t.reading.place.float())  # fmt: skip
+    if t_dest is not None:
+        parts["destination_kl"] = kl(t_dest, destination_logits(model, noisy))
+    loss = sum(parts.values())
+    return loss, {k: float(v.detach()) for k, v in parts.items()}
+
+
+@torch.no_grad()
+def agreement(model, clean, other) -> dict:
+    """How `other` (the same steps, other instruction texts) acts and reads against the gold
+    actions and the teacher on `clean`."""
+    t, s = model.teacher_forced(clean), model.teacher_forced(other)
+    act = (s.gold >= model.action_lo) & (s.gold <= model.action_hi)
+    out = {"action_acc": float((s.logits.argmax(-1)[act] == s.gold[act]).float().mean())}
+    if t.log_attn is not None:
+        out["pointer_same"] = float((t.log_attn.argmax(-1) == s.log_attn.argmax(-1)).float().mean())
+    if model.destination is not None:
+        a, b = destination_logits(model, clean), destination_logits(model, other)
+        out["destination_same"] = float((a.argmax(-1) == b.argmax(-1)).float().mean())
+    return out
+
+
+def train_unseen_words(args) -> dict:
+    from sim_bridge.tasks import Task
+
+    from vlas_policy.data.loader import DemoDataset
+    from vlas_policy.data.record import stage_phrasing
+    from vlas_policy.model.checkpoint import copy_documents, load_checkpoint
+    from vlas_policy.train.batches import StepTable, robot_batch
+    from vlas_policy.train.destination import noisy
+    from vlas_policy.train.loop import run_dir, train_head
+    from vlas_policy.train.run import split
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    out = run_dir(args, CONFIG)
+    model, proc = load_checkpoint(args.src)
+    model.requires_grad_(False)
+    emb = model.llm.get_input_embeddings()
+    emb.weight.requires_grad_(True)
+    ds = DemoDataset(args.data / "demos", successful_only=True)
+    names = [n for n in model.cfg.vision.pixel_classes or () if n != "other"]
+    trainable = torch.zeros(len(emb.weight), dtype=torch.bool)
+    trainable[: proc.tok.n_text] = unseen_ids(
+        proc.tok, known_texts(ds.metas, names), proc.tok.n_text
+    )
+    emb.weight.register_hook(lambda g: g * trainable[:, None].to(g.dtype))
+    train_i, val_i = split(list(range(len(ds.metas))), 0)  # train.run's split
+    r = model.cfg.chunk_size
+    tables = {name: StepTable.from_episodes((ds[i] for i in idx), r, proc, model.cfg.robot)
+              for name, idx in (("train", train_i), ("val", val_i))}  # fmt: skip
+    val_metas = [ds.metas[i] for i in val_i]  # in the order of the val table's episodes
+
+    def batch(name: str, idx, rng):
+        table = tables[name]
+        return robot_batch(table, idx, proc, None, 0.0, rng), [int(table.episode[j]) for j in idx]
+
+    def step_loss(step):
+        rng = np.random.default_rng([args.seed, step])
+        clean, eps = batch("train", rng.integers(len(tables["train"]), size=args.batch_size), rng)
+        table = tables["train"]
+        texts = [noisy(table.instruction[e], set(), rng, swap=0.0) for e in eps]
+        return distill_loss(
+            model, clean, with_texts(clean, proc, texts, [table.knowledge[e] for e in eps])
+        )
+
+    rng = np.random.default_rng([args.seed, 2**32 - 1])
+    vt = tables["val"]
+    val_idx = np.sort(rng.choice(len(vt), min(len(vt), args.val_steps), replace=False))
+    val = []
+    for i in range(0, len(val_idx), args.batch_size):
+        clean, eps = batch("val", val_idx[i : i + args.batch_size], rng)
+        texts = []
+        for e in eps:
+            m = val_metas[e]
+            texts.append(stage_phrasing(Task.from_dict(m["task"]), m["stage"],
+                                        m["knowledge_data"]["ownership"], rng, "held_out"))  # fmt: skip
+        val.append((clean, with_texts(clean, proc, texts, [vt.knowledge[e] for e in eps])))
+
+    def evaluate() -> dict:
+        rows = [agreement(model, clean, held) for clean, held in val]
+        mine = {f"held_out_{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]}
+        clean = [agreement(model, c, c)["action_acc"] for c, _ in val]
+        return {**mine, "own_phrasing_action_acc": float(np.mean(clean))}
+
+    before = evaluate()
+    print(json.dumps({"before": before, "trainable_ids": int(trainable.sum())}))
+    opt = torch.optim.AdamW([emb.weight], lr=args.lr, weight_decay=0.0)
+    sizes = {"trainable_ids": int(trainable.sum()), "text_ids": proc.tok.n_text,
+             "train_steps": len(tables["train"]), "val_steps": int(len(val_idx))}  # fmt: skip
+    last = train_head(out, model, proc, emb, [emb.weight], opt, args.steps, args.lr, step_loss,
+                      evaluate, args.eval_every, args.ckpt_every, (LOSS, "unseen words"), sizes)  # fmt: skip
+    copy_documents(args.src, out, KEEP_DOCUMENTS)
+    record = {**last, "before": before}
+    (out / RECORD).write_text(json.dumps(record, indent=1) + "\n")
+    return record
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--from", dest="src", required=True, help="VLAS checkpoint")
+    ap.add_argument("--data", type=Path, required=True, help="directory with demos/")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--steps", type=int, default=800)
+    ap.add_argument("--batch-size", type=int, default=16)
+    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--val-steps", type=int, default=128, help="held-out demo steps scored")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--eval-every", type=int, default=200)
+    ap.add_argument("--ckpt-every", type=int, default=100)
+    train_unseen_words(ap.parse_args(argv))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
