@@ -672,3 +672,31 @@ def test_servo_gate_opens_where_the_expert_follows_the_offset(tok):
 
     assert gate_after_training(follow=True) > SERVO_GATE_INIT + 2
     assert gate_after_training(follow=False) < SERVO_GATE_INIT
+
+
+def test_checkpoint_documents_name_every_stages_files(tmp_path):
+    """DOCUMENTS is every file a stage writes beside the weights, and a frozen stage carries
+    the others' over but not its own."""
+    from vlas_policy.model.checkpoint import DOCUMENTS, carry_documents
+    from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
+    from vlas_policy.train import destination, held_place, servo_gate, unseen_words
+    from vlas_policy.train.fine_place import GRASP_HEIGHT_RECORD
+
+    written = {"recipe.json", "train_config.json", "loss.csv", "loss.png", FINE_PLACE_CONFIG,
+               FINE_PLACE_LOSS, GRASP_HEIGHT_RECORD, servo_gate.RECORD, held_place.RECORD,
+               destination.CONFIG, destination.LOSS, destination.RECORD, unseen_words.CONFIG,
+               unseen_words.LOSS, unseen_words.RECORD}  # fmt: skip
+    assert set(DOCUMENTS) == written
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    src.mkdir()
+    dst.mkdir()
+    for name in DOCUMENTS:
+        (src / name).write_text(name)
+    (dst / destination.RECORD).write_text("this stage's own")
+    carry_documents(src, dst, (destination.CONFIG, destination.LOSS, destination.RECORD))
+    assert (dst / destination.RECORD).read_text() == "this stage's own"
+    assert not (dst / destination.CONFIG).exists()
+    assert {p.name for p in dst.iterdir()} == set(DOCUMENTS) - {
+        destination.CONFIG,
+        destination.LOSS,
+    }

@@ -13,6 +13,7 @@ import torch
 from safetensors.torch import load_model, save_model
 
 from vlas_policy.model.config import VLASConfig
+from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
 from vlas_policy.model.modeling import VLASModel
 from vlas_policy.model.processor import NormStats, VLASProcessor
 from vlas_policy.model.tokenizer import TextTokenizer
@@ -26,6 +27,20 @@ def copy_documents(src: str | Path, dst: str | Path, names) -> None:
     for name in names:
         if (Path(src) / name).exists():
             shutil.copyfile(Path(src) / name, Path(dst) / name)
+
+
+# What lies beside a checkpoint's weights to say how they were made: each stage's config,
+# loss curve and record (train/*.py write them; a test in test_model.py keeps it whole).
+DOCUMENTS = ("recipe.json", "train_config.json", "loss.csv", "loss.png", FINE_PLACE_CONFIG,
+             FINE_PLACE_LOSS, "grasp_height.json", "servo_gate.json", "held_place.json",
+             "destination_config.json", "destination_loss.png", "destination.json",
+             "unseen_words_config.json", "unseen_words_loss.png", "unseen_words.json")  # fmt: skip
+
+
+def carry_documents(src: str | Path, dst: str | Path, own) -> None:
+    """Copy `src`'s DOCUMENTS but the stage's `own` (written by it) into `dst`: a stage that
+    trains one part, the rest frozen, leaves the others' documents as true as they were."""
+    copy_documents(src, dst, [name for name in DOCUMENTS if name not in own])
 
 
 def save_checkpoint(path: str | Path, model: VLASModel, processor: VLASProcessor) -> Path:

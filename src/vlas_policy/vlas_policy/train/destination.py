@@ -34,8 +34,6 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
-
 CONFIG, LOSS, RECORD = "destination_config.json", "destination_loss.png", "destination.json"
 
 
@@ -186,7 +184,7 @@ def train_destination(args) -> dict:
     from vlas_speech.voices import sample_voices
 
     from vlas_policy.data.loader import DemoDataset
-    from vlas_policy.model.checkpoint import copy_documents, load_checkpoint
+    from vlas_policy.model.checkpoint import carry_documents, load_checkpoint
     from vlas_policy.model.speech_encoder import SpeechEncoder
     from vlas_policy.train.batches import SpeechStore, encoder_tag
     from vlas_policy.train.loop import run_dir, train_head
@@ -236,10 +234,7 @@ def train_destination(args) -> dict:
     sizes = {"train_prompts": len(tr_p), "val_prompts": len(va_p), "regions": regions}
     last = train_head(out, model, proc, head, params, opt, args.steps, args.lr, step_loss,
                       evaluate, args.eval_every, args.ckpt_every, (LOSS, "destination"), sizes)  # fmt: skip
-    # what documents the weights it leaves as they were
-    copy_documents(args.src, out, (FINE_PLACE_CONFIG, FINE_PLACE_LOSS, "servo_gate.json",
-                                   "held_place.json", "train_config.json", "loss.csv", "loss.png",
-                                   "recipe.json"))  # fmt: skip
+    carry_documents(args.src, out, (CONFIG, LOSS, RECORD))
     record = {**last, "places": head.places.tolist()}
     (out / RECORD).write_text(json.dumps(record, indent=1) + "\n")
     return record

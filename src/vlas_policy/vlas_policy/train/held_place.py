@@ -32,8 +32,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
-
 RECORD = "held_place.json"
 
 
@@ -114,7 +112,7 @@ def score(model, inp: dict) -> dict:
 
 
 def fit_held_place(args) -> dict:
-    from vlas_policy.model.checkpoint import copy_documents, load_checkpoint, save_checkpoint
+    from vlas_policy.model.checkpoint import carry_documents, load_checkpoint, save_checkpoint
     from vlas_policy.train.batches import SpeechStore, StepTable, concat_tables, encoder_tag
     from vlas_policy.train.fine_place import jaws_reading
     from vlas_policy.train.pointer_labels import episode_targets, home_label_maps
@@ -156,7 +154,7 @@ def fit_held_place(args) -> dict:
               "fit_err": fit_err, "before": before, "after": score(model, val_in),
               "args": {k: str(v) for k, v in vars(args).items()}}  # fmt: skip
     out = save_checkpoint(args.out, model, proc)
-    copy_documents(args.src, out, (FINE_PLACE_CONFIG, FINE_PLACE_LOSS, "servo_gate.json"))
+    carry_documents(args.src, out, (RECORD,))
     (out / RECORD).write_text(json.dumps(record, indent=1) + "\n")
     print(json.dumps(record))
     return record

@@ -32,14 +32,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
 from vlas_policy.model.processor import MARKERS
 from vlas_policy.model.tokenizer import SPECIAL_TOKENS
 
 CONFIG, LOSS, RECORD = "unseen_words_config.json", "unseen_words_loss.png", "unseen_words.json"
-KEEP_DOCUMENTS = (FINE_PLACE_CONFIG, FINE_PLACE_LOSS, "servo_gate.json", "held_place.json",
-                  "destination.json", "destination_config.json", "destination_loss.png",
-                  "train_config.json", "loss.csv", "loss.png", "recipe.json")  # fmt: skip
 
 
 def known_texts(metas: list[dict], names: list[str]) -> list[str]:
@@ -125,7 +121,7 @@ def train_unseen_words(args) -> dict:
 
     from vlas_policy.data.loader import DemoDataset
     from vlas_policy.data.record import stage_phrasing
-    from vlas_policy.model.checkpoint import copy_documents, load_checkpoint
+    from vlas_policy.model.checkpoint import carry_documents, load_checkpoint
     from vlas_policy.train.batches import StepTable, robot_batch
     from vlas_policy.train.destination import noisy
     from vlas_policy.train.loop import run_dir, train_head
@@ -190,7 +186,7 @@ def train_unseen_words(args) -> dict:
              "train_steps": len(tables["train"]), "val_steps": int(len(val_idx))}  # fmt: skip
     last = train_head(out, model, proc, emb, [emb.weight], opt, args.steps, args.lr, step_loss,
                       evaluate, args.eval_every, args.ckpt_every, (LOSS, "unseen words"), sizes)  # fmt: skip
-    copy_documents(args.src, out, KEEP_DOCUMENTS)
+    carry_documents(args.src, out, (CONFIG, LOSS, RECORD))
     record = {**last, "before": before}
     (out / RECORD).write_text(json.dumps(record, indent=1) + "\n")
     return record
