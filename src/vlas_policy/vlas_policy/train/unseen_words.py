@@ -102,17 +102,21 @@ def distill_loss(model, clean, noisy) -> tuple[torch.Tensor, dict]:
 
 
 @torch.no_grad()
-def agreement(model, clean, other) -> dict:
-    """How `other` (the same steps, other instruction texts) acts and reads against the gold
-    actions and the teacher on `clean`."""
-    t, s = model.teacher_forced(clean), model.teacher_forced(other)
+def read(model, batch) -> tuple:
+    """What the scores compare of a batch: its teacher-forced outputs, destination logits."""
+    return model.teacher_forced(batch), destination_logits(model, batch)
+
+
+def agreement(model, teacher: tuple, student: tuple) -> dict:
+    """How `student` (`read` of the same steps with other instruction texts) acts against the
+    gold actions, and points and reads the destination against `teacher` (their own prompts)."""
+    (t, t_dest), (s, s_dest) = teacher, student
     act = (s.gold >= model.action_lo) & (s.gold <= model.action_hi)
     out = {"action_acc": float((s.logits.argmax(-1)[act] == s.gold[act]).float().mean())}
     if t.log_attn is not None:
         out["pointer_same"] = float((t.log_attn.argmax(-1) == s.log_attn.argmax(-1)).float().mean())
-    if model.destination is not None:
-        a, b = destination_logits(model, clean), destination_logits(model, other)
-        out["destination_same"] = float((a.argmax(-1) == b.argmax(-1)).float().mean())
+    if t_dest is not None:
+        out["destination_same"] = float((t_dest.argmax(-1) == s_dest.argmax(-1)).float().mean())
     return out
 
 
@@ -173,11 +177,16 @@ def train_unseen_words(args) -> dict:
                                         m["knowledge_data"]["ownership"], rng, "held_out"))  # fmt: skip
         val.append((clean, with_texts(clean, proc, texts, [vt.knowledge[e] for e in eps])))
 
+    # the own prompts hold known ids only: what they read never changes, so it is read once
+    own = [read(model, clean) for clean, _ in val]
+    own_acc = float(np.mean([agreement(model, o, o)["action_acc"] for o in own]))
+
     def evaluate() -> dict:
-        rows = [agreement(model, clean, held) for clean, held in val]
+        rows = [
+            agreement(model, o, read(model, held)) for o, (_, held) in zip(own, val, strict=True)
+        ]
         mine = {f"held_out_{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]}
-        clean = [agreement(model, c, c)["action_acc"] for c, _ in val]
-        return {**mine, "own_phrasing_action_acc": float(np.mean(clean))}
+        return {**mine, "own_phrasing_action_acc": own_acc}
 
     before = evaluate()
     print(json.dumps({"before": before, "trainable_ids": int(trainable.sum())}))
