@@ -1,7 +1,13 @@
-"""The limit check every /joint_cmd test applies: finite differences at the cycle period."""
+"""The limit check every /joint_cmd test applies (finite differences at the cycle period), and
+a tiny checkpoint with every head the default has, for the stages that train one part of it."""
+
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
+
+DEMOS_FIXTURE = Path(__file__).parent / "fixtures" / "data_demos"
 
 # Relative tolerance on each limit. ruckig's trajectories are exactly jerk-limited and C2 at
 # the cycle boundaries, so finite differences only see float rounding (about 1e-9 here).
@@ -38,3 +44,38 @@ def assert_within_limits(positions, dt, limits, start=None, scale=1.0):
 @pytest.fixture
 def within_limits():
     return assert_within_limits
+
+
+def _tokenizer(metas):
+    from vlas_policy.model.processor import MARKERS
+    from vlas_policy.model.tokenizer import TextTokenizer
+
+    return TextTokenizer.train([*MARKERS, *(m["instruction"] for m in metas),
+                                *(m["knowledge"] for m in metas)], vocab_size=300)  # fmt: skip
+
+
+@pytest.fixture
+def tiny_full_checkpoint(tmp_path):
+    """A tiny model with the default's heads (pointer, place, fine place, held pointer,
+    destination), saved to `<tmp>/src`, and `<tmp>/data/demos` linked to the demo fixture."""
+    from vlas_description.robots import load_robot
+    from vlas_policy.data.loader import DemoDataset
+    from vlas_policy.model.checkpoint import build, save_checkpoint
+    from vlas_policy.model.config import VisionConfig, VLASConfig
+    from vlas_policy.model.processor import NormStats
+    from vlas_policy.train.fine_place import jaws_reading
+
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "demos").symlink_to(DEMOS_FIXTURE.resolve())
+    ds = DemoDataset(DEMOS_FIXTURE, successful_only=True)
+    tok = _tokenizer(ds.metas)
+    cfg = VLASConfig(proprio_joints=list(load_robot("ur5").joint_names),
+                     vision=VisionConfig(token_pool=2), pointer_weight=1, place_weight=1,
+                     place_servo=True)  # fmt: skip
+    model, proc = build(cfg, tok, NormStats.identity(cfg.proprio_dim), seed=3)
+    model.enable_fine_place(*jaws_reading(cfg, proc.stats)[:2])
+    model.enable_held_pointer()
+    model.enable_destination(["right"])
+    save_checkpoint(tmp_path / "src", model.eval(), proc)
+    return SimpleNamespace(model=model, proc=proc, tok=tok, cfg=cfg, ds=ds, src=tmp_path / "src",
+                           data=tmp_path / "data")  # fmt: skip

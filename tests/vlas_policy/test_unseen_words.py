@@ -18,17 +18,9 @@ from vlas_policy.train.unseen_words import known_texts, unseen_ids
 FIXTURE = Path(__file__).parent / "fixtures" / "data_demos"
 
 
-def _tokenizer(metas):
-    from vlas_policy.model.processor import MARKERS
-    from vlas_policy.model.tokenizer import TextTokenizer
-
-    return TextTokenizer.train([*MARKERS, *(m["instruction"] for m in metas),
-                                *(m["knowledge"] for m in metas)], vocab_size=300)  # fmt: skip
-
-
-def test_the_ids_of_known_texts_stay_and_a_new_words_pieces_train():
+def test_the_ids_of_known_texts_stay_and_a_new_words_pieces_train(tiny_full_checkpoint):
     metas = DemoDataset(FIXTURE).metas
-    tok = _tokenizer(metas)
+    tok = tiny_full_checkpoint.tok
     unseen = unseen_ids(tok, known_texts(metas, ["red block"]), tok.n_text)
     for text in (metas[0]["instruction"], "put the red block on the left", "instruction:"):
         assert not unseen[tok.encode(text)].any(), text
@@ -53,36 +45,26 @@ def test_a_stage_is_rephrased_in_the_split_asked_for_with_its_object():
             assert stage_phrasing(task, i, own, rng, "held_out") in held
 
 
-def test_training_changes_only_unseen_rows_and_keeps_known_prompts_exact(tmp_path):
+def test_training_changes_only_unseen_rows_and_keeps_known_prompts_exact(
+    tmp_path, tiny_full_checkpoint
+):
     """A tiny model with every head the default has: after training, every weight but the
     unseen ids' embedding rows is bit-identical, a prompt of known words gives the same
     logits, and the distillation loss has fallen."""
-    from vlas_description.robots import load_robot
-    from vlas_policy.model.checkpoint import build, load_checkpoint, save_checkpoint
-    from vlas_policy.model.config import VisionConfig, VLASConfig
-    from vlas_policy.model.processor import NormStats
+    from vlas_policy.model.checkpoint import load_checkpoint
     from vlas_policy.train.batches import StepTable, robot_batch
-    from vlas_policy.train.fine_place import jaws_reading
-    from vlas_policy.train.unseen_words import CONFIG, LOSS, RECORD, train_unseen_words, with_texts
+    from vlas_policy.train.distill import with_texts
+    from vlas_policy.train.unseen_words import CONFIG, LOSS, RECORD, train_unseen_words
 
-    (tmp_path / "data").mkdir()
-    (tmp_path / "data" / "demos").symlink_to(FIXTURE.resolve())
-    ds = DemoDataset(FIXTURE, successful_only=True)
-    tok = _tokenizer(ds.metas)
-    cfg = VLASConfig(proprio_joints=list(load_robot("ur5").joint_names),
-                     vision=VisionConfig(token_pool=2), pointer_weight=1, place_weight=1,
-                     place_servo=True)  # fmt: skip
-    model, proc = build(cfg, tok, NormStats.identity(cfg.proprio_dim), seed=3)
-    model.enable_fine_place(*jaws_reading(cfg, proc.stats)[:2])
-    model.enable_held_pointer()
-    model.enable_destination(["right"])
-    save_checkpoint(tmp_path / "src", model.eval(), proc)
+    model, proc, tok, cfg, ds = (tiny_full_checkpoint.model, tiny_full_checkpoint.proc,
+                                 tiny_full_checkpoint.tok, tiny_full_checkpoint.cfg,
+                                 tiny_full_checkpoint.ds)  # fmt: skip
     before = {k: v.clone() for k, v in model.state_dict().items()}
     table = StepTable.from_episodes(list(ds), cfg.chunk_size, proc, "ur5")
     rng = np.random.default_rng(0)
     clean = robot_batch(table, np.arange(0, len(table), 7)[:6], proc, None, 0.0, rng)
-    args = Namespace(src=str(tmp_path / "src"), data=tmp_path / "data", out=str(tmp_path / "uw"),
-                     steps=30, batch_size=4, lr=1e-2, val_steps=8, seed=0, threads=1,
+    args = Namespace(src=str(tiny_full_checkpoint.src), data=tiny_full_checkpoint.data,
+                     out=str(tmp_path / "uw"), steps=30, batch_size=4, lr=1e-2, val_steps=8, seed=0, threads=1,
                      eval_every=15, ckpt_every=15)  # fmt: skip
     record = train_unseen_words(args)
     assert 0 < record["trainable_ids"] < record["text_ids"]

@@ -34,7 +34,8 @@ def copy_documents(src: str | Path, dst: str | Path, names) -> None:
 DOCUMENTS = ("recipe.json", "train_config.json", "loss.csv", "loss.png", FINE_PLACE_CONFIG,
              FINE_PLACE_LOSS, "grasp_height.json", "servo_gate.json", "held_place.json",
              "destination_config.json", "destination_loss.png", "destination.json",
-             "unseen_words_config.json", "unseen_words_loss.png", "unseen_words.json")  # fmt: skip
+             "unseen_words_config.json", "unseen_words_loss.png", "unseen_words.json",
+             "speech_distill_config.json", "speech_distill_loss.png", "speech_distill.json")  # fmt: skip
 
 
 def carry_documents(src: str | Path, dst: str | Path, own) -> None:

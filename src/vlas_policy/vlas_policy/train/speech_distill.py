@@ -1,0 +1,187 @@
+"""Teach a VLAS checkpoint's speech projector to make a spoken instruction act as typed.
+
+    python -m vlas_policy.train.speech_distill --from src/vlas_policy/checkpoints/default \\
+        --data data --speech-store runs/speech_distill.h5 --out runs/ft/speech_distill
+
+Stage III saw each demonstration's instruction spoken once, in one training voice and one
+phrasing, so on the benchmark's held-out voices and phrasings the spoken instruction acted less
+well than the typed one (docs/BENCHMARKS.md). This stage trains only the speech projector (the
+MLP from the frozen Whisper states into the LLM), by distillation: the model on a demo step's
+own typed prompt is the teacher, the same step with the instruction spoken the student, which
+should act, point and read the destination as the teacher does (`distill.distill_loss`). The
+spoken instructions are new: per training record `--variants` clips, each a random training
+phrasing of the record's stage (with made-up words put in, with probability `--noise`), in a
+random training voice, encoded once into `--speech-store`. Nothing else changes, so every
+typed instruction runs exactly as before. Scored on the held-out demo records spoken in the
+held-out phrasings and held-out voices (which training never hears), before and after: the
+action tokens' accuracy and how often the pointer's top token and the destination read the
+same as the teacher. The checkpoint goes to --out with speech_distill.json beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from vlas_policy.train.distill import PREFIX_PARTS, agreement, distill_loss, read
+
+CONFIG, LOSS, RECORD = (
+    "speech_distill_config.json",
+    "speech_distill_loss.png",
+    "speech_distill.json",
+)
+
+
+def spoken(batch, proc, states: list, knowledge: list[str]):
+    """`batch` with each prompt's instruction replaced by Whisper `states` (the suffix kept)."""
+    prompts = [proc.prefix(None, s, k) + p[PREFIX_PARTS:] for s, k, p in
+               zip(states, knowledge, batch.prompts, strict=True)]  # fmt: skip
+    return replace(batch, prompts=prompts)
+
+
+def utterances(metas: list[dict], split: str, voices: list, variants: int, noise: float,
+               seed: int) -> list[list[tuple[str, str]]]:  # fmt: skip
+    """Per record, `variants` (text, voice key): random `split` phrasings of its stage, made-up
+    words put in with probability `noise`, each in a random voice of `voices`."""
+    from sim_bridge.tasks import Task
+
+    from vlas_policy.data.record import stage_phrasing
+    from vlas_policy.train.destination import noisy
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for m in metas:
+        task, own = Task.from_dict(m["task"]), m["knowledge_data"]["ownership"]
+        mine = []
+        for _ in range(variants):
+            text = stage_phrasing(task, m["stage"], own, rng, split)
+            if rng.random() < noise:
+                text = noisy(text, set(), rng, swap=0.0)
+            mine.append((text, voices[int(rng.integers(len(voices)))].key))
+        out.append(mine)
+    return out
+
+
+def fill_store(store, encoder, said: list[list[tuple[str, str]]]) -> list[list[str]]:
+    """Speak every (text, voice) of `said` and encode it into `store`; their clip ids."""
+    from vlas_speech.frontend import clip_id, decode_audio, encode_wav
+    from vlas_speech.voices import Voice, synthesize
+
+    wavs = [[encode_wav(decode_audio(synthesize(t, Voice.from_key(v)))[0]) for t, v in row]
+            for row in said]  # fmt: skip
+    store.fill([w for row in wavs for w in row], encoder)
+    return [[clip_id(w) for w in row] for row in wavs]
+
+
+def train_speech_distill(args) -> dict:
+    from vlas_speech.voices import sample_voices
+
+    from vlas_policy.data.loader import DemoDataset
+    from vlas_policy.model.checkpoint import carry_documents, load_checkpoint
+    from vlas_policy.model.speech_encoder import SpeechEncoder
+    from vlas_policy.train.batches import SpeechStore, StepTable, encoder_tag, robot_batch
+    from vlas_policy.train.loop import run_dir, train_head
+    from vlas_policy.train.run import split
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    out = run_dir(args, CONFIG)
+    model, proc = load_checkpoint(args.src)
+    model.requires_grad_(False)
+    projector = model.speech_projector
+    projector.requires_grad_(True)
+    ds = DemoDataset(args.data / "demos", successful_only=True)
+    train_i, val_i = split(list(range(len(ds.metas))), 0)  # train.run's split
+    r = model.cfg.chunk_size
+    tables = {name: StepTable.from_episodes((ds[i] for i in idx), r, proc, model.cfg.robot)
+              for name, idx in (("train", train_i), ("val", val_i))}  # fmt: skip
+    store = SpeechStore(args.speech_store, encoder_tag(model.cfg.speech))
+    encoder = SpeechEncoder(model.cfg.speech)
+    train_voices = sample_voices("train", None, seed=args.seed)
+    held_voices = sample_voices("held_out", None, seed=args.seed)
+    said = utterances([ds.metas[i] for i in train_i], "train", train_voices, args.variants,
+                      args.noise, args.seed)  # fmt: skip
+    clips = fill_store(store, encoder, said)
+
+    def batch(name: str, idx, rng):
+        table = tables[name]
+        return robot_batch(table, idx, proc, None, 0.0, rng), [int(table.episode[j]) for j in idx]
+
+    def step_loss(step):
+        rng = np.random.default_rng([args.seed, step])
+        clean, eps = batch("train", rng.integers(len(tables["train"]), size=args.batch_size), rng)
+        states = [store.get(clips[e][int(rng.integers(args.variants))]) for e in eps]
+        return distill_loss(
+            model, clean, spoken(clean, proc, states, [tables["train"].knowledge[e] for e in eps])
+        )
+
+    rng = np.random.default_rng([args.seed, 2**32 - 1])
+    vt = tables["val"]
+    val_idx = np.sort(rng.choice(len(vt), min(len(vt), args.val_steps), replace=False))
+    val_said = utterances([ds.metas[i] for i in val_i], "held_out", held_voices, 1, 0.0,
+                          args.seed + 1)  # fmt: skip
+    val_clips = fill_store(store, encoder, val_said)
+    val = []
+    for i in range(0, len(val_idx), args.batch_size):
+        clean, eps = batch("val", val_idx[i : i + args.batch_size], rng)
+        states = [store.get(val_clips[e][0]) for e in eps]
+        val.append((clean, spoken(clean, proc, states, [vt.knowledge[e] for e in eps])))
+
+    # the own typed prompts do not pass the projector: what they read never changes
+    own = [read(model, clean) for clean, _ in val]
+    own_acc = float(np.mean([agreement(model, o, o)["action_acc"] for o in own]))
+
+    def evaluate() -> dict:
+        rows = [
+            agreement(model, o, read(model, heard)) for o, (_, heard) in zip(own, val, strict=True)
+        ]
+        mine = {f"held_out_spoken_{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]}
+        return {**mine, "own_typed_action_acc": own_acc}
+
+    before = evaluate()
+    print(json.dumps({"before": before}))
+    params = list(projector.parameters())
+    opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=0.0)
+    sizes = {"clips": sum(len(c) for c in clips), "train_records": len(said), "train_steps": len(tables["train"]),
+             "val_steps": int(len(val_idx)), "train_voices": len(train_voices),
+             "held_out_voices": len(held_voices)}  # fmt: skip
+    last = train_head(out, model, proc, projector, params, opt, args.steps, args.lr, step_loss,
+                      evaluate, args.eval_every, args.ckpt_every, (LOSS, "speech distillation"),
+                      sizes)  # fmt: skip
+    carry_documents(args.src, out, (CONFIG, LOSS, RECORD))
+    record = {**last, "before": before}
+    (out / RECORD).write_text(json.dumps(record, indent=1) + "\n")
+    return record
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--from", dest="src", required=True, help="VLAS checkpoint")
+    ap.add_argument("--data", type=Path, required=True, help="directory with demos/")
+    ap.add_argument("--speech-store", type=Path, required=True,
+                    help="HDF5 store of the clips' Whisper states (made or extended)")  # fmt: skip
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--variants", type=int, default=4, help="new clips per training record")
+    ap.add_argument("--noise", type=float, default=0.5, help="share with made-up words put in")
+    ap.add_argument("--steps", type=int, default=800)
+    ap.add_argument("--batch-size", type=int, default=16)
+    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--val-steps", type=int, default=128, help="held-out demo steps scored")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--eval-every", type=int, default=200)
+    ap.add_argument("--ckpt-every", type=int, default=100)
+    train_speech_distill(ap.parse_args(argv))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
