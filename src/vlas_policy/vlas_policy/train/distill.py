@@ -8,8 +8,11 @@ that compare them (action logits, the pointer's attention, the place and the des
 
 from __future__ import annotations
 
-from dataclasses import replace
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -71,3 +74,73 @@ def agreement(model, teacher: tuple, student: tuple) -> dict:
     if t_dest is not None:
         out["destination_same"] = float((t_dest.argmax(-1) == s_dest.argmax(-1)).float().mean())
     return out
+
+
+@dataclass
+class DemoSteps:
+    """The demo steps of a distillation stage, split as train.run splits them: per split the
+    step table and its records' metas (in the order of the table's episodes)."""
+
+    proc: object
+    tables: dict
+    metas: dict
+
+    @classmethod
+    def load(cls, demos: Path, model, proc) -> DemoSteps:
+        from vlas_policy.data.loader import DemoDataset
+        from vlas_policy.train.batches import StepTable
+        from vlas_policy.train.run import split
+
+        ds = DemoDataset(demos, successful_only=True)
+        parts = dict(zip(("train", "val"), split(list(range(len(ds.metas))), 0), strict=True))
+        r, robot = model.cfg.chunk_size, model.cfg.robot
+        tables = {name: StepTable.from_episodes((ds[i] for i in idx), r, proc, robot)
+                  for name, idx in parts.items()}  # fmt: skip
+        return cls(proc, tables, {name: [ds.metas[i] for i in idx] for name, idx in parts.items()})
+
+    def batch(self, name: str, idx, rng: np.random.Generator):
+        """Steps `idx` of split `name` with their own typed prompts (the teacher's), and the
+        episode of each."""
+        from vlas_policy.train.batches import robot_batch
+
+        table = self.tables[name]
+        eps = [int(table.episode[j]) for j in idx]
+        return robot_batch(table, idx, self.proc, None, 0.0, rng), eps
+
+    def train_batch(self, size: int, rng: np.random.Generator):
+        return self.batch("train", rng.integers(len(self.tables["train"]), size=size), rng)
+
+    def val_batches(self, n_steps: int, size: int, rng: np.random.Generator) -> list:
+        """Up to `n_steps` random held-out steps, in order, as batches of `size`."""
+        n = len(self.tables["val"])
+        idx = np.sort(rng.choice(n, min(n, n_steps), replace=False))
+        return [self.batch("val", idx[i : i + size], rng) for i in range(0, len(idx), size)]
+
+    def knowledge(self, name: str, eps: list[int]) -> list[str]:
+        return [self.tables[name].knowledge[e] for e in eps]
+
+
+def held_out_scores(model, pairs: list, student: str, own_key: str):
+    """`evaluate()` for (teacher batch, student batch) `pairs`: `agreement` averaged, its keys
+    prefixed `held_out_<student>`, and the action accuracy on the own prompts as `own_key`.
+    The own prompts do not pass what the stage trains, so they are read once."""
+    own = [read(model, clean) for clean, _ in pairs]
+    own_acc = float(np.mean([agreement(model, o, o)["action_acc"] for o in own]))
+
+    def evaluate() -> dict:
+        rows = [agreement(model, o, read(model, s)) for o, (_, s) in zip(own, pairs, strict=True)]
+        mine = {f"held_out_{student}{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]}
+        return {**mine, own_key: own_acc}
+
+    return evaluate
+
+
+def finish(src, out: Path, own: tuple[str, str, str], last: dict, before: dict) -> dict:
+    """The other stages' documents carried from `src`, and this stage's record (`own`: its
+    config, loss curve and record names) with the scores `before` training."""
+    from vlas_policy.model.checkpoint import carry_documents
+
+    carry_documents(src, out, own)
+    record = {**last, "before": before}
+    (out / own[2]).write_text(json.dumps(record, indent=1) + "\n")
+    return record

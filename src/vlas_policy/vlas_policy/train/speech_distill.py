@@ -29,7 +29,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vlas_policy.train.distill import PREFIX_PARTS, agreement, distill_loss, read
+from vlas_policy.train.distill import (
+    PREFIX_PARTS,
+    DemoSteps,
+    distill_loss,
+    finish,
+    held_out_scores,
+)  # fmt: skip
 
 CONFIG, LOSS, RECORD = (
     "speech_distill_config.json",
@@ -82,12 +88,10 @@ def fill_store(store, encoder, said: list[list[tuple[str, str]]]) -> list[list[s
 def train_speech_distill(args) -> dict:
     from vlas_speech.voices import sample_voices
 
-    from vlas_policy.data.loader import DemoDataset
-    from vlas_policy.model.checkpoint import carry_documents, load_checkpoint
+    from vlas_policy.model.checkpoint import load_checkpoint
     from vlas_policy.model.speech_encoder import SpeechEncoder
-    from vlas_policy.train.batches import SpeechStore, StepTable, encoder_tag, robot_batch
+    from vlas_policy.train.batches import SpeechStore, encoder_tag
     from vlas_policy.train.loop import run_dir, train_head
-    from vlas_policy.train.run import split
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
@@ -96,68 +100,45 @@ def train_speech_distill(args) -> dict:
     model.requires_grad_(False)
     projector = model.speech_projector
     projector.requires_grad_(True)
-    ds = DemoDataset(args.data / "demos", successful_only=True)
-    train_i, val_i = split(list(range(len(ds.metas))), 0)  # train.run's split
-    r = model.cfg.chunk_size
-    tables = {name: StepTable.from_episodes((ds[i] for i in idx), r, proc, model.cfg.robot)
-              for name, idx in (("train", train_i), ("val", val_i))}  # fmt: skip
+    steps = DemoSteps.load(args.data / "demos", model, proc)
     store = SpeechStore(args.speech_store, encoder_tag(model.cfg.speech))
     encoder = SpeechEncoder(model.cfg.speech)
     train_voices = sample_voices("train", None, seed=args.seed)
     held_voices = sample_voices("held_out", None, seed=args.seed)
-    said = utterances([ds.metas[i] for i in train_i], "train", train_voices, args.variants,
-                      args.noise, args.seed)  # fmt: skip
+    said = utterances(steps.metas["train"], "train", train_voices, args.variants, args.noise,
+                      args.seed)  # fmt: skip
     clips = fill_store(store, encoder, said)
-
-    def batch(name: str, idx, rng):
-        table = tables[name]
-        return robot_batch(table, idx, proc, None, 0.0, rng), [int(table.episode[j]) for j in idx]
 
     def step_loss(step):
         rng = np.random.default_rng([args.seed, step])
-        clean, eps = batch("train", rng.integers(len(tables["train"]), size=args.batch_size), rng)
+        clean, eps = steps.train_batch(args.batch_size, rng)
         states = [store.get(clips[e][int(rng.integers(args.variants))]) for e in eps]
         return distill_loss(
-            model, clean, spoken(clean, proc, states, [tables["train"].knowledge[e] for e in eps])
+            model, clean, spoken(clean, proc, states, steps.knowledge("train", eps))
         )
 
     rng = np.random.default_rng([args.seed, 2**32 - 1])
-    vt = tables["val"]
-    val_idx = np.sort(rng.choice(len(vt), min(len(vt), args.val_steps), replace=False))
-    val_said = utterances([ds.metas[i] for i in val_i], "held_out", held_voices, 1, 0.0,
-                          args.seed + 1)  # fmt: skip
+    val_said = utterances(steps.metas["val"], "held_out", held_voices, 1, 0.0, args.seed + 1)
     val_clips = fill_store(store, encoder, val_said)
     val = []
-    for i in range(0, len(val_idx), args.batch_size):
-        clean, eps = batch("val", val_idx[i : i + args.batch_size], rng)
+    for clean, eps in steps.val_batches(args.val_steps, args.batch_size, rng):
         states = [store.get(val_clips[e][0]) for e in eps]
-        val.append((clean, spoken(clean, proc, states, [vt.knowledge[e] for e in eps])))
-
+        val.append((clean, spoken(clean, proc, states, steps.knowledge("val", eps))))
     # the own typed prompts do not pass the projector: what they read never changes
-    own = [read(model, clean) for clean, _ in val]
-    own_acc = float(np.mean([agreement(model, o, o)["action_acc"] for o in own]))
-
-    def evaluate() -> dict:
-        rows = [
-            agreement(model, o, read(model, heard)) for o, (_, heard) in zip(own, val, strict=True)
-        ]
-        mine = {f"held_out_spoken_{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]}
-        return {**mine, "own_typed_action_acc": own_acc}
+    evaluate = held_out_scores(model, val, "spoken_", "own_typed_action_acc")
 
     before = evaluate()
     print(json.dumps({"before": before}))
     params = list(projector.parameters())
     opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=0.0)
-    sizes = {"clips": sum(len(c) for c in clips), "train_records": len(said), "train_steps": len(tables["train"]),
-             "val_steps": int(len(val_idx)), "train_voices": len(train_voices),
+    sizes = {"clips": sum(len(c) for c in clips), "train_records": len(said),
+             "train_steps": len(steps.tables["train"]),
+             "val_steps": sum(len(c.prompts) for c, _ in val), "train_voices": len(train_voices),
              "held_out_voices": len(held_voices)}  # fmt: skip
     last = train_head(out, model, proc, projector, params, opt, args.steps, args.lr, step_loss,
                       evaluate, args.eval_every, args.ckpt_every, (LOSS, "speech distillation"),
                       sizes)  # fmt: skip
-    carry_documents(args.src, out, (CONFIG, LOSS, RECORD))
-    record = {**last, "before": before}
-    (out / RECORD).write_text(json.dumps(record, indent=1) + "\n")
-    return record
+    return finish(args.src, out, (CONFIG, LOSS, RECORD), last, before)
 
 
 def main(argv=None) -> int:

@@ -32,7 +32,13 @@ import torch
 
 from vlas_policy.model.processor import MARKERS
 from vlas_policy.model.tokenizer import SPECIAL_TOKENS
-from vlas_policy.train.distill import agreement, distill_loss, read, with_texts
+from vlas_policy.train.distill import (
+    DemoSteps,
+    distill_loss,
+    finish,
+    held_out_scores,
+    with_texts,
+)  # fmt: skip
 
 CONFIG, LOSS, RECORD = "unseen_words_config.json", "unseen_words_loss.png", "unseen_words.json"
 
@@ -63,13 +69,10 @@ def unseen_ids(tok, texts: list[str], n_text: int) -> torch.Tensor:
 def train_unseen_words(args) -> dict:
     from sim_bridge.tasks import Task
 
-    from vlas_policy.data.loader import DemoDataset
     from vlas_policy.data.record import stage_phrasing
-    from vlas_policy.model.checkpoint import carry_documents, load_checkpoint
-    from vlas_policy.train.batches import StepTable, robot_batch
+    from vlas_policy.model.checkpoint import load_checkpoint
     from vlas_policy.train.destination import noisy
     from vlas_policy.train.loop import run_dir, train_head
-    from vlas_policy.train.run import split
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
@@ -78,67 +81,42 @@ def train_unseen_words(args) -> dict:
     model.requires_grad_(False)
     emb = model.llm.get_input_embeddings()
     emb.weight.requires_grad_(True)
-    ds = DemoDataset(args.data / "demos", successful_only=True)
+    steps = DemoSteps.load(args.data / "demos", model, proc)
     names = [n for n in model.cfg.vision.pixel_classes or () if n != "other"]
     trainable = torch.zeros(len(emb.weight), dtype=torch.bool)
-    trainable[: proc.tok.n_text] = unseen_ids(
-        proc.tok, known_texts(ds.metas, names), proc.tok.n_text
-    )
+    metas = steps.metas["train"] + steps.metas["val"]
+    trainable[: proc.tok.n_text] = unseen_ids(proc.tok, known_texts(metas, names), proc.tok.n_text)
     emb.weight.register_hook(lambda g: g * trainable[:, None].to(g.dtype))
-    train_i, val_i = split(list(range(len(ds.metas))), 0)  # train.run's split
-    r = model.cfg.chunk_size
-    tables = {name: StepTable.from_episodes((ds[i] for i in idx), r, proc, model.cfg.robot)
-              for name, idx in (("train", train_i), ("val", val_i))}  # fmt: skip
-    val_metas = [ds.metas[i] for i in val_i]  # in the order of the val table's episodes
-
-    def batch(name: str, idx, rng):
-        table = tables[name]
-        return robot_batch(table, idx, proc, None, 0.0, rng), [int(table.episode[j]) for j in idx]
 
     def step_loss(step):
         rng = np.random.default_rng([args.seed, step])
-        clean, eps = batch("train", rng.integers(len(tables["train"]), size=args.batch_size), rng)
-        table = tables["train"]
-        texts = [noisy(table.instruction[e], set(), rng, swap=0.0) for e in eps]
+        clean, eps = steps.train_batch(args.batch_size, rng)
+        texts = [noisy(steps.tables["train"].instruction[e], set(), rng, swap=0.0) for e in eps]
         return distill_loss(
-            model, clean, with_texts(clean, proc, texts, [table.knowledge[e] for e in eps])
+            model, clean, with_texts(clean, proc, texts, steps.knowledge("train", eps))
         )
 
     rng = np.random.default_rng([args.seed, 2**32 - 1])
-    vt = tables["val"]
-    val_idx = np.sort(rng.choice(len(vt), min(len(vt), args.val_steps), replace=False))
     val = []
-    for i in range(0, len(val_idx), args.batch_size):
-        clean, eps = batch("val", val_idx[i : i + args.batch_size], rng)
+    for clean, eps in steps.val_batches(args.val_steps, args.batch_size, rng):
         texts = []
         for e in eps:
-            m = val_metas[e]
+            m = steps.metas["val"][e]
             texts.append(stage_phrasing(Task.from_dict(m["task"]), m["stage"],
                                         m["knowledge_data"]["ownership"], rng, "held_out"))  # fmt: skip
-        val.append((clean, with_texts(clean, proc, texts, [vt.knowledge[e] for e in eps])))
-
-    # the own prompts hold known ids only: what they read never changes, so it is read once
-    own = [read(model, clean) for clean, _ in val]
-    own_acc = float(np.mean([agreement(model, o, o)["action_acc"] for o in own]))
-
-    def evaluate() -> dict:
-        rows = [
-            agreement(model, o, read(model, held)) for o, (_, held) in zip(own, val, strict=True)
-        ]
-        mine = {f"held_out_{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]}
-        return {**mine, "own_phrasing_action_acc": own_acc}
+        val.append((clean, with_texts(clean, proc, texts, steps.knowledge("val", eps))))
+    # the own prompts hold known ids only: what they read never changes
+    evaluate = held_out_scores(model, val, "", "own_phrasing_action_acc")
 
     before = evaluate()
     print(json.dumps({"before": before, "trainable_ids": int(trainable.sum())}))
     opt = torch.optim.AdamW([emb.weight], lr=args.lr, weight_decay=0.0)
     sizes = {"trainable_ids": int(trainable.sum()), "text_ids": proc.tok.n_text,
-             "train_steps": len(tables["train"]), "val_steps": int(len(val_idx))}  # fmt: skip
+             "train_steps": len(steps.tables["train"]),
+             "val_steps": sum(len(c.prompts) for c, _ in val)}  # fmt: skip
     last = train_head(out, model, proc, emb, [emb.weight], opt, args.steps, args.lr, step_loss,
                       evaluate, args.eval_every, args.ckpt_every, (LOSS, "unseen words"), sizes)  # fmt: skip
-    carry_documents(args.src, out, (CONFIG, LOSS, RECORD))
-    record = {**last, "before": before}
-    (out / RECORD).write_text(json.dumps(record, indent=1) + "\n")
-    return record
+    return finish(args.src, out, (CONFIG, LOSS, RECORD), last, before)
 
 
 def main(argv=None) -> int:
