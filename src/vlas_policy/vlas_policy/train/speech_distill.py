@@ -16,6 +16,8 @@ typed instruction runs exactly as before. Scored on the held-out demo records sp
 held-out phrasings and held-out voices (which training never hears), before and after: the
 action tokens' accuracy and how often the pointer's top token and the destination read the
 same as the teacher. The checkpoint goes to --out with speech_distill.json beside it.
+An option, not in the default: on validation episodes it lost (src/vlas_policy/README.md,
+*Spoken instructions taught by the typed ones*).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from vlas_policy.train.distill import (
     distill_loss,
     finish,
     held_out_scores,
-)  # fmt: skip
+)
 
 CONFIG, LOSS, RECORD = (
     "speech_distill_config.json",

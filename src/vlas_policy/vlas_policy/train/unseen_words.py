@@ -38,7 +38,7 @@ from vlas_policy.train.distill import (
     finish,
     held_out_scores,
     with_texts,
-)  # fmt: skip
+)
 
 CONFIG, LOSS, RECORD = "unseen_words_config.json", "unseen_words_loss.png", "unseen_words.json"
 
