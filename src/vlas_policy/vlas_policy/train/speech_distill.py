@@ -22,7 +22,6 @@ An option, not in the default: on validation episodes it lost (src/vlas_policy/R
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from dataclasses import replace
@@ -33,10 +32,11 @@ import torch
 
 from vlas_policy.train.distill import (
     PREFIX_PARTS,
-    DemoSteps,
+    arguments,
     distill_loss,
     finish,
     held_out_scores,
+    start,
 )
 
 CONFIG, LOSS, RECORD = (
@@ -90,19 +90,13 @@ def fill_store(store, encoder, said: list[list[tuple[str, str]]]) -> list[list[s
 def train_speech_distill(args) -> dict:
     from vlas_speech.voices import sample_voices
 
-    from vlas_policy.model.checkpoint import load_checkpoint
     from vlas_policy.model.speech_encoder import SpeechEncoder
     from vlas_policy.train.batches import SpeechStore, encoder_tag
-    from vlas_policy.train.loop import run_dir, train_head
+    from vlas_policy.train.loop import train_head
 
-    torch.set_num_threads(args.threads)
-    torch.manual_seed(args.seed)
-    out = run_dir(args, CONFIG)
-    model, proc = load_checkpoint(args.src)
-    model.requires_grad_(False)
+    out, model, proc, steps = start(args, CONFIG)
     projector = model.speech_projector
     projector.requires_grad_(True)
-    steps = DemoSteps.load(args.data / "demos", model, proc)
     store = SpeechStore(args.speech_store, encoder_tag(model.cfg.speech))
     encoder = SpeechEncoder(model.cfg.speech)
     train_voices = sample_voices("train", None, seed=args.seed)
@@ -144,24 +138,11 @@ def train_speech_distill(args) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    ap.add_argument("--from", dest="src", required=True, help="VLAS checkpoint")
-    ap.add_argument("--data", type=Path, required=True, help="directory with demos/")
+    ap = arguments(__doc__, lr=3e-4)
     ap.add_argument("--speech-store", type=Path, required=True,
                     help="HDF5 store of the clips' Whisper states (made or extended)")  # fmt: skip
-    ap.add_argument("--out", required=True)
     ap.add_argument("--variants", type=int, default=4, help="new clips per training record")
     ap.add_argument("--noise", type=float, default=0.5, help="share with made-up words put in")
-    ap.add_argument("--steps", type=int, default=800)
-    ap.add_argument("--batch-size", type=int, default=16)
-    ap.add_argument("--lr", type=float, default=3e-4)
-    ap.add_argument("--val-steps", type=int, default=128, help="held-out demo steps scored")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--eval-every", type=int, default=200)
-    ap.add_argument("--ckpt-every", type=int, default=100)
     train_speech_distill(ap.parse_args(argv))
     return 0
 

@@ -22,10 +22,8 @@ these rows changed) goes to --out with unseen_words.json (the scores) beside it.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -33,10 +31,11 @@ import torch
 from vlas_policy.model.processor import MARKERS
 from vlas_policy.model.tokenizer import SPECIAL_TOKENS
 from vlas_policy.train.distill import (
-    DemoSteps,
+    arguments,
     distill_loss,
     finish,
     held_out_scores,
+    start,
     with_texts,
 )
 
@@ -70,18 +69,12 @@ def train_unseen_words(args) -> dict:
     from sim_bridge.tasks import Task
 
     from vlas_policy.data.record import stage_phrasing
-    from vlas_policy.model.checkpoint import load_checkpoint
     from vlas_policy.train.destination import noisy
-    from vlas_policy.train.loop import run_dir, train_head
+    from vlas_policy.train.loop import train_head
 
-    torch.set_num_threads(args.threads)
-    torch.manual_seed(args.seed)
-    out = run_dir(args, CONFIG)
-    model, proc = load_checkpoint(args.src)
-    model.requires_grad_(False)
+    out, model, proc, steps = start(args, CONFIG)
     emb = model.llm.get_input_embeddings()
     emb.weight.requires_grad_(True)
-    steps = DemoSteps.load(args.data / "demos", model, proc)
     names = [n for n in model.cfg.vision.pixel_classes or () if n != "other"]
     trainable = torch.zeros(len(emb.weight), dtype=torch.bool)
     metas = steps.metas["train"] + steps.metas["val"]
@@ -120,21 +113,7 @@ def train_unseen_words(args) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    ap.add_argument("--from", dest="src", required=True, help="VLAS checkpoint")
-    ap.add_argument("--data", type=Path, required=True, help="directory with demos/")
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--steps", type=int, default=800)
-    ap.add_argument("--batch-size", type=int, default=16)
-    ap.add_argument("--lr", type=float, default=3e-3)
-    ap.add_argument("--val-steps", type=int, default=128, help="held-out demo steps scored")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--eval-every", type=int, default=200)
-    ap.add_argument("--ckpt-every", type=int, default=100)
-    train_unseen_words(ap.parse_args(argv))
+    train_unseen_words(arguments(__doc__, lr=3e-3).parse_args(argv))
     return 0
 
 
