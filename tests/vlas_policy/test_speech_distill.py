@@ -35,13 +35,7 @@ def test_training_changes_only_the_speech_projector_and_keeps_typed_prompts_exac
     prompt gives the same logits, a spoken one other logits, and the loss has fallen."""
     from vlas_policy.model.checkpoint import load_checkpoint
     from vlas_policy.train.batches import StepTable, robot_batch
-    from vlas_policy.train.speech_distill import (
-        CONFIG,
-        LOSS,
-        RECORD,
-        spoken,
-        train_speech_distill,
-    )  # fmt: skip
+    from vlas_policy.train.speech_distill import CONFIG, LOSS, RECORD, spoken, train_speech_distill
 
     model, proc, cfg = (tiny_full_checkpoint.model, tiny_full_checkpoint.proc,
                         tiny_full_checkpoint.cfg)  # fmt: skip
