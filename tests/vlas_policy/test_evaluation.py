@@ -66,3 +66,21 @@ def test_needed_knowledge_keeps_only_the_facts_the_task_relies_on():
     both = ev.needed_knowledge(spec("compound", mine, ("owns", "prefers_region")))
     assert "pink cup" in both and "red block" in both and "left." in both
     assert "green" not in both and "handed" not in both
+
+
+def test_an_episode_on_a_redrawn_scene_runs_on_that_scene(tmp_path):
+    """Push episode 20's scene has every path blocked, so the cell redraws it (SimCell._sample):
+    the episode keeps the redrawn scene's seed, and running it resets to the scene its task
+    names (it raised KeyError on the task's object before)."""
+    policy = VLASPolicy.from_checkpoint(tiny_checkpoint(tmp_path / "tiny", robot="ur5", seed=0))
+    cell = SimCell("ur5", camera_size=(64, 64))
+    try:
+        spec = ev.make_spec(cell, "push", 20, "held_out", None)
+        assert spec is not None
+        assert spec.seed != ev.EVAL_SEED_BASE + 1000 * 20 + ev._family_id("push")  # redrawn
+        cond = next(c for c in ev.BASIC_CONDITIONS if c.name == "text")
+        r = ev.run_episode(cell, policy, dataclasses.replace(spec, max_steps=5), cond)
+        assert {s.obj for s in spec.task.stages} <= set(cell.scene.object_names())
+    finally:
+        cell.close()
+    assert r.seed == spec.seed and r.steps == 5

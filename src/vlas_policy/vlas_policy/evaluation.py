@@ -120,6 +120,7 @@ def make_spec(
         task = cell.reset(seed=seed, family=family)
     except TaskSamplingError:
         return None
+    seed = cell.scene.seed  # where the family has no task on seed's scene, the cell redrew it
     expert = run_expert_episode(cell, images=False)
     if not expert.success:
         return None
