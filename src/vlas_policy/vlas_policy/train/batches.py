@@ -87,6 +87,16 @@ class SpeechStore:
         return len(todo)
 
 
+def speak_into(store, encoder, said: list[tuple[str, str]]) -> list[str]:
+    """Speak every (text, voice key) of `said` and encode it into `store`; their clip ids."""
+    from vlas_speech.frontend import clip_id, decode_audio, encode_wav
+    from vlas_speech.voices import Voice, synthesize
+
+    wavs = [encode_wav(decode_audio(synthesize(t, Voice.from_key(v)))[0]) for t, v in said]
+    store.fill(wavs, encoder)
+    return [clip_id(w) for w in wavs]
+
+
 def encoder_tag(speech_cfg) -> str:
     return f"{speech_cfg.backend}:{speech_cfg.path or 'whisper-base'}:trim={speech_cfg.trim_to_utterance}"
 

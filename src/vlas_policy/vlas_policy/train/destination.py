@@ -118,14 +118,11 @@ def prompts_of(metas: list[dict], regions: list[str], variants: int, split: str,
 
 def spoken_states(prompts: list[Prompt], store, encoder) -> list[np.ndarray | None]:
     """The Whisper states of each spoken prompt (None for typed), through `store`."""
-    from vlas_speech.frontend import clip_id, decode_audio, encode_wav
-    from vlas_speech.voices import Voice, synthesize
+    from vlas_policy.train.batches import speak_into
 
-    wavs = [None if p.voice is None else
-            encode_wav(decode_audio(synthesize(p.text, Voice.from_key(p.voice)))[0])
-            for p in prompts]  # fmt: skip
-    store.fill([w for w in wavs if w is not None], encoder)
-    return [None if w is None else store.get(clip_id(w)) for w in wavs]
+    spoken = [(p.text, p.voice) for p in prompts if p.voice is not None]
+    clips = iter(speak_into(store, encoder, spoken))
+    return [None if p.voice is None else store.get(next(clips)) for p in prompts]
 
 
 @torch.no_grad()

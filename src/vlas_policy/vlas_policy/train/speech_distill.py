@@ -77,14 +77,12 @@ def utterances(metas: list[dict], split: str, voices: list, variants: int, noise
 
 
 def fill_store(store, encoder, said: list[list[tuple[str, str]]]) -> list[list[str]]:
-    """Speak every (text, voice) of `said` and encode it into `store`; their clip ids."""
-    from vlas_speech.frontend import clip_id, decode_audio, encode_wav
-    from vlas_speech.voices import Voice, synthesize
+    """`speak_into` for each record's row of `said`: per record, its clip ids."""
+    from vlas_policy.train.batches import speak_into
 
-    wavs = [[encode_wav(decode_audio(synthesize(t, Voice.from_key(v)))[0]) for t, v in row]
-            for row in said]  # fmt: skip
-    store.fill([w for row in wavs for w in row], encoder)
-    return [[clip_id(w) for w in row] for row in wavs]
+    flat = speak_into(store, encoder, [u for row in said for u in row])
+    starts = np.cumsum([0] + [len(row) for row in said])
+    return [flat[a:b] for a, b in zip(starts[:-1], starts[1:], strict=True)]
 
 
 def train_speech_distill(args) -> dict:
