@@ -76,6 +76,22 @@ def test_sampled_tasks_are_valid_and_not_already_done(cell, family):
         assert Task.from_dict(json.loads(json.dumps(task.to_dict()))) == task
 
 
+def test_a_recorded_task_on_a_redrawn_scene_resets_to_that_scene(cell):
+    """Seed 40's scene has no feasible push, so `reset(40, family="push")` draws its task on a
+    redrawn scene; a record keeps 40, and `reset_recorded` rebuilds the redrawn scene (the
+    seed's own scene lacks the task's objects or places them elsewhere)."""
+    task = cell.reset(40, family="push")
+    drawn = cell.scene.seed
+    assert drawn != 40
+    poses = {n: cell.scene.pose(n).pos for n in cell.scene.object_names()}
+    cell.reset(0, family="lift")
+    assert cell.reset_recorded(40, Task.from_dict(task.to_dict())) == task
+    assert cell.scene.seed == drawn and cell.monitor is not None
+    assert set(cell.scene.object_names()) == set(poses)
+    for name, pos in poses.items():
+        np.testing.assert_allclose(cell.scene.pose(name).pos, pos, atol=1e-6)
+
+
 def test_personal_knowledge_is_randomized_so_it_decides_the_answer(cell):
     cell.reset(4)
     rng = np.random.default_rng(0)

@@ -78,6 +78,14 @@ class SimCell:
         self.steps = 0
         return task
 
+    def reset_recorded(self, seed: int, task: Task) -> Task:
+        """The scene of a task recorded as drawn by `reset(seed, family=task.family)`, with that
+        task: the same redraws are followed (a record keeps the seed asked for, not the seed of
+        a redrawn scene), then the recorded task is set in place of the one drawn again."""
+        self.reset(seed, family=task.family)
+        self.set_task(task)
+        return task
+
     def rehome(self, task: Task | None) -> None:
         """Robot home and a new task on the scene as it stands (the objects are not moved)."""
         self.world.reset_robot()

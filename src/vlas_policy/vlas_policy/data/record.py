@@ -205,7 +205,7 @@ def replay(parts: list) -> tuple[list[bool], bool]:
     with quiet_native_output():
         cell = SimCell(meta["robot"], camera_size=(meta["image_size"],) * 2)
     try:
-        cell.reset(seed=meta["seed"], task=Task.from_dict(meta["task"]))
+        cell.reset_recorded(meta["seed"], Task.from_dict(meta["task"]))
         passed = []
         for ep in parts:
             for action in ep.actions:

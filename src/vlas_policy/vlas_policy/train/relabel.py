@@ -68,7 +68,7 @@ def rebuilt_scenes(episodes: Iterable, robot: str, skipped: list[int]):
                     cell.close()
                 with quiet_native_output():
                     cell = SimCell(robot, camera_size=(size, size))
-            cell.reset(seed=meta["seed"], task=Task.from_dict(meta["task"]))
+            cell.reset_recorded(meta["seed"], Task.from_dict(meta["task"]))
             home = cell.observe(images=True).static_rgb.astype(np.float64)
             if np.abs(home - ep.static_rgb[0]).mean() > FRAME_TOLERANCE:
                 skipped[0] += 1
