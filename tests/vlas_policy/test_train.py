@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -244,6 +245,42 @@ def test_recipe_rolls_the_fine_stage_out_for_a_second_dagger_round(tmp_path):
     with pytest.raises(ValueError, match="fine_dagger"):
         RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
                      fine_dagger_episodes=5, fine_dagger_steps=2)  # fmt: skip
+
+
+def test_recipe_runs_the_branches_it_is_given(tmp_path, monkeypatch):
+    """--branches vla trains the baseline alone; vlas alone runs the text stage it starts
+    from first. Each stage's process is stood in for by one that writes a finished stage."""
+    from vlas_policy.train import recipe
+
+    ran = []
+
+    class Finished:
+        def __init__(self, cmd, **_):
+            ran.append(cmd[cmd.index("--stage") + 1] if "--stage" in cmd else cmd[2])
+            if "--out" in cmd:
+                out = Path(cmd[cmd.index("--out") + 1])
+                (out / "resume").mkdir(parents=True)
+                step = int(cmd[cmd.index("--steps") + 1])
+                (out / "resume" / "progress.json").write_text(json.dumps({"step": step}))
+                for f in FILES:
+                    (out / f).write_text("")
+
+        def poll(self):
+            return 0
+
+    monkeypatch.setattr(recipe.subprocess, "Popen", Finished)
+    monkeypatch.setattr(recipe.time, "sleep", lambda s: None)
+    rc = recipe.RecipeConfig(text_steps=2, asr_steps=2, robot_steps=2)
+    timings = recipe.run_recipe(rc, tmp_path / "data", tmp_path / "a", ("vla",))
+    assert ran == ["text", "vla"] and set(timings) == {"samples", "text", "vla", "total_wall_s"}
+    ran.clear()
+    recipe.run_recipe(rc, tmp_path / "data", tmp_path / "b", ("vlas",))
+    assert ran == ["text", "vlas_policy.train.prefill", "asr", "robot"]
+    ran.clear()
+    recipe.run_recipe(rc, tmp_path / "data", tmp_path / "b", recipe.BRANCHES)
+    assert sorted(ran) == ["vla", "vlas_policy.train.prefill"]  # prefill is cheap when done
+    with pytest.raises(SystemExit):
+        recipe.main(["--data", "d", "--out", "o", "--branches", "vla", "--export", "e"])
 
 
 def test_recipe_export_sets_the_servo_gate_it_was_given(tmp_path):

@@ -35,7 +35,8 @@ data/asr + data/sqa. Each
 stage is `python -m vlas_policy.train.run` in `<out>/<stage>/` with its log in
 `<out>/<stage>.log`; a stage already finished is skipped and one cut off resumes, so the
 same command again continues where it stopped. `recipe.json` and `timings.json` in `<out>`
-record the recipe and the wall time of every stage. `--export` copies the VLAS checkpoint
+record the recipe and the wall time of every stage. `--branches vla` trains the text-only
+baseline alone (`--branches vlas`: VLAS alone, its text stage first). `--export` copies the VLAS checkpoint
 (config, weights, tokenizer, normalization, train config, loss curve) to the shipped path,
 with --servo-gate-bias B setting its servo gate there (train/servo_gate.py).
 """
@@ -54,6 +55,7 @@ from vlas_policy.model.checkpoint import FILES, copy_documents
 from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
 from vlas_policy.train.servo_gate import RECORD, set_servo_gate
 
+BRANCHES = ("vla", "vlas")  # the text-only baseline and VLAS; --branches picks some
 RELABEL = "relabel.npz"  # in the recipe's out directory
 GROUNDING = "grounding.npz"
 FINE_PLACE = "fine_place.npz"
@@ -344,10 +346,15 @@ def prepare_samples(rc: RecipeConfig, data: Path, out: Path) -> None:
                 subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, check=True)
 
 
-def run_recipe(rc: RecipeConfig, data: Path, out: Path) -> dict:
+def run_recipe(rc: RecipeConfig, data: Path, out: Path, branches=BRANCHES) -> dict:
+    """Run the chosen branches side by side; VLAS alone runs the text stage (which the VLA
+    branch holds and VLAS starts from) first."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "recipe.json").write_text(json.dumps(asdict(rc), indent=2) + "\n")
-    branches = [Branch(name, stages, out) for name, stages in plan(rc, data, out).items()]
+    stages = plan(rc, data, out)
+    if "vla" not in branches:
+        stages["vlas"].insert(0, stages["vla"][0])
+    branches = [Branch(name, stages[name], out) for name in BRANCHES if name in branches]
     start = time.monotonic()
     prepare_samples(rc, data, out)
     samples_s = round(time.monotonic() - start, 1)
@@ -382,6 +389,8 @@ def main(argv=None) -> int:
     ap.add_argument("--data", type=Path, required=True)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--export", type=Path, default=None)
+    ap.add_argument("--branches", nargs="+", choices=BRANCHES, default=list(BRANCHES),
+                    help="which branches to run (the VLA alone: the baseline)")  # fmt: skip
     for f in RecipeConfig.__dataclass_fields__.values():
         flag = f"--{f.name.replace('_', '-')}"
         if isinstance(f.default, bool):
@@ -390,7 +399,9 @@ def main(argv=None) -> int:
             ap.add_argument(flag, type=type(f.default), default=f.default)
     a = ap.parse_args(argv)
     rc = RecipeConfig(**{k: getattr(a, k) for k in RecipeConfig.__dataclass_fields__})
-    timings = run_recipe(rc, a.data, a.out)
+    if a.export and "vlas" not in a.branches:
+        ap.error("--export ships the VLAS branch's checkpoint: --branches must hold vlas")
+    timings = run_recipe(rc, a.data, a.out, tuple(a.branches))
     print(json.dumps(timings))
     if a.export:
         final = a.out / rc.final_stage
