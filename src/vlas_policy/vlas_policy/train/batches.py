@@ -20,7 +20,6 @@ next changes (`goal_offsets`).
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,13 +28,10 @@ import h5py
 import numpy as np
 import torch
 from tqdm import tqdm
+from vlas_speech.frontend import clip_id
 
 from vlas_policy.model.modeling import Batch
 from vlas_policy.model.processor import VLASProcessor
-
-
-def clip_id(wav: bytes) -> str:
-    return hashlib.sha256(bytes(wav)).hexdigest()[:16]
 
 
 class SpeechStore:
@@ -89,7 +85,7 @@ class SpeechStore:
 
 def speak_into(store, encoder, said: list[tuple[str, str]]) -> list[str]:
     """Speak every (text, voice key) of `said` and encode it into `store`; their clip ids."""
-    from vlas_speech.frontend import clip_id, decode_audio, encode_wav
+    from vlas_speech.frontend import decode_audio, encode_wav
     from vlas_speech.voices import Voice, synthesize
 
     wavs = [encode_wav(decode_audio(synthesize(t, Voice.from_key(v)))[0]) for t, v in said]

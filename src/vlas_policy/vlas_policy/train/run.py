@@ -288,7 +288,7 @@ def run(
 
 def _fill(store: SpeechStore, wavs: list[bytes], mcfg: VLASConfig, cfg: TrainConfig, progress):
     """Encode the clips the store lacks (the frozen Whisper runs once per clip, ever)."""
-    from vlas_policy.train.batches import clip_id
+    from vlas_speech.frontend import clip_id
 
     if any(w and clip_id(w) not in store for w in wavs):
         store.fill(wavs, SpeechEncoder(mcfg.speech, threads=cfg.threads), progress=progress)
