@@ -13,7 +13,7 @@ from sim_bridge.tasks import REGION_PHRASES
 from vlas_policy.data.loader import DemoDataset
 from vlas_policy.model.destination import DestinationHead, DestinationReading
 from vlas_policy.model.pointer import TargetPlace
-from vlas_policy.train.destination import noisy, release_places, variant
+from vlas_policy.train.destination import noisy, prompts_of, release_places, variant
 
 FIXTURE = Path(__file__).parent / "fixtures" / "data_demos"
 REGIONS = sorted(REGION_PHRASES)
@@ -101,6 +101,17 @@ def test_where_i_like_with_no_preference_known_reads_none():
             assert "i like things put on the" not in know
 
 
+def test_the_spoken_share_chooses_only_which_prompts_are_spoken():
+    """A text-only VLA's prompts are all typed (--spoken 0), the same prompts as half spoken."""
+    metas = DemoDataset(FIXTURE).metas
+    half = prompts_of(metas, REGIONS, 6, "train", None, 0.5, seed=3)
+    typed = prompts_of(metas, REGIONS, 6, "train", None, 0.5, seed=3, spoken=0.0)
+    assert all(p.voice is None for p in typed)
+    assert 0 < sum(p.voice is not None for p in half) < len(half)
+    assert [(p.text, p.knowledge, p.label) for p in half] == [
+        (p.text, p.knowledge, p.label) for p in typed]  # fmt: skip
+
+
 def test_noise_makes_up_words_but_keeps_the_region_names():
     rng = np.random.default_rng(1)
     words = "put the red block on the left".split()
@@ -145,8 +156,8 @@ def test_training_writes_a_checkpoint_that_reads_the_demos_regions(tmp_path):
     llm = {k: v.clone() for k, v in model.llm.state_dict().items()}
     args = Namespace(src=str(tmp_path / "src"), data=tmp_path / "data",
                      speech_store=tmp_path / "speech.h5", out=str(tmp_path / "dest"), variants=4,
-                     val_variants=2, noise=0.5, unknown=0.25, steps=40, batch_size=8, lr=3e-3,
-                     seed=0, threads=1, eval_every=20, ckpt_every=20)  # fmt: skip
+                     val_variants=2, noise=0.5, unknown=0.25, spoken=0.5, steps=40, batch_size=8,
+                     lr=3e-3, seed=0, threads=1, eval_every=20, ckpt_every=20)  # fmt: skip
     record = train_destination(args)
     assert record["regions"] == ["right"] and record["train_prompts"] == 12
     assert 0.0 <= record["val_acc_all"] <= 1.0

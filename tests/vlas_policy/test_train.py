@@ -189,7 +189,7 @@ def test_recipe_rolls_the_pointer_stage_out_then_trains_on_its_dagger_rows(tmp_p
 
     rc = RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
                       dagger_episodes=4, dagger_steps=3)  # fmt: skip
-    assert rc.final_stage == "robot_dagger"
+    assert plan(rc, tmp_path / "data", tmp_path)["vlas"][-1].name == "robot_dagger"
     for kind, branch in (("robot", plan(rc, tmp_path / "data", tmp_path)["vlas"]),
                          ("vla", plan(rc, tmp_path / "data", tmp_path)["vla"])):  # fmt: skip
         rows, train = branch[-2], branch[-1]
@@ -210,7 +210,7 @@ def test_recipe_trains_the_fine_place_last_on_its_own_frames(tmp_path):
 
     rc = RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
                       dagger_episodes=4, dagger_steps=3, fine_place_steps=6)  # fmt: skip
-    assert rc.final_stage == "robot_fine"
+    assert plan(rc, tmp_path / "data", tmp_path)["vlas"][-1].name == "robot_fine"
     for kind in ("robot", "vla"):
         fine = plan(rc, tmp_path / "data", tmp_path)["vlas" if kind == "robot" else "vla"][-1]
         assert fine.name == f"{kind}_fine" and fine.steps == 6
@@ -230,7 +230,7 @@ def test_recipe_rolls_the_fine_stage_out_for_a_second_dagger_round(tmp_path):
     rc = RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
                       dagger_episodes=4, dagger_steps=3, fine_place_steps=6,
                       fine_dagger_episodes=5, fine_dagger_steps=2, seed=3)  # fmt: skip
-    assert rc.final_stage == "robot_fine_dagger"
+    assert plan(rc, tmp_path / "data", tmp_path)["vlas"][-1].name == "robot_fine_dagger"
     branch = plan(rc, tmp_path / "data", tmp_path)["vlas"]
     first, rows, train = branch[-5], branch[-2], branch[-1]
     assert [rows.name, train.name] == ["robot_fine_dagger_rows", "robot_fine_dagger"]
@@ -245,6 +245,48 @@ def test_recipe_rolls_the_fine_stage_out_for_a_second_dagger_round(tmp_path):
     with pytest.raises(ValueError, match="fine_dagger"):
         RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
                      fine_dagger_episodes=5, fine_dagger_steps=2)  # fmt: skip
+
+
+def test_recipe_trains_the_held_pointer_then_the_destination_then_the_unseen_words(tmp_path):
+    from vlas_policy.train.recipe import RecipeConfig, plan
+
+    rc = RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
+                      fine_place_steps=6, fine_dagger_episodes=5, fine_dagger_steps=2,
+                      held_episodes=4, held_steps=3, destination_steps=9, unseen_steps=8,
+                      seed=3)  # fmt: skip
+    stages = plan(rc, tmp_path / "data", tmp_path)
+    for kind, spoken in (("robot", "0.5"), ("vla", "0.0")):
+        branch = stages["vlas" if kind == "robot" else "vla"]
+        rows, held, dest, unseen = branch[-4:]
+        assert [s.name for s in branch[-4:]] == [f"{kind}_held_rows", f"{kind}_held",
+                                                 f"{kind}_destination", f"{kind}_unseen_words"]  # fmt: skip
+        assert rows.cmd[rows.cmd.index("--policy") + 1] == str(tmp_path / f"{kind}_fine_dagger")
+        assert rows.cmd[rows.cmd.index("--seed") + 1] == "5"  # the third round's scenes
+        assert rows.cmd[rows.cmd.index("--beta-after-grasp") + 1] == "0.6"
+        assert rows.cmd[rows.cmd.index("--max-steps") + 1] == "150"
+        assert "--held-pointer" in held.cmd and held.steps == 3
+        assert held.cmd[held.cmd.index("--dagger") + 1] == str(tmp_path / f"{kind}_held.npz")
+        assert "--held-pointer" not in branch[-5].cmd  # the fine DAgger round has none
+        assert dest.cmd[dest.cmd.index("--from") + 1] == str(tmp_path / f"{kind}_held")
+        assert dest.cmd[dest.cmd.index("--spoken") + 1] == spoken  # the VLA reads text only
+        assert dest.cmd[dest.cmd.index("--unknown") + 1] == "0.25" and dest.steps == 9
+        assert unseen.cmd[unseen.cmd.index("--from") + 1] == str(tmp_path / f"{kind}_destination")
+        assert unseen.cmd[2] == "vlas_policy.train.unseen_words" and unseen.steps == 8
+    plain = plan(RecipeConfig(unseen_steps=8), tmp_path / "data", tmp_path)
+    assert [s.name for s in plain["vla"]] == ["text", "vla", "vla_unseen_words"]
+    assert plain["vlas"][-1].cmd[plain["vlas"][-1].cmd.index("--from") + 1] == str(
+        tmp_path / "robot"
+    )
+    with pytest.raises(ValueError, match="held_episodes"):
+        RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
+                     held_episodes=4, held_steps=3)  # fmt: skip
+    with pytest.raises(ValueError, match="destination_steps"):
+        RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
+                     fine_place_steps=6, destination_steps=9)  # fmt: skip
+    with pytest.raises(ValueError, match="carry_height"):
+        RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
+                     place_servo=True, fine_place_steps=6, held_episodes=4, held_steps=3,
+                     carry_height=0.16)  # fmt: skip
 
 
 def test_recipe_runs_the_branches_it_is_given(tmp_path, monkeypatch):
@@ -281,6 +323,8 @@ def test_recipe_runs_the_branches_it_is_given(tmp_path, monkeypatch):
     assert sorted(ran) == ["vla", "vlas_policy.train.prefill"]  # prefill is cheap when done
     with pytest.raises(SystemExit):
         recipe.main(["--data", "d", "--out", "o", "--branches", "vla", "--export", "e"])
+    with pytest.raises(SystemExit):
+        recipe.main(["--data", "d", "--out", "o", "--branches", "vlas", "--export-vla", "e"])
 
 
 def test_recipe_export_sets_the_servo_gate_it_was_given(tmp_path):
@@ -302,7 +346,12 @@ def test_recipe_export_sets_the_servo_gate_it_was_given(tmp_path):
     cfg = VLASConfig(proprio_joints=joints, pointer_weight=1.0, place_weight=1.0, place_servo=True)
     model, proc = build(cfg, tok, NormStats.identity(cfg.proprio_dim))
     src = save_checkpoint(tmp_path / "run", model, proc)
+    (src / "unseen_words.json").write_text("{}")  # a stage's record goes with the weights
+    (tmp_path / "shipped").mkdir()
+    (tmp_path / "shipped" / "destination.json").write_text("{}")  # an earlier export's
     export(src, tmp_path / "shipped", "1.5")
+    assert (tmp_path / "shipped" / "unseen_words.json").exists()
+    assert not (tmp_path / "shipped" / "destination.json").exists()
     assert float(load_checkpoint(tmp_path / "shipped")[0].pointer.place.gate.bias) == 1.5
     export(src, tmp_path / "shipped")  # as trained: the earlier setting does not linger
     assert not (tmp_path / "shipped" / RECORD).exists()

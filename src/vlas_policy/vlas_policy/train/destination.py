@@ -11,10 +11,11 @@ region must beat the knowledge's; for a stage that goes "where i like", with pro
 `--unknown` no preferred region at all, labelled `none`: nothing says where, so the head
 must not guess one), with probability `--noise` some words, never a region's
 name, made up anew and a few made-up words put in (a new phrasing's words are ones the
-tokenizer has never seen and fall apart into letters), and half of them spoken in the
-record's training voice (encoded by the frozen Whisper into `--speech-store`, once). The
+tokenizer has never seen and fall apart into letters), and a share `--spoken` (half) of them
+spoken in the record's training voice (encoded by the frozen Whisper into `--speech-store`,
+once; 0 for a text-only VLA). The
 label is the region the stage's object goes to, or `none`. Scored on the held-out records
-(train.run's split) in held-out phrasings, half spoken in held-out voices. Each region's
+(train.run's split) in held-out phrasings, as many spoken, in held-out voices. Each region's
 release point is the mean TCP where the training demonstrations let go in it. The
 checkpoint (the source's weights and the head) goes to --out with destination.json (the scores)
 and the run's arguments beside it.
@@ -102,15 +103,16 @@ def variant(meta: dict, regions: list[str], rng: np.random.Generator, split: str
 
 def prompts_of(metas: list[dict], regions: list[str], variants: int, split: str,
                voices: list[str] | None, noise: float, seed: int,
-               unknown: float = 0.0) -> list[Prompt]:  # fmt: skip
-    """`variants` prompts per record, half spoken: in the record's voice, or one of `voices`."""
+               unknown: float = 0.0, spoken: float = 0.5) -> list[Prompt]:  # fmt: skip
+    """`variants` prompts per record, a share `spoken` of them spoken: in the record's voice,
+    or one of `voices`."""
     rng = np.random.default_rng(seed)
     out = []
     for m in metas:
         for _ in range(variants):
             text, know, label, unknown_place = variant(m, regions, rng, split, noise, unknown)
             voice = None
-            if rng.random() < 0.5:
+            if rng.random() < spoken:
                 voice = m["voice"] if voices is None else voices[int(rng.integers(len(voices)))]
             out.append(Prompt(text, know, label, voice, unknown_place))
     return out
@@ -207,7 +209,7 @@ def train_destination(args) -> dict:
         ("val", val_i, "held_out", held_voices, args.val_variants, 0.0),
     ):
         prompts = prompts_of([ds.metas[j] for j in idx], regions, n, phrasings, voices, noise,
-                             args.seed + len(sets), args.unknown)  # fmt: skip
+                             args.seed + len(sets), args.unknown, args.spoken)  # fmt: skip
         sets[name] = (
             prompts,
             *features(model, proc, prompts, spoken_states(prompts, store, encoder)),
@@ -252,6 +254,8 @@ def main(argv=None) -> int:
                     help="share of training prompts with words made up and put in")  # fmt: skip
     ap.add_argument("--unknown", type=float, default=0.25,
                     help='share of "where i like" prompts with no preferred region (none)')  # fmt: skip
+    ap.add_argument("--spoken", type=float, default=0.5,
+                    help="share of prompts spoken (0: a text-only VLA)")  # fmt: skip
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--lr", type=float, default=1e-3)

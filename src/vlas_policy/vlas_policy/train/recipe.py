@@ -3,10 +3,10 @@
     python -m vlas_policy.train.recipe --data data --out runs/default \
         --export src/vlas_policy/checkpoints/default
 
-    text (0) ----------------------------------> vla -------> [*_grounded] -> [*_goal] -> [*_pointer] -> [*_dagger] -> [*_fine] -> [*_fine_dagger]
-    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) -> [*_grounded] -> [*_goal] -> [*_pointer] -> [*_dagger] -> [*_fine] -> [*_fine_dagger]
+    text (0) ----------------------------------> vla -------> [*_grounded] -> [*_goal] -> [*_pointer] -> [*_dagger] -> [*_fine] -> [*_fine_dagger] -> [*_held] -> [*_destination] -> [*_unseen_words]
+    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) -> (the same stages)
 
-With --goal-steps N (0 by default, which is how the shipped checkpoint was made), stage III
+With --goal-steps N (0 by default; the shipped checkpoint's command: src/vlas_policy/README.md), stage III
 runs in two parts: `robot` on the action tokens alone, then `robot_goal` from it
 with the auxiliary goal loss added (VLASConfig.goal_weight; goal_steps at goal_lr), the arm's
 pose hidden from the network (VLASConfig.proprio_keep = goal_proprio_keep) and the home-pose
@@ -26,7 +26,15 @@ added. With --fine-place-steps F, `robot_fine` adds the fine place to the last o
 frames of --fine-place-scenes training scenes made once into `<out>/fine_place.npz`). With
 --fine-dagger-episodes E2 --fine-dagger-steps D2 as well, `robot_fine` is rolled out the same
 way (on other scenes: seed + 1; into `<out>/robot_fine_dagger.npz`), the fine place now steering
-its grasps, and `robot_fine_dagger` trains D2 steps from it with those rows. The last of these stages is the checkpoint `--export` ships. The VLA trains with the same steps, batch and lr in every part. The
+its grasps, and `robot_fine_dagger` trains D2 steps from it with those rows. With
+--held-episodes E3 --held-steps D3 as well, a third round (on seed + 2's scenes; the expert
+executes --held-beta-after-grasp of the chunks once the arm grasped, --held-max-steps per
+episode) trains `robot_held` with the held pointer (`train.run --held-pointer`: where the held
+object goes). With --destination-steps N as well, `robot_destination` trains the destination
+reading on it (train/destination.py, LLM frozen, --destination-unknown; the VLA's prompts all
+typed). --unseen-steps U trains the typed words no training prompt holds last
+(train/unseen_words.py, `robot_unseen_words`). The last of these stages is the checkpoint
+`--export` ships (`--export-vla`: the VLA's, the baseline). The VLA trains with the same steps, batch and lr in every part. The
 two branches run at the same time as two processes (one thread each, 2 cores); the prefill encodes every
 demo clip with the frozen Whisper once, beside the text stage. With --demo-only (the
 default, for the 2-core budget) stages 0 and I read only the demos' texts and clips and
@@ -37,8 +45,9 @@ stage is `python -m vlas_policy.train.run` in `<out>/<stage>/` with its log in
 same command again continues where it stopped. `recipe.json` and `timings.json` in `<out>`
 record the recipe and the wall time of every stage. `--branches vla` trains the text-only
 baseline alone (`--branches vlas`: VLAS alone, its text stage first). `--export` copies the VLAS checkpoint
-(config, weights, tokenizer, normalization, train config, loss curve) to the shipped path,
-with --servo-gate-bias B setting its servo gate there (train/servo_gate.py).
+(weights, tokenizer, normalization and every stage's documents) to the shipped path,
+with --servo-gate-bias B setting its servo gate there (train/servo_gate.py; --carry-height Z
+with it: the held pointer's carry height).
 """
 
 from __future__ import annotations
@@ -51,8 +60,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from vlas_policy.model.checkpoint import FILES, copy_documents
-from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
+from vlas_policy.model.checkpoint import DOCUMENTS, FILES, copy_documents
 from vlas_policy.train.servo_gate import RECORD, set_servo_gate
 
 BRANCHES = ("vla", "vlas")  # the text-only baseline and VLAS; --branches picks some
@@ -91,6 +99,13 @@ class RecipeConfig:
     fine_place_scenes: int = 4000  # scenes of its labeled frames
     fine_dagger_episodes: int = 0  # with fine_place_steps: DAgger rows from the fine stage's
     fine_dagger_steps: int = 0  # rollouts, and the pointer stage again on the demos plus them
+    held_episodes: int = 0  # with fine_place_steps: DAgger rows of the last stage's rollouts
+    held_steps: int = 0  # and the pointer stage again on them with the held pointer
+    held_beta_after_grasp: float = 0.6  # share of chunks the expert executes once it grasped
+    held_max_steps: int = 150
+    destination_steps: int = 0  # with held_steps: the destination reading (LLM frozen)
+    destination_unknown: float = 0.25  # its share of "where i like" with nothing known
+    unseen_steps: int = 0  # the typed words no training prompt holds, last (LLM frozen)
     speech_fraction: float = 0.5
     seed: int = 0
     threads: int = 1  # per branch
@@ -100,12 +115,14 @@ class RecipeConfig:
     # At export: the servo prior's gate bias (train/servo_gate.py), chosen on validation
     # episodes; "" ships the trained one.
     servo_gate_bias: str = ""
+    carry_height: float = 0.0  # m, at export with the gate bias: the held pointer's carry
 
     def __post_init__(self):
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
                      "ground_steps", "pointer_steps", "batch_size", "ckpt_every",
                      "dagger_episodes", "dagger_steps", "fine_place_steps",
-                     "fine_place_scenes", "fine_dagger_episodes", "fine_dagger_steps"):  # fmt: skip
+                     "fine_place_scenes", "fine_dagger_episodes", "fine_dagger_steps",
+                     "held_episodes", "held_steps", "destination_steps", "unseen_steps"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)}: must be >= 0")
         if self.pointer_steps and not (self.goal_steps and self.ground_steps):
@@ -130,19 +147,14 @@ class RecipeConfig:
             raise ValueError(
                 "fine_dagger_episodes and fine_dagger_steps go together, with fine_place_steps"
             )
-
-    @property
-    def final_stage(self) -> str:
-        """The VLAS stage whose checkpoint the recipe exports."""
-        if self.fine_dagger_steps:
-            return "robot_fine_dagger"
-        if self.fine_place_steps:
-            return "robot_fine"
-        if self.dagger_steps:
-            return "robot_dagger"
-        return (
-            "robot_pointer" if self.pointer_steps else "robot_goal" if self.goal_steps else "robot"
-        )
+        if bool(self.held_episodes) != bool(self.held_steps) or (
+            self.held_steps and not self.fine_place_steps
+        ):
+            raise ValueError("held_episodes and held_steps go together, with fine_place_steps")
+        if self.destination_steps and not self.held_steps:
+            raise ValueError("destination_steps needs held_steps (the held pointer it steers)")
+        if self.carry_height and not (self.held_steps and self.servo_gate_bias):
+            raise ValueError("carry_height needs held_steps and servo_gate_bias (set with it)")
 
 
 def finished(out: Path, steps: int) -> bool:
@@ -155,10 +167,10 @@ def finished(out: Path, steps: int) -> bool:
 
 def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None,
               relabel=None, freeze_vision=False, pointer_labels=None,
-              dagger=None) -> list[str]:  # fmt: skip
+              dagger=None, held=False) -> list[str]:  # fmt: skip
     """train.run's command line; `relabel` (the relabeled samples' file) makes it a goal stage,
     `pointer_labels` (the grounding frames) a pointer stage, `dagger` (rows of
-    train/dagger.py) adds those."""
+    train/dagger.py) adds those, `held` the held pointer."""
     cmd = [sys.executable, "-m", "vlas_policy.train.run", "--stage", stage, "--data", str(data),
            "--out", str(out), "--steps", str(steps), "--batch-size", str(rc.batch_size),
            "--seed", str(rc.seed), "--threads", str(rc.threads), "--speech-store", str(store),
@@ -179,6 +191,8 @@ def stage_cmd(stage, rc: RecipeConfig, data, out, init, store, steps, lr=None,
             cmd += ["--place-weight", str(rc.place_weight)]
         if rc.place_servo:
             cmd.append("--place-servo")
+        if held:
+            cmd.append("--held-pointer")
     if dagger:
         cmd += ["--dagger", str(dagger), "--dagger-share", str(rc.dagger_share)]
     if freeze_vision:
@@ -270,46 +284,65 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
                         rc.goal_lr, out / RELABEL, freeze_vision=bool(rc.ground_steps))  # fmt: skip
         stages.append(Stage(f"{kind}_goal", cmd, out / f"{kind}_goal", rc.goal_steps))
         if rc.pointer_steps:
-            stages.append(pointer_stage(kind, "pointer", out / f"{kind}_goal", rc.pointer_steps))
+            stages.append(pointer_stage(kind, "pointer", stages[-1].out, rc.pointer_steps))
         if rc.dagger_steps:
-            stages += dagger(kind, "dagger", out / f"{kind}_pointer", rc.dagger_episodes,
+            stages += dagger(kind, "dagger", stages[-1].out, rc.dagger_episodes,
                              rc.dagger_steps, rc.seed)  # fmt: skip
         if rc.fine_place_steps:
-            stages.append(fine_place(kind))
+            stages.append(frozen_rest(kind, "fine", stages[-1].out, rc.fine_place_steps,
+                                      ["fine_place", "train", "--data", str(out / FINE_PLACE)]))  # fmt: skip
         if rc.fine_dagger_steps:
-            stages += dagger(kind, "fine_dagger", out / f"{kind}_fine", rc.fine_dagger_episodes,
+            stages += dagger(kind, "fine_dagger", stages[-1].out, rc.fine_dagger_episodes,
                              rc.fine_dagger_steps, rc.seed + 1)  # fmt: skip
+        if rc.held_steps:
+            stages += dagger(kind, "held", stages[-1].out, rc.held_episodes, rc.held_steps,
+                             rc.seed + 2, held=True)  # fmt: skip
+        if rc.destination_steps:
+            spoken = 0.5 if kind == "robot" else 0.0  # the VLA reads typed prompts only
+            stages.append(frozen_rest(kind, "destination", stages[-1].out, rc.destination_steps,
+                                      ["destination", "--data", str(data), "--speech-store",
+                                       str(out / "destination_speech.h5"), "--unknown",
+                                       str(rc.destination_unknown), "--spoken", str(spoken)]))  # fmt: skip
         return stages
 
-    def fine_place(kind: str) -> Stage:
-        """`<kind>_fine`: the fine place trained on the branch's last stage, all else frozen."""
-        init = out / f"{kind}{'_dagger' if rc.dagger_steps else '_pointer'}"
-        name = f"{kind}_fine"
-        cmd = [sys.executable, "-m", "vlas_policy.train.fine_place", "train", "--from",
-               str(init), "--data", str(out / FINE_PLACE), "--out", str(out / name), "--steps",
-               str(rc.fine_place_steps), "--seed", str(rc.seed), "--threads", str(rc.threads)]  # fmt: skip
-        return Stage(name, cmd, out / name, rc.fine_place_steps)
+    def frozen_rest(kind: str, suffix: str, init: Path, steps: int, args: list[str]) -> Stage:
+        """`<kind>_<suffix>`: a stage that trains one part of `init` with all else frozen
+        (`args`: its module under vlas_policy.train and its own options)."""
+        name = f"{kind}_{suffix}"
+        cmd = [sys.executable, "-m", f"vlas_policy.train.{args[0]}", *args[1:], "--from",
+               str(init), "--out", str(out / name), "--steps", str(steps), "--seed",
+               str(rc.seed), "--threads", str(rc.threads)]  # fmt: skip
+        return Stage(name, cmd, out / name, steps)
 
-    def pointer_stage(kind: str, suffix: str, init: Path, steps: int, dagger=None) -> Stage:
+    def pointer_stage(kind: str, suffix: str, init: Path, steps: int, dagger=None,
+                      held=False) -> Stage:  # fmt: skip
         """`<kind>_<suffix>`: the pointer stage's training (tower frozen, relabeled rows,
-        pointer labels from the grounding frames), from `init`, with `dagger` rows if given."""
+        pointer labels from the grounding frames), from `init`, with `dagger` rows if given
+        and the held pointer if `held`."""
         name = f"{kind}_{suffix}"
         cmd = stage_cmd(kind, rc, data, out / name, init, store, steps, rc.pointer_lr,
                         out / RELABEL, freeze_vision=True, pointer_labels=out / GROUNDING,
-                        dagger=dagger)  # fmt: skip
+                        dagger=dagger, held=held)  # fmt: skip
         return Stage(name, cmd, out / name, steps)
 
-    def dagger(kind: str, suffix: str, init: Path, episodes: int, steps: int,
-               seed: int) -> list[Stage]:  # fmt: skip
+    def dagger(kind: str, suffix: str, init: Path, episodes: int, steps: int, seed: int,
+               held: bool = False) -> list[Stage]:  # fmt: skip
         """Rollouts of `init` on the scenes of `seed`, labeled by the expert, then the pointer
-        stage's training again from it with those rows added, as `<kind>_<suffix>`."""
+        stage's training again from it with those rows added, as `<kind>_<suffix>`; `held`:
+        the held pointer's round (the expert's own share once the arm grasped, longer
+        rollouts, and the held pointer trained)."""
         rows = out / f"{kind}_{suffix}.npz"
-        collect = Stage(f"{kind}_{suffix}_rows", [
-            sys.executable, "-m", "vlas_policy.train.dagger", "--policy", str(init), "--out",
-            str(rows), "--episodes", str(episodes), "--seed", str(seed), "--beta",
-            str(rc.dagger_beta), "--max-steps", str(rc.dagger_max_steps), "--threads",
-            str(rc.threads), "--workers", str(rc.dagger_workers)], None)  # fmt: skip
-        return [collect, pointer_stage(kind, suffix, init, steps, rows)]
+        max_steps = rc.held_max_steps if held else rc.dagger_max_steps
+        cmd = [sys.executable, "-m", "vlas_policy.train.dagger", "--policy", str(init), "--out",
+               str(rows), "--episodes", str(episodes), "--seed", str(seed), "--beta",
+               str(rc.dagger_beta), "--max-steps", str(max_steps), "--threads",
+               str(rc.threads), "--workers", str(rc.dagger_workers)]  # fmt: skip
+        if held:
+            cmd += ["--beta-after-grasp", str(rc.held_beta_after_grasp)]
+        return [
+            Stage(f"{kind}_{suffix}_rows", cmd, None),
+            pointer_stage(kind, suffix, init, steps, rows, held),
+        ]
 
     text = (out / "text", rc.text_steps)
     prefill = Stage("prefill", [sys.executable, "-m", "vlas_policy.train.prefill", "--data",
@@ -325,6 +358,10 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
     if rc.goal_steps:
         vlas += goal("robot")
         vla += goal("vla")
+    if rc.unseen_steps:
+        for kind, branch in (("robot", vlas), ("vla", vla)):
+            branch.append(frozen_rest(kind, "unseen_words", out / branch[-1].name,
+                                      rc.unseen_steps, ["unseen_words", "--data", str(data)]))  # fmt: skip
     return {"vla": vla, "vlas": vlas}
 
 
@@ -371,15 +408,16 @@ def run_recipe(rc: RecipeConfig, data: Path, out: Path, branches=BRANCHES) -> di
     return timings
 
 
-def export(src: Path, dst: Path, servo_gate_bias: str = "") -> None:
-    """Copy a finished checkpoint (and what documents it) to the shipped location, with the
-    servo gate's bias set when one is given."""
+def export(src: Path, dst: Path, servo_gate_bias: str = "", carry_height: float = 0.0) -> None:
+    """Copy a finished checkpoint and what documents it (no document of an earlier export
+    lingers) to `dst`, with the servo gate's bias (and the carry height) set when given."""
     dst.mkdir(parents=True, exist_ok=True)
-    copy_documents(src, dst, (*FILES, "train_config.json", "loss.png", "loss.csv",
-                              FINE_PLACE_CONFIG, FINE_PLACE_LOSS))  # fmt: skip
+    for name in DOCUMENTS:
+        (dst / name).unlink(missing_ok=True)
+    copy_documents(src, dst, (*FILES, *DOCUMENTS))
     (dst / RECORD).unlink(missing_ok=True)
     if servo_gate_bias:
-        set_servo_gate(dst, float(servo_gate_bias))
+        set_servo_gate(dst, float(servo_gate_bias), carry_height or None)
 
 
 def main(argv=None) -> int:
@@ -388,7 +426,8 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--data", type=Path, required=True)
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--export", type=Path, default=None)
+    ap.add_argument("--export", type=Path, default=None, help="where the VLAS checkpoint goes")
+    ap.add_argument("--export-vla", type=Path, default=None, help="where the VLA's goes")
     ap.add_argument("--branches", nargs="+", choices=BRANCHES, default=list(BRANCHES),
                     help="which branches to run (the VLA alone: the baseline)")  # fmt: skip
     for f in RecipeConfig.__dataclass_fields__.values():
@@ -399,14 +438,19 @@ def main(argv=None) -> int:
             ap.add_argument(flag, type=type(f.default), default=f.default)
     a = ap.parse_args(argv)
     rc = RecipeConfig(**{k: getattr(a, k) for k in RecipeConfig.__dataclass_fields__})
-    if a.export and "vlas" not in a.branches:
-        ap.error("--export ships the VLAS branch's checkpoint: --branches must hold vlas")
+    exports = {"vlas": a.export, "vla": a.export_vla}
+    for branch, dst in exports.items():
+        if dst and branch not in a.branches:
+            ap.error(f"--export{'-vla' if branch == 'vla' else ''} needs {branch} in --branches")
     timings = run_recipe(rc, a.data, a.out, tuple(a.branches))
     print(json.dumps(timings))
-    if a.export:
-        final = a.out / rc.final_stage
-        export(final, a.export, rc.servo_gate_bias)
-        print(f"exported {final} -> {a.export}")
+    stages = plan(rc, a.data, a.out)
+    for branch, dst in exports.items():
+        if dst:
+            final = stages[branch][-1].out
+            export(final, dst, rc.servo_gate_bias, rc.carry_height)
+            copy_documents(a.out, dst, ("recipe.json",))
+            print(f"exported {final} -> {dst}")
     return 0
 
 
