@@ -3,51 +3,59 @@
     python -m vlas_policy.train.recipe --data data --out runs/default \
         --export src/vlas_policy/checkpoints/default
 
-    text (0) ----------------------------------> vla -------> [*_grounded] -> [*_goal] -> [*_pointer] -> [*_dagger] -> [*_fine] -> [*_fine_dagger] -> [*_held] -> [*_destination] -> [*_unseen_words]
-    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) -> (the same stages)
+    text (0) ----------------------------------> vla ---------> [*_grounded] -> [*_goal] ...
+    speech prefill --(after text)--> asr (I) --> [sqa (II)] --> robot (III) -> (the same)
 
-With --goal-steps N (0 by default; the shipped checkpoint's command: src/vlas_policy/README.md), stage III
-runs in two parts: `robot` on the action tokens alone, then `robot_goal` from it
-with the auxiliary goal loss added (VLASConfig.goal_weight; goal_steps at goal_lr), the arm's
-pose hidden from the network (VLASConfig.proprio_keep = goal_proprio_keep) and the home-pose
-relabeled samples (train/relabel.py, made once into `<out>/relabel.npz` before the branches
-start). With --ground-steps M as well, the CLIP tower of `robot` is first grounded
-(train/grounding.py: M steps on labeled frames of the demo scenes, made once into
-`<out>/grounding.npz`; `token_pool` = ground_token_pool) and `robot_goal` starts from that
-with the tower frozen. With --pointer-steps K as well, `robot_pointer` continues from
-`robot_goal` with the target pointer (model/pointer.py; pointer_weight, its labels from
-`<out>/grounding.npz`), the TCP shown again (pointer_proprio_keep) and the tower frozen, and with --place-weight
-(and --place-servo) the place head and its servo prior as well. With --dagger-episodes E
---dagger-steps D, `robot_pointer` then rolls out E episodes on training scenes, each chunk
-labeled with the scripted expert's next chunk from that state (train/dagger.py, into
-`<out>/robot_dagger.npz`, in --dagger-workers processes), and `robot_dagger` trains D more steps from it with those rows
-added. With --fine-place-steps F, `robot_fine` adds the fine place to the last of those
-(model/fine_place.py, train/fine_place.py: F steps with everything else frozen, on labeled
-frames of --fine-place-scenes training scenes made once into `<out>/fine_place.npz`). With
---fine-dagger-episodes E2 --fine-dagger-steps D2 as well, `robot_fine` is rolled out the same
-way (on other scenes: seed + 1; into `<out>/robot_fine_dagger.npz`), the fine place now steering
-its grasps, and `robot_fine_dagger` trains D2 steps from it with those rows. With
---held-episodes E3 --held-steps D3 as well, a third round (on seed + 2's scenes; the expert
-executes --held-beta-after-grasp of the chunks once the arm grasped, --held-max-steps per
-episode) trains `robot_held` with the held pointer (`train.run --held-pointer`: where the held
-object goes). With --destination-steps N as well, `robot_destination` trains the destination
-reading on it (train/destination.py, LLM frozen, --destination-unknown; the VLA's prompts all
-typed). --unseen-steps U trains the typed words no training prompt holds last
+    ... [*_goal] -> [*_pointer] -> [*_dagger] -> [*_fine] -> [*_fine_dagger] -> [*_held]
+        -> [*_destination] -> [*_unseen_words]
+
+With --goal-steps N (0 by default; the shipped checkpoint's command:
+src/vlas_policy/README.md), stage III runs in two parts: `robot` on the action tokens alone,
+then `robot_goal` from it with the auxiliary goal loss added (VLASConfig.goal_weight;
+goal_steps at goal_lr), the arm's pose hidden from the network (VLASConfig.proprio_keep =
+goal_proprio_keep) and the home-pose relabeled samples (train/relabel.py, made once into
+`<out>/relabel.npz` before the branches start). With --ground-steps M as well, the CLIP
+tower of `robot` is first grounded (train/grounding.py: M steps on labeled frames of the
+demo scenes, made once into `<out>/grounding.npz`; `token_pool` = ground_token_pool) and
+`robot_goal` starts from that with the tower frozen. With --pointer-steps K as well,
+`robot_pointer` continues from `robot_goal` with the target pointer (model/pointer.py;
+pointer_weight, its labels from `<out>/grounding.npz`), the TCP shown again
+(pointer_proprio_keep) and the tower frozen, and with --place-weight (and --place-servo) the
+place head and its servo prior as well. With --dagger-episodes E --dagger-steps D,
+`robot_pointer` then rolls out E episodes on training scenes, each chunk labeled with the
+scripted expert's next chunk from that state (train/dagger.py, into
+`<out>/robot_dagger.npz`, in --dagger-workers processes), and `robot_dagger` trains D more
+steps from it with those rows added. With --fine-place-steps F, `robot_fine` adds the fine
+place to the last of those (model/fine_place.py, train/fine_place.py: F steps with
+everything else frozen, on labeled frames of --fine-place-scenes training scenes made once
+into `<out>/fine_place.npz`). With --fine-dagger-episodes E2 --fine-dagger-steps D2 as well,
+`robot_fine` is rolled out the same way (on other scenes: seed + 1; into
+`<out>/robot_fine_dagger.npz`), the fine place now steering its grasps, and
+`robot_fine_dagger` trains D2 steps from it with those rows. With --held-episodes E3
+--held-steps D3 as well, a third round (on seed + 2's scenes; the expert executes
+--held-beta-after-grasp of the chunks once the arm grasped, --held-max-steps per episode)
+trains `robot_held` with the held pointer (`train.run --held-pointer`: where the held object
+goes). With --destination-steps N as well, `robot_destination` trains the destination
+reading on it (train/destination.py, LLM frozen, --destination-unknown; the VLA's prompts
+all typed). --unseen-steps U trains the typed words no training prompt holds last
 (train/unseen_words.py, `robot_unseen_words`). The last of these stages is the checkpoint
-`--export` ships (`--export-vla`: the VLA's, the baseline). The VLA trains with the same steps, batch and lr in every part. The
-two branches run at the same time as two processes (one thread each, 2 cores); the prefill encodes every
-demo clip with the frozen Whisper once, beside the text stage. With --demo-only (the
-default, for the 2-core budget) stages 0 and I read only the demos' texts and clips and
-stage II is left out; --no-demo-only adds data/asr to stage I and runs stage II on
-data/asr + data/sqa. Each
-stage is `python -m vlas_policy.train.run` in `<out>/<stage>/` with its log in
-`<out>/<stage>.log`; a stage already finished is skipped and one cut off resumes, so the
+`--export` ships (`--export-vla`: the VLA's, the baseline).
+
+The VLA trains with the same steps, batch and lr in every part. The two branches run at the
+same time as two processes (one thread each, 2 cores); the prefill encodes every demo clip
+with the frozen Whisper once, beside the text stage. With --demo-only (the default, for the
+2-core budget) stages 0 and I read only the demos' texts and clips and stage II is left out;
+--no-demo-only adds data/asr to stage I and runs stage II on data/asr + data/sqa.
+
+Each stage is a child process (`python -m vlas_policy.train.run`, or the module of a stage
+that trains one part) in `<out>/<stage>/` with its log in `<out>/<stage>.log`; a stage already finished is skipped and one cut off resumes, so the
 same command again continues where it stopped. `recipe.json` and `timings.json` in `<out>`
-record the recipe and the wall time of every stage. `--branches vla` trains the text-only
-baseline alone (`--branches vlas`: VLAS alone, its text stage first). `--export` copies the VLAS checkpoint
-(weights, tokenizer, normalization and every stage's documents) to the shipped path,
-with --servo-gate-bias B setting its servo gate there (train/servo_gate.py; --carry-height Z
-with it: the held pointer's carry height).
+record the recipe and the wall time of every stage.
+
+`--branches vla` trains the text-only baseline alone (`--branches vlas`: VLAS alone, its
+text stage first). `--export` copies the VLAS checkpoint (weights, tokenizer, normalization
+and every stage's documents) to the shipped path, with --servo-gate-bias B setting its servo
+gate there (train/servo_gate.py; --carry-height Z with it: the held pointer's carry height).
 """
 
 from __future__ import annotations
