@@ -120,10 +120,13 @@ def main(argv=None) -> int:
         "summary": summary, "averages": ev.averages(summary),
         "episodes": ev.result_dicts(results),
     }  # fmt: skip
+    report["text_speech"] = ev.paired(report["episodes"])
     (a.out / "results.json").write_text(json.dumps(report, indent=1) + "\n")
     ev.plot(summary, a.out / "success.png")
     print(ev.table(summary))
     print(json.dumps(report["averages"], indent=1))
+    if report["text_speech"]:
+        print(ev.paired_text(report["text_speech"]))
     print(f"skipped (expert failed): {skipped}; wall {report['wall_s']} s; -> {a.out}")
     return 0
 

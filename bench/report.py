@@ -251,6 +251,11 @@ def section_eval(r: dict) -> list[str]:
             rows.append([cond, *map(pct, vals), pct(mean_known(vals))])
         out += ["### Basic families (VLAS, text and speech instructions)", "",
                 *md_table(["", *basic, "average"], rows), ""]  # fmt: skip
+        from vlas_policy.evaluation import paired, paired_text
+
+        both = paired(r["episodes"])
+        if both:
+            out += [f"{paired_text(both)} The target: speech within 3 points of text.", ""]
     out.append(copy_plot("eval", "success.png"))
     return out
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import pytest
 from sim_bridge.cell import SimCell
 from vlas_policy.model.checkpoint import tiny_checkpoint
 from vlas_policy.policy import VLASPolicy
@@ -84,3 +85,24 @@ def test_an_episode_on_a_redrawn_scene_runs_on_that_scene(tmp_path):
     finally:
         cell.close()
     assert r.seed == spec.seed and r.steps == 5
+
+
+def test_text_and_speech_are_compared_scene_by_scene():
+    """Pairs are the same family and seed; a scene with one condition only is left out."""
+    outcomes = [(True, True)] * 2 + [(True, False)] * 6 + [(False, True)] + [(False, False)] * 11
+    episodes = [{"family": "lift", "seed": i, "condition": c, "success": ok}
+                for i, pair in enumerate(outcomes)
+                for c, ok in zip(("text", "speech"), pair, strict=True)]  # fmt: skip
+    episodes += [{"family": "lift", "seed": 99, "condition": "text", "success": True},
+                 {"family": "ownership", "seed": 0, "condition": "text", "success": False}]  # fmt: skip
+    c = ev.paired(episodes)
+    assert (c["scenes"], c["both"], c["a_only"], c["b_only"], c["neither"]) == (20, 2, 6, 1, 11)
+    assert c["diff"] == pytest.approx(-0.25)
+    assert c["sign_test_p"] == pytest.approx(16 / 128)  # 2 * P(X <= 1), X ~ Bin(7, 1/2)
+    lo, hi = c["ci95"]
+    assert lo < -0.25 < hi
+    assert hi - lo == pytest.approx(2 * 1.96 * ((7 / 20 - 0.0625) / 20) ** 0.5)
+    assert "20 scenes" in ev.paired_text(c) and "-25.0 points" in ev.paired_text(c)
+    same = ev.paired([dict(e, success=True) for e in episodes])
+    assert same["diff"] == 0 and same["sign_test_p"] == 1.0
+    assert ev.paired([e for e in episodes if e["condition"] == "text"]) is None

@@ -281,6 +281,47 @@ def averages(summary: dict) -> dict:
     return avg
 
 
+def paired(episodes: list[dict], a: str = "text", b: str = "speech",
+           families=CALVIN_FAMILIES, margin: float = 0.03) -> dict | None:  # fmt: skip
+    """Conditions `a` and `b` compared scene by scene (the same family and seed): how many
+    scenes succeed both ways, `a` only, `b` only, neither; the difference b - a with its 95 %
+    interval (normal approximation of a paired difference) and the exact two-sided sign test
+    on the scenes where they differ; and about how many scenes an interval of +-`margin`
+    needs at that rate of differing scenes. None when no scene has both."""
+    from math import comb, sqrt
+
+    by = {}
+    for e in episodes:
+        if e["family"] in families and e["condition"] in (a, b):
+            by.setdefault((e["family"], e["seed"]), {})[e["condition"]] = bool(e["success"])
+    pairs = [(v[a], v[b]) for v in by.values() if len(v) == 2]
+    if not pairs:
+        return None
+    n = len(pairs)
+    a_only = sum(x and not y for x, y in pairs)
+    b_only = sum(y and not x for x, y in pairs)
+    diff = (b_only - a_only) / n
+    spread = (a_only + b_only) / n - diff**2  # the variance of one scene's difference
+    half = 1.96 * sqrt(spread / n)
+    k, m = min(a_only, b_only), a_only + b_only
+    p = min(1.0, 2 * sum(comb(m, i) for i in range(k + 1)) / 2**m) if m else 1.0
+    return {"a": a, "b": b, "scenes": n, "both": sum(x and y for x, y in pairs),
+            "a_only": a_only, "b_only": b_only, "neither": sum(not (x or y) for x, y in pairs),
+            "diff": diff, "ci95": [diff - half, diff + half], "sign_test_p": p,
+            "scenes_for_margin": int(np.ceil(1.96**2 * spread / margin**2)) if spread else n,
+            "margin": margin}  # fmt: skip
+
+
+def paired_text(c: dict) -> str:
+    """One sentence of `paired`'s comparison, in points."""
+    lo, hi = (100 * x for x in c["ci95"])
+    return (f"Paired scene by scene ({c['scenes']} scenes): {c['both']} succeed both ways, "
+            f"{c['a_only']} with {c['a']} only, {c['b_only']} with {c['b']} only, {c['neither']} "
+            f"neither; {c['b']} - {c['a']} = {100 * c['diff']:+.1f} points (95 % interval "
+            f"{lo:+.1f} to {hi:+.1f}), sign test p = {c['sign_test_p']:.2f}; an interval of "
+            f"+-{100 * c['margin']:.0f} points needs about {c['scenes_for_margin']} scenes.")  # fmt: skip
+
+
 def table(summary: dict) -> str:
     """A plain-text table: one row per condition, one column per family (success %)."""
     lines = []
