@@ -306,10 +306,11 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
             stages += dagger(kind, "held", stages[-1].out, rc.held_episodes, rc.held_steps,
                              rc.seed + 2, held=True)  # fmt: skip
         if rc.destination_steps:
-            spoken = 0.5 if kind == "robot" else 0.0  # the VLA reads typed prompts only
+            # The VLA reads typed prompts only; each branch has its own store (both may run).
+            spoken = 0.5 if kind == "robot" else 0.0
             stages.append(frozen_rest(kind, "destination", stages[-1].out, rc.destination_steps,
                                       ["destination", "--data", str(data), "--speech-store",
-                                       str(out / "destination_speech.h5"), "--unknown",
+                                       str(out / f"{kind}_destination_speech.h5"), "--unknown",
                                        str(rc.destination_unknown), "--spoken", str(spoken)]))  # fmt: skip
         return stages
 
