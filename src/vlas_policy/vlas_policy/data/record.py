@@ -151,6 +151,7 @@ class EpisodeRecorder:
         voice = draw_voice(rng)
         modality = "speech" if rng.random() < cfg.speech_fraction else "text"
         segments, success = run_and_record(cell, cfg.max_steps or DEFAULT_MAX_STEPS)
+        # "seed" is the seed asked for; a replay follows any redraw (SimCell.reset_recorded).
         common = {
             "robot": robot, "family": family, "task": task.to_dict(), "episode": g,
             "seed": scene_seed, "n_stages": len(task.stages), "modality": modality,
