@@ -349,9 +349,12 @@ def test_recipe_export_sets_the_servo_gate_it_was_given(tmp_path):
     (src / "unseen_words.json").write_text("{}")  # a stage's record goes with the weights
     (tmp_path / "shipped").mkdir()
     (tmp_path / "shipped" / "destination.json").write_text("{}")  # an earlier export's
-    export(src, tmp_path / "shipped", "1.5")
+    (tmp_path / "recipe.json").write_text('{"seed": 0}')
+    export(src, tmp_path / "shipped", "1.5", recipe=tmp_path / "recipe.json")
     assert (tmp_path / "shipped" / "unseen_words.json").exists()
     assert not (tmp_path / "shipped" / "destination.json").exists()
+    assert (tmp_path / "shipped" / "recipe.json").read_text() == '{"seed": 0}'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["recipe.json", "run", "shipped"]
     assert float(load_checkpoint(tmp_path / "shipped")[0].pointer.place.gate.bias) == 1.5
     export(src, tmp_path / "shipped")  # as trained: the earlier setting does not linger
     assert not (tmp_path / "shipped" / RECORD).exists()

@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import time
@@ -417,16 +418,26 @@ def run_recipe(rc: RecipeConfig, data: Path, out: Path, branches=BRANCHES) -> di
     return timings
 
 
-def export(src: Path, dst: Path, servo_gate_bias: str = "", carry_height: float = 0.0) -> None:
-    """Copy a finished checkpoint and what documents it (no document of an earlier export
-    lingers) to `dst`, with the servo gate's bias (and the carry height) set when given."""
-    dst.mkdir(parents=True, exist_ok=True)
-    for name in DOCUMENTS:
-        (dst / name).unlink(missing_ok=True)
-    copy_documents(src, dst, (*FILES, *DOCUMENTS))
-    (dst / RECORD).unlink(missing_ok=True)
+def export(src: Path, dst: Path, servo_gate_bias: str = "", carry_height: float = 0.0,
+           recipe: Path | None = None) -> None:  # fmt: skip
+    """Put a finished checkpoint and what documents it (and the `recipe` file) in `dst`, with
+    the servo gate's bias (and the carry height) set when given. It is made beside `dst` and
+    swapped in whole: a kill leaves the old checkpoint or the new one, and nothing of an
+    earlier export lingers."""
+    tmp, old = dst.with_name(f".{dst.name}.export"), dst.with_name(f".{dst.name}.old")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    copy_documents(src, tmp, (*FILES, *DOCUMENTS))
+    (tmp / RECORD).unlink(missing_ok=True)
+    if recipe:
+        shutil.copyfile(recipe, tmp / "recipe.json")
     if servo_gate_bias:
-        set_servo_gate(dst, float(servo_gate_bias), carry_height or None)
+        set_servo_gate(tmp, float(servo_gate_bias), carry_height or None)
+    shutil.rmtree(old, ignore_errors=True)
+    if dst.exists():
+        dst.replace(old)
+    tmp.replace(dst)
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def main(argv=None) -> int:
@@ -457,8 +468,7 @@ def main(argv=None) -> int:
     for branch, dst in exports.items():
         if dst:
             final = stages[branch][-1].out
-            export(final, dst, rc.servo_gate_bias, rc.carry_height)
-            copy_documents(a.out, dst, ("recipe.json",))
+            export(final, dst, rc.servo_gate_bias, rc.carry_height, a.out / "recipe.json")
             print(f"exported {final} -> {dst}")
     return 0
 
