@@ -31,7 +31,7 @@ from vlas_policy.model.processor import VLASProcessor
 from vlas_policy.model.speech_encoder import SpeechEncoder
 
 # Chunks in a row that must end in <stop> before a task counts as ended by the model: a lone
-# <stop> was often premature (src/vlas_policy/README.md, *Servo gate and stop patience*).
+# <stop> was often premature (src/vlas_policy/EXPERIMENTS.md, *Servo gate and stop patience*).
 STOP_PATIENCE = 3
 
 

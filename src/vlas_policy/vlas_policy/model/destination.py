@@ -3,7 +3,7 @@
 A region ("on the left", or "where i like" with the knowledge "i like things put on the
 left") has no pixels of its own, so the held pointer, which points at vision tokens, had to
 tie words to a place on bare table; with 40 demonstrations per family it learned the
-training scenes and hit no region of a new one (src/vlas_policy/README.md, *Held pointer*).
+training scenes and hit no region of a new one (src/vlas_policy/EXPERIMENTS.md, *Held pointer*).
 This head reads the region from the instruction and the knowledge instead: attention
 pooling over the prefix's positions (each position its input embedding and the LLM's last
 hidden state: the words and their context, so an instruction's region can win over the

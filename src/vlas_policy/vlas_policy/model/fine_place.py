@@ -3,7 +3,7 @@
 The place head (pointer.py TargetPlace) reads the target's place from the pointer's
 attention over vision tokens of 8 x 8 pixels of the stacked image each: about 5 cm off in
 closed loop, where a grasp needs 2 (with the true x, y instead of the read ones, 6 of 10
-unseen lift episodes succeed, against 0: src/vlas_policy/README.md, *Fine place*). This head
+unseen lift episodes succeed, against 0: src/vlas_policy/EXPERIMENTS.md, *Fine place*). This head
 looks at the pixels themselves: a small convolutional net over the static half of the
 stacked image gives every pixel a feature, matched against the pointed content (what the
 pointer attends, so the words have already chosen the object), with the pointer's attention
@@ -155,7 +155,7 @@ class PlaceHold:
 
     The static camera sees the object past the arm until the gripper is over it; from then
     the part that shows, and the reading with it, moves with the arm, so the arm chased its
-    own shadow and hovered 1 to 2 cm off, never descending (src/vlas_policy/README.md, *Fine
+    own shadow and hovered 1 to 2 cm off, never descending (src/vlas_policy/EXPERIMENTS.md, *Fine
     place*). The objects stay put until the gripper acts on them, so the reading taken while
     the TCP was HOLD_M or more away is held while it is nearer; closing the jaws (a grasp, or
     a miss that may have moved the object) lets it go. Inference only, batch of one."""

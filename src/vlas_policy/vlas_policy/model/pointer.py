@@ -1,7 +1,7 @@
 """The target pointer: which vision tokens show what the instruction is about.
 
 Trained through the action loss alone, the 4-layer LLM did not learn to bind the words of an
-instruction to the vision tokens of the named object (src/vlas_policy/README.md, *Vision
+instruction to the vision tokens of the named object (src/vlas_policy/EXPERIMENTS.md, *Vision
 grounding and class words*). The pointer makes that binding one explicit, supervised step,
 as referring-expression heads do: the LLM's last hidden state of the per-instruction prefix
 (speech or text, then the knowledge) is the query, each vision token a key; the softmax over
@@ -10,19 +10,19 @@ sim's label maps, train/pointer_labels.py), and what it points at (the attended 
 its expected grid row and column) enters the prompt as one token after the vision tokens,
 and is also added to the input of every later position (proprio, "action:" and each action
 token), as a conditioning signal: read through attention alone, a 4-layer LLM carried only
-part of where the target is to the action tokens (src/vlas_policy/README.md). The query is
+part of where the target is to the action tokens (src/vlas_policy/EXPERIMENTS.md). The query is
 computed once per instruction, with the prefix KV cache; the attention per chunk.
 
 With `TargetPlace` (VLASConfig.place_weight) the pointer also says where the object is in
 base_link, regressed onto the TCP where the demonstration's gripper first closes (or opens)
 on it, and the TCP's offset to that place, in action units, joins the conditioning signal:
 the approach then reads a difference that is already made instead of computing it from a
-pixel position and the proprio inside the LLM (src/vlas_policy/README.md).
+pixel position and the proprio inside the LLM (src/vlas_policy/EXPERIMENTS.md).
 
 With the held pointer (VLASConfig.held_pointer) the query is another one while the jaws are
 closed: once the object is in them, what to read is where it goes, not where it was; one
 query per instruction served both, and the policy, holding the object over where it had
-picked it up, lowered it there as if over the tray (src/vlas_policy/README.md). With
+picked it up, lowered it there as if over the tray (src/vlas_policy/EXPERIMENTS.md). With
 VLASConfig.held_with_object only jaws an object stops count as holding: a push closes them
 on nothing and goes on reading the object it pushes.
 """
@@ -180,7 +180,7 @@ class TargetPlace(nn.Module):
     zero): where the servo is the expert's move (the approach, the descent, holding still
     over the object) the gate learns to open, where it is not (carrying to a tray) to stay
     shut. Read through the added embedding alone, the policy drove past the place it had
-    read (src/vlas_policy/README.md)."""
+    read (src/vlas_policy/EXPERIMENTS.md)."""
 
     def __init__(self, width: int, tcp_at: int, tcp_mean, tcp_std, servo: bool = False):
         super().__init__()

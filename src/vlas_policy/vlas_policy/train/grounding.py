@@ -8,7 +8,7 @@
 
 The paper's tower is CLIP, pretrained on web images; none can be had here, and a tower
 trained from scratch through the action loss alone did not learn where a named object is
-(src/vlas_policy/README.md). The sim knows what each pixel shows (World.render_segmented), so
+(src/vlas_policy/EXPERIMENTS.md). The sim knows what each pixel shows (World.render_segmented), so
 the tower is first trained to say, for every patch of the stacked image, which
 PIXEL_CLASSES cover it (soft labels: the share of the patch's pixels), with the tower's class
 head (VisionConfig.pixel_classes: it also gives the vision tokens the classes' word

@@ -7,7 +7,7 @@ The gate (model/pointer.py, TargetPlace) scales how strongly the offset to the r
 pulls the x, y, z action tokens: softplus(w . h + bias). Trained with the rest, its bias
 barely leaves its nearly shut start (-4.0 -> -3.93 in the shipped recipe: Adam's per-step
 bound), so the prior hardly acts; `bench/eval_policy.py --first-episode 1000 --servo-gate B`
-measures a value on episodes the benchmark never sees (src/vlas_policy/README.md,
+measures a value on episodes the benchmark never sees (src/vlas_policy/EXPERIMENTS.md,
 *Servo gate and stop patience*). `--carry-height` sets, for a held pointer, the height the
 servo carries a held object at (VLASConfig.carry_height; `--carry-height` of eval_policy.py
 measures it). The checkpoint is rewritten in place, its earlier bias kept in

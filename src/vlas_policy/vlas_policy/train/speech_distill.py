@@ -16,7 +16,7 @@ typed instruction runs exactly as before. Scored on the held-out demo records sp
 held-out phrasings and held-out voices (which training never hears), before and after: the
 action tokens' accuracy and how often the pointer's top token and the destination read the
 same as the teacher. The checkpoint goes to --out with speech_distill.json beside it.
-An option, not in the default: on validation episodes it lost (src/vlas_policy/README.md,
+An option, not in the default: on validation episodes it lost (src/vlas_policy/EXPERIMENTS.md,
 *Spoken instructions taught by the typed ones*).
 """
 

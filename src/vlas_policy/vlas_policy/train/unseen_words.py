@@ -5,7 +5,7 @@
 
 The tokenizer is made from the project's text, so a new phrasing's words ("could", "relocate")
 fall apart into letters and pieces that no training prompt held; typed, such an instruction
-moved the arm less well than the same instruction spoken (src/vlas_policy/README.md, *Typed
+moved the arm less well than the same instruction spoken (src/vlas_policy/EXPERIMENTS.md, *Typed
 words the tokenizer never saw*). This stage trains only the input embeddings of the text ids
 no training prompt uses (`unseen_ids`: every id of the demos' typed instructions and
 knowledge, the training phrasings' words and the objects' and regions' names is frozen), by
