@@ -294,7 +294,7 @@ def test_recipe_runs_the_branches_it_is_given(tmp_path, monkeypatch):
     from first. Each stage's process is stood in for by one that writes a finished stage."""
     from vlas_policy.train import recipe
 
-    ran = []
+    ran, fail = [], None
 
     class Finished:
         def __init__(self, cmd, **_):
@@ -308,19 +308,26 @@ def test_recipe_runs_the_branches_it_is_given(tmp_path, monkeypatch):
                     (out / f).write_text("")
 
         def poll(self):
-            return 0
+            return 1 if ran[-1] == fail else 0
 
     monkeypatch.setattr(recipe.subprocess, "Popen", Finished)
     monkeypatch.setattr(recipe.time, "sleep", lambda s: None)
     rc = recipe.RecipeConfig(text_steps=2, asr_steps=2, robot_steps=2)
     timings = recipe.run_recipe(rc, tmp_path / "data", tmp_path / "a", ("vla",))
     assert ran == ["text", "vla"] and set(timings) == {"samples", "text", "vla", "total_wall_s"}
+    assert json.loads((tmp_path / "a" / "timings.json").read_text())["runs"] == [timings]
     ran.clear()
     recipe.run_recipe(rc, tmp_path / "data", tmp_path / "b", ("vlas",))
     assert ran == ["text", "vlas_policy.train.prefill", "asr", "robot"]
     ran.clear()
     recipe.run_recipe(rc, tmp_path / "data", tmp_path / "b", recipe.BRANCHES)
     assert sorted(ran) == ["vla", "vlas_policy.train.prefill"]  # prefill is cheap when done
+    assert len(json.loads((tmp_path / "b" / "timings.json").read_text())["runs"]) == 2
+    fail = "vla"  # a failing stage ends the run; the times of those run so far are kept
+    with pytest.raises(RuntimeError, match="vla exited 1"):
+        recipe.run_recipe(rc, tmp_path / "data", tmp_path / "c", ("vla",))
+    assert set(json.loads((tmp_path / "c" / "timings.json").read_text())["runs"][0]) == {
+        "samples", "text", "vla", "total_wall_s"}  # fmt: skip
     with pytest.raises(SystemExit):
         recipe.main(["--data", "d", "--out", "o", "--branches", "vla", "--export", "e"])
     with pytest.raises(SystemExit):

@@ -405,17 +405,27 @@ def run_recipe(rc: RecipeConfig, data: Path, out: Path, branches=BRANCHES) -> di
     start = time.monotonic()
     prepare_samples(rc, data, out)
     samples_s = round(time.monotonic() - start, 1)
+    path = out / "timings.json"
+    runs = json.loads(path.read_text())["runs"] if path.exists() else []
+
+    def timings() -> dict:
+        """This run's stage times so far, written as each stage ends (a kill keeps them)."""
+        now = {"samples": samples_s, **{k: v for b in branches for k, v in b.timings.items()}}
+        now["total_wall_s"] = round(time.monotonic() - start, 1)
+        path.write_text(json.dumps({"runs": [*runs, now]}, indent=2) + "\n")
+        return now
+
+    done = 0
     while any([b.poll() for b in branches]):  # a list: every branch advances each pass
+        if sum(len(b.timings) for b in branches) != done:
+            done = sum(len(b.timings) for b in branches)
+            timings()
         time.sleep(2.0)
     failed = [b.failed for b in branches if b.failed]
     if failed:
+        timings()
         raise RuntimeError("; ".join(failed))
-    timings = {"samples": samples_s, **{k: v for b in branches for k, v in b.timings.items()}}
-    timings["total_wall_s"] = round(time.monotonic() - start, 1)
-    old = json.loads((out / "timings.json").read_text()) if (out / "timings.json").exists() else {}
-    runs = [*old.get("runs", []), timings]
-    (out / "timings.json").write_text(json.dumps({"runs": runs}, indent=2) + "\n")
-    return timings
+    return timings()
 
 
 def export(src: Path, dst: Path, servo_gate_bias: str = "", carry_height: float = 0.0,
