@@ -417,8 +417,9 @@ def run_recipe(rc: RecipeConfig, data: Path, out: Path, branches=BRANCHES) -> di
 
     done = 0
     while any([b.poll() for b in branches]):  # a list: every branch advances each pass
-        if sum(len(b.timings) for b in branches) != done:
-            done = sum(len(b.timings) for b in branches)
+        ended = sum(len(b.timings) for b in branches)
+        if ended != done:
+            done = ended
             timings()
         time.sleep(2.0)
     failed = [b.failed for b in branches if b.failed]
