@@ -15,10 +15,9 @@ tokenizer has never seen and fall apart into letters), and a share `--spoken` (h
 spoken in the record's training voice (encoded by the frozen Whisper into `--speech-store`,
 once; 0 for a text-only VLA). The label is the region the stage's object goes to, or `none`.
 Scored on the held-out records (train.run's split) in held-out phrasings, as many spoken, in
-held-out voices. Each region's
-release point is the mean TCP where the training demonstrations let go in it. The
-checkpoint (the source's weights and the head) goes to --out with destination.json (the scores)
-and the run's arguments beside it.
+held-out voices. Each region's release point is the mean TCP where the training
+demonstrations let go in it. The checkpoint (the source's weights and the head) goes to
+--out with destination.json (the scores) and the run's arguments beside it.
 """
 
 from __future__ import annotations
