@@ -1,6 +1,6 @@
 """Success rates of VLAS and the VLA baseline on the in-process sim, held-out voices, unseen seeds.
 
-    python bench/eval_policy.py --vlas src/vlas_policy/checkpoints/default --vla runs/default/vla \
+    python bench/eval_policy.py --vlas src/vlas_policy/checkpoints/default --vla src/vlas_policy/checkpoints/vla \
         --episodes 10 --out out/eval
 
 Prints one table (basic families: VLAS with text and with speech; personal families: VLAS

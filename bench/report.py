@@ -39,7 +39,9 @@ RESULTS = ROOT / "docs" / "report"  # each part's run.json and result file, kept
 DOC = ROOT / "docs" / "BENCHMARKS.md"
 IMG = ROOT / "docs" / "img"
 DEFAULT_VLAS = "src/vlas_policy/checkpoints/default"
-DEFAULT_VLA = "runs/default/vla"  # the VLA branch of the recipe that made the default (not shipped)
+# The text-only VLA baseline: the recipe's VLA branch (`--export-vla`), kept with the
+# repository for the report's VLA rows and not installed; while it is absent, none run.
+DEFAULT_VLA = "src/vlas_policy/checkpoints/vla"
 VIDEOS = 3  # episode videos copied into the report
 PARTS = ("eval", "open_loop", "chains", "latency", "voice", "graph", "ros_eval")
 PERSONAL = ("ownership", "preference", "compound", "two_stage")
