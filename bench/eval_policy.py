@@ -1,7 +1,7 @@
 """Success rates of VLAS and the VLA baseline on the in-process sim, held-out voices, unseen seeds.
 
-    python bench/eval_policy.py --vlas src/vlas_policy/checkpoints/default --vla src/vlas_policy/checkpoints/vla \
-        --episodes 10 --out out/eval
+    python bench/eval_policy.py --vlas src/vlas_policy/checkpoints/default \
+        --vla src/vlas_policy/checkpoints/vla --episodes 10 --out out/eval
 
 Prints one table (basic families: VLAS with text and with speech; personal families: VLAS
 with RAG, VLAS without RAG, the VLA with text, the VLA with RAG), writes results.json (every
