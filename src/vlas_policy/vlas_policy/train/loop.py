@@ -102,18 +102,25 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
     return cfg.lr * 0.5 * (1 + math.cos(math.pi * t))
 
 
+def swap_dir(tmp: Path, final: Path) -> None:
+    """Put the finished directory `tmp` in `final`'s place whole: a kill leaves the old one or
+    the new one."""
+    old = final.with_name(f".{final.name}.old")
+    shutil.rmtree(old, ignore_errors=True)
+    if final.exists():
+        final.replace(old)
+    tmp.replace(final)
+    shutil.rmtree(old, ignore_errors=True)
+
+
 def save_resume(out: Path, model, opt, log: list[dict], step: int) -> None:
-    tmp, final = out / ".resume.tmp", out / "resume"
+    tmp = out / ".resume.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     save_model(model, str(tmp / "model.safetensors"))
     torch.save(opt.state_dict(), tmp / "optimizer.pt")
     (tmp / "progress.json").write_text(json.dumps({"step": step, "log": log}))
-    old = out / ".resume.old"
-    if final.exists():
-        final.replace(old)
-    tmp.replace(final)
-    shutil.rmtree(old, ignore_errors=True)
+    swap_dir(tmp, out / "resume")
 
 
 def load_resume(out: Path, model, opt) -> tuple[int, list[dict]]:

@@ -70,6 +70,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from vlas_policy.model.checkpoint import DOCUMENTS, FILES, copy_documents
+from vlas_policy.train.loop import swap_dir
 from vlas_policy.train.servo_gate import RECORD, set_servo_gate
 
 BRANCHES = ("vla", "vlas")  # the text-only baseline and VLAS; --branches picks some
@@ -435,7 +436,7 @@ def export(src: Path, dst: Path, servo_gate_bias: str = "", carry_height: float 
     the servo gate's bias (and the carry height) set when given. It is made beside `dst` and
     swapped in whole: a kill leaves the old checkpoint or the new one, and nothing of an
     earlier export lingers."""
-    tmp, old = dst.with_name(f".{dst.name}.export"), dst.with_name(f".{dst.name}.old")
+    tmp = dst.with_name(f".{dst.name}.export")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     copy_documents(src, tmp, (*FILES, *DOCUMENTS))
@@ -444,11 +445,7 @@ def export(src: Path, dst: Path, servo_gate_bias: str = "", carry_height: float 
         shutil.copyfile(recipe, tmp / "recipe.json")
     if servo_gate_bias:
         set_servo_gate(tmp, float(servo_gate_bias), carry_height or None)
-    shutil.rmtree(old, ignore_errors=True)
-    if dst.exists():
-        dst.replace(old)
-    tmp.replace(dst)
-    shutil.rmtree(old, ignore_errors=True)
+    swap_dir(tmp, dst)
 
 
 def main(argv=None) -> int:
