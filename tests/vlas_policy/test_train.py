@@ -188,7 +188,7 @@ def test_recipe_rolls_the_pointer_stage_out_then_trains_on_its_dagger_rows(tmp_p
     from vlas_policy.train.recipe import RecipeConfig, plan
 
     rc = RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
-                      dagger_episodes=4, dagger_steps=3)  # fmt: skip
+                      dagger_episodes=4, dagger_steps=3, threads=2)  # fmt: skip
     assert plan(rc, tmp_path / "data", tmp_path)["vlas"][-1].name == "robot_dagger"
     for kind, branch in (("robot", plan(rc, tmp_path / "data", tmp_path)["vlas"]),
                          ("vla", plan(rc, tmp_path / "data", tmp_path)["vla"])):  # fmt: skip
@@ -196,7 +196,8 @@ def test_recipe_rolls_the_pointer_stage_out_then_trains_on_its_dagger_rows(tmp_p
         assert [rows.name, train.name] == [f"{kind}_dagger_rows", f"{kind}_dagger"]
         assert rows.cmd[rows.cmd.index("--policy") + 1] == str(tmp_path / f"{kind}_pointer")
         assert rows.cmd[rows.cmd.index("--episodes") + 1] == "4"
-        assert rows.cmd[rows.cmd.index("--workers") + 1] == str(rc.dagger_workers)
+        assert rows.cmd[rows.cmd.index("--workers") + 1] == str(rc.dagger_workers) == "2"
+        assert rows.cmd[rows.cmd.index("--threads") + 1] == "1"  # 2 threads for 2 workers
         out = rows.cmd[rows.cmd.index("--out") + 1]
         assert train.cmd[train.cmd.index("--dagger") + 1] == out and train.steps == 3
         assert train.cmd[train.cmd.index("--init-from") + 1] == str(tmp_path / f"{kind}_pointer")

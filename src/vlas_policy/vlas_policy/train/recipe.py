@@ -118,7 +118,7 @@ class RecipeConfig:
     unseen_steps: int = 0  # the typed words no training prompt holds, last (LLM frozen)
     speech_fraction: float = 0.5
     seed: int = 0
-    threads: int = 1  # per branch
+    threads: int = 1  # per branch (its DAgger workers share them)
     bf16: bool = True  # bfloat16 autocast in training
     ckpt_every: int = 100  # steps between resume points (and rewritten checkpoints)
     demo_only: bool = True  # stage 0/I on the demos' texts and clips only, no stage II (CPU)
@@ -347,7 +347,8 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
         cmd = [sys.executable, "-m", "vlas_policy.train.dagger", "--policy", str(init), "--out",
                str(rows), "--episodes", str(episodes), "--seed", str(seed), "--beta",
                str(rc.dagger_beta), "--max-steps", str(max_steps), "--threads",
-               str(rc.threads), "--workers", str(rc.dagger_workers)]  # fmt: skip
+               str(max(1, rc.threads // rc.dagger_workers)), "--workers",
+               str(rc.dagger_workers)]  # fmt: skip  # the branch's threads shared out
         if held:
             cmd += ["--beta-after-grasp", str(rc.held_beta_after_grasp)]
         return [
