@@ -348,7 +348,7 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
                str(rows), "--episodes", str(episodes), "--seed", str(seed), "--beta",
                str(rc.dagger_beta), "--max-steps", str(max_steps), "--threads",
                str(max(1, rc.threads // rc.dagger_workers)), "--workers",
-               str(rc.dagger_workers)]  # fmt: skip  # the branch's threads shared out
+               str(rc.dagger_workers)]  # fmt: skip
         if held:
             cmd += ["--beta-after-grasp", str(rc.held_beta_after_grasp)]
         return [
