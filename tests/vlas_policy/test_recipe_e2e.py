@@ -5,13 +5,13 @@ same command again finds everything finished."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from vlas_common.supervisor import signal_group
 from vlas_policy.model.checkpoint import FILES
 
 FIXTURE = Path(__file__).parent / "fixtures" / "data_demos"
@@ -35,10 +35,7 @@ def recipe(cmd: list[str], timeout: float) -> subprocess.CompletedProcess:
     try:
         out, err = proc.communicate(timeout=timeout)
     finally:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+        signal_group(proc, signal.SIGKILL)
         proc.wait()
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 

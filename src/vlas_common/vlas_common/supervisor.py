@@ -135,7 +135,7 @@ class Supervisor:
         """SIGINT every process group, wait up to `timeout_s`, then SIGKILL what is left."""
         runs = list(self.running.values())
         for run in runs:
-            _signal_group(run.proc, signal.SIGINT)
+            signal_group(run.proc, signal.SIGINT)
         deadline = time.monotonic() + timeout_s
         for run in runs:
             try:
@@ -143,7 +143,7 @@ class Supervisor:
             except subprocess.TimeoutExpired:
                 pass
         for run in runs:
-            _signal_group(run.proc, signal.SIGKILL)
+            signal_group(run.proc, signal.SIGKILL)
             run.proc.wait()
             if run.pump is not None:
                 run.pump.join(timeout=2.0)
@@ -151,7 +151,9 @@ class Supervisor:
         self.running.clear()
 
 
-def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+def signal_group(proc: subprocess.Popen, sig: int) -> None:
+    """Send `sig` to the process group `proc` leads (started with start_new_session); a group
+    already gone is no error."""
     try:
         os.killpg(proc.pid, sig)
     except (ProcessLookupError, PermissionError):

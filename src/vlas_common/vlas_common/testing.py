@@ -15,6 +15,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from vlas_common.supervisor import signal_group
+
 _domain_counter = itertools.count()
 DEFAULT_WAIT_S = 20.0
 
@@ -75,17 +77,12 @@ class NodeProcess:
     def stop(self, timeout_s: float = 5.0) -> int:
         """SIGINT, then SIGKILL to the whole process group after `timeout_s`."""
         if self.proc.poll() is None:
+            signal_group(self.proc, signal.SIGINT)
             try:
-                os.killpg(self.proc.pid, signal.SIGINT)
                 self.proc.wait(timeout=timeout_s)
             except subprocess.TimeoutExpired:
                 pass
-            except ProcessLookupError:
-                pass
-        try:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+        signal_group(self.proc, signal.SIGKILL)
         self.proc.wait()
         self._log.close()
         return self.proc.returncode
