@@ -109,6 +109,16 @@ def test_runs_of_other_conditions_on_the_same_families_merge_and_say_what_the_vl
     assert "ran the VLAS weights themselves" in text
     assert "Not run: VLAS without RAG, VLA + ASR + RAG (faster-whisper).\n" in text
 
+    other = tmp_path / "vla_ckpt"  # a separately trained VLA: its own weights are named
+    other.mkdir()
+    (other / "model.safetensors").write_bytes(b"other weights")
+    vla_run = json.loads((tmp_path / "vla" / "results.json").read_text())
+    (tmp_path / "vla" / "results.json").write_text(json.dumps({**vla_run, "vla": str(other)}))
+    report.import_eval([tmp_path / "vlas", tmp_path / "vla"])
+    text = "\n".join(report.section_eval(merged))
+    assert "ran the VLAS weights themselves" not in text
+    assert f"separately trained text-only VLA (weights {report.weights_id(other)})" in text
+
 
 def test_a_kept_part_renders_the_same_in_a_checkout_without_its_run(report, tmp_path):
     import shutil
