@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
+
+from vlas_common.supervisor import signal_group
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -44,12 +45,10 @@ class CellProcess:
             pass
 
     def stop(self, timeout_s: float = 30.0) -> int:
+        signal_group(self.proc, signal.SIGINT)
         try:
-            os.killpg(self.proc.pid, signal.SIGINT)
             self.proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
-            os.killpg(self.proc.pid, signal.SIGKILL)
+            signal_group(self.proc, signal.SIGKILL)
             self.proc.wait()
-        except ProcessLookupError:
-            pass
         return self.proc.returncode

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 from sim_bridge.tasks import canonical_knowledge
 from vlas_common.qos import COMMAND_QOS, SPEECH_QOS
+from vlas_common.supervisor import signal_group
 from vlas_speech.voices import Voice, synthesize
 
 from vlas_common import topics
@@ -210,7 +211,7 @@ def test_orchestrator_restarts_a_crashed_node_and_leaves_nothing_behind(tmp_path
         proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+            signal_group(proc, signal.SIGKILL)
     assert proc.returncode == 0, "".join(lines[-30:])
     time.sleep(0.5)
     assert not [p for p in pids if Path(f"/proc/{p}").exists()], "processes left behind"
