@@ -151,12 +151,11 @@ def import_eval(dirs: list[Path]) -> None:
 
     plot(merged["summary"], OUT / "eval" / "success.png")  # every row of the runs in one
     weights = sorted({weights_id(c) for c in checkpoints})
-    merged["weights"], merged["vla_weights"] = weights, sorted(vla_weights)
     (OUT / "eval" / "results.json").write_text(json.dumps(merged, indent=1))
     newest = max((d / "results.json").stat().st_mtime for d in dirs)
     run = {"text": " and ".join(f"`python {c}`" for c in merged["cmds"]), "rc": 0,
            "wall_s": merged["wall_s"], "weights": ", ".join(weights),
-           "vla_weights": merged["vla_weights"],
+           "vla_weights": sorted(vla_weights),
            "date": time.strftime("%Y-%m-%d", time.gmtime(newest)), "machine": machine()}  # fmt: skip
     (OUT / "eval" / "run.json").write_text(json.dumps(run))
     keep("eval")

@@ -115,6 +115,7 @@ def test_runs_of_other_conditions_on_the_same_families_merge_and_say_what_the_vl
     vla_run = json.loads((tmp_path / "vla" / "results.json").read_text())
     (tmp_path / "vla" / "results.json").write_text(json.dumps({**vla_run, "vla": str(other)}))
     report.import_eval([tmp_path / "vlas", tmp_path / "vla"])
+    merged = json.loads((report.OUT / "eval" / "results.json").read_text())
     text = "\n".join(report.section_eval(merged))
     assert "ran the VLAS weights themselves" not in text
     assert f"separately trained text-only VLA (weights {report.weights_id(other)})" in text
