@@ -110,7 +110,7 @@ def run_parts(a) -> None:
         run = {"cmd": cmd, "rc": rc, "wall_s": took, "weights": weights, "code": code,
                "date": time.strftime("%Y-%m-%d", time.gmtime()), "machine": machine()}  # fmt: skip
         if "--vla" in cmd:
-            run["vla_weights"] = [weights_id(a.vla)]
+            run["vla_weights"] = weights_id(a.vla)
         (OUT / part / "run.json").write_text(json.dumps(run))
         keep(part)
         print(f"[report] {part}: exit {rc} after {took} s (log: {OUT / part / 'log.txt'})")
@@ -155,7 +155,7 @@ def import_eval(dirs: list[Path]) -> None:
     newest = max((d / "results.json").stat().st_mtime for d in dirs)
     run = {"text": " and ".join(f"`python {c}`" for c in merged["cmds"]), "rc": 0,
            "wall_s": merged["wall_s"], "weights": ", ".join(weights),
-           "vla_weights": sorted(vla_weights),
+           "vla_weights": ", ".join(sorted(vla_weights)),
            "date": time.strftime("%Y-%m-%d", time.gmtime(newest)), "machine": machine()}  # fmt: skip
     (OUT / "eval" / "run.json").write_text(json.dumps(run))
     keep("eval")
@@ -239,14 +239,14 @@ def section_eval(r: dict) -> list[str]:
            "", "Paper (VLAS, 7B, 39 voices): VLAS 94.7 / 84.6 / 100 / 100 / 66.7, average 86.5;"
            " VLA 19.2; VLAS without RAG 16.0; VLA + RAG 82.0.", ""]  # fmt: skip
     info = load("eval", "run.json") or {}
-    vla_weights = info.get("vla_weights", [])
-    if vla_weights and vla_weights == [info.get("weights")]:
+    vla_weights = info.get("vla_weights", "")
+    if vla_weights and vla_weights == info.get("weights"):
         out += ["The VLA rows ran the VLAS weights themselves on the typed instruction (`--vla` "
                 "= `--vlas`; stage III gave them the typed instruction in half of its samples), "
                 "not a separately trained text-only VLA.", ""]  # fmt: skip
     elif vla_weights:
         out += [f"The VLA rows ran the separately trained text-only VLA (weights "
-                f"{', '.join(vla_weights)}): the recipe's VLA branch, every stage on typed "
+                f"{vla_weights}): the recipe's VLA branch, every stage on typed "
                 "instructions (src/vlas_policy/README.md, *The text-only VLA baseline*).", ""]  # fmt: skip
     if missing:
         why = "" if vla_weights else (
