@@ -83,6 +83,11 @@ def weights_id(ckpt: str | Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:12] if path.exists() else "none"
 
 
+def weights_ids(ckpts) -> str:
+    """The distinct checkpoints' digests, sorted and joined: each file hashed once."""
+    return ", ".join(sorted({weights_id(c) for c in ckpts}))
+
+
 def code_version() -> str:
     """The commit the parts run at, "+changes" when the tree differs from it."""
 
@@ -129,12 +134,12 @@ def keep(part: str) -> None:
 def import_eval(dirs: list[Path]) -> None:
     """Merge results.json of separate eval_policy.py runs (disjoint families or conditions)."""
     merged: dict = {"summary": {}, "episodes": [], "skipped_expert_failed": {}, "cmds": []}
-    checkpoints, vla_weights = set(), set()
+    checkpoints, vla_checkpoints = set(), set()
     for d in dirs:
         r = json.loads((d / "results.json").read_text())
         checkpoints.add(r["vlas"])
         if r.get("vla"):
-            vla_weights.add(weights_id(r["vla"]))
+            vla_checkpoints.add(r["vla"])
         for family, conds in r["summary"].items():
             merged["summary"].setdefault(family, {}).update(conds)
         merged["episodes"] += r["episodes"]
@@ -150,12 +155,11 @@ def import_eval(dirs: list[Path]) -> None:
     from vlas_policy.evaluation import plot
 
     plot(merged["summary"], OUT / "eval" / "success.png")  # every row of the runs in one
-    weights = sorted({weights_id(c) for c in checkpoints})
     (OUT / "eval" / "results.json").write_text(json.dumps(merged, indent=1))
     newest = max((d / "results.json").stat().st_mtime for d in dirs)
     run = {"text": " and ".join(f"`python {c}`" for c in merged["cmds"]), "rc": 0,
-           "wall_s": merged["wall_s"], "weights": ", ".join(weights),
-           "vla_weights": ", ".join(sorted(vla_weights)),
+           "wall_s": merged["wall_s"], "weights": weights_ids(checkpoints),
+           "vla_weights": weights_ids(vla_checkpoints),
            "date": time.strftime("%Y-%m-%d", time.gmtime(newest)), "machine": machine()}  # fmt: skip
     (OUT / "eval" / "run.json").write_text(json.dumps(run))
     keep("eval")
