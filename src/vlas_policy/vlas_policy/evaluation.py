@@ -281,27 +281,18 @@ def averages(summary: dict) -> dict:
     return avg
 
 
-def paired(episodes: list[dict], a: str = "text", b: str = "speech",
-           families=CALVIN_FAMILIES, margin: float = 0.03) -> dict | None:  # fmt: skip
-    """Conditions `a` and `b` compared scene by scene (the same family and seed): how many
-    scenes succeed both ways, `a` only, `b` only, neither; the difference b - a with its 95 %
-    interval (normal approximation of a paired difference) and the exact two-sided sign test
-    on the scenes where they differ; and about how many scenes an interval of +-`margin`
-    needs at that rate of differing scenes. None when no scene has both."""
+def pair_stats(pairs: list[tuple[bool, bool]], a: str, b: str, margin: float = 0.03) -> dict:
+    """Paired outcomes (x with `a`, y with `b`) counted: how many succeed both ways, `a` only,
+    `b` only, neither; the difference b - a with its 95 % interval (normal approximation of a
+    paired difference) and the exact two-sided sign test on the pairs that differ; and about
+    how many pairs an interval of +-`margin` needs at that rate of differing pairs."""
     from math import comb, sqrt
 
-    by = {}
-    for e in episodes:
-        if e["family"] in families and e["condition"] in (a, b):
-            by.setdefault((e["family"], e["seed"]), {})[e["condition"]] = bool(e["success"])
-    pairs = [(v[a], v[b]) for v in by.values() if len(v) == 2]
-    if not pairs:
-        return None
     n = len(pairs)
     a_only = sum(x and not y for x, y in pairs)
     b_only = sum(y and not x for x, y in pairs)
     diff = (b_only - a_only) / n
-    spread = (a_only + b_only) / n - diff**2  # the variance of one scene's difference
+    spread = (a_only + b_only) / n - diff**2  # the variance of one pair's difference
     half = 1.96 * sqrt(spread / n)
     k, m = min(a_only, b_only), a_only + b_only
     p = min(1.0, 2 * sum(comb(m, i) for i in range(k + 1)) / 2**m) if m else 1.0
@@ -310,6 +301,38 @@ def paired(episodes: list[dict], a: str = "text", b: str = "speech",
             "diff": diff, "ci95": [diff - half, diff + half], "sign_test_p": p,
             "scenes_for_margin": int(np.ceil(1.96**2 * spread / margin**2)) if spread else n,
             "margin": margin}  # fmt: skip
+
+
+def paired(episodes: list[dict], a: str = "text", b: str = "speech",
+           families=CALVIN_FAMILIES, margin: float = 0.03) -> dict | None:  # fmt: skip
+    """Conditions `a` and `b` of one run compared scene by scene (the same family and seed),
+    as `pair_stats` counts them. None when no scene has both."""
+    by = {}
+    for e in episodes:
+        if e["family"] in families and e["condition"] in (a, b):
+            by.setdefault((e["family"], e["seed"]), {})[e["condition"]] = bool(e["success"])
+    pairs = [(v[a], v[b]) for v in by.values() if len(v) == 2]
+    return pair_stats(pairs, a, b, margin) if pairs else None
+
+
+def compared(a_episodes: list[dict], b_episodes: list[dict], a: str = "a", b: str = "b",
+             margin: float = 0.03) -> dict:  # fmt: skip
+    """Two runs (two checkpoints, or one with two settings) compared episode by episode: the
+    same family, condition and seed in both. `pair_stats` per (family, condition) under
+    "groups" (keyed "family/condition"), and over every shared episode under "all"; the
+    episodes one run has and the other lacks are counted in "unmatched"."""
+
+    def index(eps):
+        return {(e["family"], e["condition"], e["seed"]): bool(e["success"]) for e in eps}
+
+    ia, ib = index(a_episodes), index(b_episodes)
+    shared = sorted(ia.keys() & ib.keys())
+    groups: dict[str, list[tuple[bool, bool]]] = {}
+    for key in shared:
+        groups.setdefault(f"{key[0]}/{key[1]}", []).append((ia[key], ib[key]))
+    return {"groups": {g: pair_stats(p, a, b, margin) for g, p in groups.items()},
+            "all": pair_stats([(ia[k], ib[k]) for k in shared], a, b, margin) if shared else None,
+            "unmatched": len(ia.keys() ^ ib.keys())}  # fmt: skip
 
 
 def paired_text(c: dict) -> str:
