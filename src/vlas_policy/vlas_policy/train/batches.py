@@ -20,6 +20,7 @@ next changes (`goal_offsets`).
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,12 +36,27 @@ from vlas_policy.model.processor import VLASProcessor
 
 
 class SpeechStore:
-    """clip_id -> (T, D) float16 Whisper states in one HDF5 file, filled once per clip."""
+    """clip_id -> (T, D) float16 Whisper states in one HDF5 file, filled once per clip.
+
+    HDF5 keeps no journal: a process killed while the file is open for writing can leave
+    all of it unreadable. So `fill` flushes every `FLUSH_EVERY` clips (a kill then costs
+    at most those), and a file that cannot be read is moved aside to `<name>.unreadable`
+    and started anew, since every state in it is encoded again from its clip."""
+
+    FLUSH_EVERY = 64
 
     def __init__(self, path: str | Path, encoder_tag: str):
         self.path = Path(path)
         self.tag = encoder_tag
         self._mem: dict[str, np.ndarray] = {}
+        if self.path.exists():
+            try:
+                h5py.File(self.path, "r").close()
+            except OSError as e:
+                aside = self.path.with_name(self.path.name + ".unreadable")
+                self.path.replace(aside)
+                print(f"speech store {self.path} unreadable ({e}); moved to {aside}, "
+                      "its clips are encoded again", file=sys.stderr)  # fmt: skip
         if self.path.exists():
             with h5py.File(self.path, "r") as f:
                 if f.attrs.get("encoder", "") != encoder_tag:
@@ -75,11 +91,14 @@ class SpeechStore:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with h5py.File(self.path, "a") as f:
             f.attrs["encoder"] = self.tag
-            for cid, wav in tqdm(todo.items(), desc="speech states", disable=not progress):
+            bar = tqdm(todo.items(), desc="speech states", disable=not progress)
+            for i, (cid, wav) in enumerate(bar, 1):
                 samples, _ = decode_audio(wav)
                 states = encoder.encode(samples).astype(np.float16)
                 f.create_dataset(cid, data=states)
                 self._mem[cid] = states
+                if i % self.FLUSH_EVERY == 0:
+                    f.flush()
         return len(todo)
 
 
