@@ -49,23 +49,24 @@ class SpeechStore:
         self.path = Path(path)
         self.tag = encoder_tag
         self._mem: dict[str, np.ndarray] = {}
-        if self.path.exists():
-            try:
-                h5py.File(self.path, "r").close()
-            except OSError as e:
-                aside = self.path.with_name(self.path.name + ".unreadable")
-                self.path.replace(aside)
-                print(f"speech store {self.path} unreadable ({e}); moved to {aside}, "
-                      "its clips are encoded again", file=sys.stderr)  # fmt: skip
-        if self.path.exists():
-            with h5py.File(self.path, "r") as f:
-                if f.attrs.get("encoder", "") != encoder_tag:
-                    raise ValueError(
-                        f"{self.path}: states of encoder {f.attrs.get('encoder')!r}, "
-                        f"this model uses {encoder_tag!r}; pass another --speech-store"
-                    )
-                for k in f:
-                    self._mem[k] = f[k][()]
+        if not self.path.exists():
+            return
+        try:
+            f = h5py.File(self.path, "r")
+        except OSError as e:
+            aside = self.path.with_name(self.path.name + ".unreadable")
+            self.path.replace(aside)
+            print(f"speech store {self.path} unreadable ({e}); moved to {aside}, "
+                  "its clips are encoded again", file=sys.stderr)  # fmt: skip
+            return
+        with f:
+            if f.attrs.get("encoder", "") != encoder_tag:
+                raise ValueError(
+                    f"{self.path}: states of encoder {f.attrs.get('encoder')!r}, "
+                    f"this model uses {encoder_tag!r}; pass another --speech-store"
+                )
+            for k in f:
+                self._mem[k] = f[k][()]
 
     def __contains__(self, cid: str) -> bool:
         return cid in self._mem
