@@ -9,12 +9,13 @@ import time
 from vlas_policy.model.speech_encoder import WHISPER_BASE_SHA256
 
 JOIN = """
-import os, sys, time
+import sys, time
 from pathlib import Path
-go = Path(sys.argv[1])
+from vlas_policy.model.speech_encoder import whisper_base_dir
+ready, go = Path(sys.argv[1]), Path(sys.argv[2])
+ready.touch()
 while not go.exists():  # start together
     time.sleep(0.001)
-from vlas_policy.model.speech_encoder import whisper_base_dir
 print(whisper_base_dir())
 """
 
@@ -22,12 +23,20 @@ print(whisper_base_dir())
 def test_processes_joining_the_weights_at_once_all_succeed(tmp_path):
     cache, go = tmp_path / "cache", tmp_path / "go"
     env = {**os.environ, "VLAS_CACHE": str(cache)}
+    ready = [tmp_path / f"ready{i}" for i in range(3)]
     procs = [
-        subprocess.Popen([sys.executable, "-c", JOIN, str(go)], env=env, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)  # fmt: skip
-        for _ in range(3)
+        subprocess.Popen(
+            [sys.executable, "-c", JOIN, str(r), str(go)],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for r in ready
     ]
-    time.sleep(3.0)  # every process imported and waiting
+    deadline = time.monotonic() + 60
+    while not all(r.exists() for r in ready) and time.monotonic() < deadline:
+        time.sleep(0.01)
     go.touch()
     outs = [p.communicate(timeout=120) for p in procs]
     assert [p.returncode for p in procs] == [0, 0, 0], [err[-400:] for _, err in outs]
