@@ -42,9 +42,6 @@ def main(argv=None) -> int:
     ap.add_argument("--carry-height", type=float, default=None, metavar="Z",
                     help="set the VLAS held rows' carry height to Z m (VLASConfig.carry_height; "
                          "0: servo straight at the release point)")  # fmt: skip
-    ap.add_argument("--grasp-gate", type=float, default=None, metavar="M",
-                    help="set the VLAS grasp gate to M m (VLASConfig.grasp_gate: low open jaws "
-                         "close only that near the place read; 0: no gate)")  # fmt: skip
     ap.add_argument("--families", nargs="*", default=[*CALVIN_FAMILIES, *PERSONAL_FAMILIES])
     ap.add_argument(
         "--conditions",
@@ -76,8 +73,7 @@ def main(argv=None) -> int:
     policies = {"vlas": VLASPolicy.from_checkpoint(a.vlas, r=a.chunk_size)}
     vlas = policies["vlas"].model
     for flag, value, setting in (("--servo-gate", a.servo_gate, vlas.set_servo_gate_bias),
-                                 ("--carry-height", a.carry_height, vlas.set_carry_height),
-                                 ("--grasp-gate", a.grasp_gate, vlas.set_grasp_gate)):  # fmt: skip
+                                 ("--carry-height", a.carry_height, vlas.set_carry_height)):  # fmt: skip
         try:
             if value is not None:
                 setting(value)
@@ -117,7 +113,6 @@ def main(argv=None) -> int:
         "vlas": a.vlas, "vla": a.vla, "episodes_per_family": a.episodes,
         "first_episode": a.first_episode, "chunk_size": policies["vlas"].r,
         "servo_gate": a.servo_gate, "carry_height": vlas.cfg.carry_height,
-        "grasp_gate": vlas.cfg.grasp_gate,
         "phrasings": a.phrasings, "voices": "held_out", "stop_patience": a.stop_patience,
         "needed_knowledge": a.needed_knowledge,
         "cap_factor": a.cap_factor,

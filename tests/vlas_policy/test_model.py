@@ -622,52 +622,6 @@ def test_a_held_object_is_servoed_up_before_it_goes_across(tok, tmp_path):
     assert model.cfg.carry_height == 0.03  # a refused height leaves the one it had
 
 
-def test_grasp_gate_keeps_low_open_jaws_open_until_near_the_place(tok, tmp_path):
-    from vlas_policy.action_tokens import decode
-    from vlas_policy.train.servo_gate import RECORD, set_servo_gate
-
-    torch.manual_seed(7)
-    model, proc = tiny_model(tok, seed=7, pointer_weight=1.0, place_weight=1.0, place_servo=True,
-                             fine_place=True)  # fmt: skip
-    with torch.no_grad():  # the object's place (0.1, 0, 0) m; a wide-open gate
-        model.pointer.place.calib.weight.zero_()
-        model.pointer.place.calib.bias.copy_(torch.tensor([0.1, 0.0, 0.0]))
-        model.pointer.fine.calib.weight.zero_()
-        model.pointer.fine.calib.bias.copy_(torch.tensor([0.1, 0.0]))
-        model.pointer.place.gate.bias.fill_(5000.0)
-    lo = model.action_lo
-    wants_close = torch.zeros(model.cfg.vocab_size)  # the LLM always says "close"
-    wants_close[lo : lo + len(model.action_values)] = (model.action_values <= 0).float() * 100
-    model.llm.lm_head.register_forward_hook(lambda _m, _i, out: out + wants_close)
-    rng = np.random.default_rng(7)
-    pix, prop = proc.pixels(*views(rng)), proc.proprio(np.zeros(13))
-    prop[0], prop[7:10] = 1.0, 0.0  # the jaws (proprio 0 here) open, the TCP at the origin
-    prefix = proc.prefix("lift the red block")
-
-    def grip(tcp_z=0.0, jaws=1.0):
-        prop[0], prop[9] = jaws, tcp_z
-        tokens, _ = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, prefix=prefix)
-        return decode(tokens, model.cfg.vocab_size)[:, 6]
-
-    assert (grip() < 0).all()  # no gate: the jaws close 0.1 m short of the object
-    assert model.set_grasp_gate(0.02) == 0.0
-    # one full step (0.02 m) a step: 0.08, 0.06, 0.04 and 0.02 m (a bin short of it) are left
-    # after the first four steps, nothing after the fifth
-    np.testing.assert_array_equal(grip() > 0, [True, True, True, True, False])
-    assert (grip(tcp_z=0.2) < 0).all()  # high up a close is no grasp (a push's): not gated
-    assert (grip(jaws=-1.0) < 0).all()  # closed jaws: nothing to gate
-    ck = save_checkpoint(tmp_path / "ck", model, proc)
-    assert load_checkpoint(ck)[0].cfg.grasp_gate == 0.02
-    set_servo_gate(ck, 5000.0, grasp_gate=0.03)  # how a shipped checkpoint gets its gate
-    assert load_checkpoint(ck)[0].cfg.grasp_gate == 0.03
-    assert json.loads((ck / RECORD).read_text())["grasp_gate"] == 0.03
-    with pytest.raises(ValueError, match="grasp_gate"):
-        model.set_grasp_gate(-0.01)
-    assert model.cfg.grasp_gate == 0.02
-    with pytest.raises(ValueError, match="fine place"):
-        tiny_cfg(pointer_weight=1.0, place_weight=1.0, place_servo=True, grasp_gate=0.02)
-
-
 def test_set_servo_gate_rewrites_the_checkpoint_and_keeps_the_trained_bias(tok, tmp_path):
     from vlas_policy.model.pointer import SERVO_GATE_INIT
     from vlas_policy.train.servo_gate import RECORD, set_servo_gate
@@ -682,8 +636,6 @@ def test_set_servo_gate_rewrites_the_checkpoint_and_keeps_the_trained_bias(tok, 
     assert json.loads((ck / RECORD).read_text()) == {"bias": 2.0, "trained_bias": SERVO_GATE_INIT}
     with pytest.raises(ValueError, match="held pointer"):  # a carry height needs one
         set_servo_gate(ck, 1.0, carry_height=0.16)
-    with pytest.raises(ValueError, match="fine place"):  # a grasp gate needs the fine place
-        set_servo_gate(ck, 1.0, grasp_gate=0.02)
     assert float(load_checkpoint(ck)[0].pointer.place.gate.bias) == 2.0  # left as it was
     plain = save_checkpoint(tmp_path / "plain", *tiny_model(tok, seed=3))
     with pytest.raises(ValueError, match="no servo prior"):

@@ -201,10 +201,6 @@ class VLASConfig:
     # the servo steps up to it, across to over the release point, then down onto it. 0: the
     # servo steps straight at the release point. Set after training (train/servo_gate.py).
     carry_height: float = 0.0
-    # With the fine place and the servo prior: open jaws below pointer.GRASP_LOW_Z close only
-    # within this xy distance (m) of the place read; a close further off keeps them open
-    # (pointer.grasp_held_back). 0: no gate. Set after training (train/servo_gate.py).
-    grasp_gate: float = 0.0
     # The destination reading (model/destination.py): the regions a held object can be told
     # to go to, read from the instruction and the knowledge; while the jaws hold and a region
     # is read, the release point is that region's. Empty: none. Needs the held pointer.
@@ -257,9 +253,6 @@ class VLASConfig:
         _check(self.carry_height >= 0, "carry_height", self.carry_height, ">= 0 m")
         _check(not self.carry_height or (self.held_pointer and self.place_servo), "carry_height",
                self.carry_height, "needs the held pointer and the servo prior")  # fmt: skip
-        _check(self.grasp_gate >= 0, "grasp_gate", self.grasp_gate, ">= 0 m")
-        _check(not self.grasp_gate or (self.fine_place and self.place_servo), "grasp_gate",
-               self.grasp_gate, "needs the fine place and the servo prior")  # fmt: skip
         _check(not self.destination_regions or self.held_pointer, "destination_regions",
                self.destination_regions, "needs the held pointer (held_pointer)")  # fmt: skip
         known = [*self.proprio_joints, "tcp"]

@@ -39,20 +39,13 @@ from vlas_policy.model.destination import DestinationHead, DestinationReading
 from vlas_policy.model.destination import features as destination_features
 from vlas_policy.model.fine_place import FinePlace
 from vlas_policy.model.llama_step import LlamaStepper
-from vlas_policy.model.pointer import (
-    SERVO_DIMS,
-    PlaceReading,
-    TargetPlace,
-    TargetPointer,
-    grasp_held_back,
-)
+from vlas_policy.model.pointer import SERVO_DIMS, PlaceReading, TargetPlace, TargetPointer
 from vlas_policy.model.vision import VisionTower
 
 IGNORE = -100
 GOAL_SCALE = 0.1  # m: goal offsets are regressed in tenths of a metre
 CLASS_NAME_TOKENS = 4  # text ids kept per pixel class name ("red block": 2 here)
 DRAFT_TOKENS = 7  # guessed action tokens verified per decoding forward (one step)
-GRIP_AXIS = 6  # the gripper's action dimension (> 0 open, <= 0 close)
 
 
 class SpeechProjector(nn.Module):
@@ -360,24 +353,14 @@ class VLASModel(nn.Module):
     def set_carry_height(self, height: float) -> float:
         """The held rows' carry height for the servo (VLASConfig.carry_height; 0: none);
         returns the height it had. ValueError without the held pointer and servo prior."""
-        before = self._set_checked("carry_height", float(height))
-        self.pointer.place.carry_z = float(height)
-        return before
-
-    def set_grasp_gate(self, tolerance: float) -> float:
-        """The grasp gate's tolerance (VLASConfig.grasp_gate, m; 0: none); returns the one it
-        had. ValueError without the fine place and the servo prior."""
-        return self._set_checked("grasp_gate", float(tolerance))
-
-    def _set_checked(self, name: str, value):
-        """Set a config field the config's checks accept; returns the value it had."""
-        before = getattr(self.cfg, name)
-        setattr(self.cfg, name, value)
+        before = self.cfg.carry_height
+        self.cfg.carry_height = float(height)
         try:
             self.cfg.__post_init__()
         except ValueError:
-            setattr(self.cfg, name, before)
+            self.cfg.carry_height = before
             raise
+        self.pointer.place.carry_z = float(height)
         return before
 
     def _padded(self, seqs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -611,32 +594,19 @@ class VLASModel(nn.Module):
         n_tokens = steps * self.cfg.action_dim
         stepper = LlamaStepper(self.llm.model, cache, prefix_len, len(emb) + n_tokens)
         left = reading.servo[0].clone() if self._servo_on(reading) else None
-        grasp = self._grasp_gate(proprio) if left is not None else None
         tokens, done = self._greedy(stepper, emb, cond, n_tokens, left, status_ids, draft,
-                                    draft_tokens, grasp)  # fmt: skip
+                                    draft_tokens)  # fmt: skip
         return np.asarray(tokens, dtype=np.int64).reshape(steps, self.cfg.action_dim), done
 
-    def _grasp_gate(self, proprio: torch.Tensor) -> float | None:
-        """The TCP height (m) when a close of these open jaws is gated (VLASConfig.grasp_gate),
-        else None."""
-        if not self.cfg.grasp_gate:
-            return None
-        row = proprio[None].to(self.device)
-        if not bool(self.pointer.fine.jaws_open(row)[0]):
-            return None
-        return float(self.pointer.place.tcp(row)[0, 2])
-
     def _greedy(self, stepper: LlamaStepper, emb, cond, n_tokens: int, left, status_ids, draft,
-                draft_tokens: int, grasp_z: float | None = None):  # fmt: skip
+                draft_tokens: int):  # fmt: skip
         """Greedy action tokens after the suffix `emb`, then the status, with drafts verified
         in one forward (speculative decoding: the greedy tokens up to float rounding, since a
         forward of several positions sums in another order): the guess for each token is the
         same axis's token one step before (`draft`, the step before the chunk, for the first
         step), which a smooth motion repeats. Each forward feeds the last token and up to
         `draft_tokens` guesses; the guesses up to the first wrong one stand, and the model's
-        own pick replaces that one. `left`: the servo prior's offsets (modified); `grasp_z`,
-        the TCP's height where the grasp gate applies (pointer.grasp_held_back): a close it
-        holds back becomes the best open token."""
+        own pick replaces that one. `left`: the servo prior's offsets (modified)."""
         dim, lo, table = self.cfg.action_dim, self.action_lo, self.llm.get_input_embeddings()
         go, stop = status_ids
 
@@ -649,9 +619,6 @@ class VLASModel(nn.Module):
                 act = act + self.pointer.place.prior(hidden[None], left[axis : axis + 1],
                                                      self.action_values)[0]  # fmt: skip
             tok = int(act.argmax()) + lo
-            if (grasp_z is not None and axis == GRIP_AXIS and self.action_values[tok - lo] <= 0
-                    and grasp_held_back(left[:2], grasp_z, self.cfg.grasp_gate)):  # fmt: skip
-                tok = int(act.masked_fill(self.action_values <= 0, -torch.inf).argmax()) + lo
             if servo:  # the offset this step leaves for the next ones on the axis
                 left[axis] -= self.action_values[tok - lo]
             return tok

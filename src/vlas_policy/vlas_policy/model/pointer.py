@@ -43,7 +43,6 @@ SERVO_DIMS = 3  # x, y, z: the action dimensions the servo prior shapes
 OVER_XY_M = 0.02  # m: a held object this near its release point (xy) is lowered onto it
 RISEN_M = 0.02  # m: a held object this near the carry height goes across
 NEAR_XY_M = 0.08  # m: a held object below the carry height this near it goes straight at it
-GRASP_LOW_Z = 0.10  # m: open jaws closing with the TCP below this are a grasp (a push's close high)
 
 
 def unit_coords(cells: torch.Tensor, side: int) -> torch.Tensor:
@@ -158,15 +157,6 @@ def carry_waypoint(place: torch.Tensor, tcp: torch.Tensor, carry_z: float) -> to
     across = torch.stack([place[:, 0], place[:, 1], z], 1)
     way = torch.where(low[:, None], up, across)
     return torch.where(straight[:, None], place, way)
-
-
-def grasp_held_back(left_xy: torch.Tensor, tcp_z: float, tolerance: float) -> bool:
-    """Whether a close of the open jaws waits (VLASConfig.grasp_gate): the TCP is low enough
-    for the close to be a grasp (GRASP_LOW_Z) and the chunk's move so far (`left_xy`, the
-    servo offset still left in x, y, action units) leaves it over `tolerance` m from the place
-    read. The jaws closed on nothing 4 to 6 cm short of the object in most of the failed tray
-    episodes traced, with the place read within 1 cm (src/vlas_policy/EXPERIMENTS.md)."""
-    return tcp_z < GRASP_LOW_Z and float(left_xy.norm()) * POS_SCALE_M > tolerance
 
 
 class TargetPlace(nn.Module):

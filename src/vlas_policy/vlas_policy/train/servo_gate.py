@@ -2,7 +2,6 @@
 closed-loop success on validation episodes, not by a loss.
 
     python -m vlas_policy.train.servo_gate --checkpoint DIR --bias 1.0 [--carry-height 0.16]
-        [--grasp-gate 0.02]
 
 The gate (model/pointer.py, TargetPlace) scales how strongly the offset to the read place
 pulls the x, y, z action tokens: softplus(w . h + bias). Trained with the rest, its bias
@@ -11,9 +10,8 @@ bound), so the prior hardly acts; `bench/eval_policy.py --first-episode 1000 --s
 measures a value on episodes the benchmark never sees (src/vlas_policy/EXPERIMENTS.md,
 *Servo gate and stop patience*). `--carry-height` sets, for a held pointer, the height the
 servo carries a held object at (VLASConfig.carry_height; `--carry-height` of eval_policy.py
-measures it), `--grasp-gate` how near the place read low open jaws must be to close
-(VLASConfig.grasp_gate; eval_policy.py's `--grasp-gate`). The checkpoint is rewritten in
-place, its earlier bias kept in `servo_gate.json` beside it.
+measures it). The checkpoint is rewritten in place, its earlier bias kept in
+`servo_gate.json` beside it.
 """
 
 from __future__ import annotations
@@ -28,26 +26,21 @@ from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
 RECORD = "servo_gate.json"
 
 
-def set_servo_gate(checkpoint: str | Path, bias: float, carry_height: float | None = None,
-                   grasp_gate: float | None = None) -> float:  # fmt: skip
-    """Rewrite `checkpoint` with the gate bias set to `bias` (and the carry height and the
-    grasp gate, where given); returns the bias it had."""
+def set_servo_gate(checkpoint: str | Path, bias: float, carry_height: float | None = None):
+    """Rewrite `checkpoint` with the gate bias set to `bias` (and the carry height, if given);
+    returns the bias it had."""
     if not math.isfinite(bias):
         raise ValueError(f"bias={bias}: must be finite")
     model, proc = load_checkpoint(checkpoint)
     before = model.set_servo_gate_bias(bias)
     if carry_height is not None:
         model.set_carry_height(carry_height)
-    if grasp_gate is not None:
-        model.set_grasp_gate(grasp_gate)
     save_checkpoint(checkpoint, model, proc)
     record = Path(checkpoint) / RECORD
     trained = json.loads(record.read_text())["trained_bias"] if record.exists() else before
     out = {"bias": bias, "trained_bias": trained}
     if model.cfg.carry_height:
         out["carry_height"] = model.cfg.carry_height
-    if model.cfg.grasp_gate:
-        out["grasp_gate"] = model.cfg.grasp_gate
     record.write_text(json.dumps(out, indent=1) + "\n")
     return before
 
@@ -58,13 +51,10 @@ def main(argv=None) -> int:
     ap.add_argument("--bias", type=float, required=True)
     ap.add_argument("--carry-height", type=float, default=None, metavar="Z",
                     help="m: the held rows' carry height (held pointer; 0: none)")  # fmt: skip
-    ap.add_argument("--grasp-gate", type=float, default=None, metavar="M",
-                    help="m: low open jaws close only this near the place read (0: no gate)")  # fmt: skip
     a = ap.parse_args(argv)
-    before = set_servo_gate(a.checkpoint, a.bias, a.carry_height, a.grasp_gate)
+    before = set_servo_gate(a.checkpoint, a.bias, a.carry_height)
     carry = "" if a.carry_height is None else f", carry height {a.carry_height} m"
-    grasp = "" if a.grasp_gate is None else f", grasp gate {a.grasp_gate} m"
-    print(f"{a.checkpoint}: servo gate bias {before:.4f} -> {a.bias:.4f}{carry}{grasp}")
+    print(f"{a.checkpoint}: servo gate bias {before:.4f} -> {a.bias:.4f}{carry}")
     return 0
 
 
