@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The benchmark report: run every benchmark, then write docs/BENCHMARKS.md with its plots.
 
-    python bench/report.py                      # everything (about an hour on 2 cores)
+    python bench/report.py                      # everything (hours on 2 cores: speech_text)
     python bench/report.py --episodes 5 --chains 10 --only eval chains
     python bench/report.py --render-only        # rewrite the report from docs/report/*
 
@@ -18,6 +18,7 @@ number from docs/report. A part that was not run is reported as such.
     voice    bench/bench_voice_id.py          speaker identification, false accepts, latency
     graph    bench/bench_graph.py             the whole ROS graph: ready time, memory, latency
     ros_eval bench/eval_graph.py              a part of the evaluation through the ROS graph
+    speech_text bench/eval_policy.py    speech against text on the basic families, many scenes
 """
 
 from __future__ import annotations
@@ -43,8 +44,9 @@ DEFAULT_VLAS = "src/vlas_policy/checkpoints/default"
 # repository for the report's VLA rows and not installed; while it is absent, none run.
 DEFAULT_VLA = "src/vlas_policy/checkpoints/vla"
 VIDEOS = 3  # episode videos copied into the report
-PARTS = ("eval", "open_loop", "chains", "latency", "voice", "graph", "ros_eval")
+PARTS = ("eval", "open_loop", "chains", "latency", "voice", "graph", "ros_eval", "speech_text")
 PERSONAL = ("ownership", "preference", "compound", "two_stage")
+BASIC = ("lift", "place_tray", "place_region", "push", "stack", "rotate")
 ROWS = (  # customization table rows: (condition, label)
     ("vlas_rag", "VLAS (speech + Voice RAG)"),
     ("vlas_no_rag", "VLAS without RAG"),
@@ -74,6 +76,9 @@ def commands(a) -> dict[str, list[str]]:
         "graph": [py, "bench/bench_graph.py", "--out", str(out / "graph" / "graph.json")],
         "ros_eval": [py, "bench/eval_graph.py", "--episodes", str(a.ros_episodes),
                      "--out", str(out / "ros_eval")],
+        "speech_text": [py, "bench/eval_policy.py", "--vlas", a.vlas, "--episodes",
+                        str(a.speech_text_episodes), "--conditions", "text", "speech",
+                        "--families", *BASIC, "--threads", "2", "--out", str(out / "speech_text")],
     }  # fmt: skip
 
 
@@ -131,8 +136,10 @@ def keep(part: str) -> None:
             shutil.copyfile(OUT / part / name, RESULTS / part / name)
 
 
-def import_eval(dirs: list[Path]) -> None:
-    """Merge results.json of separate eval_policy.py runs (disjoint families or conditions)."""
+def import_eval(dirs: list[Path], part: str = "eval") -> None:
+    """Merge results.json of separate eval_policy.py runs into `part`: for the eval part runs
+    of disjoint families or conditions, for speech_text runs of disjoint episodes (its
+    section counts the episodes, not the runs' summaries)."""
     merged: dict = {"summary": {}, "episodes": [], "skipped_expert_failed": {}, "cmds": []}
     checkpoints, vla_checkpoints = set(), set()
     for d in dirs:
@@ -147,22 +154,25 @@ def import_eval(dirs: list[Path]) -> None:
         merged["episodes_per_family"] = r["episodes_per_family"]
         merged["wall_s"] = merged.get("wall_s", 0) + r["wall_s"]
         vla = f" --vla {r['vla']}" if r.get("vla") else ""
+        first = f" --first-episode {r['first_episode']}" if r.get("first_episode") else ""
         conds = dict.fromkeys(c for family in r["summary"].values() for c in family)
         merged["cmds"].append(
-            f"bench/eval_policy.py --vlas {r['vlas']}{vla} --episodes {r['episodes_per_family']}"
-            f" --conditions {' '.join(conds)} --families {' '.join(r['summary'])} --out {d}"
+            f"bench/eval_policy.py --vlas {r['vlas']}{vla}{first} --episodes "
+            f"{r['episodes_per_family']} --conditions {' '.join(conds)} --families "
+            f"{' '.join(r['summary'])} --out {d}"
         )
     from vlas_policy.evaluation import plot
 
-    plot(merged["summary"], OUT / "eval" / "success.png")  # every row of the runs in one
-    (OUT / "eval" / "results.json").write_text(json.dumps(merged, indent=1))
+    if part == "eval":
+        plot(merged["summary"], OUT / "eval" / "success.png")  # every row of the runs in one
+    (OUT / part / "results.json").write_text(json.dumps(merged, indent=1))
     newest = max((d / "results.json").stat().st_mtime for d in dirs)
     run = {"text": " and ".join(f"`python {c}`" for c in merged["cmds"]), "rc": 0,
            "wall_s": merged["wall_s"], "weights": weights_ids(checkpoints),
            "vla_weights": weights_ids(vla_checkpoints),
            "date": time.strftime("%Y-%m-%d", time.gmtime(newest)), "machine": machine()}  # fmt: skip
-    (OUT / "eval" / "run.json").write_text(json.dumps(run))
-    keep("eval")
+    (OUT / part / "run.json").write_text(json.dumps(run))
+    keep(part)
 
 
 def load(part: str, name: str) -> dict | None:
@@ -257,7 +267,7 @@ def section_eval(r: dict) -> list[str]:
             f" (the run had no checkpoint for them: the VLA baseline is `--vla`, {DEFAULT_VLA} "
             "by default)")  # fmt: skip
         out += [f"Not run: {', '.join(missing)}{why}.", ""]
-    basic = [f for f in ("lift", "place_tray", "place_region", "push", "stack", "rotate") if f in s]
+    basic = [f for f in BASIC if f in s]
     if basic:
         rows = []
         for cond in ("text", "speech"):
@@ -271,6 +281,30 @@ def section_eval(r: dict) -> list[str]:
         if both:
             out += [f"{paired_text(both)} The target: speech within 3 points of text.", ""]
     out.append(copy_plot("eval", "success.png"))
+    return out
+
+
+def section_speech_text(r: dict) -> list[str]:
+    """The basic families' text and speech rows, counted from the episodes (the runs it
+    merges cover different episodes of the same families), and their paired difference."""
+    from vlas_policy.evaluation import paired, paired_text
+
+    eps = [e for e in r["episodes"] if e["family"] in BASIC]
+    rows = []
+    for cond in ("text", "speech"):
+        vals = []
+        for family in BASIC:
+            got = [e["success"] for e in eps if e["family"] == family and e["condition"] == cond]
+            vals.append(sum(got) / len(got) if got else None)
+        rows.append([cond, *map(pct, vals), pct(mean_known(vals))])
+    scenes = sorted({len({e["seed"] for e in eps if e["family"] == f}) for f in BASIC} - {0})
+    out = [f"The basic families of the customization benchmark on more scenes: "
+           f"{' to '.join(map(str, scenes))} per family, held-out voices and phrasings, each "
+           f"scene typed and spoken. {ran('speech_text')}", "",
+           *md_table(["", *BASIC, "average"], rows), ""]  # fmt: skip
+    both = paired(eps)
+    if both:
+        out += [f"{paired_text(both)} The target: speech within 3 points of text.", ""]
     return out
 
 
@@ -405,6 +439,8 @@ SECTIONS = (  # (title, part, result file, renderer)
     ("The whole graph (scripts/cell.py)", "graph", "graph.json", section_graph),
     ("A part of the benchmark through the full ROS graph", "ros_eval", "ros_eval.json",
      section_ros_eval),
+    ("Speech against text on many scenes", "speech_text", "results.json",
+     section_speech_text),
 )  # fmt: skip
 RESULT_FILES = {part: name for _, part, name, _ in SECTIONS}
 
@@ -417,7 +453,8 @@ def render() -> str:
         "# Benchmarks", "",
         f"Generated by `python bench/report.py` on {time.strftime('%Y-%m-%d')}; machine: "
         f"{'; '.join(machines)}. Every number below comes from docs/report/<part>/, made by the command "
-        "each section names (parts can run alone: `--only`, `--import-eval`), with the digest "
+        "each section names (parts can run alone: `--only`, `--import-eval`, "
+        "`--import-speech-text`), with the digest "
         "of the policy weights it measured; the shipped default's is "
         f"{weights_id(DEFAULT_VLAS)}.", "",
     ]  # fmt: skip
@@ -435,15 +472,20 @@ def main(argv=None) -> int:
     ap.add_argument("--chains", type=int, default=20)
     ap.add_argument("--chain-r", type=int, nargs="*", default=[1, 5, 12, 20])
     ap.add_argument("--ros-episodes", type=int, default=8, help="per family (ros_eval)")
+    ap.add_argument("--speech-text-episodes", type=int, default=100,
+                    help="per family (speech_text)")  # fmt: skip
     ap.add_argument("--only", nargs="*", choices=PARTS, help="run only these parts")
     ap.add_argument("--render-only", action="store_true")
     ap.add_argument("--import-eval", nargs="*", type=Path, default=[],
                     help="use these eval_policy.py --out directories as the eval part")  # fmt: skip
+    ap.add_argument("--import-speech-text", nargs="*", type=Path, default=[],
+                    help="use these eval_policy.py --out directories as the speech_text part")  # fmt: skip
     a = ap.parse_args(argv)
-    if a.import_eval:
-        shutil.rmtree(OUT / "eval", ignore_errors=True)
-        (OUT / "eval").mkdir(parents=True)
-        import_eval(a.import_eval)
+    for part, dirs in (("eval", a.import_eval), ("speech_text", a.import_speech_text)):
+        if dirs:
+            shutil.rmtree(OUT / part, ignore_errors=True)
+            (OUT / part).mkdir(parents=True)
+            import_eval(dirs, part)
     if not a.render_only:
         run_parts(a)
     DOC.parent.mkdir(parents=True, exist_ok=True)

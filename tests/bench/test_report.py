@@ -121,6 +121,35 @@ def test_runs_of_other_conditions_on_the_same_families_merge_and_say_what_the_vl
     assert f"separately trained text-only VLA (weights {report.weights_id(other)})" in text
 
 
+def test_speech_text_runs_of_other_episodes_add_up_scene_by_scene(report, tmp_path):
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    (ckpt / "model.safetensors").write_bytes(b"weights")
+
+    def episode(i, cond, ok):
+        return {"family": "lift", "condition": cond, "seed": i, "success": ok}
+
+    # episodes 0-1 and 2-3 of lift: text succeeds in 0, 1, 2; speech in 1 and 3
+    runs = {"a": (0, [(0, True, False), (1, True, True)]),
+            "b": (2, [(2, True, False), (3, False, True)])}  # fmt: skip
+    for name, (first, eps) in runs.items():
+        (tmp_path / name).mkdir()
+        episodes = [episode(i, c, ok) for i, t, s in eps for c, ok in (("text", t), ("speech", s))]
+        summary = {"lift": {"text": {"rate": 1.0}, "speech": {"rate": 0.0}}}  # not what it counts
+        result = {"vlas": str(ckpt), "vla": None, "episodes_per_family": 2, "summary": summary,
+                  "first_episode": first, "episodes": episodes, "skipped_expert_failed": {},
+                  "wall_s": 60.0}  # fmt: skip
+        (tmp_path / name / "results.json").write_text(json.dumps(result))
+    (report.OUT / "speech_text").mkdir(parents=True)
+    report.import_eval([tmp_path / "a", tmp_path / "b"], "speech_text")
+    assert "--first-episode 2 --episodes 2 --conditions text speech" in report.ran("speech_text")
+    text = "\n".join(report.section_speech_text(report.load("speech_text", "results.json")))
+    assert "on more scenes: 4 per family" in text
+    assert "| text | 75.0 | - |" in text and "| speech | 50.0 | - |" in text
+    assert "(4 scenes): 1 succeed both ways, 2 with text only, 1 with speech only" in text
+    assert not (report.OUT / "speech_text" / "success.png").exists()
+
+
 def test_a_kept_part_renders_the_same_in_a_checkout_without_its_run(report, tmp_path):
     import shutil
 
@@ -159,7 +188,8 @@ def test_part_commands_are_recorded_relative_to_the_repository(report, monkeypat
 
     monkeypatch.setattr(report, "OUT", report.ROOT / "out" / "report")
     a = argparse.Namespace(vlas=report.DEFAULT_VLAS, vla=report.DEFAULT_VLA, episodes=2,
-                           chains=2, chain_r=[5], ros_episodes=1)  # fmt: skip
+                           chains=2, chain_r=[5], ros_episodes=1,
+                           speech_text_episodes=1)  # fmt: skip
     for part, cmd in report.commands(a).items():
         assert cmd[0] == "python", part
         assert not any(Path(c).is_absolute() or str(report.ROOT) in c for c in cmd), cmd
