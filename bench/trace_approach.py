@@ -4,7 +4,7 @@
     python bench/trace_approach.py --vlas runs/default/robot_pointer --episodes 10
 
 Runs the evaluation's episodes (vlas_policy.evaluation: unseen scene seeds, held-out
-phrasings; text instructions) of one family and prints, per episode, the horizontal
+phrasings; text instructions, or with --speech spoken by the episode's held-out voice) of one family and prints, per episode, the horizontal
 distance from the TCP to the first stage's object at each chunk (m), its least value, the
 TCP height when it was least, the cosine between the first chunk's horizontal move and the
 direction to the object (1: straight at it), whether the gripper closed, the object's rise,
@@ -57,6 +57,8 @@ def main(argv=None) -> int:
     ap.add_argument("--servo-gate", type=float, default=None, metavar="B",
                     help="set the servo prior's gate bias to B (TargetPlace.gate): how much "
                          "a wider-open prior would change")  # fmt: skip
+    ap.add_argument("--speech", action="store_true",
+                    help="the instruction spoken (the evaluation's speech condition), not typed")  # fmt: skip
     ap.add_argument("--chunks", action="store_true",
                     help="also print every chunk: TCP, object, place read, the chunk's move")  # fmt: skip
     ap.add_argument("--json", type=Path, default=None)
@@ -78,7 +80,9 @@ def main(argv=None) -> int:
         except ValueError as exc:
             ap.error(f"--servo-gate: {exc}")
     cell = SimCell("ur5", camera_size=(64, 64))
-    text = next(c for c in BASIC_CONDITIONS if c.modality == "text")
+    modality = "speech" if a.speech else "text"
+    cond = next(c for c in BASIC_CONDITIONS if c.modality == modality)
+    encoder = policy.speech_encoder if a.speech else None
     rows, target = [], {}
     if a.oracle_pointer:
         oracle_pointer(policy, cell, target)
@@ -88,7 +92,7 @@ def main(argv=None) -> int:
         oracle_grasp_z(policy, cell, target)
     try:
         for i in range(a.first_episode, a.first_episode + a.episodes):
-            spec = make_spec(cell, a.family, i, "held_out", None)
+            spec = make_spec(cell, a.family, i, "held_out", encoder)
             if spec is None:
                 continue
             obj = target["obj"] = spec.task.stages[0].obj
@@ -122,7 +126,7 @@ def main(argv=None) -> int:
 
             cell.reset(seed=spec.seed, task=spec.task)
             z0 = cell.scene.pose(obj).pos[2]
-            result = run_episode(cell, policy, spec, text, on_chunk=on_chunk)
+            result = run_episode(cell, policy, spec, cond, on_chunk=on_chunk)
             best = int(np.argmin(trace["dist"]))
             to_obj = trace["obj_xy"] - trace["xy"][0]
             moved = trace["xy"][min(1, len(trace["xy"]) - 1)] - trace["xy"][0]
