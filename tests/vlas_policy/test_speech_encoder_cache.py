@@ -6,6 +6,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+from vlas_policy.model import speech_encoder
 from vlas_policy.model.speech_encoder import WHISPER_BASE_SHA256
 
 JOIN = """
@@ -45,3 +47,11 @@ def test_processes_joining_the_weights_at_once_all_succeed(tmp_path):
     assert hashlib.sha256((out / "model.bin").read_bytes()).hexdigest() == WHISPER_BASE_SHA256
     names = sorted(p.name for p in out.iterdir())
     assert names == [".sha256-ok", "config.json", "model.bin", "tokenizer.json", "vocabulary.txt"]
+
+
+def test_weights_of_another_digest_leave_no_file_behind(tmp_path, monkeypatch):
+    monkeypatch.setenv("VLAS_CACHE", str(tmp_path))
+    monkeypatch.setattr(speech_encoder, "WHISPER_BASE_SHA256", "0" * 64)
+    with pytest.raises(RuntimeError, match="reinstall"):
+        speech_encoder.whisper_base_dir()
+    assert list((tmp_path / "whisper-base-ct2").iterdir()) == []
