@@ -269,10 +269,7 @@ def section_eval(r: dict) -> list[str]:
         out += [f"Not run: {', '.join(missing)}{why}.", ""]
     basic = [f for f in BASIC if f in s]
     if basic:
-        rows = []
-        for cond in ("text", "speech"):
-            vals = [s[f].get(cond, {}).get("rate") for f in basic]
-            rows.append([cond, *map(pct, vals), pct(mean_known(vals))])
+        rows = text_speech_rows(basic, lambda f, cond: s[f].get(cond, {}).get("rate"))
         out += ["### Basic families (VLAS, text and speech instructions)", "",
                 *md_table(["", *basic, "average"], rows), ""]  # fmt: skip
         from vlas_policy.evaluation import paired, paired_text
@@ -284,20 +281,29 @@ def section_eval(r: dict) -> list[str]:
     return out
 
 
+def text_speech_rows(families, rate) -> list[list]:
+    """The text and speech rows of a basic-family table, `rate(family, condition)` each cell
+    (None: not run), then their mean."""
+    rows = []
+    for cond in ("text", "speech"):
+        vals = [rate(f, cond) for f in families]
+        rows.append([cond, *map(pct, vals), pct(mean_known(vals))])
+    return rows
+
+
 def section_speech_text(r: dict) -> list[str]:
     """The basic families' text and speech rows, counted from the episodes (the runs it
     merges cover different episodes of the same families), and their paired difference."""
     from vlas_policy.evaluation import paired, paired_text
 
     eps = [e for e in r["episodes"] if e["family"] in BASIC]
-    rows = []
-    for cond in ("text", "speech"):
-        vals = []
-        for family in BASIC:
-            got = [e["success"] for e in eps if e["family"] == family and e["condition"] == cond]
-            vals.append(sum(got) / len(got) if got else None)
-        rows.append([cond, *map(pct, vals), pct(mean_known(vals))])
-    scenes = sorted({len({e["seed"] for e in eps if e["family"] == f}) for f in BASIC} - {0})
+    got: dict[tuple[str, str], list[bool]] = {}
+    seeds: dict[str, set] = {}
+    for e in eps:
+        got.setdefault((e["family"], e["condition"]), []).append(e["success"])
+        seeds.setdefault(e["family"], set()).add(e["seed"])
+    rows = text_speech_rows(BASIC, lambda f, cond: mean_known(got.get((f, cond), [])))
+    scenes = sorted({len(v) for v in seeds.values()})
     out = [f"The basic families of the customization benchmark on more scenes: "
            f"{' to '.join(map(str, scenes))} per family, held-out voices and phrasings, each "
            f"scene typed and spoken. {ran('speech_text')}", "",

@@ -4,7 +4,8 @@
     python bench/trace_approach.py --vlas runs/default/robot_pointer --episodes 10
 
 Runs the evaluation's episodes (vlas_policy.evaluation: unseen scene seeds, held-out
-phrasings; text instructions, or with --speech spoken by the episode's held-out voice) of one family and prints, per episode, the horizontal
+phrasings; text instructions, or with --speech spoken by the episode's held-out voice) of
+one family and prints, per episode, the horizontal
 distance from the TCP to the first stage's object at each chunk (m), its least value, the
 TCP height when it was least, the cosine between the first chunk's horizontal move and the
 direction to the object (1: straight at it), whether the gripper closed, the object's rise,
