@@ -35,7 +35,8 @@ DOCUMENTS = ("recipe.json", "train_config.json", "loss.csv", "loss.png", FINE_PL
              FINE_PLACE_LOSS, "grasp_height.json", "servo_gate.json", "held_place.json",
              "destination_config.json", "destination_loss.png", "destination.json",
              "unseen_words_config.json", "unseen_words_loss.png", "unseen_words.json",
-             "speech_distill_config.json", "speech_distill_loss.png", "speech_distill.json")  # fmt: skip
+             "speech_distill_config.json", "speech_distill_loss.png", "speech_distill.json",
+             "pointer_query_config.json", "pointer_query_loss.png", "pointer_query.json")  # fmt: skip
 
 
 def carry_documents(src: str | Path, dst: str | Path, own) -> None:
