@@ -1,20 +1,11 @@
-"""The pointer's query trained on its own: the attention it trains is the pointer's."""
+"""The pointer's query trained on its own, and the prompts that name each object of a frame."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 from vlas_policy.model.pointer import TargetPointer
-from vlas_policy.train.pointer_query import hits, log_attention
-
-
-def test_the_trained_attention_is_the_pointers_own():
-    torch.manual_seed(0)
-    ptr = TargetPointer(width=16, side=4)
-    state, tokens = torch.randn(3, 16), torch.randn(3, 16, 16)
-    with torch.no_grad():
-        torch.testing.assert_close(log_attention(ptr.q, state, ptr.k(tokens)),
-                                   ptr.attend(state, tokens))  # fmt: skip
+from vlas_policy.train.pointer_query import hits
 
 
 def test_the_query_learns_which_token_the_words_name():
@@ -26,21 +17,23 @@ def test_the_query_learns_which_token_the_words_name():
     objects = torch.randn(4, width)
     which = torch.randint(0, 4, (n,))
     states = objects[which] + 0.1 * torch.randn(n, width)
-    keys, targets = torch.randn(n, n_tokens, width) * 0.1, torch.zeros(n, n_tokens)
+    tokens, targets = torch.randn(n, n_tokens, width) * 0.1, torch.zeros(n, n_tokens)
     for i in range(n):
         cell = int(torch.randint(0, n_tokens, ()))
-        keys[i, cell] += objects[which[i]]
+        tokens[i, cell] += objects[which[i]]
         targets[i, cell] = 1.0
     spoken = np.arange(n) % 2 == 1
-    before = hits(ptr.q, states, keys, targets, spoken)
+    ptr.requires_grad_(False)
+    ptr.q.requires_grad_(True)
+    before = hits(ptr, states, tokens, targets, spoken)
     opt = torch.optim.Adam(ptr.q.parameters(), 1e-2)
     k_before = ptr.k.weight.detach().clone()
     for _ in range(200):
-        loss = -(targets * log_attention(ptr.q, states, keys)).sum(1).mean()
+        loss = -(targets * ptr.attend(states, tokens)).sum(1).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
-    after = hits(ptr.q, states, keys, targets, spoken)
+    after = hits(ptr, states, tokens, targets, spoken)
     assert before["val_hit_all"] < 0.5 < 0.95 < after["val_hit_all"]
     assert after["val_hit_spoken"] > 0.9 and after["val_hit_typed"] > 0.9
     assert after["val_mass_all"] > before["val_mass_all"]

@@ -90,28 +90,21 @@ def prefix_states(model, proc, prompts: list[Prompt], states: list, batch: int =
 
 
 @torch.no_grad()
-def frame_keys(model, proc, d: dict, frames: list[int], batch: int = 64) -> torch.Tensor:
-    """(F, T, width) the pointer's keys of each frame's vision tokens."""
+def frame_tokens(model, proc, d: dict, frames: list[int], batch: int = 64) -> torch.Tensor:
+    """(F, T, width) the vision tokens of each frame, as the pointer attends over them."""
     out = []
     for i in range(0, len(frames), batch):
         pixels = torch.stack([proc.pixels(d["static"][f], d["gripper"][f])
                               for f in frames[i : i + batch]])  # fmt: skip
-        out.append(model.pointer.k(model._modal_tokens(pixels, None)[0]).float())
+        out.append(model._modal_tokens(pixels, None)[0].float())
     return torch.cat(out)
 
 
-def log_attention(q: torch.nn.Linear, state: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
-    """(B, T) log attention of the query of (B, width) states over (B, T, width) keys, as
-    TargetPointer.attend computes it."""
-    score = (keys * q(state)[:, None]).sum(-1)
-    return (score / keys.shape[-1] ** 0.5).log_softmax(-1)
-
-
-def hits(q, states, keys, targets, spoken: np.ndarray) -> dict:
+def hits(pointer, states, tokens, targets, spoken: np.ndarray) -> dict:
     """How often the most attended token shows the object, and the attention mass on it:
     all, typed and spoken."""
     with torch.no_grad():
-        attn = log_attention(q, states, keys).exp()
+        attn = pointer.attend(states, tokens).exp()
     hit = (targets.gather(1, attn.argmax(1, keepdim=True))[:, 0] > 0).numpy()
     mass = (attn * (targets > 0)).sum(1).numpy()
     rows = {"all": np.ones_like(spoken), "typed": ~spoken, "spoken": spoken}
@@ -138,8 +131,9 @@ def train_pointer_query(args) -> dict:
     out = run_dir(args, CONFIG)
     model, proc = load_checkpoint(args.src)
     model.requires_grad_(False)
-    if model.pointer is None:
-        raise SystemExit(f"{args.src} has no target pointer")
+    if model.pointer is None or model.cfg.vision.instruction_gate:
+        raise SystemExit(f"{args.src}: needs a target pointer, and vision tokens that do not "
+                         "depend on the instruction (no instruction_gate)")  # fmt: skip
     with np.load(args.data / "grounding.npz") as f:
         d = {k: f[k] for k in ("static", "gripper", "static_labels", "episode")}
     held = held_out_episodes(args.data / "demos", 0)
@@ -163,11 +157,11 @@ def train_pointer_query(args) -> dict:
         keep = (target.sum(1) > 0).tolist()  # shown too small to cover a token's pixel: none
         prompts = [p for p, k in zip(prompts, keep, strict=True) if k]
         states = prefix_states(model, proc, prompts, spoken_states(prompts, store, encoder))
-        sets[name] = (prompts, states, frame_keys(model, proc, d, frames),
+        sets[name] = (prompts, states, frame_tokens(model, proc, d, frames),
                       torch.tensor([at[p.frame] for p in prompts]), target[keep])  # fmt: skip
-    (tr_p, tr_x, tr_k, tr_s, tr_t), (va_p, va_x, va_k, va_s, va_t) = sets["train"], sets["val"]
+    (tr_p, tr_x, tr_v, tr_s, tr_t), (va_p, va_x, va_v, va_s, va_t) = sets["train"], sets["val"]
     va_spoken = np.array([p.voice is not None for p in va_p])
-    q = model.pointer.q
+    ptr, q = model.pointer, model.pointer.q
     q.requires_grad_(True)
     params = list(q.parameters())
     opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=0.01)
@@ -175,16 +169,16 @@ def train_pointer_query(args) -> dict:
     def step_loss(step):
         idx = torch.from_numpy(np.random.default_rng([args.seed, step]).choice(
             len(tr_p), args.batch_size))  # fmt: skip
-        log_attn = log_attention(q, tr_x[idx], tr_k[tr_s[idx]])
+        log_attn = ptr.attend(tr_x[idx], tr_v[tr_s[idx]])
         return -(tr_t[idx] * log_attn).sum(1).mean(), {}
 
     def evaluate():
-        return hits(q, va_x, va_k[va_s], va_t, va_spoken)
+        return hits(ptr, va_x, va_v[va_s], va_t, va_spoken)
 
     before = evaluate()
     print(json.dumps({"before": before}))
-    sizes = {"train_prompts": len(tr_p), "val_prompts": len(va_p), "train_frames": len(tr_k),
-             "val_frames": len(va_k), "before": before}  # fmt: skip
+    sizes = {"train_prompts": len(tr_p), "val_prompts": len(va_p), "train_frames": len(tr_v),
+             "val_frames": len(va_v), "before": before}  # fmt: skip
     last = train_head(out, model, proc, q, params, opt, args.steps, args.lr, step_loss,
                       evaluate, args.eval_every, args.ckpt_every, (LOSS, "pointer query"), sizes)  # fmt: skip
     carry_documents(args.src, out, (CONFIG, LOSS, RECORD))
