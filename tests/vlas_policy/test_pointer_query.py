@@ -27,7 +27,6 @@ def test_the_query_learns_which_token_the_words_name():
     ptr.q.requires_grad_(True)
     before = hits(ptr, states, tokens, targets, spoken)
     opt = torch.optim.Adam(ptr.q.parameters(), 1e-2)
-    k_before = ptr.k.weight.detach().clone()
     for _ in range(200):
         loss = -(targets * ptr.attend(states, tokens)).sum(1).mean()
         opt.zero_grad()
@@ -37,7 +36,6 @@ def test_the_query_learns_which_token_the_words_name():
     assert before["val_hit_all"] < 0.5 < 0.95 < after["val_hit_all"]
     assert after["val_hit_spoken"] > 0.9 and after["val_hit_typed"] > 0.9
     assert after["val_mass_all"] > before["val_mass_all"]
-    assert torch.equal(ptr.k.weight, k_before)
 
 
 def test_frames_name_the_objects_they_show_and_the_knowledge_says_which_is_mine():

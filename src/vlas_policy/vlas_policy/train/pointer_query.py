@@ -154,7 +154,7 @@ def train_pointer_query(args) -> dict:
         target = torch.from_numpy(np.stack([
             pointer_target(d["static_labels"][p.frame], p.target, model.cfg.vision)
             for p in prompts]))  # fmt: skip
-        keep = (target.sum(1) > 0).tolist()  # shown too small to cover a token's pixel: none
+        keep = (target.sum(1) > 0).tolist()  # lost in the stacked image's resize: no label
         prompts = [p for p, k in zip(prompts, keep, strict=True) if k]
         states = prefix_states(model, proc, prompts, spoken_states(prompts, store, encoder))
         sets[name] = (prompts, states, frame_tokens(model, proc, d, frames),
