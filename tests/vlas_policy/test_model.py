@@ -679,14 +679,22 @@ def test_checkpoint_documents_name_every_stages_files(tmp_path):
     the others' over but not its own."""
     from vlas_policy.model.checkpoint import DOCUMENTS, carry_documents
     from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
-    from vlas_policy.train import destination, held_place, servo_gate, speech_distill, unseen_words
+    from vlas_policy.train import (
+        destination,
+        held_place,
+        pointer_query,
+        servo_gate,
+        speech_distill,
+        unseen_words,
+    )
     from vlas_policy.train.fine_place import GRASP_HEIGHT_RECORD
 
     written = {"recipe.json", "train_config.json", "loss.csv", "loss.png", FINE_PLACE_CONFIG,
                FINE_PLACE_LOSS, GRASP_HEIGHT_RECORD, servo_gate.RECORD, held_place.RECORD,
                destination.CONFIG, destination.LOSS, destination.RECORD, unseen_words.CONFIG,
                unseen_words.LOSS, unseen_words.RECORD, speech_distill.CONFIG, speech_distill.LOSS,
-               speech_distill.RECORD}  # fmt: skip
+               speech_distill.RECORD, pointer_query.CONFIG, pointer_query.LOSS,
+               pointer_query.RECORD}  # fmt: skip
     assert set(DOCUMENTS) == written
     src, dst = tmp_path / "src", tmp_path / "dst"
     src.mkdir()
