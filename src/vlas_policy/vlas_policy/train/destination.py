@@ -126,14 +126,19 @@ def spoken_states(prompts: list[Prompt], store, encoder) -> list[np.ndarray | No
     return [None if p.voice is None else store.get(next(clips)) for p in prompts]
 
 
+def prefixes(proc, prompts: list, states: list) -> list:
+    """The prefix parts of each prompt (anything with text and knowledge): its Whisper
+    states where `states` has them, else its text."""
+    return [proc.prefix(None if s is not None else p.text, s, p.knowledge)
+            for p, s in zip(prompts, states, strict=True)]  # fmt: skip
+
+
 @torch.no_grad()
 def features(model, proc, prompts: list[Prompt], states: list, batch: int = 64):
     """(N, T, 2 width) padded prefix features and (N, T) mask of the prompts."""
     feats, masks = [], []
     for i in range(0, len(prompts), batch):
-        parts = [proc.prefix(None if s is not None else p.text, s, p.knowledge)
-                 for p, s in zip(prompts[i : i + batch], states[i : i + batch], strict=True)]  # fmt: skip
-        f, m = model.prefix_features(parts)
+        f, m = model.prefix_features(prefixes(proc, prompts[i : i + batch], states[i : i + batch]))
         feats.append(f.float())
         masks.append(m)
     n = max(f.shape[1] for f in feats)

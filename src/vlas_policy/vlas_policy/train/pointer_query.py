@@ -81,12 +81,11 @@ def frame_prompts(labels: np.ndarray, frames: list[int], split: str, voices: lis
 @torch.no_grad()
 def prefix_states(model, proc, prompts: list[Prompt], states: list, batch: int = 64):
     """(N, width) the LLM's last hidden state of each prompt's prefix: the pointer's query."""
-    out = []
-    for i in range(0, len(prompts), batch):
-        parts = [proc.prefix(None if s is not None else p.text, s, p.knowledge)
-                 for p, s in zip(prompts[i : i + batch], states[i : i + batch], strict=True)]  # fmt: skip
-        out.append(model.last_states(parts).float())
-    return torch.cat(out)
+    from vlas_policy.train.destination import prefixes
+
+    return torch.cat([model.last_states(prefixes(proc, prompts[i : i + batch],
+                                                 states[i : i + batch])).float()
+                      for i in range(0, len(prompts), batch)])  # fmt: skip
 
 
 @torch.no_grad()
