@@ -145,6 +145,38 @@ def test_hold_keeps_the_reading_from_afar_until_the_jaws_close():
     assert torch.equal(hold(torch.tensor([[0.53, 0.12, 0.05]]), near, opened), with_z)
 
 
+def test_release_point_is_held_near_it_while_the_jaws_hold_the_object():
+    from vlas_policy.model.fine_place import HOLD_M, PlaceHold
+
+    hold, tray = PlaceHold(), torch.tensor([[0.35, 0.09, 0.06]])
+    holding, let_go = torch.tensor([True]), torch.tensor([False])
+    far, over = torch.tensor([[0.35 + 2 * HOLD_M, 0.09, 0.18]]), torch.tensor([[0.36, 0.1, 0.08]])
+    assert torch.equal(hold.release_point(tray, far, holding), tray)
+    hidden = torch.tensor([[0.44, 0.09, 0.06]])  # the arm over the tray hides its near part
+    assert torch.equal(hold.release_point(hidden, over, holding), tray)  # held: no way back up
+    assert torch.equal(hold.release_point(hidden, far, holding), hidden)  # from afar: refreshed
+    assert torch.equal(hold.release_point(tray, over, let_go), tray)  # released: the live one
+    assert hold.release is None
+    assert torch.equal(hold.release_point(hidden, over, holding), hidden)  # grasped again near it
+
+
+def test_place_head_holds_the_release_point_of_held_rows_only():
+    from vlas_policy.model.fine_place import PlaceHold
+
+    place = TargetPlace(width=8, tcp_at=0, tcp_mean=torch.zeros(3), tcp_std=torch.ones(3))
+    place.add_held_place(8)
+    content, where = torch.randn(1, 8), torch.zeros(1, 2)
+    tcp = torch.tensor([[0.5, 0.0, 0.1]])
+    proprio = torch.cat([tcp, torch.zeros(1, 3)], 1)
+    hold = PlaceHold()
+    hold.release = torch.tensor([[0.45, 0.02, 0.05]])  # read before, within HOLD_M of the TCP
+    _, reading = place(content, where, proprio, None, torch.tensor([True]), None, hold)
+    torch.testing.assert_close(reading.place, hold.release)
+    _, reading = place(content, where, proprio, None, torch.tensor([False]), None, hold)
+    assert hold.release is None  # open jaws: the grasp's reading, nothing held
+    torch.testing.assert_close(reading.place, place.calib(poly(where)) + place.correct(content))
+
+
 def test_reading_takes_the_peak_mode_not_the_mean_of_two():
     head = FinePlace(width=8, image_size=64, token_side=8)
     heat = torch.zeros(1, 32, 64)
@@ -277,3 +309,16 @@ def test_grasp_height_fit_writes_a_checkpoint_that_reads_the_z_from_the_fine_pla
             content = again.pointer.look(tokens, log_attn.exp())[0]
             z = again.pointer.fine.grasp_z(content)[0, 0]
             assert torch.isclose(reading.place[0, 2], z).item() == from_fine
+
+
+def test_peak_cell_reads_the_window_around_the_static_views_most_attended_token():
+    from vlas_policy.model.pointer import TargetPointer, unit_coords
+
+    ptr = TargetPointer(width=8, side=8)
+    attn = torch.zeros(1, 64)
+    attn[0, 1 * 8 + 2], attn[0, 1 * 8 + 3] = 0.3, 0.1  # the tray, around (row 1, column 2)
+    attn[0, 3 * 8 + 7] = 0.2  # a far token of the static view: pulls the mean, not the peak
+    attn[0, 6 * 8 + 0] = 0.4  # the gripper view's rows, even the strongest: never the peak
+    want = unit_coords(torch.tensor([[1.0, 2.25]]), 8)  # (0.3 * 2 + 0.1 * 3) / 0.4
+    torch.testing.assert_close(ptr.peak_cell(attn), want)
+    assert (attn @ ptr.coords - want).norm() > 0.5  # the mean over every token is far off

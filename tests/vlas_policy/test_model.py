@@ -494,6 +494,24 @@ def test_held_pointer_reads_its_own_query_while_the_jaws_are_closed(tok, tmp_pat
         tiny_cfg(pointer_weight=1.0, place_weight=1.0, held_pointer=True)  # no fine place
 
 
+def test_held_peak_moves_only_the_held_rows_place_and_survives_a_checkpoint(tok, tmp_path):
+    model, proc, pix, prop, state = fine_place_rows(tok, 11, 2)
+    prop[:, 0] = torch.tensor([1.0, -1.0])  # the jaws open, then closed
+    model.enable_held_pointer()
+    with torch.no_grad():
+        tokens = model.vision(pix)
+        mean = model.pointer(state, tokens, prop, pix)[2].place
+        assert not model.set_held_peak(True)
+        peak = model.pointer(state, tokens, prop, pix)[2].place
+    torch.testing.assert_close(peak[0], mean[0])  # open jaws: the grasp's reading
+    assert (peak[1] - mean[1]).norm() > 1e-4  # closed: read near the peak
+    save_checkpoint(tmp_path / "ck", model.eval(), proc)
+    again, _ = load_checkpoint(tmp_path / "ck")
+    assert again.cfg.held_peak and again.pointer.held_peak
+    with pytest.raises(ValueError, match="held_peak"):
+        tiny_cfg(held_peak=True)  # no held pointer
+
+
 def test_a_read_region_moves_the_held_release_point_and_survives_a_checkpoint(tok, tmp_path):
     from vlas_policy.model.destination import DestinationReading
 
@@ -636,6 +654,8 @@ def test_set_servo_gate_rewrites_the_checkpoint_and_keeps_the_trained_bias(tok, 
     assert json.loads((ck / RECORD).read_text()) == {"bias": 2.0, "trained_bias": SERVO_GATE_INIT}
     with pytest.raises(ValueError, match="held pointer"):  # a carry height needs one
         set_servo_gate(ck, 1.0, carry_height=0.16)
+    with pytest.raises(ValueError, match="held pointer"):  # and so does the held peak
+        set_servo_gate(ck, 1.0, held_peak=True)
     assert float(load_checkpoint(ck)[0].pointer.place.gate.bias) == 2.0  # left as it was
     plain = save_checkpoint(tmp_path / "plain", *tiny_model(tok, seed=3))
     with pytest.raises(ValueError, match="no servo prior"):

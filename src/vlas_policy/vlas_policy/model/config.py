@@ -201,6 +201,10 @@ class VLASConfig:
     # the servo steps up to it, across to over the release point, then down onto it. 0: the
     # servo steps straight at the release point. Set after training (train/servo_gate.py).
     carry_height: float = 0.0
+    # With the held pointer: the held rows' place is read from the attention's expected cell
+    # near its most attended token (TargetPointer.peak_cell) rather than over every token.
+    # An inference setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md, *Held peak*).
+    held_peak: bool = False
     # The destination reading (model/destination.py): the regions a held object can be told
     # to go to, read from the instruction and the knowledge; while the jaws hold and a region
     # is read, the release point is that region's. Empty: none. Needs the held pointer.
@@ -253,6 +257,8 @@ class VLASConfig:
         _check(self.carry_height >= 0, "carry_height", self.carry_height, ">= 0 m")
         _check(not self.carry_height or (self.held_pointer and self.place_servo), "carry_height",
                self.carry_height, "needs the held pointer and the servo prior")  # fmt: skip
+        _check(not self.held_peak or self.held_pointer, "held_peak", self.held_peak,
+               "needs the held pointer (held_pointer)")  # fmt: skip
         _check(not self.destination_regions or self.held_pointer, "destination_regions",
                self.destination_regions, "needs the held pointer (held_pointer)")  # fmt: skip
         known = [*self.proprio_joints, "tcp"]

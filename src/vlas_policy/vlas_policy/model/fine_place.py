@@ -151,23 +151,41 @@ class FinePlace(nn.Module):
 
 
 class PlaceHold:
-    """One instruction's fine place, held while the arm is near it.
+    """One instruction's place readings, each held while the arm is near it.
 
     The static camera sees the object past the arm until the gripper is over it; from then
     the part that shows, and the reading with it, moves with the arm, so the arm chased its
     own shadow and hovered 1 to 2 cm off, never descending (src/vlas_policy/EXPERIMENTS.md, *Fine
     place*). The objects stay put until the gripper acts on them, so the reading taken while
     the TCP was HOLD_M or more away is held while it is nearer; closing the jaws (a grasp, or
-    a miss that may have moved the object) lets it go. Inference only, batch of one."""
+    a miss that may have moved the object) lets it go. The release point of a held object
+    (the tray, the block below) is held the same way while the jaws stay closed: lowered
+    over a tray whose near part the arm now hides, the reading moved 9 cm off, past the carry
+    waypoint's NEAR_XY_M, which sent the object back up to read it again, up and down until
+    the step cap (*Release hold*). Inference only, batch of one."""
 
     def __init__(self):
         self.xy: torch.Tensor | None = None
+        self.release: torch.Tensor | None = None
 
     def __call__(self, xy: torch.Tensor, tcp: torch.Tensor, jaws_open: torch.Tensor):
         """(1, 2) the fine reading (x, y; with the grasp height (1, 3)), (1, >= 2) the TCP
         (m), (1,) bool -> the reading to use."""
         if not bool(jaws_open[0]):
             self.xy = None
-        elif self.xy is None or float((tcp[0, :2] - self.xy[0, :2]).norm()) >= HOLD_M:
-            self.xy = xy.detach().clone()
+        else:
+            self.xy = _held(self.xy, xy, tcp)
         return xy if self.xy is None else self.xy
+
+    def release_point(self, place: torch.Tensor, tcp: torch.Tensor, held: torch.Tensor):
+        """(1, 3) the release point read (m), (1, >= 2) the TCP, (1,) bool the jaws hold the
+        object -> the release point to use; opening the jaws lets it go."""
+        self.release = _held(self.release, place, tcp) if bool(held[0]) else None
+        return place if self.release is None else self.release
+
+
+def _held(kept: torch.Tensor | None, reading: torch.Tensor, tcp: torch.Tensor) -> torch.Tensor:
+    """`kept` while the TCP is within HOLD_M of it (x, y), else the new `reading`."""
+    if kept is None or float((tcp[0, :2] - kept[0, :2]).norm()) >= HOLD_M:
+        return reading.detach().clone()
+    return kept

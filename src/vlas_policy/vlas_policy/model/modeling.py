@@ -156,6 +156,8 @@ class VLASModel(nn.Module):
             self.enable_held_with_object()
         if cfg.carry_height:
             self.set_carry_height(cfg.carry_height)
+        if cfg.held_peak:
+            self.set_held_peak(True)
         self.destination = None
         if cfg.destination_regions:
             self.enable_destination(cfg.destination_regions)
@@ -361,6 +363,19 @@ class VLASModel(nn.Module):
             self.cfg.carry_height = before
             raise
         self.pointer.place.carry_z = float(height)
+        return before
+
+    def set_held_peak(self, on: bool) -> bool:
+        """Read the held rows' place near the attention's peak (VLASConfig.held_peak); returns
+        the setting it had. ValueError without the held pointer."""
+        before = self.cfg.held_peak
+        self.cfg.held_peak = bool(on)
+        try:
+            self.cfg.__post_init__()
+        except ValueError:
+            self.cfg.held_peak = before
+            raise
+        self.pointer.held_peak = bool(on)
         return before
 
     def _padded(self, seqs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:

@@ -43,6 +43,7 @@ SERVO_DIMS = 3  # x, y, z: the action dimensions the servo prior shapes
 OVER_XY_M = 0.02  # m: a held object this near its release point (xy) is lowered onto it
 RISEN_M = 0.02  # m: a held object this near the carry height goes across
 NEAR_XY_M = 0.08  # m: a held object below the carry height this near it goes straight at it
+PEAK_TOKENS = 1  # tokens each way of the most attended one: the held peak's window (3 x 3)
 
 
 def unit_coords(cells: torch.Tensor, side: int) -> torch.Tensor:
@@ -70,6 +71,7 @@ class TargetPointer(nn.Module):
         self.place: TargetPlace | None = None
         self.fine = None  # fine_place.FinePlace: the place's x, y to the pixel (with a place)
         self.held_q: nn.Linear | None = None  # the query while the jaws are closed
+        self.held_peak = False  # the held rows' cell: near the peak (peak_cell), not the mean
 
     def add_held_query(self) -> None:
         """The held pointer's query, a copy of the query: nothing changes until trained."""
@@ -109,6 +111,24 @@ class TargetPointer(nn.Module):
         # polynomial extrapolate: the place stays within the static view it was fitted on
         return content, where, where.float().clamp(self.static_cells[0], self.static_cells[1])
 
+    def peak_cell(self, attn: torch.Tensor) -> torch.Tensor:
+        """(B, T) attention -> (B, 2) its expected cell within PEAK_TOKENS of its most attended
+        token of the static view. A destination (a tray) spans many tokens, and while the arm
+        carries an object over it the part that shows shifts; attention over every token then
+        puts the mean 12 cm off the tray's centre in closed loop, the peak's window 7 cm
+        (src/vlas_policy/EXPERIMENTS.md, *Held peak*)."""
+        side = int(round(self.coords.shape[0] ** 0.5))
+        static = attn.float().view(-1, side, side)[:, : side // 2]  # the static view's rows
+        top = static.flatten(1).argmax(1)
+        rows = torch.arange(side // 2, device=attn.device)[None, :, None]
+        cols = torch.arange(side, device=attn.device)[None, None, :]
+        near = ((rows - (top // side)[:, None, None]).abs() <= PEAK_TOKENS) & (
+            (cols - (top % side)[:, None, None]).abs() <= PEAK_TOKENS
+        )
+        w = (static * near).flatten(1)
+        w = w / w.sum(1, keepdim=True).clamp_min(1e-12)
+        return w @ self.coords[: (side // 2) * side]
+
     def read(self, tokens: torch.Tensor, attn: torch.Tensor, where: torch.Tensor | None = None,
              proprio: torch.Tensor | None = None, pixels: torch.Tensor | None = None,
              hold=None, destination=None):  # fmt: skip
@@ -132,7 +152,9 @@ class TargetPointer(nn.Module):
                 xy = hold(xy, self.place.tcp(proprio), jaws_open)
             fine = xy, jaws_open
         held = self.fine.holds(proprio, jaws_open) if self.held_q is not None else None
-        embedding, reading = self.place(content, inside, proprio, fine, held, destination)
+        if held is not None and self.held_peak:
+            inside = torch.where(held[:, None], self.peak_cell(attn).to(inside), inside)
+        embedding, reading = self.place(content, inside, proprio, fine, held, destination, hold)
         return token + embedding, reading
 
 
@@ -246,12 +268,13 @@ class TargetPlace(nn.Module):
 
     def forward(self, content: torch.Tensor, where: torch.Tensor, proprio: torch.Tensor,
                 fine: tuple[torch.Tensor, torch.Tensor] | None = None,
-                held: torch.Tensor | None = None, destination=None):  # fmt: skip
+                held: torch.Tensor | None = None, destination=None, hold=None):  # fmt: skip
         """`fine`, a fine place's (B, 2) x, y (fine_place.py; (B, 3) with its grasp height)
         and (B,) where to use it, replaces the place's x, y (and z) there; `held` (B,) bool,
         the rows whose jaws are closed, read the held place map (with one) and servo along
         `carry_waypoint` (with carry_z); on those, a `destination` that read a region puts
-        the place at that region's."""
+        the place at that region's, and `hold` (fine_place.PlaceHold) holds the release
+        point near it."""
         with torch.autocast(where.device.type, enabled=False):  # millimetres matter here
             place = self.calib(poly(where.float())) + self.correct(content.float())
             if held is not None and self.held_calib is not None:
@@ -266,6 +289,8 @@ class TargetPlace(nn.Module):
                 place = torch.cat([torch.where(use[:, None], xy.float(), place[:, :k]),
                                    place[:, k:]], 1)  # fmt: skip
             tcp = self.tcp(proprio.to(place.device))
+            if held is not None and hold is not None:
+                place = hold.release_point(place, tcp, held)
             d = place - tcp
             servo = d
             if held is not None and self.carry_z > 0:  # the jaws closed: carry, then lower

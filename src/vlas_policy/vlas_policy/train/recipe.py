@@ -55,7 +55,8 @@ record the recipe and the wall time of every stage.
 `--branches vla` trains the text-only baseline alone (`--branches vlas`: VLAS alone, its
 text stage first). `--export` copies the VLAS checkpoint (weights, tokenizer, normalization
 and every stage's documents) to the shipped path, with --servo-gate-bias B setting its servo
-gate there (train/servo_gate.py; --carry-height Z with it: the held pointer's carry height).
+gate there (train/servo_gate.py; --carry-height Z with it: the held pointer's carry height;
+--held-peak: its place read near the attention's peak).
 """
 
 from __future__ import annotations
@@ -126,6 +127,7 @@ class RecipeConfig:
     # episodes; "" ships the trained one.
     servo_gate_bias: str = ""
     carry_height: float = 0.0  # m, at export with the gate bias: the held pointer's carry
+    held_peak: bool = False  # at export with the gate bias: the held place near the peak
 
     def __post_init__(self):
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
@@ -165,6 +167,8 @@ class RecipeConfig:
             raise ValueError("destination_steps needs held_steps (the held pointer it steers)")
         if self.carry_height and not (self.held_steps and self.servo_gate_bias):
             raise ValueError("carry_height needs held_steps and servo_gate_bias (set with it)")
+        if self.held_peak and not (self.held_steps and self.servo_gate_bias):
+            raise ValueError("held_peak needs held_steps and servo_gate_bias (set with it)")
 
 
 def finished(out: Path, steps: int) -> bool:
@@ -432,9 +436,9 @@ def run_recipe(rc: RecipeConfig, data: Path, out: Path, branches=BRANCHES) -> di
 
 
 def export(src: Path, dst: Path, servo_gate_bias: str = "", carry_height: float = 0.0,
-           recipe: Path | None = None) -> None:  # fmt: skip
+           recipe: Path | None = None, held_peak: bool = False) -> None:  # fmt: skip
     """Put a finished checkpoint and what documents it (and the `recipe` file) in `dst`, with
-    the servo gate's bias (and the carry height) set when given. It is made beside `dst` and
+    the servo gate's bias (and the carry height and the held peak) set when given. It is made beside `dst` and
     swapped in whole: a kill leaves the old checkpoint or the new one, and nothing of an
     earlier export lingers."""
     tmp = dst.with_name(f".{dst.name}.export")
@@ -445,7 +449,7 @@ def export(src: Path, dst: Path, servo_gate_bias: str = "", carry_height: float 
     if recipe:
         shutil.copyfile(recipe, tmp / "recipe.json")
     if servo_gate_bias:
-        set_servo_gate(tmp, float(servo_gate_bias), carry_height or None)
+        set_servo_gate(tmp, float(servo_gate_bias), carry_height or None, held_peak or None)
     swap_dir(tmp, dst)
 
 
@@ -477,7 +481,9 @@ def main(argv=None) -> int:
     for branch, dst in exports.items():
         if dst:
             final = stages[branch][-1].out
-            export(final, dst, rc.servo_gate_bias, rc.carry_height, a.out / "recipe.json")
+            export(
+                final, dst, rc.servo_gate_bias, rc.carry_height, a.out / "recipe.json", rc.held_peak
+            )
             print(f"exported {final} -> {dst}")
     return 0
 

@@ -1,7 +1,8 @@
 """Set a checkpoint's servo-prior gate bias: a calibration of the trained model, chosen by
 closed-loop success on validation episodes, not by a loss.
 
-    python -m vlas_policy.train.servo_gate --checkpoint DIR --bias 1.0 [--carry-height 0.16]
+    python -m vlas_policy.train.servo_gate --checkpoint DIR --bias 1.0 [--carry-height 0.16] \
+        [--held-peak]
 
 The gate (model/pointer.py, TargetPlace) scales how strongly the offset to the read place
 pulls the x, y, z action tokens: softplus(w . h + bias). Trained with the rest, its bias
@@ -10,8 +11,9 @@ bound), so the prior hardly acts; `bench/eval_policy.py --first-episode 1000 --s
 measures a value on episodes the benchmark never sees (src/vlas_policy/EXPERIMENTS.md,
 *Servo gate and stop patience*). `--carry-height` sets, for a held pointer, the height the
 servo carries a held object at (VLASConfig.carry_height; `--carry-height` of eval_policy.py
-measures it). The checkpoint is rewritten in place, its earlier bias kept in
-`servo_gate.json` beside it.
+measures it), and `--held-peak` that the held rows' place is read near the attention's peak
+(VLASConfig.held_peak; eval_policy.py's `--held-peak on`). The checkpoint is rewritten in
+place, its earlier bias kept in `servo_gate.json` beside it.
 """
 
 from __future__ import annotations
@@ -26,21 +28,26 @@ from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
 RECORD = "servo_gate.json"
 
 
-def set_servo_gate(checkpoint: str | Path, bias: float, carry_height: float | None = None):
-    """Rewrite `checkpoint` with the gate bias set to `bias` (and the carry height, if given);
-    returns the bias it had."""
+def set_servo_gate(checkpoint: str | Path, bias: float, carry_height: float | None = None,
+                   held_peak: bool | None = None):  # fmt: skip
+    """Rewrite `checkpoint` with the gate bias set to `bias` (and the carry height and the held
+    peak, if given); returns the bias it had."""
     if not math.isfinite(bias):
         raise ValueError(f"bias={bias}: must be finite")
     model, proc = load_checkpoint(checkpoint)
     before = model.set_servo_gate_bias(bias)
     if carry_height is not None:
         model.set_carry_height(carry_height)
+    if held_peak is not None:
+        model.set_held_peak(held_peak)
     save_checkpoint(checkpoint, model, proc)
     record = Path(checkpoint) / RECORD
     trained = json.loads(record.read_text())["trained_bias"] if record.exists() else before
     out = {"bias": bias, "trained_bias": trained}
     if model.cfg.carry_height:
         out["carry_height"] = model.cfg.carry_height
+    if model.cfg.held_peak:
+        out["held_peak"] = True
     record.write_text(json.dumps(out, indent=1) + "\n")
     return before
 
@@ -51,10 +58,13 @@ def main(argv=None) -> int:
     ap.add_argument("--bias", type=float, required=True)
     ap.add_argument("--carry-height", type=float, default=None, metavar="Z",
                     help="m: the held rows' carry height (held pointer; 0: none)")  # fmt: skip
+    ap.add_argument("--held-peak", action=argparse.BooleanOptionalAction, default=None,
+                    help="read the held rows' place near the attention's peak (held pointer)")  # fmt: skip
     a = ap.parse_args(argv)
-    before = set_servo_gate(a.checkpoint, a.bias, a.carry_height)
+    before = set_servo_gate(a.checkpoint, a.bias, a.carry_height, a.held_peak)
     carry = "" if a.carry_height is None else f", carry height {a.carry_height} m"
-    print(f"{a.checkpoint}: servo gate bias {before:.4f} -> {a.bias:.4f}{carry}")
+    peak = "" if a.held_peak is None else f", held peak {'on' if a.held_peak else 'off'}"
+    print(f"{a.checkpoint}: servo gate bias {before:.4f} -> {a.bias:.4f}{carry}{peak}")
     return 0
 
 
