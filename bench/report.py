@@ -83,9 +83,17 @@ def commands(a) -> dict[str, list[str]]:
 
 
 def weights_id(ckpt: str | Path) -> str:
-    """A short digest of a checkpoint's weights: which checkpoint a part measured."""
+    """A short digest of a checkpoint's weights and config.json: which checkpoint a part
+    measured (the inference settings chosen after training, the carry height and the held
+    peak, live in the config)."""
     path = ROOT / ckpt / "model.safetensors"
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:12] if path.exists() else "none"
+    if not path.exists():
+        return "none"
+    digest = hashlib.sha256(path.read_bytes())
+    config = path.with_name("config.json")
+    if config.exists():
+        digest.update(config.read_bytes())
+    return digest.hexdigest()[:12]
 
 
 def weights_ids(ckpts) -> str:
@@ -184,9 +192,9 @@ def ran(part: str) -> str:
     info = load(part, "run.json")
     if not info:
         return ""
-    # Which weights the part measured (the header names the shipped default's), when, at
+    # Which checkpoint the part measured (the header names the shipped default's), when, at
     # which commit (runs before these were recorded lack them).
-    weights = "" if part == "voice" else f", weights {info.get('weights', 'not recorded')}"
+    weights = "" if part == "voice" else f", checkpoint {info.get('weights', 'not recorded')}"
     weights += "".join(f", {k} {info[k]}" for k in ("date", "code") if k in info)
     if "text" in info:
         return f"{info['text']} ({info['wall_s'] / 60:.0f} min{weights})"
@@ -259,7 +267,7 @@ def section_eval(r: dict) -> list[str]:
                 "= `--vlas`; stage III gave them the typed instruction in half of its samples), "
                 "not a separately trained text-only VLA.", ""]  # fmt: skip
     elif vla_weights:
-        out += [f"The VLA rows ran the separately trained text-only VLA (weights "
+        out += [f"The VLA rows ran the separately trained text-only VLA (checkpoint "
                 f"{vla_weights}): the recipe's VLA branch, every stage on typed "
                 "instructions (src/vlas_policy/README.md, *The text-only VLA baseline*).", ""]  # fmt: skip
     if missing:
@@ -461,7 +469,7 @@ def render() -> str:
         f"{'; '.join(machines)}. Every number below comes from docs/report/<part>/, made by the command "
         "each section names (parts can run alone: `--only`, `--import-eval`, "
         "`--import-speech-text`), with the digest "
-        "of the policy weights it measured; the shipped default's is "
+        "of the policy checkpoint it measured (its weights and config); the shipped default's is "
         f"{weights_id(DEFAULT_VLAS)}.", "",
     ]  # fmt: skip
     for title, part, name, fn in SECTIONS:

@@ -40,6 +40,9 @@ def test_each_part_states_its_weights_and_the_header_the_shipped_ones(report, tm
     first = report.weights_id(ckpt)
     (ckpt / "model.safetensors").write_bytes(b"weights two")
     assert report.weights_id(ckpt) != first and len(first) == 12
+    second = report.weights_id(ckpt)
+    (ckpt / "config.json").write_text('{"held_peak": true}')  # an inference setting
+    assert report.weights_id(ckpt) != second
     assert report.weights_id(tmp_path / "missing") == "none"
 
     cmd = ["python", "bench/eval_chains.py", "--out", str(report.OUT / "chains")]
@@ -49,17 +52,19 @@ def test_each_part_states_its_weights_and_the_header_the_shipped_ones(report, tm
     write_run(report, "graph", {"cmd": cmd, "rc": 0, "wall_s": 60.0, "weights": first,
                                 "date": "2026-12-18", "code": "d34fb92+changes"})  # fmt: skip
     assert report.ran("chains") == (
-        f"`python bench/eval_chains.py --out out/report/chains` (2 min, exit 0, weights {first})"
+        f"`python bench/eval_chains.py --out out/report/chains` (2 min, exit 0, checkpoint {first})"
     )
-    assert report.ran("graph").endswith(f"weights {first}, date 2026-12-18, code d34fb92+changes)")
+    assert report.ran("graph").endswith(
+        f"checkpoint {first}, date 2026-12-18, code d34fb92+changes)"
+    )
     assert (
         report.code_version().split("+")[0]
         == subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
         ).stdout.strip()
     )
-    assert "weights not recorded" in report.ran("latency")
-    assert "weights" not in report.ran("voice")  # speaker identification uses no policy
+    assert "checkpoint not recorded" in report.ran("latency")
+    assert "checkpoint" not in report.ran("voice")  # speaker identification uses no policy
     assert f"the shipped default's is {report.weights_id(report.DEFAULT_VLAS)}" in report.render()
 
 
@@ -81,7 +86,7 @@ def test_imported_evaluations_name_a_command_that_runs_their_conditions(report, 
     assert "--conditions text speech --families lift" in text
     assert "--conditions vlas_rag vla_asr_rag --families ownership" in text
     today = time.strftime("%Y-%m-%d", time.gmtime())  # of the newest results.json
-    assert text.endswith(f"(2 min, weights {report.weights_id(ckpt)}, date {today})")
+    assert text.endswith(f"(2 min, checkpoint {report.weights_id(ckpt)}, date {today})")
 
 
 def test_runs_of_other_conditions_on_the_same_families_merge_and_say_what_the_vla_was(
@@ -118,7 +123,7 @@ def test_runs_of_other_conditions_on_the_same_families_merge_and_say_what_the_vl
     merged = json.loads((report.OUT / "eval" / "results.json").read_text())
     text = "\n".join(report.section_eval(merged))
     assert "ran the VLAS weights themselves" not in text
-    assert f"separately trained text-only VLA (weights {report.weights_id(other)})" in text
+    assert f"separately trained text-only VLA (checkpoint {report.weights_id(other)})" in text
 
 
 def test_speech_text_runs_of_other_episodes_add_up_scene_by_scene(report, tmp_path):
