@@ -352,29 +352,29 @@ class VLASModel(nn.Module):
         gate.bias.fill_(bias)
         return before
 
-    def set_carry_height(self, height: float) -> float:
-        """The held rows' carry height for the servo (VLASConfig.carry_height; 0: none);
-        returns the height it had. ValueError without the held pointer and servo prior."""
-        before = self.cfg.carry_height
-        self.cfg.carry_height = float(height)
+    def _set_setting(self, name: str, value):
+        """Set the config's inference setting `name` to `value` if the config still checks
+        (else the ValueError, the setting left as it was); returns the value it had."""
+        before = getattr(self.cfg, name)
+        setattr(self.cfg, name, value)
         try:
             self.cfg.__post_init__()
         except ValueError:
-            self.cfg.carry_height = before
+            setattr(self.cfg, name, before)
             raise
+        return before
+
+    def set_carry_height(self, height: float) -> float:
+        """The held rows' carry height for the servo (VLASConfig.carry_height; 0: none);
+        returns the height it had. ValueError without the held pointer and servo prior."""
+        before = self._set_setting("carry_height", float(height))
         self.pointer.place.carry_z = float(height)
         return before
 
     def set_held_peak(self, on: bool) -> bool:
         """Read the held rows' place near the attention's peak (VLASConfig.held_peak); returns
         the setting it had. ValueError without the held pointer."""
-        before = self.cfg.held_peak
-        self.cfg.held_peak = bool(on)
-        try:
-            self.cfg.__post_init__()
-        except ValueError:
-            self.cfg.held_peak = before
-            raise
+        before = self._set_setting("held_peak", bool(on))
         self.pointer.held_peak = bool(on)
         return before
 
