@@ -203,7 +203,8 @@ class VLASConfig:
     carry_height: float = 0.0
     # With the held pointer: the held rows' place is read from the attention's expected cell
     # near its most attended token (TargetPointer.peak_cell) rather than over every token.
-    # An inference setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md, *Held peak*).
+    # An inference setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md,
+    # *Held peak and release hold*).
     held_peak: bool = False
     # The destination reading (model/destination.py): the regions a held object can be told
     # to go to, read from the instruction and the knowledge; while the jaws hold and a region

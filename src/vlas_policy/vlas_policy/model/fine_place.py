@@ -162,7 +162,8 @@ class PlaceHold:
     (the tray, the block below) is held the same way while the jaws stay closed: lowered
     over a tray whose near part the arm now hides, the reading moved 9 cm off, past the carry
     waypoint's NEAR_XY_M, which sent the object back up to read it again, up and down until
-    the step cap (*Release hold*). Inference only, batch of one."""
+    the step cap (src/vlas_policy/EXPERIMENTS.md, *Held peak and release hold*). Inference
+    only, batch of one."""
 
     def __init__(self):
         self.xy: torch.Tensor | None = None

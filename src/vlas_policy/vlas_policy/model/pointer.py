@@ -115,8 +115,8 @@ class TargetPointer(nn.Module):
         """(B, T) attention -> (B, 2) its expected cell within PEAK_TOKENS of its most attended
         token of the static view. A destination (a tray) spans many tokens, and while the arm
         carries an object over it the part that shows shifts; attention over every token then
-        puts the mean 12 cm off the tray's centre in closed loop, the peak's window 7 cm
-        (src/vlas_policy/EXPERIMENTS.md, *Held peak*)."""
+        put the read release point 11 cm (median) off the tray's centre in closed loop, the
+        peak's window 5 cm (src/vlas_policy/EXPERIMENTS.md, *Held peak and release hold*)."""
         side = int(round(self.coords.shape[0] ** 0.5))
         static = attn.float().view(-1, side, side)[:, : side // 2]  # the static view's rows
         top = static.flatten(1).argmax(1)

@@ -438,9 +438,9 @@ def run_recipe(rc: RecipeConfig, data: Path, out: Path, branches=BRANCHES) -> di
 def export(src: Path, dst: Path, servo_gate_bias: str = "", carry_height: float = 0.0,
            recipe: Path | None = None, held_peak: bool = False) -> None:  # fmt: skip
     """Put a finished checkpoint and what documents it (and the `recipe` file) in `dst`, with
-    the servo gate's bias (and the carry height and the held peak) set when given. It is made beside `dst` and
-    swapped in whole: a kill leaves the old checkpoint or the new one, and nothing of an
-    earlier export lingers."""
+    the servo gate's bias (and the carry height and the held peak) set when given. It is made
+    beside `dst` and swapped in whole: a kill leaves the old checkpoint or the new one, and
+    nothing of an earlier export lingers."""
     tmp = dst.with_name(f".{dst.name}.export")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)

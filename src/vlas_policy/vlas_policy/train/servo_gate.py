@@ -1,7 +1,7 @@
 """Set a checkpoint's servo-prior gate bias: a calibration of the trained model, chosen by
 closed-loop success on validation episodes, not by a loss.
 
-    python -m vlas_policy.train.servo_gate --checkpoint DIR --bias 1.0 [--carry-height 0.16] \
+    python -m vlas_policy.train.servo_gate --checkpoint DIR --bias 1.0 [--carry-height 0.16] \\
         [--held-peak]
 
 The gate (model/pointer.py, TargetPlace) scales how strongly the offset to the read place
