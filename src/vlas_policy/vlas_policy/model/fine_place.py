@@ -160,7 +160,7 @@ class PlaceHold:
     the TCP was HOLD_M or more away is held while it is nearer; closing the jaws (a grasp, or
     a miss that may have moved the object) lets it go. The release point of a held object
     (the tray, the block below) is held the same way while the jaws stay closed: lowered
-    over a tray whose near part the arm now hides, the reading moved 9 cm off, past the carry
+    over a tray whose near part the arm now hides, the reading moved 10 cm off, past the carry
     waypoint's NEAR_XY_M, which sent the object back up to read it again, up and down until
     the step cap (src/vlas_policy/EXPERIMENTS.md, *Held peak and release hold*). Inference
     only, batch of one."""
