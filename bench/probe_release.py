@@ -45,7 +45,6 @@ def main(argv=None) -> int:
     from sim_bridge.scene import TRAY_HALF
     from sim_bridge.tasks import STACK_XY_TOL
     from vlas_policy.data.record import quiet_native_output
-    from vlas_policy.model.pointer import poly
     from vlas_policy.policy import VLASPolicy
 
     from vlas_policy import evaluation as ev
@@ -75,7 +74,7 @@ def main(argv=None) -> int:
         content, _, inside = ptr.look(tokens, attn)
 
         def place_at(where):
-            return (ptr.place.calib(poly(where.float())) + ptr.place.correct(content.float()))[0]
+            return ptr.place.grasp_map(content, where)[0]
 
         stage = cell.monitor.stage
         goal = (cell.scene.tray_xy if a.family == "place_tray"

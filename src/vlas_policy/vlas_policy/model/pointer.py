@@ -266,6 +266,12 @@ class TargetPlace(nn.Module):
         self.calib.bias.copy_(w[-1])
         return float((ones @ w - place).norm(dim=1).mean())
 
+    def grasp_map(self, content: torch.Tensor, where: torch.Tensor) -> torch.Tensor:
+        """(B, 3) the place (m) of (B, width) pointed contents at (B, 2) cells, through the map
+        fitted to grasps at table height: what every row reads before the fine place, the held
+        place map or a destination replaces it."""
+        return self.calib(poly(where.float())) + self.correct(content.float())
+
     def forward(self, content: torch.Tensor, where: torch.Tensor, proprio: torch.Tensor,
                 fine: tuple[torch.Tensor, torch.Tensor] | None = None,
                 held: torch.Tensor | None = None, destination=None, hold=None):  # fmt: skip
@@ -276,7 +282,7 @@ class TargetPlace(nn.Module):
         the place at that region's, and `hold` (fine_place.PlaceHold) holds the release
         point near it."""
         with torch.autocast(where.device.type, enabled=False):  # millimetres matter here
-            place = self.calib(poly(where.float())) + self.correct(content.float())
+            place = self.grasp_map(content, where)
             if held is not None and self.held_calib is not None:
                 mapped = self.held_calib(self.held_features(content, where))
                 place = torch.where(held[:, None], mapped, place)
