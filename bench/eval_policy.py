@@ -130,6 +130,7 @@ def main(argv=None) -> int:
     (a.out / "results.json").write_text(json.dumps(report, indent=1) + "\n")
     ev.plot(summary, a.out / "success.png")
     print(ev.table(summary))
+    print(ev.failure_table(summary))
     print(json.dumps(report["averages"], indent=1))
     if report["text_speech"]:
         print(ev.paired_text(report["text_speech"]))

@@ -6,6 +6,7 @@ import numpy as np
 import pybullet as p
 import pytest
 from sim_bridge.cell import SimCell
+from sim_bridge.expert import ScriptedExpert
 from sim_bridge.scene import BLOCK_SIZE, MIN_SPACING, N_BLOCKS, N_CUPS, REGIONS, TRAY_TOP
 from sim_bridge.tasks import (
     FAMILIES,
@@ -170,3 +171,42 @@ def test_two_stage_monitor_advances_in_order(cell):
     tx, ty = cell.scene.tray_xy
     _place(cell, first.obj, (tx, ty, TRAY_TOP + cell.scene.objects[first.obj].half_height))
     assert monitor.update() and monitor.stage_index == 2
+
+
+def test_the_monitor_tells_why_a_stage_has_not_passed(cell):
+    cell.reset(7)
+    a, b = cell.scene.object_names("block")[:2]
+    pa, pb = cell.scene.pose(a).pos.copy(), cell.scene.pose(b).pos.copy()
+    place = Task("place_region", (Stage("place_region", a, "left", "x"),))
+    monitor = TaskMonitor(place, cell.scene)
+    monitor.update()
+    assert monitor.failure() == "not_grasped"
+    _place(cell, b, pb + (0, 0, 0.05))  # the other block up, and back down
+    monitor.update()
+    _place(cell, b, pb)
+    monitor.update()
+    assert monitor.failure() == "wrong_object"
+    monitor = TaskMonitor(place, cell.scene)
+    _place(cell, a, pa + (0, 0, 0.05))  # up, not in the jaws: let go
+    monitor.update()
+    assert monitor.failure() == "dropped"
+    _place(cell, a, pa)
+    push = Task("push", (Stage("push", a, "left", "x"),))
+    monitor = TaskMonitor(push, cell.scene)
+    monitor.update()
+    assert monitor.failure() == "untouched"
+    _place(cell, b, pb + (0.03, 0, 0))
+    monitor.update()
+    assert monitor.failure() == "wrong_object"
+    _place(cell, a, pa + (0, -0.03, 0))  # moved, the wrong way
+    monitor.update()
+    assert monitor.failure() == "short"
+    # In the expert's closed jaws, on the way to the tray: held.
+    task = cell.reset(21, family="place_tray")
+    expert = ScriptedExpert(cell)
+    while expert.phase != "carry":
+        cell.step_action(expert.act())
+    assert cell.monitor.failure() == "held"
+    while not expert.done:
+        cell.step_action(expert.act())
+    assert cell.success() and cell.monitor.failure() is None, task.instructions

@@ -6,6 +6,7 @@ import dataclasses
 
 import pytest
 from sim_bridge.cell import SimCell
+from sim_bridge.tasks import FAILURES
 from vlas_policy.model.checkpoint import tiny_checkpoint
 from vlas_policy.policy import VLASPolicy
 
@@ -29,6 +30,7 @@ def test_an_episode_is_fixed_by_its_index_and_capped(tmp_path):
         cell.close()
     assert not r.success and r.ended_by == "step_cap" and r.steps == 12
     assert r.chunks == -(-12 // policy.r) and r.chunk_ms_mean > 0
+    assert r.failure in FAILURES  # a lift: why it did not pass
 
 
 def test_every_episode_of_a_group_has_another_held_out_person():
@@ -106,3 +108,22 @@ def test_text_and_speech_are_compared_scene_by_scene():
     same = ev.paired([dict(e, success=True) for e in episodes])
     assert same["diff"] == 0 and same["sign_test_p"] == 1.0
     assert ev.paired([e for e in episodes if e["condition"] == "text"]) is None
+
+
+def test_failures_are_counted_per_family_and_condition():
+    def result(family, cond, success, failure=""):
+        return ev.EpisodeResult(family, cond, 0, "v", ["x"], success, int(success), 10,
+                                "success" if success else "step_cap", 2, 1.0, failure)  # fmt: skip
+
+    results = [result("lift", "text", True), result("lift", "text", False, "wrong_object"),
+               result("lift", "text", False, "wrong_object"), result("lift", "speech", False, "held"),
+               result("push", "text", False, "short")]  # fmt: skip
+    summary = ev.summarize(results)
+    assert summary["lift"]["text"]["failure"] == {"wrong_object": 2}
+    assert summary["lift"]["speech"]["failure"] == {"held": 1}
+    lines = ev.failure_table(summary).splitlines()
+    assert lines[0].split()[2:] == list(FAILURES)
+    counts = next(x for x in lines if x.startswith("lift/text")).split()[1:]
+    row = dict(zip(FAILURES, map(int, counts), strict=True))
+    assert row["wrong_object"] == 2 and sum(row.values()) == 2
+    assert any(x.startswith("push/text") for x in lines)

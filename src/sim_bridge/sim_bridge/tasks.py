@@ -9,6 +9,7 @@ instruction a person would say for it) and the personal knowledge the instructio
     task.knowledge         # {"owns": {"cup": "pink cup", "block": "red block"}, "prefers_region": "left"}
     task.stages[0]         # Stage(primitive="place_region", obj="pink cup", target="left", ...)
     monitor = TaskMonitor(task, scene); ...; monitor.update() -> True once every stage held
+    monitor.failure()      # why the stage has not passed yet: "wrong_object" (FAILURES)
 
 CALVIN-like families carry no knowledge. Personal families draw the owner's objects and the
 preferred region at random for every task, so only the knowledge names the answer: without
@@ -50,6 +51,15 @@ REST_SPEED = 0.05  # m/s: slower than this counts as resting
 PUSH_TRAVEL = 0.10  # how far the jaws travel past the object's start, m
 PLACE_CLEARANCE = 0.075  # free radius around a drop spot, m
 DROP_MARGIN = 0.025  # drop spots are preferred this far inside the region's edges, m
+# What an object did since its stage began, which tells why a stage failed (TaskMonitor.failure).
+PICKED_M = 0.02  # risen this far above where it was: picked up, m
+SHIFTED_M = 0.01  # moved this far across the table, m
+TURNED_RAD = 0.1  # turned this far about z, rad
+# carry stages (lift, place_*, stack): not_grasped (nothing was picked up), wrong_object
+# (another was, not this one), held (in the jaws at the end), dropped (picked up, let go off
+# the goal); push and rotate: untouched (nothing moved), wrong_object, short (moved, not
+# far enough or the wrong way).
+FAILURES = ("not_grasped", "wrong_object", "held", "dropped", "untouched", "short")
 
 
 @dataclass(frozen=True)
@@ -294,6 +304,7 @@ class TaskMonitor:
         self.scene = scene
         self.stage_index = 0
         self._start = self._snapshot()
+        self._reach = {n: (0.0, 0.0, 0.0) for n in self._start}
 
     def _snapshot(self) -> dict:
         return {n: self.scene.pose(n) for n in self.scene.object_names()}
@@ -317,10 +328,42 @@ class TaskMonitor:
 
     def update(self) -> bool:
         """Advance past every stage that now succeeds; True once all have."""
+        now = self._snapshot()
+        # A new dict each time: a shallow copy (SimCell.lookahead) keeps its own.
+        self._reach = {n: _reached(self._start[n], now[n], self._reach[n]) for n in now}
         while not self.done and stage_success(self.scene, self.stage, self._start):
             self.stage_index += 1
             self._start = self._snapshot()
+            self._reach = {n: (0.0, 0.0, 0.0) for n in self._start}
         return self.done
+
+    def failure(self) -> str | None:
+        """Why the current stage has not passed, one of FAILURES, from the most each object
+        rose, moved and turned since the stage began; None once every stage has."""
+        if self.done:
+            return None
+        stage = self.stage
+        rise, shift, turn = self._reach[stage.obj]
+        others = [r for n, r in self._reach.items() if n != stage.obj]
+        if stage.primitive in ("push", "rotate"):
+            if shift >= SHIFTED_M or turn >= TURNED_RAD:
+                return "short"
+            moved = any(s >= SHIFTED_M or t >= TURNED_RAD for _, s, t in others)
+            return "wrong_object" if moved else "untouched"
+        if rise >= PICKED_M:
+            obj = self.scene.objects[stage.obj]
+            up = self.scene.pose(stage.obj).pos[2] - self._start[stage.obj].pos[2] >= PICKED_M
+            return "held" if up and self.scene.world.fingers_touching(obj.body_id) else "dropped"
+        return "wrong_object" if any(r >= PICKED_M for r, _, _ in others) else "not_grasped"
+
+
+def _reached(start: Pose, now: Pose, most: tuple) -> tuple[float, float, float]:
+    """The most an object has risen, moved across the table and turned since `start`
+    (`most` so far, updated with its pose `now`)."""
+    rise = float(now.pos[2] - start.pos[2])
+    shift = float(np.linalg.norm(now.pos[:2] - start.pos[:2]))
+    turn = abs(yaw_change(start, now))
+    return max(most[0], rise), max(most[1], shift), max(most[2], turn)
 
 
 def _resting(scene: Scene, name: str) -> bool:

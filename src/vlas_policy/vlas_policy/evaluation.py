@@ -33,7 +33,13 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from sim_bridge.cell import SimCell
 from sim_bridge.expert import run_expert_episode
-from sim_bridge.tasks import CALVIN_FAMILIES, PERSONAL_FAMILIES, Task, TaskSamplingError
+from sim_bridge.tasks import (
+    CALVIN_FAMILIES,
+    FAILURES,
+    PERSONAL_FAMILIES,
+    Task,
+    TaskSamplingError,
+)
 from vlas_speech.frontend import decode_audio
 from vlas_speech.voices import Voice, sample_voices, synthesize
 from voice_rag.knowledge import render_knowledge
@@ -102,6 +108,7 @@ class EpisodeResult:
     ended_by: str  # success | model_stop | step_cap
     chunks: int
     chunk_ms_mean: float
+    failure: str = ""  # why the stage it ended on did not pass (sim_bridge.tasks.FAILURES)
 
 
 def make_spec(
@@ -248,21 +255,24 @@ def run_episode(
     return EpisodeResult(
         spec.family, cond.name, spec.seed, spec.voice.key, spec.instructions, cell.monitor.done,
         cell.monitor.stage_index, steps, ended_by, len(chunk_s),
-        round(1000 * float(np.mean(chunk_s)) if chunk_s else 0.0, 1),
+        round(1000 * float(np.mean(chunk_s)) if chunk_s else 0.0, 1), cell.monitor.failure() or "",
     )  # fmt: skip
 
 
 def summarize(results: list[EpisodeResult]) -> dict:
-    """family -> condition -> {n, success, rate, stage1_rate (two-stage), ended_by counts}."""
+    """family -> condition -> {n, success, rate, stage1_rate (two-stage), ended_by counts,
+    failure counts}."""
     out: dict[str, dict] = {}
     for r in results:
         cell = out.setdefault(r.family, {}).setdefault(
-            r.condition, {"n": 0, "success": 0, "stage1": 0, "ended_by": {}}
+            r.condition, {"n": 0, "success": 0, "stage1": 0, "ended_by": {}, "failure": {}}
         )
         cell["n"] += 1
         cell["success"] += int(r.success)
         cell["stage1"] += int(r.stages_done >= 1)
         cell["ended_by"][r.ended_by] = cell["ended_by"].get(r.ended_by, 0) + 1
+        if r.failure:
+            cell["failure"][r.failure] = cell["failure"].get(r.failure, 0) + 1
     for fam in out.values():
         for cell in fam.values():
             cell["rate"] = cell["success"] / cell["n"]
@@ -371,6 +381,20 @@ def table(summary: dict) -> str:
             rates = [cell["rate"] for cell in cells if cell]
             lines.append(row + f"{100 * np.mean(rates):>9.1f}%")
         lines.append("")
+    return "\n".join(lines)
+
+
+def failure_table(summary: dict) -> str:
+    """A plain-text table of why episodes failed: one row per family and condition, one
+    column per sim_bridge.tasks.FAILURES (counts of episodes)."""
+    head = f"{'failed in':<24}" + "".join(f"{f:>14}" for f in FAILURES)
+    lines = [head]
+    for fam, conds in summary.items():
+        for cond, cell in conds.items():
+            counts = cell.get("failure", {})
+            if counts:
+                lines.append(f"{fam + '/' + cond:<24}"
+                             + "".join(f"{counts.get(f, 0):>14}" for f in FAILURES))  # fmt: skip
     return "\n".join(lines)
 
 
