@@ -285,8 +285,33 @@ def section_eval(r: dict) -> list[str]:
         both = paired(r["episodes"])
         if both:
             out += [f"{paired_text(both)} The target: speech within 3 points of text.", ""]
+    out += section_failures(r["episodes"])
     out.append(copy_plot("eval", "success.png"))
     return out
+
+
+def section_failures(episodes: list[dict]) -> list[str]:
+    """Why the failed episodes failed (sim_bridge.tasks.FAILURES, the stage they ended on),
+    per family and condition; nothing for a run from before episodes kept it."""
+    from sim_bridge.tasks import FAILURES
+
+    counts: dict[tuple[str, str], dict[str, int]] = {}
+    for e in episodes:
+        if e.get("failure"):
+            c = counts.setdefault((e["family"], e["condition"]), {})
+            c[e["failure"]] = c.get(e["failure"], 0) + 1
+    if not counts:
+        return []
+    order = {f: i for i, f in enumerate(BASIC + PERSONAL)}
+    rows = [[f"{fam}, {cond}", *(c.get(f, 0) for f in FAILURES)]
+            for (fam, cond), c in sorted(counts.items(), key=lambda k: (order[k[0][0]], k[0][1]))]  # fmt: skip
+    return ["### Why episodes failed", "",
+            "Episodes per failure, from what the objects did in the stage the episode ended on "
+            "(`TaskMonitor.failure`): not grasped (nothing picked up), wrong object (another "
+            "one picked up or moved), held (still in the jaws at the end), dropped (let go off "
+            "the goal), untouched (a push or turn that moved nothing), short (moved, not far "
+            "enough or the wrong way).", "",
+            *md_table(["family, condition", *(f.replace("_", " ") for f in FAILURES)], rows), ""]  # fmt: skip
 
 
 def text_speech_rows(families, rate) -> list[list]:

@@ -199,3 +199,18 @@ def test_part_commands_are_recorded_relative_to_the_repository(report, monkeypat
         assert cmd[0] == "python", part
         assert not any(Path(c).is_absolute() or str(report.ROOT) in c for c in cmd), cmd
     assert report.commands(a)["chains"][-1] == "out/report/chains"
+
+
+def test_failures_are_tabled_per_family_and_condition_when_the_run_kept_them(report):
+    episodes = [{"family": "lift", "condition": "text", "failure": "wrong_object"},
+                {"family": "lift", "condition": "text", "failure": "wrong_object"},
+                {"family": "lift", "condition": "text", "failure": ""},  # a success
+                {"family": "compound", "condition": "vlas_rag", "failure": "dropped"},
+                {"family": "stack", "condition": "speech", "failure": "held"}]  # fmt: skip
+    text = "\n".join(report.section_failures(episodes))
+    lines = [x for x in text.splitlines() if x.startswith("| ")]
+    assert lines[0].startswith("| family, condition | not grasped | wrong object | held |")
+    rows = [x.split("|")[1].strip() for x in lines[1:]]
+    assert rows == ["lift, text", "stack, speech", "compound, vlas_rag"]  # families' order
+    assert lines[1].split("|")[2:4] == [" 0 ", " 2 "]
+    assert report.section_failures([{"family": "lift", "condition": "text"}]) == []  # an old run
