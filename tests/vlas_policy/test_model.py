@@ -656,6 +656,8 @@ def test_set_servo_gate_rewrites_the_checkpoint_and_keeps_the_trained_bias(tok, 
         set_servo_gate(ck, 1.0, carry_height=0.16)
     with pytest.raises(ValueError, match="held pointer"):  # and so does the held peak
         set_servo_gate(ck, 1.0, held_peak=True)
+    with pytest.raises(ValueError, match="unknown settings"):
+        set_servo_gate(ck, 1.0, servo=True)
     assert float(load_checkpoint(ck)[0].pointer.place.gate.bias) == 2.0  # left as it was
     plain = save_checkpoint(tmp_path / "plain", *tiny_model(tok, seed=3))
     with pytest.raises(ValueError, match="no servo prior"):

@@ -72,7 +72,7 @@ from pathlib import Path
 
 from vlas_policy.model.checkpoint import DOCUMENTS, FILES, copy_documents
 from vlas_policy.train.loop import swap_dir
-from vlas_policy.train.servo_gate import RECORD, set_servo_gate
+from vlas_policy.train.servo_gate import RECORD, SETTINGS, set_servo_gate
 
 BRANCHES = ("vla", "vlas")  # the text-only baseline and VLAS; --branches picks some
 RELABEL = "relabel.npz"  # in the recipe's out directory
@@ -435,12 +435,13 @@ def run_recipe(rc: RecipeConfig, data: Path, out: Path, branches=BRANCHES) -> di
     return timings()
 
 
-def export(src: Path, dst: Path, servo_gate_bias: str = "", carry_height: float = 0.0,
-           recipe: Path | None = None, held_peak: bool = False) -> None:  # fmt: skip
+def export(src: Path, dst: Path, servo_gate_bias: str = "", recipe: Path | None = None,
+           **settings) -> None:  # fmt: skip
     """Put a finished checkpoint and what documents it (and the `recipe` file) in `dst`, with
-    the servo gate's bias (and the carry height and the held peak) set when given. It is made
-    beside `dst` and swapped in whole: a kill leaves the old checkpoint or the new one, and
-    nothing of an earlier export lingers."""
+    the servo gate's bias set when given, and with it the inference `settings`
+    (servo_gate.SETTINGS) that are not falsy. It is made beside `dst` and swapped in whole:
+    a kill leaves the old checkpoint or the new one, and nothing of an earlier export
+    lingers."""
     tmp = dst.with_name(f".{dst.name}.export")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -449,7 +450,7 @@ def export(src: Path, dst: Path, servo_gate_bias: str = "", carry_height: float 
     if recipe:
         shutil.copyfile(recipe, tmp / "recipe.json")
     if servo_gate_bias:
-        set_servo_gate(tmp, float(servo_gate_bias), carry_height or None, held_peak or None)
+        set_servo_gate(tmp, float(servo_gate_bias), **{k: v or None for k, v in settings.items()})
     swap_dir(tmp, dst)
 
 
@@ -481,9 +482,8 @@ def main(argv=None) -> int:
     for branch, dst in exports.items():
         if dst:
             final = stages[branch][-1].out
-            export(
-                final, dst, rc.servo_gate_bias, rc.carry_height, a.out / "recipe.json", rc.held_peak
-            )
+            settings = {name: getattr(rc, name) for name in SETTINGS}
+            export(final, dst, rc.servo_gate_bias, a.out / "recipe.json", **settings)
             print(f"exported {final} -> {dst}")
     return 0
 

@@ -26,28 +26,27 @@ from pathlib import Path
 from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
 
 RECORD = "servo_gate.json"
+# The inference settings set with the bias (VLASConfig fields, each with its VLASModel setter).
+SETTINGS = ("carry_height", "held_peak")
 
 
-def set_servo_gate(checkpoint: str | Path, bias: float, carry_height: float | None = None,
-                   held_peak: bool | None = None):  # fmt: skip
-    """Rewrite `checkpoint` with the gate bias set to `bias` (and the carry height and the held
-    peak, if given); returns the bias it had."""
+def set_servo_gate(checkpoint: str | Path, bias: float, **settings):
+    """Rewrite `checkpoint` with the gate bias set to `bias` and each of SETTINGS given (not
+    None) set; returns the bias it had."""
     if not math.isfinite(bias):
         raise ValueError(f"bias={bias}: must be finite")
+    if unknown := set(settings) - set(SETTINGS):
+        raise ValueError(f"unknown settings {sorted(unknown)}: known are {SETTINGS}")
     model, proc = load_checkpoint(checkpoint)
     before = model.set_servo_gate_bias(bias)
-    if carry_height is not None:
-        model.set_carry_height(carry_height)
-    if held_peak is not None:
-        model.set_held_peak(held_peak)
+    for name, value in settings.items():
+        if value is not None:
+            getattr(model, f"set_{name}")(value)
     save_checkpoint(checkpoint, model, proc)
     record = Path(checkpoint) / RECORD
     trained = json.loads(record.read_text())["trained_bias"] if record.exists() else before
     out = {"bias": bias, "trained_bias": trained}
-    if model.cfg.carry_height:
-        out["carry_height"] = model.cfg.carry_height
-    if model.cfg.held_peak:
-        out["held_peak"] = True
+    out |= {name: getattr(model.cfg, name) for name in SETTINGS if getattr(model.cfg, name)}
     record.write_text(json.dumps(out, indent=1) + "\n")
     return before
 
@@ -61,10 +60,10 @@ def main(argv=None) -> int:
     ap.add_argument("--held-peak", action=argparse.BooleanOptionalAction, default=None,
                     help="read the held rows' place near the attention's peak (held pointer)")  # fmt: skip
     a = ap.parse_args(argv)
-    before = set_servo_gate(a.checkpoint, a.bias, a.carry_height, a.held_peak)
-    carry = "" if a.carry_height is None else f", carry height {a.carry_height} m"
-    peak = "" if a.held_peak is None else f", held peak {'on' if a.held_peak else 'off'}"
-    print(f"{a.checkpoint}: servo gate bias {before:.4f} -> {a.bias:.4f}{carry}{peak}")
+    settings = {name: getattr(a, name) for name in SETTINGS}
+    before = set_servo_gate(a.checkpoint, a.bias, **settings)
+    given = "".join(f", {name} {value}" for name, value in settings.items() if value is not None)
+    print(f"{a.checkpoint}: servo gate bias {before:.4f} -> {a.bias:.4f}{given}")
     return 0
 
 
