@@ -45,9 +45,6 @@ def main(argv=None) -> int:
     ap.add_argument("--held-peak", choices=("on", "off"), default=None,
                     help="read the VLAS held rows' place near the attention's peak "
                          "(VLASConfig.held_peak); default: the checkpoint's")  # fmt: skip
-    ap.add_argument("--grasp-jump", type=float, default=None, metavar="M",
-                    help="refuse VLAS grasp readings that jump M m or more from the one held "
-                         "(VLASConfig.grasp_jump; 0: none); default: the checkpoint's")  # fmt: skip
     ap.add_argument("--families", nargs="*", default=[*CALVIN_FAMILIES, *PERSONAL_FAMILIES])
     ap.add_argument(
         "--conditions",
@@ -81,8 +78,7 @@ def main(argv=None) -> int:
     for flag, value, setting in (("--servo-gate", a.servo_gate, vlas.set_servo_gate_bias),
                                  ("--carry-height", a.carry_height, vlas.set_carry_height),
                                  ("--held-peak", None if a.held_peak is None
-                                  else a.held_peak == "on", vlas.set_held_peak),
-                                 ("--grasp-jump", a.grasp_jump, vlas.set_grasp_jump)):  # fmt: skip
+                                  else a.held_peak == "on", vlas.set_held_peak)):  # fmt: skip
         try:
             if value is not None:
                 setting(value)
@@ -122,7 +118,7 @@ def main(argv=None) -> int:
         "vlas": a.vlas, "vla": a.vla, "episodes_per_family": a.episodes,
         "first_episode": a.first_episode, "chunk_size": policies["vlas"].r,
         "servo_gate": a.servo_gate, "carry_height": vlas.cfg.carry_height,
-        "held_peak": vlas.cfg.held_peak, "grasp_jump": vlas.cfg.grasp_jump,
+        "held_peak": vlas.cfg.held_peak,
         "phrasings": a.phrasings, "voices": "held_out", "stop_patience": a.stop_patience,
         "needed_knowledge": a.needed_knowledge,
         "cap_factor": a.cap_factor,

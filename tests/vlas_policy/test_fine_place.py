@@ -145,25 +145,6 @@ def test_hold_keeps_the_reading_from_afar_until_the_jaws_close():
     assert torch.equal(hold(torch.tensor([[0.53, 0.12, 0.05]]), near, opened), with_z)
 
 
-def test_a_grasp_reading_that_jumps_is_not_taken_while_the_jaws_stay_open():
-    from vlas_policy.model.fine_place import HOLD_M, PlaceHold
-
-    hold, obj = PlaceHold(jump_m=0.05), torch.tensor([[0.5, 0.1]])
-    opened, closed = torch.tensor([True]), torch.tensor([False])
-    far = torch.tensor([[0.5 + 2 * HOLD_M, 0.1, 0.2]])  # coming in, still far from it
-    assert torch.equal(hold(obj, far, opened), obj)
-    other = torch.tensor([[0.39, 0.02]])  # the arm hides it: another object read
-    assert torch.equal(hold(other, far, opened), obj)
-    nudged = torch.tensor([[0.52, 0.11]])  # a nearer reading from afar is taken
-    assert torch.equal(hold(nudged, far, opened), nudged)
-    assert torch.equal(hold(other, far, closed), other) and hold.xy is None  # a grasp or a miss
-    assert torch.equal(hold(other, far, opened), other)  # reopened: read anew
-    assert torch.equal(PlaceHold()(obj, far, opened), obj)  # without jump_m: as before
-    free = PlaceHold()
-    free(obj, far, opened)
-    assert torch.equal(free(other, far, opened), other)
-
-
 def test_release_point_is_held_near_it_while_the_jaws_hold_the_object():
     from vlas_policy.model.fine_place import HOLD_M, PlaceHold
 

@@ -512,23 +512,6 @@ def test_held_peak_moves_only_the_held_rows_place_and_survives_a_checkpoint(tok,
         tiny_cfg(held_peak=True)  # no held pointer
 
 
-def test_grasp_jump_survives_a_checkpoint_and_holds_the_policys_readings(tok, tmp_path):
-    from vlas_policy.policy import VLASPolicy
-
-    model, proc = fine_place_rows(tok, 12, 1)[:2]
-    assert model.set_grasp_jump(0.05) == 0.0
-    save_checkpoint(tmp_path / "ck", model.eval(), proc)
-    policy = VLASPolicy.from_checkpoint(tmp_path / "ck")
-    assert policy.model.cfg.grasp_jump == 0.05
-    policy.set_instruction(text="lift the red block")
-    assert policy._hold.jump_m == 0.05
-    with pytest.raises(ValueError, match="grasp_jump"):
-        tiny_cfg(grasp_jump=0.05)  # no fine place
-    with pytest.raises(ValueError, match="grasp_jump"):
-        model.set_grasp_jump(-1.0)
-    assert model.cfg.grasp_jump == 0.05  # a refused setting leaves it as it was
-
-
 def test_a_read_region_moves_the_held_release_point_and_survives_a_checkpoint(tok, tmp_path):
     from vlas_policy.model.destination import DestinationReading
 

@@ -93,7 +93,7 @@ class VLASPolicy:
         self._prefix_len = 0
         self._prefix_state = None
         self._destination = None
-        self._hold = PlaceHold(self.model.cfg.grasp_jump)  # the fine place's, per instruction
+        self._hold = PlaceHold()  # the fine place's reading, per instruction
         self._last_step = None  # the last chunk's last row: the decoder's first guess
         self.stopped = False
 
@@ -121,7 +121,7 @@ class VLASPolicy:
         """Knowledge that arrived after the instruction: rebuild the prefix, keep the speech."""
         self._knowledge = knowledge or ""
         self._prefix = self._cache = None
-        self._hold = PlaceHold(self.model.cfg.grasp_jump)  # the pointer may pick another now
+        self._hold = PlaceHold()  # the pointer may pick another object now
         self.queue.clear()
 
     def _speech_states(self) -> np.ndarray | None:

@@ -206,11 +206,6 @@ class VLASConfig:
     # An inference setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md,
     # *Held peak and release hold*).
     held_peak: bool = False
-    # With the fine place: while the jaws stay open, a grasp reading more than this (m, x, y)
-    # from the one held is not taken (fine_place.PlaceHold): the arm coming in hides the
-    # object, and the reading jumped to another one. 0: every reading is taken. An
-    # inference setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md, *Grasp jump*).
-    grasp_jump: float = 0.0
     # The destination reading (model/destination.py): the regions a held object can be told
     # to go to, read from the instruction and the knowledge; while the jaws hold and a region
     # is read, the release point is that region's. Empty: none. Needs the held pointer.
@@ -265,9 +260,6 @@ class VLASConfig:
                self.carry_height, "needs the held pointer and the servo prior")  # fmt: skip
         _check(not self.held_peak or self.held_pointer, "held_peak", self.held_peak,
                "needs the held pointer (held_pointer)")  # fmt: skip
-        _check(self.grasp_jump >= 0, "grasp_jump", self.grasp_jump, ">= 0 m")
-        _check(not self.grasp_jump or self.fine_place, "grasp_jump", self.grasp_jump,
-               "needs the fine place (fine_place)")  # fmt: skip
         _check(not self.destination_regions or self.held_pointer, "destination_regions",
                self.destination_regions, "needs the held pointer (held_pointer)")  # fmt: skip
         known = [*self.proprio_joints, "tcp"]

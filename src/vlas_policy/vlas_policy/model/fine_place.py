@@ -162,14 +162,10 @@ class PlaceHold:
     (the tray, the block below) is held the same way while the jaws stay closed: lowered
     over a tray whose near part the arm now hides, the reading moved 10 cm off, past the carry
     waypoint's NEAR_XY_M, which sent the object back up to read it again, up and down until
-    the step cap (src/vlas_policy/EXPERIMENTS.md, *Held peak and release hold*). With
-    `jump_m`, a grasp reading that far (x, y) or more from the one held is not taken while
-    the jaws stay open: read with the arm at home, where nothing hides the object, the
-    place was right, and as the arm came in over the object the reading jumped 10 to 20 cm
-    to another one (*Grasp jump*). Inference only, batch of one."""
+    the step cap (src/vlas_policy/EXPERIMENTS.md, *Held peak and release hold*). Inference
+    only, batch of one."""
 
-    def __init__(self, jump_m: float = 0.0):
-        self.jump_m = jump_m
+    def __init__(self):
         self.xy: torch.Tensor | None = None
         self.release: torch.Tensor | None = None
 
@@ -178,14 +174,9 @@ class PlaceHold:
         (m), (1,) bool -> the reading to use."""
         if not bool(jaws_open[0]):
             self.xy = None
-        elif not self._jumped(xy):
+        else:
             self.xy = _held(self.xy, xy, tcp)
         return xy if self.xy is None else self.xy
-
-    def _jumped(self, xy: torch.Tensor) -> bool:
-        """The reading is `jump_m` or more from the one held (never without `jump_m`)."""
-        return bool(self.jump_m and self.xy is not None
-                    and float((xy[0, :2] - self.xy[0, :2]).norm()) >= self.jump_m)  # fmt: skip
 
     def release_point(self, place: torch.Tensor, tcp: torch.Tensor, held: torch.Tensor):
         """(1, 3) the release point read (m), (1, >= 2) the TCP, (1,) bool the jaws hold the

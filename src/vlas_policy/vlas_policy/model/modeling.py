@@ -378,12 +378,6 @@ class VLASModel(nn.Module):
         self.pointer.held_peak = bool(on)
         return before
 
-    def set_grasp_jump(self, jump_m: float) -> float:
-        """Refuse grasp readings that jump farther than `jump_m` m (VLASConfig.grasp_jump; 0:
-        none); returns the setting it had. ValueError without the fine place. A policy's
-        next instruction holds its readings so (VLASPolicy.reset)."""
-        return self._set_setting("grasp_jump", float(jump_m))
-
     def _padded(self, seqs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """(n_i, width) sequences -> right-padded (B, n, width) and their attention mask."""
         lengths = torch.tensor([len(s) for s in seqs], device=self.device)
