@@ -549,6 +549,26 @@ def test_a_read_region_moves_the_held_release_point_and_survives_a_checkpoint(to
         )
 
 
+def test_the_policy_says_which_region_its_destination_reading_sends_a_held_object_to(tok, tmp_path):
+    from vlas_policy.policy import VLASPolicy
+
+    model, proc = fine_place_rows(tok, 13, 1)[:2]
+    with pytest.raises(ValueError, match="destination"):
+        VLASPolicy(model.eval(), proc).destination_readout()
+    model.enable_held_pointer()
+    model.enable_destination(["left", "right"])
+    with torch.no_grad():
+        model.destination.places.copy_(torch.tensor([[0.47, 0.25, 0.04], [0.47, -0.25, 0.04]]))
+        model.destination.out[-1].bias.copy_(torch.tensor([0.0, 50.0, 0.0]))  # reads "right"
+    policy = VLASPolicy.from_checkpoint(save_checkpoint(tmp_path / "ck", model.eval(), proc))
+    policy.set_instruction(text="put the red block on the right")
+    assert policy.destination_readout() == "right"
+    with torch.no_grad():
+        policy.model.destination.out[-1].bias.copy_(torch.tensor([0.0, 0.0, 50.0]))  # none
+    policy.set_instruction(text="lift the red block")
+    assert policy.destination_readout() is None
+
+
 def test_jaws_closed_on_nothing_read_the_grasp_query_with_held_with_object(tok, tmp_path):
     model, proc, pix, prop, state = fine_place_rows(tok, 9, 3)
     prop[:, 0] = torch.tensor([1.0, -0.5, -2.0])  # jaws open, stopped by an object, shut

@@ -194,6 +194,22 @@ class VLASPolicy:
         attn = log_attn.exp()[0].float().numpy()
         return attn, None if reading is None else reading.place[0].float().numpy()
 
+    def destination_readout(self) -> str | None:
+        """The region the destination reading sends a held object to under the current
+        instruction and knowledge (VLASConfig.destination_regions); None where it reads none
+        (the held pointer's place stands). ValueError without a destination reading."""
+        destination = self.model.destination
+        if destination is None:
+            raise ValueError("the checkpoint has no destination reading (destination_regions)")
+        if self.prefix_cache and self._cache is not None:
+            dest = self._destination
+        else:
+            dest = self.model.prefill(self._prefix_parts())[3]
+        if not bool(dest.region[0]):
+            return None
+        at = (destination.places - dest.place[0].to(destination.places)).norm(dim=1).argmin()
+        return self.model.cfg.destination_regions[int(at)]
+
     def select_action(self, obs: Observation) -> np.ndarray:
         """One (7,) token row; a new chunk is predicted only when the queue is empty."""
         if not self.queue:
