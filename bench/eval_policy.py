@@ -45,6 +45,9 @@ def main(argv=None) -> int:
     ap.add_argument("--held-peak", choices=("on", "off"), default=None,
                     help="read the VLAS held rows' place near the attention's peak "
                          "(VLASConfig.held_peak); default: the checkpoint's")  # fmt: skip
+    ap.add_argument("--grasp-retry", choices=("on", "off"), default=None,
+                    help="open VLAS jaws that missed their grasp (VLASConfig.grasp_retry); "
+                         "default: the checkpoint's")  # fmt: skip
     ap.add_argument("--families", nargs="*", default=[*CALVIN_FAMILIES, *PERSONAL_FAMILIES])
     ap.add_argument(
         "--conditions",
@@ -78,7 +81,9 @@ def main(argv=None) -> int:
     for flag, value, setting in (("--servo-gate", a.servo_gate, vlas.set_servo_gate_bias),
                                  ("--carry-height", a.carry_height, vlas.set_carry_height),
                                  ("--held-peak", None if a.held_peak is None
-                                  else a.held_peak == "on", vlas.set_held_peak)):  # fmt: skip
+                                  else a.held_peak == "on", vlas.set_held_peak),
+                                 ("--grasp-retry", None if a.grasp_retry is None
+                                  else a.grasp_retry == "on", vlas.set_grasp_retry)):  # fmt: skip
         try:
             if value is not None:
                 setting(value)
@@ -118,7 +123,7 @@ def main(argv=None) -> int:
         "vlas": a.vlas, "vla": a.vla, "episodes_per_family": a.episodes,
         "first_episode": a.first_episode, "chunk_size": policies["vlas"].r,
         "servo_gate": a.servo_gate, "carry_height": vlas.cfg.carry_height,
-        "held_peak": vlas.cfg.held_peak,
+        "held_peak": vlas.cfg.held_peak, "grasp_retry": vlas.cfg.grasp_retry,
         "phrasings": a.phrasings, "voices": "held_out", "stop_patience": a.stop_patience,
         "needed_knowledge": a.needed_knowledge,
         "cap_factor": a.cap_factor,

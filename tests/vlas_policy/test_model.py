@@ -679,6 +679,9 @@ def test_set_servo_gate_rewrites_the_checkpoint_and_keeps_the_trained_bias(tok, 
     with pytest.raises(ValueError, match="unknown settings"):
         set_servo_gate(ck, 1.0, servo=True)
     assert float(load_checkpoint(ck)[0].pointer.place.gate.bias) == 2.0  # left as it was
+    set_servo_gate(ck, 1.0, grasp_retry=True)  # needs only the TCP in the proprio
+    assert json.loads((ck / RECORD).read_text())["grasp_retry"] is True
+    assert load_checkpoint(ck)[0].cfg.grasp_retry
     plain = save_checkpoint(tmp_path / "plain", *tiny_model(tok, seed=3))
     with pytest.raises(ValueError, match="no servo prior"):
         set_servo_gate(plain, 1.0)

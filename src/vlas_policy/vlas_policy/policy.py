@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vlas_policy.grasp_check import GraspCheck
 from vlas_policy.model.checkpoint import load_checkpoint
 from vlas_policy.model.fine_place import PlaceHold
 from vlas_policy.model.modeling import DRAFT_TOKENS, VLASModel
@@ -95,7 +96,20 @@ class VLASPolicy:
         self._destination = None
         self._hold = PlaceHold()  # the fine place's reading, per instruction
         self._last_step = None  # the last chunk's last row: the decoder's first guess
+        self._grasp = self._grasp_check()
         self.stopped = False
+
+    def _grasp_check(self) -> GraspCheck | None:
+        """A new instruction's grasp check (VLASConfig.grasp_retry), None when off."""
+        cfg = self.model.cfg
+        if not cfg.grasp_retry:
+            return None
+        from vlas_description.robots import load_robot
+
+        robot = load_robot(cfg.robot)
+        grip_at = cfg.proprio_joints.index(robot.gripper_joint)
+        z_at = len(cfg.proprio_joints) + 2  # the FK TCP after the joints: x, y, z, ...
+        return GraspCheck(robot.jaws_open_above, robot.jaws_empty_below, grip_at, z_at)
 
     @property
     def has_instruction(self) -> bool:
@@ -167,6 +181,7 @@ class VLASPolicy:
             draft=self._last_step,
             draft_tokens=self.draft_tokens,
             destination=self._destination if self.prefix_cache else None,
+            open_jaws=self._grasp is not None and self._grasp(obs.proprio),
         )
         self._last_step = tokens[-1]
         stop = stop and self.r == self.model.cfg.chunk_size

@@ -206,6 +206,10 @@ class VLASConfig:
     # An inference setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md,
     # *Held peak and release hold*).
     held_peak: bool = False
+    # Jaws that came shut near the table on nothing and were lifted are opened, and the
+    # policy approaches again (grasp_check.py). Needs the TCP in the proprio. An inference
+    # setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md, *Grasp retry*).
+    grasp_retry: bool = False
     # The destination reading (model/destination.py): the regions a held object can be told
     # to go to, read from the instruction and the knowledge; while the jaws hold and a region
     # is read, the release point is that region's. Empty: none. Needs the held pointer.
@@ -260,6 +264,8 @@ class VLASConfig:
                self.carry_height, "needs the held pointer and the servo prior")  # fmt: skip
         _check(not self.held_peak or self.held_pointer, "held_peak", self.held_peak,
                "needs the held pointer (held_pointer)")  # fmt: skip
+        _check(not self.grasp_retry or self.proprio_tcp, "grasp_retry", self.grasp_retry,
+               "needs the TCP in the proprio (proprio_tcp)")  # fmt: skip
         _check(not self.destination_regions or self.held_pointer, "destination_regions",
                self.destination_regions, "needs the held pointer (held_pointer)")  # fmt: skip
         known = [*self.proprio_joints, "tcp"]

@@ -46,6 +46,7 @@ IGNORE = -100
 GOAL_SCALE = 0.1  # m: goal offsets are regressed in tenths of a metre
 CLASS_NAME_TOKENS = 4  # text ids kept per pixel class name ("red block": 2 here)
 DRAFT_TOKENS = 7  # guessed action tokens verified per decoding forward (one step)
+GRIP_AXIS = 6  # the gripper's action dimension (> 0 open, <= 0 close: ee_action.gripper_open)
 
 
 class SpeechProjector(nn.Module):
@@ -378,6 +379,12 @@ class VLASModel(nn.Module):
         self.pointer.held_peak = bool(on)
         return before
 
+    def set_grasp_retry(self, on: bool) -> bool:
+        """Open jaws that missed their grasp (VLASConfig.grasp_retry); returns the setting it
+        had. ValueError without the TCP in the proprio. A policy's next instruction checks
+        its grasps so (VLASPolicy.reset)."""
+        return self._set_setting("grasp_retry", bool(on))
+
     def _padded(self, seqs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """(n_i, width) sequences -> right-padded (B, n, width) and their attention mask."""
         lengths = torch.tensor([len(s) for s in seqs], device=self.device)
@@ -575,17 +582,18 @@ class VLASModel(nn.Module):
         draft: np.ndarray | None = None,
         draft_tokens: int = DRAFT_TOKENS,
         destination: DestinationReading | None = None,
+        open_jaws: bool = False,
     ) -> tuple[np.ndarray, bool]:
         """Greedy decode of steps*7 action tokens (constrained to the action range), then the
-                status token (constrained to {continue, stop}). With `cache`, the prefix KV (its first
-                `prefix_len` positions) is reused and left as it is; without, `prefix` is run again.
-                The chunk's positions run through LlamaStepper (llama_step.py); `draft`, the 7 tokens
-                of the step before this chunk, speeds the first step up; `draft_tokens` guesses are checked
-        per forward (0: one token per forward; see _greedy). The pointer
-                needs `prefix_state` (prefill's) with the cache; `place_hold` (fine_place.PlaceHold)
-                holds a fine place's reading across the chunks of one instruction; `destination`
-                (prefill's, read from the prefix when not given) sets a held object's release
-                point to the region it names."""
+        status token (constrained to {continue, stop}). With `cache`, the prefix KV (its first
+        `prefix_len` positions) is reused and left as it is; without, `prefix` is run again.
+        The chunk's positions run through LlamaStepper (llama_step.py); `draft`, the 7 tokens
+        of the step before this chunk, speeds the first step up; `draft_tokens` guesses are
+        checked per forward (0: one token per forward; see _greedy). The pointer needs
+        `prefix_state` (prefill's) with the cache; `place_hold` (fine_place.PlaceHold) holds a
+        fine place's reading across the chunks of one instruction; `destination` (prefill's,
+        read from the prefix when not given) sets a held object's release point to the region
+        it names. `open_jaws`: every gripper token is the best open one (grasp_check.py)."""
         if self.cfg.vision.instruction_gate and prefix is None:
             raise ValueError("the instruction gate needs the prefix parts")
         if self.pointer is not None and prefix_state is None:
@@ -610,18 +618,19 @@ class VLASModel(nn.Module):
         stepper = LlamaStepper(self.llm.model, cache, prefix_len, len(emb) + n_tokens)
         left = reading.servo[0].clone() if self._servo_on(reading) else None
         tokens, done = self._greedy(stepper, emb, cond, n_tokens, left, status_ids, draft,
-                                    draft_tokens)  # fmt: skip
+                                    draft_tokens, open_jaws)  # fmt: skip
         return np.asarray(tokens, dtype=np.int64).reshape(steps, self.cfg.action_dim), done
 
     def _greedy(self, stepper: LlamaStepper, emb, cond, n_tokens: int, left, status_ids, draft,
-                draft_tokens: int):  # fmt: skip
+                draft_tokens: int, open_jaws: bool = False):  # fmt: skip
         """Greedy action tokens after the suffix `emb`, then the status, with drafts verified
         in one forward (speculative decoding: the greedy tokens up to float rounding, since a
         forward of several positions sums in another order): the guess for each token is the
         same axis's token one step before (`draft`, the step before the chunk, for the first
         step), which a smooth motion repeats. Each forward feeds the last token and up to
         `draft_tokens` guesses; the guesses up to the first wrong one stand, and the model's
-        own pick replaces that one. `left`: the servo prior's offsets (modified)."""
+        own pick replaces that one. `left`: the servo prior's offsets (modified); `open_jaws`:
+        the gripper's tokens are the best open ones."""
         dim, lo, table = self.cfg.action_dim, self.action_lo, self.llm.get_input_embeddings()
         go, stop = status_ids
 
@@ -633,6 +642,8 @@ class VLASModel(nn.Module):
             if servo:
                 act = act + self.pointer.place.prior(hidden[None], left[axis : axis + 1],
                                                      self.action_values)[0]  # fmt: skip
+            if open_jaws and axis == GRIP_AXIS:
+                act = act.masked_fill(self.action_values <= 0, -torch.inf)
             tok = int(act.argmax()) + lo
             if servo:  # the offset this step leaves for the next ones on the axis
                 left[axis] -= self.action_values[tok - lo]

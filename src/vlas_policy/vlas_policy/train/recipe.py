@@ -56,7 +56,8 @@ record the recipe and the wall time of every stage.
 text stage first). `--export` copies the VLAS checkpoint (weights, tokenizer, normalization
 and every stage's documents) to the shipped path, with --servo-gate-bias B setting its servo
 gate there (train/servo_gate.py; --carry-height Z with it: the held pointer's carry height;
---held-peak: its place read near the attention's peak).
+--held-peak: its place read near the attention's peak; --grasp-retry: jaws that missed their
+grasp opened).
 """
 
 from __future__ import annotations
@@ -128,6 +129,7 @@ class RecipeConfig:
     servo_gate_bias: str = ""
     carry_height: float = 0.0  # m, at export with the gate bias: the held pointer's carry
     held_peak: bool = False  # at export with the gate bias: the held place near the peak
+    grasp_retry: bool = False  # at export with the gate bias: missed grasps' jaws opened
 
     def __post_init__(self):
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
@@ -169,6 +171,8 @@ class RecipeConfig:
             raise ValueError("carry_height needs held_steps and servo_gate_bias (set with it)")
         if self.held_peak and not (self.held_steps and self.servo_gate_bias):
             raise ValueError("held_peak needs held_steps and servo_gate_bias (set with it)")
+        if self.grasp_retry and not self.servo_gate_bias:
+            raise ValueError("grasp_retry needs servo_gate_bias (set with it)")
 
 
 def finished(out: Path, steps: int) -> bool:
