@@ -9,7 +9,8 @@ Each part runs as its own process (its own script, which can also be run alone) 
 its JSON, PNGs and log in out/report/<part>/; its run.json and result JSON are kept in
 docs/report/<part>/ (committed with the report, so any checkout can re-render it or re-run
 one part and keep the others), its plots and videos in docs/img/. The report takes every
-number from docs/report. A part that was not run is reported as such.
+number from docs/report. A part that was not run is reported as such; a part whose run
+fails (its log says why) leaves its earlier result there.
 
     eval     bench/eval_policy.py   customization and basic families, in-process sim
     open_loop bench/eval_open_loop.py   action error on stored demonstrations vs predicting 0
@@ -130,8 +131,10 @@ def run_parts(a) -> None:
         if "--vla" in cmd:
             run["vla_weights"] = weights_id(a.vla)
         (OUT / part / "run.json").write_text(json.dumps(run))
-        keep(part)
-        print(f"[report] {part}: exit {rc} after {took} s (log: {OUT / part / 'log.txt'})")
+        if rc == 0:
+            keep(part)
+        kept = "" if rc == 0 else "; the report keeps the part's earlier result"
+        print(f"[report] {part}: exit {rc} after {took} s (log: {OUT / part / 'log.txt'}){kept}")
 
 
 def keep(part: str) -> None:

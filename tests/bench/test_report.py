@@ -214,3 +214,19 @@ def test_failures_are_tabled_per_family_and_condition_when_the_run_kept_them(rep
     assert rows == ["lift, text", "stack, speech", "compound, vlas_rag"]  # families' order
     assert lines[1].split("|")[2:4] == [" 0 ", " 2 "]
     assert report.section_failures([{"family": "lift", "condition": "text"}]) == []  # an old run
+
+
+def test_a_part_that_fails_leaves_its_earlier_result_in_the_report(report, monkeypatch):
+    from types import SimpleNamespace
+
+    write_run(report, "voice", {"cmd": ["python", "bench/bench_voice_id.py"], "rc": 0},
+              {"kept": True})  # fmt: skip
+    monkeypatch.setattr(
+        report, "commands", lambda a: {"voice": ["python", "-c", "raise SystemExit(3)"]}
+    )
+    monkeypatch.setattr(report, "weights_id", lambda ckpt: "w")
+    report.run_parts(SimpleNamespace(only=["voice"], vlas="ckpt"))
+    assert json.loads((report.OUT / "voice" / "run.json").read_text())["rc"] == 3  # logged
+    kept = report.RESULTS / "voice"
+    assert json.loads((kept / "run.json").read_text())["rc"] == 0
+    assert json.loads((kept / report.RESULT_FILES["voice"]).read_text()) == {"kept": True}

@@ -3,7 +3,7 @@
 Traced on unseen lift episodes, the arm that closes its jaws beside the object (or on the
 wrong place) lifts them empty and waits there with them shut: the policy reads closed jaws
 as an object held, and holds until the step cap or its own stop (src/vlas_policy/EXPERIMENTS.md,
-*Grasp retry*). A real gripper's opening tells a missed grasp, as a cell's grasp check
+*Why episodes fail, the grasp jump and the grasp retry*). A real gripper's opening tells a missed grasp, as a cell's grasp check
 does: the jaws came shut from low (at most LOW_Z above the table) and stopped at or below
 the robot's empty opening (RobotDescription.jaws_empty_below), and the TCP has since risen
 to RISEN_Z. Then the chunk opens them, and the next one approaches again. A push closes

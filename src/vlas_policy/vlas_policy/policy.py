@@ -107,6 +107,8 @@ class VLASPolicy:
         from vlas_description.robots import load_robot
 
         robot = load_robot(cfg.robot)
+        if robot.gripper_joint not in cfg.proprio_joints:
+            raise ValueError(f"grasp_retry needs {robot.gripper_joint!r} in proprio_joints")
         grip_at = cfg.proprio_joints.index(robot.gripper_joint)
         z_at = len(cfg.proprio_joints) + 2  # the FK TCP after the joints: x, y, z, ...
         return GraspCheck(robot.jaws_open_above, robot.jaws_empty_below, grip_at, z_at)

@@ -208,7 +208,8 @@ class VLASConfig:
     held_peak: bool = False
     # Jaws that came shut near the table on nothing and were lifted are opened, and the
     # policy approaches again (grasp_check.py). Needs the TCP in the proprio. An inference
-    # setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md, *Grasp retry*).
+    # setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md, *Why episodes fail, the
+    # grasp jump and the grasp retry*).
     grasp_retry: bool = False
     # The destination reading (model/destination.py): the regions a held object can be told
     # to go to, read from the instruction and the knowledge; while the jaws hold and a region
