@@ -80,10 +80,8 @@ def main(argv=None) -> int:
     vlas = policies["vlas"].model
     for flag, value, setting in (("--servo-gate", a.servo_gate, vlas.set_servo_gate_bias),
                                  ("--carry-height", a.carry_height, vlas.set_carry_height),
-                                 ("--held-peak", None if a.held_peak is None
-                                  else a.held_peak == "on", vlas.set_held_peak),
-                                 ("--grasp-retry", None if a.grasp_retry is None
-                                  else a.grasp_retry == "on", vlas.set_grasp_retry)):  # fmt: skip
+                                 ("--held-peak", switch(a.held_peak), vlas.set_held_peak),
+                                 ("--grasp-retry", switch(a.grasp_retry), vlas.set_grasp_retry)):  # fmt: skip
         try:
             if value is not None:
                 setting(value)
@@ -141,6 +139,11 @@ def main(argv=None) -> int:
         print(ev.paired_text(report["text_speech"]))
     print(f"skipped (expert failed): {skipped}; wall {report['wall_s']} s; -> {a.out}")
     return 0
+
+
+def switch(value: str | None) -> bool | None:
+    """An on|off flag as the setting (None: the checkpoint's own)."""
+    return None if value is None else value == "on"
 
 
 if __name__ == "__main__":

@@ -288,26 +288,22 @@ def section_eval(r: dict) -> list[str]:
         both = paired(r["episodes"])
         if both:
             out += [f"{paired_text(both)} The target: speech within 3 points of text.", ""]
-    out += section_failures(r["episodes"])
+    out += section_failures(s)
     out.append(copy_plot("eval", "success.png"))
     return out
 
 
-def section_failures(episodes: list[dict]) -> list[str]:
-    """Why the failed episodes failed (sim_bridge.tasks.FAILURES, the stage they ended on),
-    per family and condition; nothing for a run from before episodes kept it."""
+def section_failures(summary: dict) -> list[str]:
+    """Why the failed episodes failed (sim_bridge.tasks.FAILURES, the stage they ended on), as
+    evaluation.summarize counted them per family and condition; nothing for a run from
+    before it did."""
     from sim_bridge.tasks import FAILURES
 
-    counts: dict[tuple[str, str], dict[str, int]] = {}
-    for e in episodes:
-        if e.get("failure"):
-            c = counts.setdefault((e["family"], e["condition"]), {})
-            c[e["failure"]] = c.get(e["failure"], 0) + 1
-    if not counts:
+    rows = [[f"{fam}, {cond}", *(cell["failure"].get(f, 0) for f in FAILURES)]
+            for fam in BASIC + PERSONAL for cond, cell in sorted(summary.get(fam, {}).items())
+            if cell.get("failure")]  # fmt: skip
+    if not rows:
         return []
-    order = {f: i for i, f in enumerate(BASIC + PERSONAL)}
-    rows = [[f"{fam}, {cond}", *(c.get(f, 0) for f in FAILURES)]
-            for (fam, cond), c in sorted(counts.items(), key=lambda k: (order[k[0][0]], k[0][1]))]  # fmt: skip
     return ["### Why episodes failed", "",
             "Episodes per failure, from what the objects did in the stage the episode ended on "
             "(`TaskMonitor.failure`): not grasped (nothing picked up), wrong object (another "

@@ -202,18 +202,21 @@ def test_part_commands_are_recorded_relative_to_the_repository(report, monkeypat
 
 
 def test_failures_are_tabled_per_family_and_condition_when_the_run_kept_them(report):
-    episodes = [{"family": "lift", "condition": "text", "failure": "wrong_object"},
-                {"family": "lift", "condition": "text", "failure": "wrong_object"},
-                {"family": "lift", "condition": "text", "failure": ""},  # a success
-                {"family": "compound", "condition": "vlas_rag", "failure": "dropped"},
-                {"family": "stack", "condition": "speech", "failure": "held"}]  # fmt: skip
-    text = "\n".join(report.section_failures(episodes))
+    from vlas_policy.evaluation import EpisodeResult, summarize
+
+    def result(family, cond, failure=""):
+        return EpisodeResult(family, cond, 0, "v", ["x"], not failure, 0, 1, "x", 1, 1.0, failure)
+
+    summary = summarize([result("lift", "text", "wrong_object"), result("lift", "text", "wrong_object"),
+                         result("lift", "text"),  # a success
+                         result("compound", "vlas_rag", "dropped"), result("stack", "speech", "held")])  # fmt: skip
+    text = "\n".join(report.section_failures(summary))
     lines = [x for x in text.splitlines() if x.startswith("| ")]
     assert lines[0].startswith("| family, condition | not grasped | wrong object | held |")
     rows = [x.split("|")[1].strip() for x in lines[1:]]
     assert rows == ["lift, text", "stack, speech", "compound, vlas_rag"]  # families' order
     assert lines[1].split("|")[2:4] == [" 0 ", " 2 "]
-    assert report.section_failures([{"family": "lift", "condition": "text"}]) == []  # an old run
+    assert report.section_failures({"lift": {"text": {"n": 1, "rate": 0.0}}}) == []  # an old run
 
 
 def test_a_part_that_fails_leaves_its_earlier_result_in_the_report(report, monkeypatch):

@@ -197,12 +197,7 @@ class VLASPolicy:
         None without a pointer (model/pointer.py)."""
         if self.model.pointer is None:
             return None
-        prefix = self._prefix_parts()  # the cached prefix state, if predict_chunk made one
-        cached = self.prefix_cache and self._cache is not None
-        if cached:
-            state, dest = self._prefix_state, self._destination
-        else:
-            state, dest = self.model.prefill(prefix)[2:]
+        state, dest = self._prefix_readings()
         pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)[None]
         tokens = self.model._modal_tokens(pixels, None)[0]
         proprio = self.proc.proprio(obs.proprio)[None]
@@ -218,14 +213,16 @@ class VLASPolicy:
         destination = self.model.destination
         if destination is None:
             raise ValueError("the checkpoint has no destination reading (destination_regions)")
+        dest = self._prefix_readings()[1]
+        return self.model.cfg.destination_regions[int(dest.index[0])] if dest.region[0] else None
+
+    def _prefix_readings(self):
+        """The prefix state and the destination reading of the current instruction: the
+        cached ones if predict_chunk made them, else from a prefill of the prefix."""
+        prefix = self._prefix_parts()
         if self.prefix_cache and self._cache is not None:
-            dest = self._destination
-        else:
-            dest = self.model.prefill(self._prefix_parts())[3]
-        if not bool(dest.region[0]):
-            return None
-        at = (destination.places - dest.place[0].to(destination.places)).norm(dim=1).argmin()
-        return self.model.cfg.destination_regions[int(at)]
+            return self._prefix_state, self._destination
+        return self.model.prefill(prefix)[2:]
 
     def select_action(self, obs: Observation) -> np.ndarray:
         """One (7,) token row; a new chunk is predicted only when the queue is empty."""

@@ -25,6 +25,7 @@ import torch.nn as nn
 class DestinationReading:
     place: torch.Tensor  # (B, 3) m, base_link: the read region's release point
     region: torch.Tensor  # (B,) bool: a region was read (else the pointer's place stands)
+    index: torch.Tensor | None = None  # (B,) the class read: a region's index, or n_regions
 
 
 def features(embeds: torch.Tensor, hidden: torch.Tensor) -> torch.Tensor:
@@ -58,4 +59,4 @@ class DestinationHead(nn.Module):
         cls = logits.argmax(-1)
         region = cls < len(self.places)
         place = self.places[cls.clamp(max=len(self.places) - 1)]
-        return DestinationReading(place, region)
+        return DestinationReading(place, region, cls)
