@@ -134,6 +134,7 @@ def main(argv=None) -> int:
     ev.plot(summary, a.out / "success.png")
     print(ev.table(summary))
     print(ev.failure_table(summary))
+    print(ev.phrasing_table(summary))
     print(json.dumps(report["averages"], indent=1))
     if report["text_speech"]:
         print(ev.paired_text(report["text_speech"]))

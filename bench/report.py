@@ -289,6 +289,7 @@ def section_eval(r: dict) -> list[str]:
         if both:
             out += [f"{paired_text(both)} The target: speech within 3 points of text.", ""]
     out += section_failures(s)
+    out += section_phrasings(s)
     out.append(copy_plot("eval", "success.png"))
     return out
 
@@ -311,6 +312,35 @@ def section_failures(summary: dict) -> list[str]:
             "the goal), untouched (a push or turn that moved nothing), short (moved, not far "
             "enough or the wrong way).", "",
             *md_table(["family, condition", *(f.replace("_", " ") for f in FAILURES)], rows), ""]  # fmt: skip
+
+
+def section_phrasings(summary: dict) -> list[str]:
+    """Successes per phrasing, as evaluation.summarize counted them (the template of the first
+    instruction; the evaluation's phrasings are held out of training): one table for the basic
+    families, one for the personal ones; nothing for a run from before it counted them."""
+    from vlas_policy.data.paraphrases import template
+    from vlas_policy.evaluation import BASIC_CONDITIONS, PERSONAL_CONDITIONS
+
+    out = []
+    for families, conditions in ((BASIC, BASIC_CONDITIONS), (PERSONAL, PERSONAL_CONDITIONS)):
+        said = {(fam, c.name): summary[fam][c.name]["phrasing"] for fam in families
+                for c in conditions if summary.get(fam, {}).get(c.name, {}).get("phrasing")}  # fmt: skip
+        conds = [c.name for c in conditions if any(k[1] == c.name for k in said)]
+        rows = []
+        for fam in families:
+            ids = {tid for (f, _), counts in said.items() if f == fam for tid in counts}
+            for tid in sorted(ids, key=lambda t: int(t.rsplit("#", 1)[1])):
+                counts = [said.get((fam, cond), {}).get(tid) for cond in conds]
+                rows.append([fam.replace("_", " "), f"`{template(tid)}`",
+                             *(f"{c['success']} of {c['n']}" if c else "-" for c in counts)])  # fmt: skip
+        if rows:
+            out += [*md_table(["family", "phrasing", *conds], rows), ""]
+    if not out:
+        return []
+    return ["### Success by phrasing", "",
+            "Episodes that succeeded, per template of the (first) instruction, typed or "
+            "spoken; the evaluation's phrasings are never in the training data "
+            "(vlas_policy/data/paraphrases.py).", "", *out]  # fmt: skip
 
 
 def text_speech_rows(families, rate) -> list[list]:

@@ -219,6 +219,27 @@ def test_failures_are_tabled_per_family_and_condition_when_the_run_kept_them(rep
     assert report.section_failures({"lift": {"text": {"n": 1, "rate": 0.0}}}) == []  # an old run
 
 
+def test_successes_are_tabled_per_phrasing_when_the_run_counted_them(report):
+    from vlas_policy.evaluation import EpisodeResult, summarize
+
+    def result(family, cond, success, tid):
+        return EpisodeResult(family, cond, 0, "v", ["x"], success, 0, 1, "x", 1, 1.0, "", [tid])
+
+    summary = summarize([result("push", "text", True, "push#6"), result("push", "text", False, "push#7"),
+                         result("push", "speech", False, "push#7"),
+                         result("lift", "speech", True, "lift#6"),
+                         result("ownership", "vlas_rag", True, "ownership#7")])  # fmt: skip
+    lines = [x for x in report.section_phrasings(summary) if x.startswith("| ")]
+    assert lines[0] == "| family | phrasing | text | speech |"
+    rows = [[c.strip() for c in x.split("|")[1:-1]] for x in lines[1:4]]
+    assert rows[0] == ["lift", "`could you lift up the {obj}`", "-", "1 of 1"]  # families' order
+    assert rows[1] == ["push", "`give the {obj} a push to the {dir}`", "1 of 1", "-"]
+    assert rows[2] == ["push", "`sweep the {obj} over to the {dir}`", "0 of 1", "0 of 1"]
+    assert lines[4] == "| family | phrasing | vlas_rag |"
+    assert lines[5].split("|")[2:4] == [" `raise my {alias} off the table` ", " 1 of 1 "]
+    assert report.section_phrasings({"lift": {"text": {"n": 1, "rate": 0.0}}}) == []  # an old run
+
+
 def test_a_part_that_fails_leaves_its_earlier_result_in_the_report(report, monkeypatch):
     from types import SimpleNamespace
 

@@ -108,6 +108,10 @@ def test_phrasings_are_varied_split_and_start_with_the_task_librarys_own():
     rng = np.random.default_rng(0)
     ids = {paraphrases.render("lift", {"obj": "red block"}, rng, "held_out")[1] for _ in range(50)}
     assert all(paraphrases.is_held_out(i) for i in ids) and len(ids) == 2
+    for _ in range(20):  # an id names the template the text was rendered from
+        text, tid = paraphrases.render("push", {"obj": "red block", "dir": "left"}, rng, "held_out")
+        assert paraphrases.template(tid).format(obj="red block", dir="left") == text
+    assert paraphrases.template("lift#0") == "lift the {obj}"
     with pytest.raises(ValueError, match="needs slots"):
         paraphrases.render("stack", {"obj": "red block"}, rng)
     # Template 0 with the canonical names is exactly the task library's instruction.

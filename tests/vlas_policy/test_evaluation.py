@@ -7,6 +7,7 @@ import dataclasses
 import pytest
 from sim_bridge.cell import SimCell
 from sim_bridge.tasks import FAILURES
+from vlas_policy.data import paraphrases
 from vlas_policy.model.checkpoint import tiny_checkpoint
 from vlas_policy.policy import VLASPolicy
 
@@ -31,6 +32,8 @@ def test_an_episode_is_fixed_by_its_index_and_capped(tmp_path):
     assert not r.success and r.ended_by == "step_cap" and r.steps == 12
     assert r.chunks == -(-12 // policy.r) and r.chunk_ms_mean > 0
     assert r.failure in FAILURES  # a lift: why it did not pass
+    assert r.template_ids == a.template_ids == b.template_ids and len(a.template_ids) == 1
+    assert paraphrases.is_held_out(a.template_ids[0])
 
 
 def test_every_episode_of_a_group_has_another_held_out_person():
@@ -127,3 +130,24 @@ def test_failures_are_counted_per_family_and_condition():
     row = dict(zip(FAILURES, map(int, counts), strict=True))
     assert row["wrong_object"] == 2 and sum(row.values()) == 2
     assert any(x.startswith("push/text") for x in lines)
+
+
+def test_successes_are_counted_per_phrasing_of_the_first_instruction():
+    def result(cond, success, ids):
+        return ev.EpisodeResult("two_stage", cond, 0, "v", ["x", "y"], success, int(success), 10,
+                                "success", 2, 1.0, "", ids)  # fmt: skip
+
+    first, second = "two_stage/0#6", "two_stage/1#6"  # the first held-out templates
+    summary = ev.summarize([result("vlas_rag", True, [first, second]),
+                            result("vlas_rag", False, [first, "two_stage/1#7"]),
+                            result("vlas_rag", False, ["two_stage/0#7", second]),
+                            result("vla", False, [])])  # an episode from before the ids  # fmt: skip
+    assert summary["two_stage"]["vlas_rag"]["phrasing"] == {
+        first: {"n": 2, "success": 1},
+        "two_stage/0#7": {"n": 1, "success": 0},
+    }
+    assert summary["two_stage"]["vla"]["phrasing"] == {}
+    lines = ev.phrasing_table(summary).splitlines()
+    assert lines[1].split() == ["two_stage/vlas_rag", "1", "of", "2", "bring", "my", "{alias}",
+                                "to", "the", "tray"]  # fmt: skip
+    assert len(lines) == 3

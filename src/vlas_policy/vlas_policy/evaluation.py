@@ -93,6 +93,7 @@ class EpisodeSpec:
     speech_states: list[np.ndarray] = field(default_factory=list)  # one per stage
     transcripts: list[str] = field(default_factory=list)  # ASR of each stage's clip
     profile: dict = field(default_factory=dict)  # the knowledge as a profile stores it
+    template_ids: list[str] = field(default_factory=list)  # each stage's (paraphrases.render)
 
 
 @dataclass
@@ -109,6 +110,7 @@ class EpisodeResult:
     chunks: int
     chunk_ms_mean: float
     failure: str = ""  # why the stage it ended on did not pass (sim_bridge.tasks.FAILURES)
+    template_ids: list[str] = field(default_factory=list)  # each stage's (paraphrases.render)
 
 
 def make_spec(
@@ -132,10 +134,11 @@ def make_spec(
     if not expert.success:
         return None
     knowledge, aliases = task_knowledge(task, rng, cell.scene.object_names())
-    instructions = [
-        paraphrases.render(phrasing_key(task, i), stage_values(task, i, aliases), rng, phrasings)[0]
+    rendered = [
+        paraphrases.render(phrasing_key(task, i), stage_values(task, i, aliases), rng, phrasings)
         for i in range(len(task.stages))
     ]
+    instructions = [text for text, _ in rendered]
     voice = episode_voice(family, index)
     states, transcripts = [], []
     if speech_encoder is not None or asr is not None:
@@ -148,6 +151,7 @@ def make_spec(
     return EpisodeSpec(
         family, index, seed, task, voice, instructions, render_knowledge(knowledge),
         int(cap_factor * expert.steps) + 20, states, transcripts, knowledge.to_dict(),
+        [template_id for _, template_id in rendered],
     )  # fmt: skip
 
 
@@ -256,16 +260,18 @@ def run_episode(
         spec.family, cond.name, spec.seed, spec.voice.key, spec.instructions, cell.monitor.done,
         cell.monitor.stage_index, steps, ended_by, len(chunk_s),
         round(1000 * float(np.mean(chunk_s)) if chunk_s else 0.0, 1), cell.monitor.failure() or "",
+        spec.template_ids,
     )  # fmt: skip
 
 
 def summarize(results: list[EpisodeResult]) -> dict:
     """family -> condition -> {n, success, rate, stage1_rate (two-stage), ended_by counts,
-    failure counts}."""
+    failure counts, phrasing: the first stage's template id -> {n, success}}."""
     out: dict[str, dict] = {}
     for r in results:
         cell = out.setdefault(r.family, {}).setdefault(
-            r.condition, {"n": 0, "success": 0, "stage1": 0, "ended_by": {}, "failure": {}}
+            r.condition,
+            {"n": 0, "success": 0, "stage1": 0, "ended_by": {}, "failure": {}, "phrasing": {}},
         )
         cell["n"] += 1
         cell["success"] += int(r.success)
@@ -273,6 +279,10 @@ def summarize(results: list[EpisodeResult]) -> dict:
         cell["ended_by"][r.ended_by] = cell["ended_by"].get(r.ended_by, 0) + 1
         if r.failure:
             cell["failure"][r.failure] = cell["failure"].get(r.failure, 0) + 1
+        if r.template_ids:
+            said = cell["phrasing"].setdefault(r.template_ids[0], {"n": 0, "success": 0})
+            said["n"] += 1
+            said["success"] += int(r.success)
     for fam in out.values():
         for cell in fam.values():
             cell["rate"] = cell["success"] / cell["n"]
@@ -395,6 +405,18 @@ def failure_table(summary: dict) -> str:
             if counts:
                 lines.append(f"{fam + '/' + cond:<24}"
                              + "".join(f"{counts.get(f, 0):>14}" for f in FAILURES))  # fmt: skip
+    return "\n".join(lines)
+
+
+def phrasing_table(summary: dict) -> str:
+    """A plain-text table of success per phrasing: one row per family, condition and the
+    template its (first) instruction was said in, successes of episodes."""
+    lines = [f"{'phrased in':<24}{'success':>12}  template"]
+    for fam, conds in summary.items():
+        for cond, cell in conds.items():
+            for tid, c in sorted(cell.get("phrasing", {}).items()):
+                lines.append(f"{fam + '/' + cond:<24}{c['success']:>5} of {c['n']:<4}  "
+                             f"{paraphrases.template(tid)}")  # fmt: skip
     return "\n".join(lines)
 
 

@@ -186,3 +186,9 @@ def is_held_out(template_id: str) -> bool:
     """Whether a template id from `render` names a held-out phrasing."""
     key, i = template_id.rsplit("#", 1)
     return int(i) >= len(templates(key, "train"))
+
+
+def template(template_id: str) -> str:
+    """The template a template id from `render` names, its slots unfilled."""
+    key, i = template_id.rsplit("#", 1)
+    return (*templates(key, "train"), *templates(key, "held_out"))[int(i)]
