@@ -318,21 +318,21 @@ def section_phrasings(summary: dict) -> list[str]:
     """Successes per phrasing, as evaluation.summarize counted them (the template of the first
     instruction; the evaluation's phrasings are held out of training): one table for the basic
     families, one for the personal ones; nothing for a run from before it counted them."""
-    from vlas_policy.data.paraphrases import template
+    from vlas_policy.data.paraphrases import split_id, template
     from vlas_policy.evaluation import BASIC_CONDITIONS, PERSONAL_CONDITIONS
 
     out = []
     for families, conditions in ((BASIC, BASIC_CONDITIONS), (PERSONAL, PERSONAL_CONDITIONS)):
-        said = {(fam, c.name): summary[fam][c.name]["phrasing"] for fam in families
-                for c in conditions if summary.get(fam, {}).get(c.name, {}).get("phrasing")}  # fmt: skip
-        conds = [c.name for c in conditions if any(k[1] == c.name for k in said)]
+        said = {fam: {c.name: summary[fam][c.name]["phrasing"] for c in conditions
+                      if summary.get(fam, {}).get(c.name, {}).get("phrasing")}
+                for fam in families}  # fmt: skip
+        conds = [c.name for c in conditions if any(c.name in by for by in said.values())]
         rows = []
-        for fam in families:
-            ids = {tid for (f, _), counts in said.items() if f == fam for tid in counts}
-            for tid in sorted(ids, key=lambda t: int(t.rsplit("#", 1)[1])):
-                counts = [said.get((fam, cond), {}).get(tid) for cond in conds]
+        for fam, by in said.items():
+            for tid in sorted({t for counts in by.values() for t in counts}, key=split_id):
+                cells = [by.get(c, {}).get(tid) for c in conds]
                 rows.append([fam.replace("_", " "), f"`{template(tid)}`",
-                             *(f"{c['success']} of {c['n']}" if c else "-" for c in counts)])  # fmt: skip
+                             *(f"{k['success']} of {k['n']}" if k else "-" for k in cells)])  # fmt: skip
         if rows:
             out += [*md_table(["family", "phrasing", *conds], rows), ""]
     if not out:

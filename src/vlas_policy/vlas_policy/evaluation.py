@@ -414,7 +414,9 @@ def phrasing_table(summary: dict) -> str:
     lines = [f"{'phrased in':<24}{'success':>12}  template"]
     for fam, conds in summary.items():
         for cond, cell in conds.items():
-            for tid, c in sorted(cell.get("phrasing", {}).items()):
+            said = cell.get("phrasing", {})
+            for tid in sorted(said, key=paraphrases.split_id):
+                c = said[tid]
                 lines.append(f"{fam + '/' + cond:<24}{c['success']:>5} of {c['n']:<4}  "
                              f"{paraphrases.template(tid)}")  # fmt: skip
     return "\n".join(lines)

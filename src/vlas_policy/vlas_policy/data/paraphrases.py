@@ -182,13 +182,19 @@ def render(
     return choices[i].format(**values), f"{key}#{i + offset}"
 
 
+def split_id(template_id: str) -> tuple[str, int]:
+    """A template id from `render` as (phrasing key, template index); sorts in template order."""
+    key, i = template_id.rsplit("#", 1)
+    return key, int(i)
+
+
 def is_held_out(template_id: str) -> bool:
     """Whether a template id from `render` names a held-out phrasing."""
-    key, i = template_id.rsplit("#", 1)
-    return int(i) >= len(templates(key, "train"))
+    key, i = split_id(template_id)
+    return i >= len(templates(key, "train"))
 
 
 def template(template_id: str) -> str:
     """The template a template id from `render` names, its slots unfilled."""
-    key, i = template_id.rsplit("#", 1)
-    return (*templates(key, "train"), *templates(key, "held_out"))[int(i)]
+    key, i = split_id(template_id)
+    return (*templates(key, "train"), *templates(key, "held_out"))[i]
