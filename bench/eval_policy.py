@@ -45,6 +45,13 @@ def main(argv=None) -> int:
     ap.add_argument("--held-peak", choices=("on", "off"), default=None,
                     help="read the VLAS held rows' place near the attention's peak "
                          "(VLASConfig.held_peak); default: the checkpoint's")  # fmt: skip
+    ap.add_argument("--held-not-grasped", choices=("on", "off"), default=None,
+                    help="leave the grasp's tokens out of the attention of VLAS rows that hold an "
+                         "object lifted (VLASConfig.held_not_grasped); default: the checkpoint's")  # fmt: skip
+    ap.add_argument("--held-fine", choices=("on", "off"), default=None,
+                    help="read the release x, y of VLAS rows that hold an object lifted to the pixel "
+                         "where they point at an object (VLASConfig.held_fine); default: the "
+                         "checkpoint's")  # fmt: skip
     ap.add_argument("--grasp-retry", choices=("on", "off"), default=None,
                     help="open VLAS jaws that missed their grasp (VLASConfig.grasp_retry); "
                          "default: the checkpoint's")  # fmt: skip
@@ -81,6 +88,9 @@ def main(argv=None) -> int:
     for flag, value, setting in (("--servo-gate", a.servo_gate, vlas.set_servo_gate_bias),
                                  ("--carry-height", a.carry_height, vlas.set_carry_height),
                                  ("--held-peak", switch(a.held_peak), vlas.set_held_peak),
+                                 ("--held-not-grasped", switch(a.held_not_grasped),
+                                  vlas.set_held_not_grasped),
+                                 ("--held-fine", switch(a.held_fine), vlas.set_held_fine),
                                  ("--grasp-retry", switch(a.grasp_retry), vlas.set_grasp_retry)):  # fmt: skip
         try:
             if value is not None:
@@ -121,7 +131,8 @@ def main(argv=None) -> int:
         "vlas": a.vlas, "vla": a.vla, "episodes_per_family": a.episodes,
         "first_episode": a.first_episode, "chunk_size": policies["vlas"].r,
         "servo_gate": a.servo_gate, "carry_height": vlas.cfg.carry_height,
-        "held_peak": vlas.cfg.held_peak, "grasp_retry": vlas.cfg.grasp_retry,
+        "held_peak": vlas.cfg.held_peak, "held_not_grasped": vlas.cfg.held_not_grasped,
+        "held_fine": vlas.cfg.held_fine, "grasp_retry": vlas.cfg.grasp_retry,
         "phrasings": a.phrasings, "voices": "held_out", "stop_patience": a.stop_patience,
         "needed_knowledge": a.needed_knowledge,
         "cap_factor": a.cap_factor,

@@ -13,6 +13,12 @@ the outcome, and with a target pointer (model/pointer.py) how often its most att
 shows the object in the current static view (the sim's label map). A policy that reaches
 the object and fails the grasp looks different here from one that never gets there.
 
+Once the object is lifted (3 cm) in the jaws, the place the pointer reads is where it goes: its
+horizontal distance to where the object was picked up (`held_to_pick`, m, per lifted chunk)
+and, where the stage's target is an object (the block to stack on), to that object
+(`held_to_goal`); the summary counts the episodes whose first lifted reading is within
+HELD_NEAR_M of either.
+
 --chunks also prints each chunk: the TCP, the object, the place the pointer reads (with a
 place head) and the chunk's summed move (m).
 
@@ -39,6 +45,8 @@ from pathlib import Path
 
 import numpy as np
 
+HELD_NEAR_M = 0.08  # m: a lifted object's read destination this near the pick point is that point
+
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -58,6 +66,10 @@ def main(argv=None) -> int:
     ap.add_argument("--servo-gate", type=float, default=None, metavar="B",
                     help="set the servo prior's gate bias to B (TargetPlace.gate): how much "
                          "a wider-open prior would change")  # fmt: skip
+    ap.add_argument("--held-not-grasped", choices=("on", "off"), default=None,
+                    help="as eval_policy.py's (VLASConfig.held_not_grasped)")  # fmt: skip
+    ap.add_argument("--held-fine", choices=("on", "off"), default=None,
+                    help="as eval_policy.py's (VLASConfig.held_fine)")  # fmt: skip
     ap.add_argument("--speech", action="store_true",
                     help="the instruction spoken (the evaluation's speech condition), not typed")  # fmt: skip
     ap.add_argument("--chunks", action="store_true",
@@ -80,6 +92,15 @@ def main(argv=None) -> int:
             policy.model.set_servo_gate_bias(a.servo_gate)
         except ValueError as exc:
             ap.error(f"--servo-gate: {exc}")
+    for flag, value, setting in (
+        ("--held-not-grasped", a.held_not_grasped, policy.model.set_held_not_grasped),
+        ("--held-fine", a.held_fine, policy.model.set_held_fine),
+    ):
+        try:
+            if value is not None:
+                setting(value == "on")
+        except ValueError as exc:
+            ap.error(f"{flag}: {exc}")
     cell = SimCell("ur5", camera_size=(64, 64))
     modality = "speech" if a.speech else "text"
     cond = next(c for c in BASIC_CONDITIONS if c.modality == modality)
@@ -97,12 +118,15 @@ def main(argv=None) -> int:
             if spec is None:
                 continue
             obj = target["obj"] = spec.task.stages[0].obj
-            trace = {"dist": [], "z": [], "xy": [], "hits": [], "place": [], "closed": False}
+            goal = spec.task.stages[0].target
+            goal = goal if goal in cell.scene.objects else None
+            trace = {"dist": [], "z": [], "xy": [], "hits": [], "place": [], "closed": False,
+                     "to_pick": [], "to_goal": []}  # fmt: skip
 
             def obj_xy(obj=obj):
                 return cell.scene.pose(obj).pos[:2]
 
-            def on_chunk(obs, chunk, seen, obj=obj, trace=trace, obj_xy=obj_xy):
+            def on_chunk(obs, chunk, seen, obj=obj, goal=goal, trace=trace, obj_xy=obj_xy):
                 trace["dist"].append(float(np.linalg.norm(obs.tcp.pos[:2] - obj_xy())))
                 trace["z"].append(float(obs.tcp.pos[2]))
                 trace["xy"].append(obs.tcp.pos[:2].copy())
@@ -116,6 +140,14 @@ def main(argv=None) -> int:
                         trace["hits"].append(bool(target[read[0].argmax()] > 0))
                     if read[1] is not None and not trace["closed"]:
                         trace["place"].append(float(np.linalg.norm(read[1][:2] - obj_xy())))
+                    lifted = cell.scene.pose(obj).pos[2] - trace["z0"] > 0.03
+                    if read[1] is not None and obs.gripper_opening < 0.035 and lifted:
+                        trace["to_pick"].append(
+                            float(np.linalg.norm(read[1][:2] - trace["obj_xy"]))
+                        )
+                        if goal is not None:
+                            to = read[1][:2] - cell.scene.pose(goal).pos[:2]
+                            trace["to_goal"].append(float(np.linalg.norm(to)))
                 if a.chunks:
                     acts = decode(chunk.tokens, policy.vocab_size)
                     place = None if read is None or read[1] is None else read[1].round(3).tolist()
@@ -126,7 +158,7 @@ def main(argv=None) -> int:
                                       "gripper": acts[:, 6].round(1).tolist()}))  # fmt: skip
 
             cell.reset(seed=spec.seed, task=spec.task)
-            z0 = cell.scene.pose(obj).pos[2]
+            z0 = trace["z0"] = cell.scene.pose(obj).pos[2]
             result = run_episode(cell, policy, spec, cond, on_chunk=on_chunk)
             best = int(np.argmin(trace["dist"]))
             to_obj = trace["obj_xy"] - trace["xy"][0]
@@ -140,7 +172,9 @@ def main(argv=None) -> int:
                    "object_rise": round(float(cell.scene.pose(obj).pos[2] - z0), 3),
                    "pointer_hits": round(float(np.mean(trace["hits"])), 3) if trace["hits"] else None,
                    "place_err": round(float(np.mean(trace["place"])), 3) if trace["place"] else None,
-                   "dist": [round(d, 3) for d in trace["dist"][:12]]}  # fmt: skip
+                   "dist": [round(d, 3) for d in trace["dist"][:12]],
+                   "held_to_pick": [round(d, 3) for d in trace["to_pick"][:12]],
+                   "held_to_goal": [round(d, 3) for d in trace["to_goal"][:12]]}  # fmt: skip
             rows.append(row)
             print(json.dumps(row))
     finally:
@@ -152,6 +186,15 @@ def main(argv=None) -> int:
           f"(median {np.median(least):.3f}); within 2 cm {np.mean(least < 0.02):.0%}; first move "
           f"cosine {np.mean([r['first_move_cos'] for r in rows]):.3f}; gripper "
           f"closed {np.mean([r['gripper_closed'] for r in rows]):.0%}")  # fmt: skip
+    lifted = [r for r in rows if r["held_to_pick"]]
+    if lifted:
+        at_pick = sum(r["held_to_pick"][0] < HELD_NEAR_M for r in lifted)
+        at_goal = sum(
+            bool(r["held_to_goal"]) and r["held_to_goal"][0] < HELD_NEAR_M for r in lifted
+        )
+        print(f"{len(lifted)} lifted the object: its first read destination within "
+              f"{HELD_NEAR_M:.2f} m of the pick point in {at_pick}, of the target object in "
+              f"{at_goal}")  # fmt: skip
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1))
     return 0

@@ -160,6 +160,63 @@ def test_release_point_is_held_near_it_while_the_jaws_hold_the_object():
     assert torch.equal(hold.release_point(hidden, over, holding), hidden)  # grasped again near it
 
 
+@pytest.mark.parametrize("window", [0, 1])
+def test_lifted_attention_leaves_out_the_tokens_around_the_grasp_peak(window, monkeypatch):
+    from vlas_policy.model import fine_place
+
+    monkeypatch.setattr(fine_place, "OFF_GRASPED_TOKENS", window)
+    hold, side = fine_place.PlaceHold(), 4  # 4 x 4 tokens, the static view rows 0 and 1
+    grasp = torch.full((1, 16), -3.0)
+    grasp[0, 1], grasp[0, 12] = 2.0, 5.0  # (0, 1) in the static view; (3, 0) in the gripper's
+    yes, no = torch.tensor([True]), torch.tensor([False])
+    assert hold.off_grasped(grasp, yes, yes, side) is grasp  # nothing grasped yet
+    assert torch.equal(hold.off_grasped(grasp, no, no, side), grasp)  # open: as it is
+    assert hold.grasped == 1  # its peak within the static view
+    held = torch.full((1, 16), -3.0)
+    held[0, 1], held[0, 6], held[0, 7] = 4.0, 3.0, 2.0  # (0, 1), (1, 2) beside it, (1, 3)
+    held = held.log_softmax(-1)
+    assert hold.off_grasped(held, yes, no, side) is held  # held low (a turn): as it is
+    off = hold.off_grasped(held, yes, yes, side)
+    gone = [0, 1, 2, 4, 5, 6] if window else [1]  # rows 0-1, columns 0-2; or the peak
+    assert torch.isinf(off[0, gone]).all() and torch.isfinite(off[0, 8:]).all()
+    assert int(off.argmax()) == (7 if window else 6)
+    assert float(off.exp().sum()) == pytest.approx(1.0)
+    reopened = torch.full((1, 16), -3.0)
+    reopened[0, 7] = 6.0
+    hold.off_grasped(reopened, no, no, side)
+    assert hold.grasped == 7  # a new grasp: its own peak
+
+
+def test_held_fine_reading_is_the_first_since_the_jaws_closed():
+    from vlas_policy.model.fine_place import PlaceHold
+
+    hold, block, strayed = PlaceHold(), torch.tensor([[0.55, 0.25]]), torch.tensor([[0.5, 0.1]])
+    yes, no = torch.tensor([True]), torch.tensor([False])
+    assert torch.equal(hold.held_xy(strayed, yes, no), strayed)  # the tray: nothing kept
+    assert torch.equal(hold.held_xy(block, yes, yes), block)
+    assert torch.equal(hold.held_xy(strayed, yes, yes), block)  # carried across: kept
+    assert torch.equal(hold.held_xy(strayed, no, no), strayed)  # released: let go
+    assert torch.equal(hold.held_xy(strayed, yes, yes), strayed)  # a new grasp, its own
+
+
+def test_place_head_takes_the_held_fine_x_y_where_no_region_was_read():
+    from vlas_policy.model.destination import DestinationReading
+
+    place = TargetPlace(width=8, tcp_at=0, tcp_mean=torch.zeros(3), tcp_std=torch.ones(3))
+    content, where = torch.randn(3, 8), torch.zeros(3, 2)
+    proprio = torch.cat([torch.tensor([[0.5, 0.0, 0.1]]).repeat(3, 1), torch.zeros(3, 3)], 1)
+    held = torch.tensor([True, True, True])
+    xy, use = torch.tensor([[0.6, 0.2]]).repeat(3, 1), torch.tensor([True, False, True])
+    region = DestinationReading(torch.tensor([[0.3, 0.3, 0.05]]).repeat(3, 1),
+                                torch.tensor([False, False, True]))  # fmt: skip
+    with torch.no_grad():
+        grasp = place.calib(poly(where)) + place.correct(content)
+        _, reading = place(content, where, proprio, None, held, region, None, (xy, use))
+    torch.testing.assert_close(reading.place[0], torch.tensor([0.6, 0.2, float(grasp[0, 2])]))
+    torch.testing.assert_close(reading.place[1], grasp[1])  # not pointing at an object
+    torch.testing.assert_close(reading.place[2], region.place[2])  # a region read wins
+
+
 def test_place_head_holds_the_release_point_of_held_rows_only():
     from vlas_policy.model.fine_place import PlaceHold
 

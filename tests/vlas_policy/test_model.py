@@ -512,6 +512,74 @@ def test_held_peak_moves_only_the_held_rows_place_and_survives_a_checkpoint(tok,
         tiny_cfg(held_peak=True)  # no held pointer
 
 
+def test_held_not_grasped_moves_only_the_lifted_rows_attention_and_survives_a_checkpoint(
+    tok, tmp_path
+):
+    from vlas_policy.model.fine_place import PlaceHold
+
+    model, proc, pix, prop, state = fine_place_rows(tok, 12, 1)
+    model.enable_held_pointer()
+    opened, closed = prop.clone(), prop.clone()
+    opened[:, 0], closed[:, 0] = 1.0, -1.0
+    z_at = int(model.pointer.place.tcp_at) + 2  # the TCP's height (identity normalization)
+    low, closed[:, z_at] = closed.clone(), 0.2  # held low (a turn) and lifted
+    low[:, z_at] = 0.02
+    assert not model.set_held_not_grasped(True)
+    hold = PlaceHold()
+    with torch.no_grad():
+        tokens = model.vision(pix)
+        grasp = model.pointer(state, tokens, opened, pix, hold)[1]
+        torch.testing.assert_close(grasp, model.pointer(state, tokens, opened, pix)[1])
+        peak = int(grasp[0, : tokens.shape[1] // 2].argmax())
+        assert hold.grasped == peak
+        turned = model.pointer(state, tokens, low, pix, hold)[1]
+        assert torch.isfinite(turned).all()
+        held = model.pointer(state, tokens, closed, pix, hold)[1]
+        assert held[0, peak] == float("-inf")
+        plain = model.pointer(state, tokens, closed, pix)[1]  # no hold: nothing left out
+        assert torch.isfinite(plain).all()
+    save_checkpoint(tmp_path / "ck", model.eval(), proc)
+    again, _ = load_checkpoint(tmp_path / "ck")
+    assert again.cfg.held_not_grasped and again.pointer.held_not_grasped
+    with pytest.raises(ValueError, match="held_not_grasped"):
+        tiny_cfg(held_not_grasped=True)  # no held pointer
+
+
+def test_held_fine_reads_the_held_rows_object_to_the_pixel_and_survives_a_checkpoint(tok, tmp_path):
+    from vlas_policy.model.fine_place import PlaceHold
+
+    model, proc, pix, prop, state = fine_place_rows(tok, 13, 1)
+    model.enable_held_pointer()
+    with pytest.raises(ValueError, match="held_fine"):
+        model.set_held_fine(True)  # no pixel classes
+    model.set_pixel_classes(["other", "tray", "red block"], proc.tok)
+    prop[:, 0] = -1.0  # the jaws closed
+    prop[:, int(model.pointer.place.tcp_at) + 2] = 0.2  # lifted (identity normalization)
+    with torch.no_grad():
+        tokens = model._modal_tokens(pix, None)[0]
+        before = model.pointer(state, tokens, prop, pix, PlaceHold())[2].place
+        low = prop.clone()
+        low[:, int(model.pointer.place.tcp_at) + 2] = 0.02  # held low: a turn
+        low_before = model.pointer(state, tokens, low, pix, PlaceHold())[2].place
+        assert not model.set_held_fine(True)
+        objects = model.object_shares(pix)
+        assert objects.shape == tokens.shape[:2] and (objects.abs() <= 1).all()
+        hold = PlaceHold()
+        block = model.pointer(state, tokens, prop, pix, hold, None, torch.ones_like(objects))
+        tray = model.pointer(state, tokens, prop, pix, PlaceHold(), None, -torch.ones_like(objects))
+        turn = model.pointer(state, tokens, low, pix, PlaceHold(), None, torch.ones_like(objects))
+    torch.testing.assert_close(turn[2].place, low_before)  # not lifted: as it was
+    fine_xy = model.pointer.fine(
+        pix, block[1].exp(), model.pointer.look(tokens, block[1].exp())[0]
+    )[0]
+    torch.testing.assert_close(block[2].place[:, :2], fine_xy)  # pointing at an object
+    torch.testing.assert_close(hold.held_fine, fine_xy)
+    torch.testing.assert_close(tray[2].place, before)  # at the tray: the held place map's
+    save_checkpoint(tmp_path / "ck", model.eval(), proc)
+    again, _ = load_checkpoint(tmp_path / "ck")
+    assert again.cfg.held_fine and again.pointer.held_fine
+
+
 def test_a_read_region_moves_the_held_release_point_and_survives_a_checkpoint(tok, tmp_path):
     from vlas_policy.model.destination import DestinationReading
 
@@ -674,8 +742,9 @@ def test_set_servo_gate_rewrites_the_checkpoint_and_keeps_the_trained_bias(tok, 
     assert json.loads((ck / RECORD).read_text()) == {"bias": 2.0, "trained_bias": SERVO_GATE_INIT}
     with pytest.raises(ValueError, match="held pointer"):  # a carry height needs one
         set_servo_gate(ck, 1.0, carry_height=0.16)
-    with pytest.raises(ValueError, match="held pointer"):  # and so does the held peak
-        set_servo_gate(ck, 1.0, held_peak=True)
+    for setting in ("held_peak", "held_not_grasped", "held_fine"):  # and so do these
+        with pytest.raises(ValueError, match="held pointer"):
+            set_servo_gate(ck, 1.0, **{setting: True})
     with pytest.raises(ValueError, match="unknown settings"):
         set_servo_gate(ck, 1.0, servo=True)
     assert float(load_checkpoint(ck)[0].pointer.place.gate.bias) == 2.0  # left as it was

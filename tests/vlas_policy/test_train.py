@@ -288,10 +288,11 @@ def test_recipe_trains_the_held_pointer_then_the_destination_then_the_unseen_wor
         RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
                      place_servo=True, fine_place_steps=6, held_episodes=4, held_steps=3,
                      carry_height=0.16)  # fmt: skip
-    with pytest.raises(ValueError, match="held_peak"):
-        RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
-                     place_servo=True, fine_place_steps=6, held_episodes=4, held_steps=3,
-                     held_peak=True)  # fmt: skip
+    for setting in ("held_peak", "held_not_grasped", "held_fine"):
+        with pytest.raises(ValueError, match=setting):
+            RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
+                         place_servo=True, fine_place_steps=6, held_episodes=4, held_steps=3,
+                         **{setting: True})  # fmt: skip
     with pytest.raises(ValueError, match="grasp_retry"):
         RecipeConfig(grasp_retry=True)  # set with the gate bias
 

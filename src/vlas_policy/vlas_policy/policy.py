@@ -202,7 +202,7 @@ class VLASPolicy:
         tokens = self.model._modal_tokens(pixels, None)[0]
         proprio = self.proc.proprio(obs.proprio)[None]
         _, log_attn, reading = self.model.pointer(state[None], tokens, proprio, pixels, self._hold,
-                                                  dest)  # fmt: skip
+                                                  dest, self.model.object_shares(pixels))  # fmt: skip
         attn = log_attn.exp()[0].float().numpy()
         return attn, None if reading is None else reading.place[0].float().numpy()
 

@@ -211,6 +211,17 @@ class VLASConfig:
     # setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md, *Why episodes fail, the
     # grasp jump and the grasp retry*).
     grasp_retry: bool = False
+    # With the held pointer: while the jaws hold an object lifted to pointer.LIFTED_Z, the held
+    # rows' attention leaves out the token the pointer's grasp attention peaked on last before
+    # they closed (fine_place.PlaceHold.off_grasped): what is carried is not where it goes.
+    # An inference option, measured in closed loop and off in the default
+    # (src/vlas_policy/EXPERIMENTS.md, *Held pointer off the grasped object*).
+    held_not_grasped: bool = False
+    # With the held pointer and the class head: where the attention of rows that hold an
+    # object lifted to pointer.LIFTED_Z lies on objects (a block to stack on) more than on
+    # the tray, the release point's x, y is the fine place's over that attention, the first
+    # read since the jaws closed (fine_place.PlaceHold.held_xy). An inference option, as above.
+    held_fine: bool = False
     # The destination reading (model/destination.py): the regions a held object can be told
     # to go to, read from the instruction and the knowledge; while the jaws hold and a region
     # is read, the release point is that region's. Empty: none. Needs the held pointer.
@@ -265,6 +276,11 @@ class VLASConfig:
                self.carry_height, "needs the held pointer and the servo prior")  # fmt: skip
         _check(not self.held_peak or self.held_pointer, "held_peak", self.held_peak,
                "needs the held pointer (held_pointer)")  # fmt: skip
+        _check(not self.held_not_grasped or self.held_pointer, "held_not_grasped",
+               self.held_not_grasped, "needs the held pointer (held_pointer)")  # fmt: skip
+        classes = self.vision.pixel_classes or ()
+        _check(not self.held_fine or (self.held_pointer and "tray" in classes), "held_fine",
+               self.held_fine, "needs the held pointer (held_pointer) and the pixel classes")  # fmt: skip
         _check(not self.grasp_retry or self.proprio_tcp, "grasp_retry", self.grasp_retry,
                "needs the TCP in the proprio (proprio_tcp)")  # fmt: skip
         _check(not self.destination_regions or self.held_pointer, "destination_regions",

@@ -29,6 +29,9 @@ PRIOR_FLOOR = 1e-4  # the pointer's attention as a log prior, floored: a token i
 # The reading's window around the heatmap's peak, in pixels of the static half (whose rows
 # are two of the view's): 5 x 9, an object and its rim, not its neighbours.
 PEAK_ROWS, PEAK_COLS = 2, 4
+# Tokens each way of the grasp's peak that a lifted object's attention leaves out: 0, the peak
+# alone (1, its 3 x 3 window, lost 5 tray episodes of 24 on validation: the tray is near).
+OFF_GRASPED_TOKENS = 0
 HOLD_M = 0.08  # m: a TCP nearer than this to the held place no longer refreshes it
 # Its training's documents beside a checkpoint (train/fine_place.py writes them; a later stage
 # that keeps the head carries them along, train/run.py)
@@ -162,12 +165,53 @@ class PlaceHold:
     (the tray, the block below) is held the same way while the jaws stay closed: lowered
     over a tray whose near part the arm now hides, the reading moved 10 cm off, past the carry
     waypoint's NEAR_XY_M, which sent the object back up to read it again, up and down until
-    the step cap (src/vlas_policy/EXPERIMENTS.md, *Held peak and release hold*). Inference
-    only, batch of one."""
+    the step cap (src/vlas_policy/EXPERIMENTS.md, *Held peak and release hold*). It also keeps
+    the token the grasp attention peaked on last while the jaws were open, for the held
+    attention to leave out (`off_grasped`), and the first fine reading of where a lifted
+    object goes (`held_xy`). Inference only, batch of one."""
 
     def __init__(self):
         self.xy: torch.Tensor | None = None
         self.release: torch.Tensor | None = None
+        self.grasped: int | None = None  # the static view's token the grasp attention peaked on
+        self.held_fine: torch.Tensor | None = None  # the held rows' first fine x, y (held_xy)
+
+    def held_xy(self, xy: torch.Tensor, held: torch.Tensor, use: torch.Tensor) -> torch.Tensor:
+        """(1, 2) the fine place's x, y over the held attention, (1,) bool the jaws hold, (1,)
+        bool it stands -> the first that stood since they closed, kept while they hold: as the arm
+        carries the object across, what the view shows of the destination and of the held
+        object changes, and later readings strayed (EXPERIMENTS.md, *Held pointer off the
+        grasped object*)."""
+        if not bool(held[0]):
+            self.held_fine = None
+        if not bool(use[0]):
+            return xy
+        if self.held_fine is None:
+            self.held_fine = xy.detach().clone()
+        return self.held_fine
+
+    def off_grasped(self, log_attn: torch.Tensor, held: torch.Tensor, lifted: torch.Tensor,
+                    side: int):  # fmt: skip
+        """(1, side * side) log attention, (1,) bool the jaws hold, (1,) bool they hold it
+        lifted (pointer.LIFTED_Z) -> the attention to use: while a held object is lifted,
+        renormalized without the tokens within OFF_GRASPED_TOKENS of the one the attention
+        peaked on last (in the static view) before the jaws closed, where the lifted object
+        still shows (in the stack family the held pointer read the picked block's own place
+        first, EXPERIMENTS.md); a turn, which raises it only a little, goes on where it is.
+        While the jaws are open, as it is, its peak kept."""
+        if not bool(held[0]):
+            self.grasped = int(log_attn[0, : (side // 2) * side].argmax())
+            return log_attn
+        if self.grasped is None or not bool(lifted[0]):
+            return log_attn
+        rows = torch.arange(side * side, device=log_attn.device) // side
+        cols = torch.arange(side * side, device=log_attn.device) % side
+        near = (
+            ((rows - self.grasped // side).abs() <= OFF_GRASPED_TOKENS)
+            & ((cols - self.grasped % side).abs() <= OFF_GRASPED_TOKENS)
+            & (rows < side // 2)
+        )
+        return log_attn.masked_fill(near[None], float("-inf")).log_softmax(-1)
 
     def __call__(self, xy: torch.Tensor, tcp: torch.Tensor, jaws_open: torch.Tensor):
         """(1, 2) the fine reading (x, y; with the grasp height (1, 3)), (1, >= 2) the TCP

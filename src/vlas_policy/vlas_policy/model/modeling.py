@@ -159,6 +159,10 @@ class VLASModel(nn.Module):
             self.set_carry_height(cfg.carry_height)
         if cfg.held_peak:
             self.set_held_peak(True)
+        if cfg.held_not_grasped:
+            self.set_held_not_grasped(True)
+        if cfg.held_fine:
+            self.set_held_fine(True)
         self.destination = None
         if cfg.destination_regions:
             self.enable_destination(cfg.destination_regions)
@@ -378,6 +382,33 @@ class VLASModel(nn.Module):
         before = self._set_setting("held_peak", bool(on))
         self.pointer.held_peak = bool(on)
         return before
+
+    def set_held_not_grasped(self, on: bool) -> bool:
+        """Leave the grasp's tokens out of the attention of rows that hold an object lifted
+        (VLASConfig.held_not_grasped); returns the setting it had. ValueError without the held
+        pointer. Acts at inference, through fine_place.PlaceHold."""
+        before = self._set_setting("held_not_grasped", bool(on))
+        self.pointer.held_not_grasped = bool(on)
+        return before
+
+    def set_held_fine(self, on: bool) -> bool:
+        """Read the release x, y of rows that hold an object lifted to the pixel where they
+        point at an object (VLASConfig.held_fine); returns the setting it had. ValueError
+        without the held pointer or the pixel classes."""
+        before = self._set_setting("held_fine", bool(on))
+        self.pointer.held_fine = bool(on)
+        return before
+
+    def object_shares(self, pixels: torch.Tensor) -> torch.Tensor | None:
+        """(B, T) each vision token's share of objects (blocks, cups) less its share of the
+        tray, from the class head: what held_fine tells a block to stack on from the tray by;
+        None with the setting off."""
+        if not self.cfg.held_fine:
+            return None
+        names = self.cfg.vision.pixel_classes
+        shares = self.vision.class_shares(pixels.to(self.device))
+        objects = [i for i, name in enumerate(names) if name not in ("other", "tray")]
+        return shares[..., objects].sum(-1) - shares[..., names.index("tray")]
 
     def set_grasp_retry(self, on: bool) -> bool:
         """Open jaws that missed their grasp (VLASConfig.grasp_retry); returns the setting it
@@ -608,7 +639,7 @@ class VLASModel(nn.Module):
         if self.pointer is not None:
             ptr, _, reading = self.pointer(prefix_state[None], img, proprio[None].to(self.device),
                                            pixels[None].to(self.device), place_hold,
-                                           destination)  # fmt: skip
+                                           destination, self.object_shares(pixels[None]))  # fmt: skip
         emb = self.embed_parts(suffix, img, prop, ptr)
         cond = self._pointer_of(suffix, ptr)
         if cache is None:

@@ -43,6 +43,7 @@ SERVO_DIMS = 3  # x, y, z: the action dimensions the servo prior shapes
 OVER_XY_M = 0.02  # m: a held object this near its release point (xy) is lowered onto it
 RISEN_M = 0.02  # m: a held object this near the carry height goes across
 NEAR_XY_M = 0.08  # m: a held object below the carry height this near it goes straight at it
+LIFTED_Z = 0.08  # m, TCP: a held object this high is carried somewhere (a turn raises it 1.5 cm)
 PEAK_TOKENS = 1  # tokens each way of the most attended one: the held peak's window (3 x 3)
 
 
@@ -72,6 +73,8 @@ class TargetPointer(nn.Module):
         self.fine = None  # fine_place.FinePlace: the place's x, y to the pixel (with a place)
         self.held_q: nn.Linear | None = None  # the query while the jaws are closed
         self.held_peak = False  # the held rows' cell: near the peak (peak_cell), not the mean
+        self.held_not_grasped = False  # lifted rows' attention off the grasp's token (PlaceHold)
+        self.held_fine = False  # lifted rows' x, y from the fine place, on an object
 
     def add_held_query(self) -> None:
         """The held pointer's query, a copy of the query: nothing changes until trained."""
@@ -88,12 +91,22 @@ class TargetPointer(nn.Module):
             return q
         return torch.where(self.held(proprio)[:, None], self.held_q(state), q)
 
+    def lifted(self, held: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        """(B,) bool: the held rows whose TCP is up at LIFTED_Z or more, carrying."""
+        return held & (self.place.tcp(proprio)[:, 2] >= LIFTED_Z)
+
     def forward(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None, pixels=None,
-                hold=None, destination=None):  # fmt: skip
-        """Also the PlaceReading, or None without a place head (or proprio)."""
+                hold=None, destination=None, objects=None):  # fmt: skip
+        """Also the PlaceReading, or None without a place head (or proprio). `objects` (B, T),
+        each token's share of objects less its share of the tray (VLASModel.object_shares),
+        lets lifted rows that point at an object read its x, y to the pixel (held_fine)."""
         log_attn = self.attend(state, tokens, proprio)
+        if hold is not None and self.held_not_grasped and self.held_q is not None:
+            held = self.held(proprio)
+            log_attn = hold.off_grasped(log_attn, held, self.lifted(held, proprio),
+                                        int(round(self.coords.shape[0] ** 0.5)))  # fmt: skip
         token, place = self.read(tokens, log_attn.exp(), proprio=proprio, pixels=pixels, hold=hold,
-                                 destination=destination)  # fmt: skip
+                                 destination=destination, objects=objects)  # fmt: skip
         return token, log_attn, place
 
     def attend(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None) -> torch.Tensor:
@@ -131,13 +144,13 @@ class TargetPointer(nn.Module):
 
     def read(self, tokens: torch.Tensor, attn: torch.Tensor, where: torch.Tensor | None = None,
              proprio: torch.Tensor | None = None, pixels: torch.Tensor | None = None,
-             hold=None, destination=None):  # fmt: skip
+             hold=None, destination=None, objects=None):  # fmt: skip
         """The pointer token of (B, T) attention over `tokens` and the PlaceReading (or None);
         `where` (B, 2), the pointed (row, column) in unit coordinates, defaults to the
         attention's expected cell; `proprio` (B, P), normalized, gives the TCP; `pixels`
         (B, 3, S, S), the stacked image, lets a fine place refine the place's x, y, through
         `hold` (fine_place.PlaceHold) if given; `destination` (destination.DestinationReading)
-        gives held rows the release point of the region it read."""
+        gives held rows the release point of the region it read; `objects` as in forward."""
         content, where, inside = self.look(tokens, attn, where)
         token = self.out(torch.cat([content, where], -1))
         if self.place is None or proprio is None:
@@ -154,7 +167,13 @@ class TargetPointer(nn.Module):
         held = self.fine.holds(proprio, jaws_open) if self.held_q is not None else None
         if held is not None and self.held_peak:
             inside = torch.where(held[:, None], self.peak_cell(attn).to(inside), inside)
-        embedding, reading = self.place(content, inside, proprio, fine, held, destination, hold)
+        held_fine = None
+        if fine is not None and held is not None and self.held_fine and objects is not None:
+            use = self.lifted(held, proprio) & ((attn.float() * objects.float()).sum(-1) > 0)
+            xy = fine[0][:, :2]
+            held_fine = (xy if hold is None else hold.held_xy(xy, held, use)), use
+        embedding, reading = self.place(content, inside, proprio, fine, held, destination, hold,
+                                        held_fine)  # fmt: skip
         return token + embedding, reading
 
 
@@ -274,13 +293,15 @@ class TargetPlace(nn.Module):
 
     def forward(self, content: torch.Tensor, where: torch.Tensor, proprio: torch.Tensor,
                 fine: tuple[torch.Tensor, torch.Tensor] | None = None,
-                held: torch.Tensor | None = None, destination=None, hold=None):  # fmt: skip
+                held: torch.Tensor | None = None, destination=None, hold=None,
+                held_fine=None):  # fmt: skip
         """`fine`, a fine place's (B, 2) x, y (fine_place.py; (B, 3) with its grasp height)
         and (B,) where to use it, replaces the place's x, y (and z) there; `held` (B,) bool,
         the rows whose jaws are closed, read the held place map (with one) and servo along
         `carry_waypoint` (with carry_z); on those, a `destination` that read a region puts
-        the place at that region's, and `hold` (fine_place.PlaceHold) holds the release
-        point near it."""
+        the place at that region's, `held_fine`, the fine place's (B, 2) x, y over the held
+        attention and (B,) where it points at an object, puts the place's x, y there where no
+        region was read, and `hold` (fine_place.PlaceHold) holds the release point near it."""
         with torch.autocast(where.device.type, enabled=False):  # millimetres matter here
             place = self.grasp_map(content, where)
             if held is not None and self.held_calib is not None:
@@ -289,6 +310,12 @@ class TargetPlace(nn.Module):
             if held is not None and destination is not None:
                 to_region = held & destination.region.to(held.device)
                 place = torch.where(to_region[:, None], destination.place.to(place), place)
+            if held_fine is not None:
+                xy, use = held_fine
+                if destination is not None:
+                    use = use & ~destination.region.to(use.device)
+                place = torch.cat([torch.where(use[:, None], xy.float(), place[:, :2]),
+                                   place[:, 2:]], 1)  # fmt: skip
             if fine is not None:
                 xy, use = fine
                 k = xy.shape[1]

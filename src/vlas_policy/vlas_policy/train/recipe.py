@@ -56,8 +56,9 @@ record the recipe and the wall time of every stage.
 text stage first). `--export` copies the VLAS checkpoint (weights, tokenizer, normalization
 and every stage's documents) to the shipped path, with --servo-gate-bias B setting its servo
 gate there (train/servo_gate.py; --carry-height Z with it: the held pointer's carry height;
---held-peak: its place read near the attention's peak; --grasp-retry: jaws that missed their
-grasp opened).
+--held-peak: its place read near the attention's peak; --held-not-grasped: its attention off
+the grasped object; --held-fine: an object to stack on read to the pixel; --grasp-retry:
+jaws that missed their grasp opened).
 """
 
 from __future__ import annotations
@@ -129,6 +130,8 @@ class RecipeConfig:
     servo_gate_bias: str = ""
     carry_height: float = 0.0  # m, at export with the gate bias: the held pointer's carry
     held_peak: bool = False  # at export with the gate bias: the held place near the peak
+    held_not_grasped: bool = False  # at export with the gate bias: held attention off the grasp
+    held_fine: bool = False  # at export with the gate bias: a block to stack on to the pixel
     grasp_retry: bool = False  # at export with the gate bias: missed grasps' jaws opened
 
     def __post_init__(self):
@@ -169,8 +172,9 @@ class RecipeConfig:
             raise ValueError("destination_steps needs held_steps (the held pointer it steers)")
         if self.carry_height and not (self.held_steps and self.servo_gate_bias):
             raise ValueError("carry_height needs held_steps and servo_gate_bias (set with it)")
-        if self.held_peak and not (self.held_steps and self.servo_gate_bias):
-            raise ValueError("held_peak needs held_steps and servo_gate_bias (set with it)")
+        for name in ("held_peak", "held_not_grasped", "held_fine"):
+            if getattr(self, name) and not (self.held_steps and self.servo_gate_bias):
+                raise ValueError(f"{name} needs held_steps and servo_gate_bias (set with it)")
         if self.grasp_retry and not self.servo_gate_bias:
             raise ValueError("grasp_retry needs servo_gate_bias (set with it)")
 
