@@ -104,6 +104,10 @@ def has_pointer(parts: list[Part]) -> bool:
     return any(p.kind == "pointer" for p in parts)
 
 
+# VLASConfig's inference settings that TargetPointer acts on, each an attribute of it too
+POINTER_SETTINGS = ("held_peak", "held_not_grasped", "held_fine")
+
+
 class VLASModel(nn.Module):
     def __init__(self, cfg: VLASConfig, pretrained: bool = True):
         """`pretrained`: load the weights of parts that name a `path` (False when a VLAS
@@ -157,12 +161,9 @@ class VLASModel(nn.Module):
             self.enable_held_with_object()
         if cfg.carry_height:
             self.set_carry_height(cfg.carry_height)
-        if cfg.held_peak:
-            self.set_held_peak(True)
-        if cfg.held_not_grasped:
-            self.set_held_not_grasped(True)
-        if cfg.held_fine:
-            self.set_held_fine(True)
+        for name in POINTER_SETTINGS:
+            if getattr(cfg, name):
+                self._set_pointer_setting(name, True)
         self.destination = None
         if cfg.destination_regions:
             self.enable_destination(cfg.destination_regions)
@@ -376,28 +377,29 @@ class VLASModel(nn.Module):
         self.pointer.place.carry_z = float(height)
         return before
 
+    def _set_pointer_setting(self, name: str, on: bool) -> bool:
+        """Set the inference setting `name` (one of POINTER_SETTINGS) in the config and on the
+        pointer that acts on it; returns the setting it had."""
+        before = self._set_setting(name, bool(on))
+        setattr(self.pointer, name, bool(on))
+        return before
+
     def set_held_peak(self, on: bool) -> bool:
         """Read the held rows' place near the attention's peak (VLASConfig.held_peak); returns
         the setting it had. ValueError without the held pointer."""
-        before = self._set_setting("held_peak", bool(on))
-        self.pointer.held_peak = bool(on)
-        return before
+        return self._set_pointer_setting("held_peak", on)
 
     def set_held_not_grasped(self, on: bool) -> bool:
         """Leave the grasp's tokens out of the attention of rows that hold an object lifted
         (VLASConfig.held_not_grasped); returns the setting it had. ValueError without the held
         pointer. Acts at inference, through fine_place.PlaceHold."""
-        before = self._set_setting("held_not_grasped", bool(on))
-        self.pointer.held_not_grasped = bool(on)
-        return before
+        return self._set_pointer_setting("held_not_grasped", on)
 
     def set_held_fine(self, on: bool) -> bool:
         """Read the release x, y of rows that hold an object lifted to the pixel where they
         point at an object (VLASConfig.held_fine); returns the setting it had. ValueError
         without the held pointer or the pixel classes."""
-        before = self._set_setting("held_fine", bool(on))
-        self.pointer.held_fine = bool(on)
-        return before
+        return self._set_pointer_setting("held_fine", on)
 
     def object_shares(self, pixels: torch.Tensor) -> torch.Tensor | None:
         """(B, T) each vision token's share of objects (blocks, cups) less its share of the
