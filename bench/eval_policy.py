@@ -55,6 +55,9 @@ def main(argv=None) -> int:
     ap.add_argument("--grasp-retry", choices=("on", "off"), default=None,
                     help="open VLAS jaws that missed their grasp (VLASConfig.grasp_retry); "
                          "default: the checkpoint's")  # fmt: skip
+    ap.add_argument("--turn-release", choices=("on", "off"), default=None,
+                    help="open VLAS jaws that turned their object as far as the demonstrations do "
+                         "(VLASConfig.turn_release); default: the checkpoint's")  # fmt: skip
     ap.add_argument("--families", nargs="*", default=[*CALVIN_FAMILIES, *PERSONAL_FAMILIES])
     ap.add_argument(
         "--conditions",
@@ -91,7 +94,9 @@ def main(argv=None) -> int:
                                  ("--held-not-grasped", switch(a.held_not_grasped),
                                   vlas.set_held_not_grasped),
                                  ("--held-fine", switch(a.held_fine), vlas.set_held_fine),
-                                 ("--grasp-retry", switch(a.grasp_retry), vlas.set_grasp_retry)):  # fmt: skip
+                                 ("--grasp-retry", switch(a.grasp_retry), vlas.set_grasp_retry),
+                                 ("--turn-release", switch(a.turn_release),
+                                  vlas.set_turn_release)):  # fmt: skip
         try:
             if value is not None:
                 setting(value)
@@ -133,6 +138,7 @@ def main(argv=None) -> int:
         "servo_gate": a.servo_gate, "carry_height": vlas.cfg.carry_height,
         "held_peak": vlas.cfg.held_peak, "held_not_grasped": vlas.cfg.held_not_grasped,
         "held_fine": vlas.cfg.held_fine, "grasp_retry": vlas.cfg.grasp_retry,
+        "turn_release": vlas.cfg.turn_release,
         "phrasings": a.phrasings, "voices": "held_out", "stop_patience": a.stop_patience,
         "needed_knowledge": a.needed_knowledge,
         "cap_factor": a.cap_factor,

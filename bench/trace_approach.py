@@ -9,7 +9,7 @@ one family and prints, per episode, the horizontal
 distance from the TCP to the first stage's object at each chunk (m), its least value, the
 TCP height when it was least, the cosine between the first chunk's horizontal move and the
 direction to the object (1: straight at it), whether the gripper closed, the object's rise,
-the outcome, and with a target pointer (model/pointer.py) how often its most attended token
+the outcome, its turn (rad about z, `object_turn`; the turn of a rotate), and with a target pointer (model/pointer.py) how often its most attended token
 shows the object in the current static view (the sim's label map). A policy that reaches
 the object and fails the grasp looks different here from one that never gets there.
 
@@ -19,8 +19,8 @@ and, where the stage's target is an object (the block to stack on), to that obje
 (`held_to_goal`); the summary counts the episodes whose first lifted reading is within
 HELD_NEAR_M of either.
 
---chunks also prints each chunk: the TCP, the object, the place the pointer reads (with a
-place head) and the chunk's summed move (m).
+--chunks also prints each chunk: the TCP, the object and its turn so far, the place the pointer
+reads (with a place head), the chunk's summed move (m) and its gripper values.
 
 --oracle-place makes the place head read the object's true x, y (its z as predicted), with
 --oracle-noise M off by Gaussian noise of M m per axis drawn anew each chunk: how precise a
@@ -29,6 +29,10 @@ place the rest of the policy needs.
 --oracle-grasp-z makes the place's z, while the jaws are open, the height the scripted expert
 grasps the object at (its centre plus sim_bridge.expert.GRASP_OFFSET): how much the read
 grasp height costs.
+
+--oracle-destination makes the place head, while the jaws hold an object, read the true x, y
+of the block to stack on (stack only): how far a right destination reading would take the
+stack, which tells a misread base from the in-hand offset of the carried block.
 
 --oracle-pointer replaces the pointer's attention by the object's true pixel shares per token
 (the sim's label map of the current static view) and its expected (row, column) by the
@@ -63,6 +67,8 @@ def main(argv=None) -> int:
                     help="the place's z, jaws open: the expert's grasp height")  # fmt: skip
     ap.add_argument("--oracle-noise", type=float, default=0.0, metavar="M",
                     help="with --oracle-place: that x, y off by Gaussian noise of M m per chunk")  # fmt: skip
+    ap.add_argument("--oracle-destination", action="store_true",
+                    help="jaws holding, the place head reads the true x, y of the block to stack on")  # fmt: skip
     ap.add_argument("--servo-gate", type=float, default=None, metavar="B",
                     help="set the servo prior's gate bias to B (TargetPlace.gate): how much "
                          "a wider-open prior would change")  # fmt: skip
@@ -70,6 +76,8 @@ def main(argv=None) -> int:
                     help="as eval_policy.py's (VLASConfig.held_not_grasped)")  # fmt: skip
     ap.add_argument("--held-fine", choices=("on", "off"), default=None,
                     help="as eval_policy.py's (VLASConfig.held_fine)")  # fmt: skip
+    ap.add_argument("--turn-release", choices=("on", "off"), default=None,
+                    help="as eval_policy.py's (VLASConfig.turn_release)")  # fmt: skip
     ap.add_argument("--speech", action="store_true",
                     help="the instruction spoken (the evaluation's speech condition), not typed")  # fmt: skip
     ap.add_argument("--chunks", action="store_true",
@@ -79,6 +87,7 @@ def main(argv=None) -> int:
 
     import torch
     from sim_bridge.cell import SimCell
+    from sim_bridge.tasks import yaw_change
     from vlas_description.ee_action import POS_SCALE_M
     from vlas_policy.action_tokens import decode
     from vlas_policy.evaluation import BASIC_CONDITIONS, make_spec, run_episode
@@ -95,6 +104,7 @@ def main(argv=None) -> int:
     for flag, value, setting in (
         ("--held-not-grasped", a.held_not_grasped, policy.model.set_held_not_grasped),
         ("--held-fine", a.held_fine, policy.model.set_held_fine),
+        ("--turn-release", a.turn_release, policy.model.set_turn_release),
     ):
         try:
             if value is not None:
@@ -112,6 +122,8 @@ def main(argv=None) -> int:
         oracle_place(policy, cell, target, a.oracle_noise)
     if a.oracle_grasp_z:
         oracle_grasp_z(policy, cell, target)
+    if a.oracle_destination:
+        oracle_destination(policy, cell, target)
     try:
         for i in range(a.first_episode, a.first_episode + a.episodes):
             spec = make_spec(cell, a.family, i, "held_out", encoder)
@@ -119,7 +131,7 @@ def main(argv=None) -> int:
                 continue
             obj = target["obj"] = spec.task.stages[0].obj
             goal = spec.task.stages[0].target
-            goal = goal if goal in cell.scene.objects else None
+            goal = target["goal"] = goal if goal in cell.scene.objects else None
             trace = {"dist": [], "z": [], "xy": [], "hits": [], "place": [], "closed": False,
                      "to_pick": [], "to_goal": []}  # fmt: skip
 
@@ -153,12 +165,15 @@ def main(argv=None) -> int:
                     place = None if read is None or read[1] is None else read[1].round(3).tolist()
                     print(json.dumps({"tcp": obs.tcp.pos.round(3).tolist(),
                                       "object": cell.scene.pose(obj).pos.round(3).tolist(),
+                                      "turned": round(yaw_change(trace["start"],
+                                                                 cell.scene.pose(obj)), 2),
                                       "place": place,
                                       "move": (acts[:, :3].sum(0) * POS_SCALE_M).round(3).tolist(),
                                       "gripper": acts[:, 6].round(1).tolist()}))  # fmt: skip
 
             cell.reset(seed=spec.seed, task=spec.task)
-            z0 = trace["z0"] = cell.scene.pose(obj).pos[2]
+            z0 = trace["z0"] = target["z0"] = cell.scene.pose(obj).pos[2]
+            trace["start"] = cell.scene.pose(obj)
             result = run_episode(cell, policy, spec, cond, on_chunk=on_chunk)
             best = int(np.argmin(trace["dist"]))
             to_obj = trace["obj_xy"] - trace["xy"][0]
@@ -170,6 +185,9 @@ def main(argv=None) -> int:
                    "z_at_min": round(trace["z"][best], 3), "first_move_cos": round(cos, 3),
                    "gripper_closed": trace["closed"],
                    "object_rise": round(float(cell.scene.pose(obj).pos[2] - z0), 3),
+                   "object_turn": round(yaw_change(trace["start"], cell.scene.pose(obj)), 2),
+                   "end_to_goal": None if goal is None else round(float(np.linalg.norm(
+                       obj_xy() - cell.scene.pose(goal).pos[:2])), 3),
                    "pointer_hits": round(float(np.mean(trace["hits"])), 3) if trace["hits"] else None,
                    "place_err": round(float(np.mean(trace["place"])), 3) if trace["place"] else None,
                    "dist": [round(d, 3) for d in trace["dist"][:12]],
@@ -246,6 +264,27 @@ def oracle_place(policy, cell, target: dict, noise_m: float = 0.0) -> None:
         true = torch.as_tensor(xy, dtype=torch.float32)[None].expand(len(content), 2)
         use = torch.ones(len(content), dtype=torch.bool)
         return type(place).forward(place, content, where, proprio, (true, use))
+
+    place.forward = forward
+
+
+def oracle_destination(policy, cell, target: dict) -> None:
+    """Make `policy`'s place head, while the jaws hold an object, read the true x, y of
+    `target["goal"]` (the block to stack on) in `cell`: given to it as a fine place that is
+    always used (TargetPlace.forward's `fine`); otherwise the head is left as it is."""
+    import torch
+
+    place = policy.model.pointer.place
+    if place is None:
+        raise SystemExit("--oracle-destination: this checkpoint has no place head")
+    inner = place.forward
+
+    def forward(content, where, proprio, fine=None, *args, **kwargs):
+        goal, held = target.get("goal"), args[0] if args else kwargs.get("held")
+        if goal is not None and held is not None and bool(held.all()):
+            xy = torch.as_tensor(cell.scene.pose(goal).pos[:2], dtype=torch.float32)
+            fine = xy[None].expand(len(content), 2), torch.ones(len(content), dtype=torch.bool)
+        return inner(content, where, proprio, fine, *args, **kwargs)
 
     place.forward = forward
 

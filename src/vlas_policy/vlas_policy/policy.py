@@ -30,6 +30,7 @@ from vlas_policy.model.fine_place import PlaceHold
 from vlas_policy.model.modeling import DRAFT_TOKENS, VLASModel
 from vlas_policy.model.processor import VLASProcessor
 from vlas_policy.model.speech_encoder import SpeechEncoder
+from vlas_policy.turn_check import TurnCheck
 
 # Chunks in a row that must end in <stop> before a task counts as ended by the model: a lone
 # <stop> was often premature (src/vlas_policy/EXPERIMENTS.md, *Servo gate and stop patience*).
@@ -96,22 +97,30 @@ class VLASPolicy:
         self._destination = None
         self._hold = PlaceHold()  # the fine place's reading, per instruction
         self._last_step = None  # the last chunk's last row: the decoder's first guess
-        self._grasp = self._grasp_check()
+        self._jaw_checks = self._new_jaw_checks()
         self.stopped = False
 
-    def _grasp_check(self) -> GraspCheck | None:
-        """A new instruction's grasp check (VLASConfig.grasp_retry), None when off."""
+    def _new_jaw_checks(self) -> list[GraspCheck | TurnCheck]:
+        """A new instruction's checks that open the jaws: the grasp check
+        (VLASConfig.grasp_retry) and the turn check (VLASConfig.turn_release), those on."""
         cfg = self.model.cfg
-        if not cfg.grasp_retry:
-            return None
+        if not (cfg.grasp_retry or cfg.turn_release):
+            return []
         from vlas_description.robots import load_robot
 
         robot = load_robot(cfg.robot)
         if robot.gripper_joint not in cfg.proprio_joints:
-            raise ValueError(f"grasp_retry needs {robot.gripper_joint!r} in proprio_joints")
+            on = "grasp_retry" if cfg.grasp_retry else "turn_release"
+            raise ValueError(f"{on} needs {robot.gripper_joint!r} in proprio_joints")
         grip_at = cfg.proprio_joints.index(robot.gripper_joint)
-        z_at = len(cfg.proprio_joints) + 2  # the FK TCP after the joints: x, y, z, ...
-        return GraspCheck(robot.jaws_open_above, robot.jaws_empty_below, grip_at, z_at)
+        tcp_at = len(cfg.proprio_joints)  # the FK TCP after the joints: x, y, z, r, p, yaw
+        checks: list[GraspCheck | TurnCheck] = []
+        if cfg.grasp_retry:
+            checks.append(GraspCheck(robot.jaws_open_above, robot.jaws_empty_below, grip_at,
+                                     tcp_at + 2))  # fmt: skip
+        if cfg.turn_release:
+            checks.append(TurnCheck(robot.jaws_open_above, grip_at, tcp_at + 2, tcp_at + 5))
+        return checks
 
     @property
     def has_instruction(self) -> bool:
@@ -183,7 +192,7 @@ class VLASPolicy:
             draft=self._last_step,
             draft_tokens=self.draft_tokens,
             destination=self._destination if self.prefix_cache else None,
-            open_jaws=self._grasp is not None and self._grasp(obs.proprio),
+            open_jaws=any([check(obs.proprio) for check in self._jaw_checks]),
         )
         self._last_step = tokens[-1]
         stop = stop and self.r == self.model.cfg.chunk_size

@@ -58,7 +58,8 @@ and every stage's documents) to the shipped path, with --servo-gate-bias B setti
 gate there (train/servo_gate.py; --carry-height Z with it: the held pointer's carry height;
 --held-peak: its place read near the attention's peak; --held-not-grasped: its attention off
 the grasped object; --held-fine: an object to stack on read to the pixel; --grasp-retry:
-jaws that missed their grasp opened).
+jaws that missed their grasp opened; --turn-release: jaws that turned their object as far as
+the demonstrations do opened).
 """
 
 from __future__ import annotations
@@ -133,6 +134,7 @@ class RecipeConfig:
     held_not_grasped: bool = False  # at export with the gate bias: held attention off the grasp
     held_fine: bool = False  # at export with the gate bias: a block to stack on to the pixel
     grasp_retry: bool = False  # at export with the gate bias: missed grasps' jaws opened
+    turn_release: bool = False  # at export with the gate bias: turned objects' jaws opened
 
     def __post_init__(self):
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
@@ -175,8 +177,9 @@ class RecipeConfig:
         for name in ("held_peak", "held_not_grasped", "held_fine"):
             if getattr(self, name) and not (self.held_steps and self.servo_gate_bias):
                 raise ValueError(f"{name} needs held_steps and servo_gate_bias (set with it)")
-        if self.grasp_retry and not self.servo_gate_bias:
-            raise ValueError("grasp_retry needs servo_gate_bias (set with it)")
+        for name in ("grasp_retry", "turn_release"):
+            if getattr(self, name) and not self.servo_gate_bias:
+                raise ValueError(f"{name} needs servo_gate_bias (set with it)")
 
 
 def finished(out: Path, steps: int) -> bool:
