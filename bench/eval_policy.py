@@ -55,9 +55,9 @@ def main(argv=None) -> int:
     ap.add_argument("--grasp-retry", choices=("on", "off"), default=None,
                     help="open VLAS jaws that missed their grasp (VLASConfig.grasp_retry); "
                          "default: the checkpoint's")  # fmt: skip
-    ap.add_argument("--turn-release", choices=("on", "off"), default=None,
-                    help="open VLAS jaws that turned their object as far as the demonstrations do "
-                         "(VLASConfig.turn_release); default: the checkpoint's")  # fmt: skip
+    ap.add_argument("--turn-release", type=float, default=None, metavar="RAD",
+                    help="open VLAS jaws that turned their object RAD rad (VLASConfig.turn_release;"
+                         " the demonstrations turn 0.9; 0: never); default: the checkpoint's")  # fmt: skip
     ap.add_argument("--families", nargs="*", default=[*CALVIN_FAMILIES, *PERSONAL_FAMILIES])
     ap.add_argument(
         "--conditions",
@@ -95,8 +95,7 @@ def main(argv=None) -> int:
                                   vlas.set_held_not_grasped),
                                  ("--held-fine", switch(a.held_fine), vlas.set_held_fine),
                                  ("--grasp-retry", switch(a.grasp_retry), vlas.set_grasp_retry),
-                                 ("--turn-release", switch(a.turn_release),
-                                  vlas.set_turn_release)):  # fmt: skip
+                                 ("--turn-release", a.turn_release, vlas.set_turn_release)):  # fmt: skip
         try:
             if value is not None:
                 setting(value)

@@ -9,8 +9,9 @@ one family and prints, per episode, the horizontal
 distance from the TCP to the first stage's object at each chunk (m), its least value, the
 TCP height when it was least, the cosine between the first chunk's horizontal move and the
 direction to the object (1: straight at it), whether the gripper closed, the object's rise,
-the outcome, its turn (rad about z, `object_turn`; the turn of a rotate), and with a target pointer (model/pointer.py) how often its most attended token
-shows the object in the current static view (the sim's label map). A policy that reaches
+the outcome, its turn (rad about z, `object_turn`), and with a target pointer
+(model/pointer.py) how often its most attended token shows the object in the current static
+view (the sim's label map). A policy that reaches
 the object and fails the grasp looks different here from one that never gets there.
 
 Once the object is lifted (3 cm) in the jaws, the place the pointer reads is where it goes: its
@@ -76,7 +77,7 @@ def main(argv=None) -> int:
                     help="as eval_policy.py's (VLASConfig.held_not_grasped)")  # fmt: skip
     ap.add_argument("--held-fine", choices=("on", "off"), default=None,
                     help="as eval_policy.py's (VLASConfig.held_fine)")  # fmt: skip
-    ap.add_argument("--turn-release", choices=("on", "off"), default=None,
+    ap.add_argument("--turn-release", type=float, default=None, metavar="RAD",
                     help="as eval_policy.py's (VLASConfig.turn_release)")  # fmt: skip
     ap.add_argument("--speech", action="store_true",
                     help="the instruction spoken (the evaluation's speech condition), not typed")  # fmt: skip
@@ -96,19 +97,17 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(a.threads)
     policy = VLASPolicy.from_checkpoint(a.vlas)
-    if a.servo_gate is not None:
-        try:
-            policy.model.set_servo_gate_bias(a.servo_gate)
-        except ValueError as exc:
-            ap.error(f"--servo-gate: {exc}")
+    model = policy.model
     for flag, value, setting in (
-        ("--held-not-grasped", a.held_not_grasped, policy.model.set_held_not_grasped),
-        ("--held-fine", a.held_fine, policy.model.set_held_fine),
-        ("--turn-release", a.turn_release, policy.model.set_turn_release),
-    ):
+        ("--servo-gate", a.servo_gate, model.set_servo_gate_bias),
+        ("--turn-release", a.turn_release, model.set_turn_release),
+        ("--held-not-grasped", a.held_not_grasped and a.held_not_grasped == "on",
+         model.set_held_not_grasped),
+        ("--held-fine", a.held_fine and a.held_fine == "on", model.set_held_fine),
+    ):  # fmt: skip
         try:
             if value is not None:
-                setting(value == "on")
+                setting(value)
         except ValueError as exc:
             ap.error(f"{flag}: {exc}")
     cell = SimCell("ur5", camera_size=(64, 64))

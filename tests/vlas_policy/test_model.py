@@ -748,9 +748,9 @@ def test_set_servo_gate_rewrites_the_checkpoint_and_keeps_the_trained_bias(tok, 
     with pytest.raises(ValueError, match="unknown settings"):
         set_servo_gate(ck, 1.0, servo=True)
     assert float(load_checkpoint(ck)[0].pointer.place.gate.bias) == 2.0  # left as it was
-    set_servo_gate(ck, 1.0, grasp_retry=True, turn_release=True)  # only the TCP in the proprio
+    set_servo_gate(ck, 1.0, grasp_retry=True, turn_release=0.9)  # only the TCP in the proprio
     record = json.loads((ck / RECORD).read_text())
-    assert record["grasp_retry"] is True and record["turn_release"] is True
+    assert record["grasp_retry"] is True and record["turn_release"] == 0.9
     assert load_checkpoint(ck)[0].cfg.grasp_retry and load_checkpoint(ck)[0].cfg.turn_release
     plain = save_checkpoint(tmp_path / "plain", *tiny_model(tok, seed=3))
     with pytest.raises(ValueError, match="no servo prior"):

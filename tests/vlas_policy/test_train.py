@@ -293,9 +293,9 @@ def test_recipe_trains_the_held_pointer_then_the_destination_then_the_unseen_wor
             RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
                          place_servo=True, fine_place_steps=6, held_episodes=4, held_steps=3,
                          **{setting: True})  # fmt: skip
-    for setting in ("grasp_retry", "turn_release"):
+    for setting, value in (("grasp_retry", True), ("turn_release", 0.9)):
         with pytest.raises(ValueError, match=setting):
-            RecipeConfig(**{setting: True})  # set with the gate bias
+            RecipeConfig(**{setting: value})  # set with the gate bias
 
 
 def test_recipe_runs_the_branches_it_is_given(tmp_path, monkeypatch):

@@ -3,24 +3,29 @@ are opened; a turn that is not yet that far, a high one, or one begun at home is
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
+from sim_bridge.expert import ROTATE_BY
 from vlas_description.robots import load_robot
 from vlas_policy.action_tokens import decode
 from vlas_policy.grasp_check import LOW_Z
 from vlas_policy.model.checkpoint import tiny_checkpoint
 from vlas_policy.policy import Observation, VLASPolicy
-from vlas_policy.turn_check import TURN_LIMIT, TurnCheck
+from vlas_policy.turn_check import TurnCheck
 
 ROBOT = load_robot("ur5")
 OPEN, HOLDING = ROBOT.gripper_open, 0.02  # a block in the jaws
 LOW = LOW_Z / 2
+TURN_LIMIT = ROTATE_BY  # the demonstrations' turn
+CHECKPOINTS = Path(__file__).resolve().parents[2] / "src" / "vlas_policy" / "checkpoints"
 
 
 def run(states, yaw0: float = 0.0) -> list[bool]:
-    check = TurnCheck(ROBOT.jaws_open_above, grip_at=0, z_at=1, yaw_at=2)
+    check = TurnCheck(ROBOT.jaws_open_above, TURN_LIMIT, grip_at=0, z_at=1, yaw_at=2)
     return [check(np.array([opening, z, yaw0 + yaw])) for opening, z, yaw in states]
 
 
@@ -49,7 +54,7 @@ def test_a_high_turn_or_jaws_shut_at_home_are_left_alone():
 def test_a_turn_made_far_enough_makes_the_policys_chunk_open_the_jaws(tmp_path):
     ck = tiny_checkpoint(tmp_path / "tiny", robot="ur5", seed=0)
     policy = VLASPolicy.from_checkpoint(ck)
-    assert policy.model.set_turn_release(True) is False
+    assert policy.model.set_turn_release(TURN_LIMIT) == 0.0
     joints = policy.model.cfg.proprio_joints
     img = np.random.default_rng(0).integers(0, 255, (64, 64, 3), dtype=np.uint8)
 
@@ -71,6 +76,15 @@ def test_a_turn_made_far_enough_makes_the_policys_chunk_open_the_jaws(tmp_path):
 def test_the_turn_release_needs_the_tcp_in_the_proprio():
     from vlas_policy.model.config import VLASConfig
 
+    joints = list(ROBOT.joint_names)
     with pytest.raises(ValueError, match="turn_release"):
-        VLASConfig(proprio_joints=list(ROBOT.joint_names), proprio_tcp=False, turn_release=True)
-    assert VLASConfig(proprio_joints=list(ROBOT.joint_names), turn_release=True).turn_release
+        VLASConfig(proprio_joints=joints, proprio_tcp=False, turn_release=TURN_LIMIT)
+    with pytest.raises(ValueError, match="turn_release"):
+        VLASConfig(proprio_joints=joints, turn_release=-0.1)
+    assert VLASConfig(proprio_joints=joints, turn_release=TURN_LIMIT).turn_release == TURN_LIMIT
+
+
+@pytest.mark.parametrize("name", ["default", "vla"])
+def test_the_shipped_checkpoints_release_at_the_demonstrations_turn(name):
+    config = CHECKPOINTS / name / "config.json"
+    assert json.loads(config.read_text())["turn_release"] == ROTATE_BY

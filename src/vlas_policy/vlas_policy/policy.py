@@ -119,7 +119,8 @@ class VLASPolicy:
             checks.append(GraspCheck(robot.jaws_open_above, robot.jaws_empty_below, grip_at,
                                      tcp_at + 2))  # fmt: skip
         if cfg.turn_release:
-            checks.append(TurnCheck(robot.jaws_open_above, grip_at, tcp_at + 2, tcp_at + 5))
+            checks.append(TurnCheck(robot.jaws_open_above, cfg.turn_release, grip_at, tcp_at + 2,
+                                    tcp_at + 5))  # fmt: skip
         return checks
 
     @property

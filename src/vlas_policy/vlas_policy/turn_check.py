@@ -6,31 +6,28 @@ enough went on turning it, to 2.8 rad, and never let go: the block stays in the 
 stage never ends (src/vlas_policy/EXPERIMENTS.md, *Turn release*). The policy reads one
 observation per chunk and has no memory, and a block turned by a quarter turn looks as it
 did, so how far it has turned since the grasp cannot be seen; the wrist's yaw at the grasp
-can be kept, as a cell keeps its own joint positions. Once the tool has turned TURN_LIMIT
-(the scripted expert's turn, sim_bridge.expert.ROTATE_BY, which the demonstrations end with
-a release) from its yaw when the jaws came shut below grasp_check.LOW_Z, and is still below
-it, the chunk opens them. A carry keeps the tool's yaw and moves at the carry height.
-Plain Python on the proprio (/joint_states and the FK TCP), one instruction's state.
+can be kept, as a cell keeps its own joint positions. Once the tool has turned the limit
+(VLASConfig.turn_release: the turn the demonstrations end with a release, the scripted
+expert's sim_bridge.expert.ROTATE_BY) from its yaw when the jaws came shut below
+grasp_check.LOW_Z, and is still below it, the chunk opens them. A carry keeps the tool's yaw
+and moves at the carry height. Plain Python on the proprio (/joint_states and the FK TCP),
+one instruction's state.
 """
 
 from __future__ import annotations
 
 import math
 
-from sim_bridge.expert import ROTATE_BY
-
 from vlas_policy.grasp_check import LOW_Z
-
-TURN_LIMIT = ROTATE_BY  # rad about z since the jaws closed
 
 
 class TurnCheck:
     """Per chunk, from the raw proprio (the gripper opening, m, at `grip_at`; the TCP height,
-    m, at `z_at`; its yaw, rad, at `yaw_at`): open the jaws now? The jaws count as open above
-    `open_above` (m)."""
+    m, at `z_at`; its yaw, rad, at `yaw_at`): open the jaws now, turned `limit` (rad) since
+    they closed? The jaws count as open above `open_above` (m)."""
 
-    def __init__(self, open_above: float, grip_at: int, z_at: int, yaw_at: int):
-        self.open_above = open_above
+    def __init__(self, open_above: float, limit: float, grip_at: int, z_at: int, yaw_at: int):
+        self.open_above, self.limit = open_above, limit
         self.grip_at, self.z_at, self.yaw_at = grip_at, z_at, yaw_at
         self.was_open, self.was_z = True, float("inf")
         self.yaw0: float | None = None  # the tool's yaw when the jaws came shut low
@@ -47,4 +44,4 @@ class TurnCheck:
         if self.yaw0 is None or tcp_z >= LOW_Z:
             return False
         turned = (yaw - self.yaw0 + math.pi) % (2 * math.pi) - math.pi
-        return abs(turned) >= TURN_LIMIT
+        return abs(turned) >= self.limit

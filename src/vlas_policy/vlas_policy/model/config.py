@@ -211,10 +211,11 @@ class VLASConfig:
     # setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md, *Why episodes fail, the
     # grasp jump and the grasp retry*).
     grasp_retry: bool = False
-    # Jaws shut on an object near the table whose tool has turned as far as the
-    # demonstrations turn since are opened (turn_check.py). Needs the TCP in the proprio. An
-    # inference setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md, *Turn release*).
-    turn_release: bool = False
+    # rad: jaws shut on an object near the table whose tool has turned this far since are
+    # opened (turn_check.py); the demonstrations' turn, sim_bridge.expert.ROTATE_BY. 0: off.
+    # Needs the TCP in the proprio. An inference setting, chosen in closed loop
+    # (src/vlas_policy/EXPERIMENTS.md, *Turn release*).
+    turn_release: float = 0.0
     # With the held pointer: while the jaws hold an object lifted to pointer.LIFTED_Z, the held
     # rows' attention leaves out the token the pointer's grasp attention peaked on last before
     # they closed (fine_place.PlaceHold.off_grasped): what is carried is not where it goes.
@@ -285,12 +286,9 @@ class VLASConfig:
         classes = self.vision.pixel_classes or ()
         _check(not self.held_fine or (self.held_pointer and "tray" in classes), "held_fine",
                self.held_fine, "needs the held pointer (held_pointer) and the pixel classes")  # fmt: skip
-        _check(
-            not self.turn_release or self.proprio_tcp,
-            "turn_release",
-            self.turn_release,
-            "needs the TCP in the proprio (proprio_tcp)",
-        )
+        _check(self.turn_release >= 0 and (not self.turn_release or self.proprio_tcp),
+               "turn_release", self.turn_release, "must be >= 0 and needs the TCP in the proprio "
+               "(proprio_tcp)")  # fmt: skip
         _check(not self.grasp_retry or self.proprio_tcp, "grasp_retry", self.grasp_retry,
                "needs the TCP in the proprio (proprio_tcp)")  # fmt: skip
         _check(not self.destination_regions or self.held_pointer, "destination_regions",

@@ -418,11 +418,11 @@ class VLASModel(nn.Module):
         its grasps so (VLASPolicy.reset)."""
         return self._set_setting("grasp_retry", bool(on))
 
-    def set_turn_release(self, on: bool) -> bool:
-        """Open jaws that turned their object as far as the demonstrations do
-        (VLASConfig.turn_release); returns the setting it had. ValueError without the TCP in
-        the proprio. A policy's next instruction checks its turns so (VLASPolicy.reset)."""
-        return self._set_setting("turn_release", bool(on))
+    def set_turn_release(self, limit: float) -> float:
+        """Open jaws that turned their object `limit` rad (VLASConfig.turn_release; 0: never);
+        returns the limit it had. ValueError without the TCP in the proprio. A policy's next
+        instruction checks its turns so (VLASPolicy.reset)."""
+        return self._set_setting("turn_release", float(limit))
 
     def _padded(self, seqs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """(n_i, width) sequences -> right-padded (B, n, width) and their attention mask."""

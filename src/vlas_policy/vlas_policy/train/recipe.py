@@ -58,8 +58,8 @@ and every stage's documents) to the shipped path, with --servo-gate-bias B setti
 gate there (train/servo_gate.py; --carry-height Z with it: the held pointer's carry height;
 --held-peak: its place read near the attention's peak; --held-not-grasped: its attention off
 the grasped object; --held-fine: an object to stack on read to the pixel; --grasp-retry:
-jaws that missed their grasp opened; --turn-release: jaws that turned their object as far as
-the demonstrations do opened).
+jaws that missed their grasp opened; --turn-release RAD: jaws that turned their object RAD
+rad opened, 0.9 the demonstrations' turn).
 """
 
 from __future__ import annotations
@@ -134,7 +134,7 @@ class RecipeConfig:
     held_not_grasped: bool = False  # at export with the gate bias: held attention off the grasp
     held_fine: bool = False  # at export with the gate bias: a block to stack on to the pixel
     grasp_retry: bool = False  # at export with the gate bias: missed grasps' jaws opened
-    turn_release: bool = False  # at export with the gate bias: turned objects' jaws opened
+    turn_release: float = 0.0  # rad, at export with the gate bias: turned objects' jaws opened
 
     def __post_init__(self):
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
