@@ -53,7 +53,7 @@ def main(argv=None) -> int:
     with torch.no_grad():
         for k in range(0, len(rows), 32):
             b = robot_batch(table, rows[k : k + 32], proc, None, 0.0, np.random.default_rng(0))
-            img, prop = model._modal_tokens(b.pixels, b.proprio)
+            img, prop, _ = model._modal_tokens(b.pixels, b.proprio)
             ptr, log_attn, _ = model._pointer_tokens(b.prompts, img, b.proprio)
             states = model.last_states(b.prompts, img, prop, ptr, all_layers=True)
             layers.append([h.numpy() for h in states])

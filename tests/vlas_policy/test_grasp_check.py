@@ -53,7 +53,7 @@ def test_a_missed_grasp_makes_the_policys_chunk_open_the_jaws(tmp_path):
     chunk = policy.predict_chunk(seen(EMPTY, RISEN_Z + 0.05))
     assert (decode(chunk.tokens, policy.vocab_size)[:, 6] > 0).all()
     policy.set_instruction(text="lift the red block")  # a new instruction: checked anew
-    assert policy._jaw_checks[0].closed_low is False
+    assert policy._jaw_checks[0].jaws.closed_low is False
 
 
 def test_the_retry_needs_the_tcp_in_the_proprio():

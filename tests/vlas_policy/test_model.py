@@ -562,7 +562,7 @@ def test_held_fine_reads_the_held_rows_object_to_the_pixel_and_survives_a_checkp
         low[:, int(model.pointer.place.tcp_at) + 2] = 0.02  # held low: a turn
         low_before = model.pointer(state, tokens, low, pix, PlaceHold())[2].place
         assert not model.set_held_fine(True)
-        objects = model.object_shares(pix)
+        objects = model._modal_tokens(pix, None)[2]
         assert objects.shape == tokens.shape[:2] and (objects.abs() <= 1).all()
         hold = PlaceHold()
         block = model.pointer(state, tokens, prop, pix, hold, None, torch.ones_like(objects))

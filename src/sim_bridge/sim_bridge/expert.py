@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from vlas_description.ee_action import GRIPPER_CLOSE, GRIPPER_OPEN, action_toward
-from vlas_description.pose import Pose
+from vlas_description.pose import Pose, wrap_angle
 
 from sim_bridge.cell import Observation, SimCell
 from sim_bridge.scene import REGIONS, TRAY_TOP
@@ -72,10 +72,6 @@ def down_rotation(robot_home_rot: np.ndarray) -> np.ndarray:
 def rot_z(yaw: float) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def wrap(a: float) -> float:
-    return float((a + np.pi) % (2 * np.pi) - np.pi)
 
 
 @dataclass
@@ -183,7 +179,7 @@ class ScriptedExpert:
             return self.phase_steps >= WAIT_PHASES[self.phase]
         reached = (
             np.linalg.norm(wp.pos - tcp.pos) < POS_TOL
-            and abs(wrap(wp.yaw - self._tool_yaw(tcp))) < YAW_TOL
+            and abs(wrap_angle(wp.yaw - self._tool_yaw(tcp))) < YAW_TOL
         )
         return reached or self.phase_steps >= PHASE_TIMEOUT
 
@@ -219,7 +215,7 @@ class ScriptedExpert:
         here = self._tool_yaw(tcp)
         rot = self.cell.scene.pose(name).rot
         yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
-        return here + wrap(folds * (yaw - here)) / folds  # nearest of yaw + k * 2pi / folds
+        return here + wrap_angle(folds * (yaw - here)) / folds  # nearest of yaw + k * 2pi / folds
 
     def grasp_pos(self, name: str) -> np.ndarray:
         kind = self.cell.scene.objects[name].kind

@@ -81,3 +81,8 @@ def rot_to_euler(r: np.ndarray) -> np.ndarray:
         roll = 0.0
         yaw = float(np.arctan2(-r[0, 1], r[1, 1]))
     return np.array([roll, pitch, yaw])
+
+
+def wrap_angle(a: float) -> float:
+    """An angle (rad) in [-pi, pi)."""
+    return float((a + np.pi) % (2 * np.pi) - np.pi)

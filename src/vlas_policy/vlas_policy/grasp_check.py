@@ -17,23 +17,41 @@ LOW_Z = 0.08  # m, TCP: jaws that came shut below this were grasping
 RISEN_Z = 0.08  # m, TCP: empty jaws lifted to this are a missed grasp
 
 
-class GraspCheck:
+class JawsClosing:
     """Per chunk, from the raw proprio (the gripper opening, m, at `grip_at`; the TCP height,
-    m, at `z_at`): open the jaws now? The jaws count as open above `open_above` (m) and as
-    empty at or below `empty_below`."""
+    m, at `z_at`): are the jaws shut (opening below `open_above`, m), did they shut in
+    this chunk, and did they come shut from below LOW_Z? What the grasp and turn checks
+    (turn_check.py) both read."""
 
-    def __init__(self, open_above: float, empty_below: float, grip_at: int, z_at: int):
-        self.open_above, self.empty_below = open_above, empty_below
-        self.grip_at, self.z_at = grip_at, z_at
+    def __init__(self, open_above: float, grip_at: int, z_at: int):
+        self.open_above, self.grip_at, self.z_at = open_above, grip_at, z_at
         self.was_open, self.was_z = True, float("inf")
+        self.opening, self.tcp_z = 0.0, float("inf")  # this chunk's
+        self.just_shut = False
         self.closed_low = False  # the jaws came shut from below LOW_Z
 
     def __call__(self, proprio) -> bool:
-        opening, tcp_z = float(proprio[self.grip_at]), float(proprio[self.z_at])
-        shut = opening < self.open_above
+        """Read this chunk's proprio; returns whether the jaws are shut."""
+        self.opening, self.tcp_z = float(proprio[self.grip_at]), float(proprio[self.z_at])
+        shut = self.opening < self.open_above
+        self.just_shut = shut and self.was_open
         if not shut:
             self.closed_low = False
-        elif self.was_open:
+        elif self.just_shut:
             self.closed_low = self.was_z < LOW_Z
-        self.was_open, self.was_z = not shut, tcp_z
-        return self.closed_low and opening <= self.empty_below and tcp_z >= RISEN_Z
+        self.was_open, self.was_z = not shut, self.tcp_z
+        return shut
+
+
+class GraspCheck:
+    """Per chunk, from the raw proprio (JawsClosing's `grip_at`, `z_at`): open the jaws now?
+    The jaws count as open above `open_above` (m) and as empty at or below `empty_below`."""
+
+    def __init__(self, open_above: float, empty_below: float, grip_at: int, z_at: int):
+        self.jaws = JawsClosing(open_above, grip_at, z_at)
+        self.empty_below = empty_below
+
+    def __call__(self, proprio) -> bool:
+        self.jaws(proprio)
+        jaws = self.jaws
+        return jaws.closed_low and jaws.opening <= self.empty_below and jaws.tcp_z >= RISEN_Z

@@ -209,10 +209,10 @@ class VLASPolicy:
             return None
         state, dest = self._prefix_readings()
         pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)[None]
-        tokens = self.model._modal_tokens(pixels, None)[0]
+        tokens, _, objects = self.model._modal_tokens(pixels, None)
         proprio = self.proc.proprio(obs.proprio)[None]
         _, log_attn, reading = self.model.pointer(state[None], tokens, proprio, pixels, self._hold,
-                                                  dest, self.model.object_shares(pixels))  # fmt: skip
+                                                  dest, objects)  # fmt: skip
         attn = log_attn.exp()[0].float().numpy()
         return attn, None if reading is None else reading.place[0].float().numpy()
 

@@ -16,32 +16,27 @@ one instruction's state.
 
 from __future__ import annotations
 
-import math
+from vlas_description.pose import wrap_angle
 
-from vlas_policy.grasp_check import LOW_Z
+from vlas_policy.grasp_check import LOW_Z, JawsClosing
 
 
 class TurnCheck:
-    """Per chunk, from the raw proprio (the gripper opening, m, at `grip_at`; the TCP height,
-    m, at `z_at`; its yaw, rad, at `yaw_at`): open the jaws now, turned `limit` (rad) since
-    they closed? The jaws count as open above `open_above` (m)."""
+    """Per chunk, from the raw proprio (JawsClosing's `grip_at`, `z_at`; the TCP's yaw, rad,
+    at `yaw_at`): open the jaws now, turned `limit` (rad) since they closed? The jaws count as
+    open above `open_above` (m)."""
 
     def __init__(self, open_above: float, limit: float, grip_at: int, z_at: int, yaw_at: int):
-        self.open_above, self.limit = open_above, limit
-        self.grip_at, self.z_at, self.yaw_at = grip_at, z_at, yaw_at
-        self.was_open, self.was_z = True, float("inf")
+        self.jaws = JawsClosing(open_above, grip_at, z_at)
+        self.limit, self.yaw_at = limit, yaw_at
         self.yaw0: float | None = None  # the tool's yaw when the jaws came shut low
 
     def __call__(self, proprio) -> bool:
-        opening, tcp_z = float(proprio[self.grip_at]), float(proprio[self.z_at])
-        yaw = float(proprio[self.yaw_at])
-        shut = opening < self.open_above
+        shut, yaw = self.jaws(proprio), float(proprio[self.yaw_at])
         if not shut:
             self.yaw0 = None
-        elif self.was_open:
-            self.yaw0 = yaw if self.was_z < LOW_Z else None
-        self.was_open, self.was_z = not shut, tcp_z
-        if self.yaw0 is None or tcp_z >= LOW_Z:
+        elif self.jaws.just_shut:
+            self.yaw0 = yaw if self.jaws.closed_low else None
+        if self.yaw0 is None or self.jaws.tcp_z >= LOW_Z:
             return False
-        turned = (yaw - self.yaw0 + math.pi) % (2 * math.pi) - math.pi
-        return abs(turned) >= self.limit
+        return abs(wrap_angle(yaw - self.yaw0)) >= self.limit

@@ -242,11 +242,17 @@ class VLASModel(nn.Module):
         return torch.stack(rows)
 
     def _modal_tokens(self, pixels, proprio, query=None):
-        img = None
+        """The image tokens, the proprio token and, with held_fine, each image token's share
+        of objects less its share of the tray (object_shares; else None), from the one pass
+        of the vision tower."""
+        img = objects = None
         if pixels is not None:
-            img = self.vision(pixels.to(self.device), self.class_words(), query)
+            img = self.vision(pixels.to(self.device), self.class_words(), query,
+                              shares=self.cfg.held_fine)  # fmt: skip
+            if self.cfg.held_fine:
+                img, objects = img[0], self.object_shares(img[1])
         prop = self.proprio_projector(proprio.to(self.device)) if proprio is not None else None
-        return img, prop
+        return img, prop, objects
 
     def enable_pointer(self, weight: float) -> None:
         """Add the target pointer (to a model trained without one) or reweight it; weight 0
@@ -401,14 +407,11 @@ class VLASModel(nn.Module):
         without the held pointer or the pixel classes."""
         return self._set_pointer_setting("held_fine", on)
 
-    def object_shares(self, pixels: torch.Tensor) -> torch.Tensor | None:
-        """(B, T) each vision token's share of objects (blocks, cups) less its share of the
-        tray, from the class head: what held_fine tells a block to stack on from the tray by;
-        None with the setting off."""
-        if not self.cfg.held_fine:
-            return None
+    def object_shares(self, shares: torch.Tensor) -> torch.Tensor:
+        """(B, T, n_classes) each vision token's share of each pixel class, as the class head
+        reads it -> (B, T) its share of objects (blocks, cups) less its share of the tray: what
+        held_fine tells a block to stack on from the tray by."""
         names = self.cfg.vision.pixel_classes
-        shares = self.vision.class_shares(pixels.to(self.device))
         objects = [i for i, name in enumerate(names) if name not in ("other", "tray")]
         return shares[..., objects].sum(-1) - shares[..., names.index("tray")]
 
@@ -475,7 +478,7 @@ class VLASModel(nn.Module):
         """The batch's prompts and targets through the model, teacher-forced: the logits of
         every target token (with the servo prior), what the losses and a distillation read."""
         query = self.instruction_query(batch.prompts) if batch.pixels is not None else None
-        img, prop = self._modal_tokens(batch.pixels, batch.proprio, query)
+        img, prop, _ = self._modal_tokens(batch.pixels, batch.proprio, query)
         ptr, log_attn, reading = self._pointer_tokens(batch.prompts, img, batch.proprio)
         table = self.llm.get_input_embeddings()
         seqs, labels, last, servo = [], [], [], []
@@ -642,12 +645,12 @@ class VLASModel(nn.Module):
         elif self.destination is not None and destination is None and prefix is not None:
             destination = self.prefill(prefix)[3]  # a prefix state given without it
         query = self.instruction_query([prefix]) if prefix is not None else None
-        img, prop = self._modal_tokens(pixels[None], proprio[None], query)
+        img, prop, objects = self._modal_tokens(pixels[None], proprio[None], query)
         ptr = reading = None
         if self.pointer is not None:
             ptr, _, reading = self.pointer(prefix_state[None], img, proprio[None].to(self.device),
                                            pixels[None].to(self.device), place_hold,
-                                           destination, self.object_shares(pixels[None]))  # fmt: skip
+                                           destination, objects)  # fmt: skip
         emb = self.embed_parts(suffix, img, prop, ptr)
         cond = self._pointer_of(suffix, ptr)
         if cache is None:

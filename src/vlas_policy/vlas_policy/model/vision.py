@@ -116,26 +116,21 @@ class VisionTower(nn.Module):
         grid = x.transpose(1, 2).reshape(b, c, side, side)
         return F.avg_pool2d(grid, self.cfg.token_pool).flatten(2).transpose(1, 2)
 
-    def _class_shares(self, h: torch.Tensor) -> torch.Tensor:
-        return self._pool(self.class_head(h).float().softmax(-1))
-
-    def class_shares(self, pixels: torch.Tensor) -> torch.Tensor:
-        """(B, n_tokens, n_classes): each token's share of each pixel class, as the class head
-        reads it (needs one)."""
-        return self._class_shares(self.patch_states(pixels))
-
     def forward(self, pixels: torch.Tensor, class_words: torch.Tensor | None = None,
-                query: torch.Tensor | None = None):  # fmt: skip
+                query: torch.Tensor | None = None, shares: bool = False):  # fmt: skip
         """class_words: (n_classes, llm_width) the LLM's embedding of each pixel class name
         (needed when the tower has a class head); query: (B, llm_width) the instruction's
-        mean embedding (needed with the instruction gate)."""
+        mean embedding (needed with the instruction gate). `shares`: also return each token's
+        (B, n_tokens, n_classes) share of each pixel class, as the class head reads it (needs
+        one)."""
         h = self.patch_states(pixels)
         tokens = self.projector(self._pool(h))  # (B, n_tokens, llm_width)
+        probs = None
         if self.class_head is not None:
-            probs = self._class_shares(h)
+            probs = self._pool(self.class_head(h).float().softmax(-1))
             tokens = tokens + (probs @ class_words.float()).to(tokens.dtype)
         if self.cfg.instruction_gate:
             score = (self.gate_k(tokens) * self.gate_q(query)[:, None]).sum(-1)
             gate = torch.sigmoid(score / tokens.shape[-1] ** 0.5)
             tokens = tokens + gate[..., None] * self.gate_mark
-        return tokens
+        return (tokens, probs) if shares else tokens
