@@ -58,6 +58,9 @@ def main(argv=None) -> int:
     ap.add_argument("--turn-release", type=float, default=None, metavar="RAD",
                     help="open VLAS jaws that turned their object RAD rad (VLASConfig.turn_release;"
                          " the demonstrations turn 0.9; 0: never); default: the checkpoint's")  # fmt: skip
+    ap.add_argument("--stall-temperature", type=float, default=None, metavar="T",
+                    help="sample the VLAS chunks begun with the arm standing still at T "
+                         "(VLASConfig.stall_temperature; 0: greedy); default: the checkpoint's")  # fmt: skip
     ap.add_argument("--families", nargs="*", default=[*CALVIN_FAMILIES, *PERSONAL_FAMILIES])
     ap.add_argument(
         "--conditions",
@@ -95,7 +98,9 @@ def main(argv=None) -> int:
                                   vlas.set_held_not_grasped),
                                  ("--held-fine", switch(a.held_fine), vlas.set_held_fine),
                                  ("--grasp-retry", switch(a.grasp_retry), vlas.set_grasp_retry),
-                                 ("--turn-release", a.turn_release, vlas.set_turn_release)):  # fmt: skip
+                                 ("--turn-release", a.turn_release, vlas.set_turn_release),
+                                 ("--stall-temperature", a.stall_temperature,
+                                  vlas.set_stall_temperature)):  # fmt: skip
         try:
             if value is not None:
                 setting(value)
@@ -137,7 +142,7 @@ def main(argv=None) -> int:
         "servo_gate": a.servo_gate, "carry_height": vlas.cfg.carry_height,
         "held_peak": vlas.cfg.held_peak, "held_not_grasped": vlas.cfg.held_not_grasped,
         "held_fine": vlas.cfg.held_fine, "grasp_retry": vlas.cfg.grasp_retry,
-        "turn_release": vlas.cfg.turn_release,
+        "turn_release": vlas.cfg.turn_release, "stall_temperature": vlas.cfg.stall_temperature,
         "phrasings": a.phrasings, "voices": "held_out", "stop_patience": a.stop_patience,
         "needed_knowledge": a.needed_knowledge,
         "cap_factor": a.cap_factor,

@@ -79,6 +79,8 @@ def main(argv=None) -> int:
                     help="as eval_policy.py's (VLASConfig.held_fine)")  # fmt: skip
     ap.add_argument("--turn-release", type=float, default=None, metavar="RAD",
                     help="as eval_policy.py's (VLASConfig.turn_release)")  # fmt: skip
+    ap.add_argument("--stall-temperature", type=float, default=None, metavar="T",
+                    help="as eval_policy.py's (VLASConfig.stall_temperature)")  # fmt: skip
     ap.add_argument("--speech", action="store_true",
                     help="the instruction spoken (the evaluation's speech condition), not typed")  # fmt: skip
     ap.add_argument("--chunks", action="store_true",
@@ -101,6 +103,7 @@ def main(argv=None) -> int:
     for flag, value, setting in (
         ("--servo-gate", a.servo_gate, model.set_servo_gate_bias),
         ("--turn-release", a.turn_release, model.set_turn_release),
+        ("--stall-temperature", a.stall_temperature, model.set_stall_temperature),
         ("--held-not-grasped", a.held_not_grasped and a.held_not_grasped == "on",
          model.set_held_not_grasped),
         ("--held-fine", a.held_fine and a.held_fine == "on", model.set_held_fine),

@@ -111,6 +111,7 @@ class EpisodeResult:
     chunk_ms_mean: float
     failure: str = ""  # why the stage it ended on did not pass (sim_bridge.tasks.FAILURES)
     template_ids: list[str] = field(default_factory=list)  # each stage's (paraphrases.render)
+    stalled_chunks: int = 0  # chunks sampled, the arm standing still (stall_check.py)
 
 
 def make_spec(
@@ -239,7 +240,7 @@ def run_episode(
     shared by the stages (`on_chunk`: see run_stage)."""
     cell.reset(seed=spec.seed, task=spec.task)
     knowledge = spec.knowledge if cond.knowledge else ""
-    steps, ended_by, chunk_s = 0, "step_cap", []
+    steps, ended_by, chunk_s, stalled = 0, "step_cap", [], 0
     while not cell.monitor.done and steps < spec.max_steps:
         stage = cell.monitor.stage_index
         if cond.modality == "speech":
@@ -252,6 +253,7 @@ def run_episode(
                                               on_chunk)  # fmt: skip
         steps += n
         chunk_s += secs
+        stalled += policy.stalled_chunks
         if not passed:
             break
     if cell.monitor.done:
@@ -260,7 +262,7 @@ def run_episode(
         spec.family, cond.name, spec.seed, spec.voice.key, spec.instructions, cell.monitor.done,
         cell.monitor.stage_index, steps, ended_by, len(chunk_s),
         round(1000 * float(np.mean(chunk_s)) if chunk_s else 0.0, 1), cell.monitor.failure() or "",
-        spec.template_ids,
+        spec.template_ids, stalled,
     )  # fmt: skip
 
 

@@ -30,6 +30,7 @@ from vlas_policy.model.fine_place import PlaceHold
 from vlas_policy.model.modeling import DRAFT_TOKENS, VLASModel
 from vlas_policy.model.processor import VLASProcessor
 from vlas_policy.model.speech_encoder import SpeechEncoder
+from vlas_policy.stall_check import StallCheck
 from vlas_policy.turn_check import TurnCheck
 
 # Chunks in a row that must end in <stop> before a task counts as ended by the model: a lone
@@ -60,8 +61,10 @@ class VLASPolicy:
         prefix_cache: bool = True,
         speech_cache: bool = True,
         draft_tokens: int = DRAFT_TOKENS,
+        seed: int = 0,
     ):
         self.model, self.proc = model.eval(), processor
+        self.seed = seed  # of the draws of stalled chunks (VLASConfig.stall_temperature)
         self.speech_encoder = speech_encoder
         self.r = int(r or model.cfg.chunk_size)
         if not 1 <= self.r <= 64:
@@ -97,21 +100,25 @@ class VLASPolicy:
         self._destination = None
         self._hold = PlaceHold()  # the fine place's reading, per instruction
         self._last_step = None  # the last chunk's last row: the decoder's first guess
-        self._jaw_checks = self._new_jaw_checks()
+        self._jaw_checks, self._stall = self._new_checks()
+        self._draws = torch.Generator().manual_seed(self.seed)  # the same draws per instruction
+        self.stalled_chunks = 0  # chunks drawn since the instruction, the arm standing still
         self.stopped = False
 
-    def _new_jaw_checks(self) -> list[GraspCheck | TurnCheck]:
-        """A new instruction's checks that open the jaws: the grasp check
-        (VLASConfig.grasp_retry) and the turn check (VLASConfig.turn_release), those on."""
+    def _new_checks(self) -> tuple[list[GraspCheck | TurnCheck], StallCheck | None]:
+        """A new instruction's checks on the proprio, those on: the ones that open the jaws
+        (VLASConfig.grasp_retry: the grasp check, turn_release: the turn check) and the
+        stall check (stall_temperature)."""
         cfg = self.model.cfg
-        if not (cfg.grasp_retry or cfg.turn_release):
-            return []
+        on = [name for name in ("grasp_retry", "turn_release", "stall_temperature")
+              if getattr(cfg, name)]  # fmt: skip
+        if not on:
+            return [], None
         from vlas_description.robots import load_robot
 
         robot = load_robot(cfg.robot)
         if robot.gripper_joint not in cfg.proprio_joints:
-            on = "grasp_retry" if cfg.grasp_retry else "turn_release"
-            raise ValueError(f"{on} needs {robot.gripper_joint!r} in proprio_joints")
+            raise ValueError(f"{on[0]} needs {robot.gripper_joint!r} in proprio_joints")
         grip_at = cfg.proprio_joints.index(robot.gripper_joint)
         tcp_at = len(cfg.proprio_joints)  # the FK TCP after the joints: x, y, z, r, p, yaw
         checks: list[GraspCheck | TurnCheck] = []
@@ -121,7 +128,7 @@ class VLASPolicy:
         if cfg.turn_release:
             checks.append(TurnCheck(robot.jaws_open_above, cfg.turn_release, grip_at, tcp_at + 2,
                                     tcp_at + 5))  # fmt: skip
-        return checks
+        return checks, StallCheck(grip_at, tcp_at) if cfg.stall_temperature else None
 
     @property
     def has_instruction(self) -> bool:
@@ -179,6 +186,8 @@ class VLASPolicy:
             )
         pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)
         proprio = self.proc.proprio(obs.proprio)
+        stalled = self._stall is not None and self._stall(obs.proprio)
+        self.stalled_chunks += stalled
         tokens, stop = self.model.decode_chunk(
             self.proc.suffix(),
             pixels,
@@ -194,6 +203,7 @@ class VLASPolicy:
             draft_tokens=self.draft_tokens,
             destination=self._destination if self.prefix_cache else None,
             open_jaws=any([check(obs.proprio) for check in self._jaw_checks]),
+            sample=(self.model.cfg.stall_temperature, self._draws) if stalled else None,
         )
         self._last_step = tokens[-1]
         stop = stop and self.r == self.model.cfg.chunk_size

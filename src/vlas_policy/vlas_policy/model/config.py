@@ -216,6 +216,11 @@ class VLASConfig:
     # Needs the TCP in the proprio. An inference setting, chosen in closed loop
     # (src/vlas_policy/EXPERIMENTS.md, *Turn release*).
     turn_release: float = 0.0
+    # A chunk begun with the TCP standing still for stall_check.STILL_CHUNKS chunks in a row
+    # has its tokens sampled at this temperature, not greedy (stall_check.py). 0: off. Needs
+    # the TCP in the proprio. An inference setting, chosen in closed loop
+    # (src/vlas_policy/EXPERIMENTS.md, *Stall escape*).
+    stall_temperature: float = 0.0
     # With the held pointer: while the jaws hold an object lifted to pointer.LIFTED_Z, the held
     # rows' attention leaves out the token the pointer's grasp attention peaked on last before
     # they closed (fine_place.PlaceHold.off_grasped): what is carried is not where it goes.
@@ -289,6 +294,9 @@ class VLASConfig:
         _check(self.turn_release >= 0 and (not self.turn_release or self.proprio_tcp),
                "turn_release", self.turn_release, "must be >= 0 and needs the TCP in the proprio "
                "(proprio_tcp)")  # fmt: skip
+        _check(self.stall_temperature >= 0 and (not self.stall_temperature or self.proprio_tcp),
+               "stall_temperature", self.stall_temperature, "must be >= 0 and needs the TCP in "
+               "the proprio (proprio_tcp)")  # fmt: skip
         _check(not self.grasp_retry or self.proprio_tcp, "grasp_retry", self.grasp_retry,
                "needs the TCP in the proprio (proprio_tcp)")  # fmt: skip
         _check(not self.destination_regions or self.held_pointer, "destination_regions",

@@ -427,6 +427,13 @@ class VLASModel(nn.Module):
         instruction checks its turns so (VLASPolicy.reset)."""
         return self._set_setting("turn_release", float(limit))
 
+    def set_stall_temperature(self, temperature: float) -> float:
+        """Sample the chunks begun with the arm standing still at `temperature`
+        (VLASConfig.stall_temperature; 0: never); returns the one it had. ValueError without
+        the TCP in the proprio. A policy's next instruction watches for stalls so
+        (VLASPolicy.reset)."""
+        return self._set_setting("stall_temperature", float(temperature))
+
     def _padded(self, seqs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """(n_i, width) sequences -> right-padded (B, n, width) and their attention mask."""
         lengths = torch.tensor([len(s) for s in seqs], device=self.device)
@@ -625,6 +632,7 @@ class VLASModel(nn.Module):
         draft_tokens: int = DRAFT_TOKENS,
         destination: DestinationReading | None = None,
         open_jaws: bool = False,
+        sample: tuple[float, torch.Generator] | None = None,
     ) -> tuple[np.ndarray, bool]:
         """Greedy decode of steps*7 action tokens (constrained to the action range), then the
         status token (constrained to {continue, stop}). With `cache`, the prefix KV (its first
@@ -635,7 +643,9 @@ class VLASModel(nn.Module):
         `prefix_state` (prefill's) with the cache; `place_hold` (fine_place.PlaceHold) holds a
         fine place's reading across the chunks of one instruction; `destination` (prefill's,
         read from the prefix when not given) sets a held object's release point to the region
-        it names. `open_jaws`: every gripper token is the best open one (grasp_check.py)."""
+        it names. `open_jaws`: every gripper token is the best open one (grasp_check.py).
+        `sample`, (temperature, generator): the action tokens are drawn, not greedy
+        (stall_check.py)."""
         if self.cfg.vision.instruction_gate and prefix is None:
             raise ValueError("the instruction gate needs the prefix parts")
         if self.pointer is not None and prefix_state is None:
@@ -660,11 +670,11 @@ class VLASModel(nn.Module):
         stepper = LlamaStepper(self.llm.model, cache, prefix_len, len(emb) + n_tokens)
         left = reading.servo[0].clone() if self._servo_on(reading) else None
         tokens, done = self._greedy(stepper, emb, cond, n_tokens, left, status_ids, draft,
-                                    draft_tokens, open_jaws)  # fmt: skip
+                                    draft_tokens, open_jaws, sample)  # fmt: skip
         return np.asarray(tokens, dtype=np.int64).reshape(steps, self.cfg.action_dim), done
 
     def _greedy(self, stepper: LlamaStepper, emb, cond, n_tokens: int, left, status_ids, draft,
-                draft_tokens: int, open_jaws: bool = False):  # fmt: skip
+                draft_tokens: int, open_jaws: bool = False, sample=None):  # fmt: skip
         """Greedy action tokens after the suffix `emb`, then the status, with drafts verified
         in one forward (speculative decoding: the greedy tokens up to float rounding, since a
         forward of several positions sums in another order): the guess for each token is the
@@ -672,7 +682,9 @@ class VLASModel(nn.Module):
         step), which a smooth motion repeats. Each forward feeds the last token and up to
         `draft_tokens` guesses; the guesses up to the first wrong one stand, and the model's
         own pick replaces that one. `left`: the servo prior's offsets (modified); `open_jaws`:
-        the gripper's tokens are the best open ones."""
+        the gripper's tokens are the best open ones; `sample` (temperature, generator): each
+        action token is drawn from its softmax at that temperature (the verification holds
+        as it is: a guess stands where the draw equals it)."""
         dim, lo, table = self.cfg.action_dim, self.action_lo, self.llm.get_input_embeddings()
         go, stop = status_ids
 
@@ -686,7 +698,11 @@ class VLASModel(nn.Module):
                                                      self.action_values)[0]  # fmt: skip
             if open_jaws and axis == GRIP_AXIS:
                 act = act.masked_fill(self.action_values <= 0, -torch.inf)
-            tok = int(act.argmax()) + lo
+            if sample is None:
+                tok = int(act.argmax()) + lo
+            else:
+                probs = torch.softmax(act / sample[0], -1)
+                tok = int(torch.multinomial(probs, 1, generator=sample[1])) + lo
             if servo:  # the offset this step leaves for the next ones on the axis
                 left[axis] -= self.action_values[tok - lo]
             return tok

@@ -59,7 +59,8 @@ gate there (train/servo_gate.py; --carry-height Z with it: the held pointer's ca
 --held-peak: its place read near the attention's peak; --held-not-grasped: its attention off
 the grasped object; --held-fine: an object to stack on read to the pixel; --grasp-retry:
 jaws that missed their grasp opened; --turn-release RAD: jaws that turned their object RAD
-rad opened, 0.9 the demonstrations' turn).
+rad opened, 0.9 the demonstrations' turn; --stall-temperature T: a chunk begun with the arm
+standing still drawn at T).
 """
 
 from __future__ import annotations
@@ -135,6 +136,7 @@ class RecipeConfig:
     held_fine: bool = False  # at export with the gate bias: a block to stack on to the pixel
     grasp_retry: bool = False  # at export with the gate bias: missed grasps' jaws opened
     turn_release: float = 0.0  # rad, at export with the gate bias: turned objects' jaws opened
+    stall_temperature: float = 0.0  # at export with the gate bias: stalled chunks drawn at it
 
     def __post_init__(self):
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
@@ -177,7 +179,7 @@ class RecipeConfig:
         for name in ("held_peak", "held_not_grasped", "held_fine"):
             if getattr(self, name) and not (self.held_steps and self.servo_gate_bias):
                 raise ValueError(f"{name} needs held_steps and servo_gate_bias (set with it)")
-        for name in ("grasp_retry", "turn_release"):
+        for name in ("grasp_retry", "turn_release", "stall_temperature"):
             if getattr(self, name) and not self.servo_gate_bias:
                 raise ValueError(f"{name} needs servo_gate_bias (set with it)")
 

@@ -2,7 +2,8 @@
 closed-loop success on validation episodes, not by a loss.
 
     python -m vlas_policy.train.servo_gate --checkpoint DIR --bias 1.0 [--carry-height 0.16] \\
-        [--held-peak] [--held-not-grasped] [--held-fine] [--grasp-retry] [--turn-release 0.9]
+        [--held-peak] [--held-not-grasped] [--held-fine] [--grasp-retry] [--turn-release 0.9] \\
+        [--stall-temperature 3]
 
 The gate (model/pointer.py, TargetPlace) scales how strongly the offset to the read place
 pulls the x, y, z action tokens: softplus(w . h + bias). Trained with the rest, its bias
@@ -17,8 +18,10 @@ lifted, they leave the grasp's tokens out of their attention (VLASConfig.held_no
 `--held-fine` that they read an object to stack on to the pixel (VLASConfig.held_fine),
 `--grasp-retry` that jaws that missed their grasp are opened (VLASConfig.grasp_retry;
 eval_policy.py's `--grasp-retry on`), and `--turn-release RAD` that jaws that turned their
-object RAD rad are opened (VLASConfig.turn_release; the demonstrations turn 0.9). The
-checkpoint is rewritten in place, its earlier bias kept in `servo_gate.json` beside it.
+object RAD rad are opened (VLASConfig.turn_release; the demonstrations turn 0.9), and
+`--stall-temperature T` that a chunk begun with the arm standing still is drawn at T
+(VLASConfig.stall_temperature; stall_check.py). The checkpoint is rewritten in place, its
+earlier bias kept in `servo_gate.json` beside it.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
 RECORD = "servo_gate.json"
 # The inference settings set with the bias (VLASConfig fields, each with its VLASModel setter).
 SETTINGS = ("carry_height", "held_peak", "held_not_grasped", "held_fine", "grasp_retry",
-            "turn_release")  # fmt: skip
+            "turn_release", "stall_temperature")  # fmt: skip
 
 
 def set_servo_gate(checkpoint: str | Path, bias: float, **settings):
@@ -73,6 +76,8 @@ def main(argv=None) -> int:
                     help="open jaws that missed their grasp (TCP in the proprio)")  # fmt: skip
     ap.add_argument("--turn-release", type=float, default=None, metavar="RAD",
                     help="rad: open jaws that turned their object this far (0: never)")  # fmt: skip
+    ap.add_argument("--stall-temperature", type=float, default=None, metavar="T",
+                    help="draw the chunks begun with the arm standing still at T (0: greedy)")  # fmt: skip
     a = ap.parse_args(argv)
     settings = {name: getattr(a, name) for name in SETTINGS}
     before = set_servo_gate(a.checkpoint, a.bias, **settings)
