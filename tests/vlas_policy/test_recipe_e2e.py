@@ -25,7 +25,8 @@ TINY = ["--text-steps", "2", "--asr-steps", "2", "--robot-steps", "2", "--goal-s
         "--fine-dagger-episodes", "1", "--fine-dagger-steps", "2", "--held-episodes", "1",
         "--held-steps", "2", "--held-max-steps", "10", "--destination-steps", "2",
         "--unseen-steps", "2", "--servo-gate-bias", "1", "--carry-height", "0.16", "--held-peak",
-        "--grasp-retry", "--turn-release", "0.9", "--ckpt-every", "1"]  # fmt: skip
+        "--grasp-retry", "--turn-release", "0.9", "--stall-temperature", "3",
+        "--ckpt-every", "1"]  # fmt: skip
 
 
 def recipe(cmd: list[str], timeout: float) -> subprocess.CompletedProcess:
@@ -59,8 +60,10 @@ def test_the_recipe_trains_and_exports_both_branches_then_resumes_to_nothing(tmp
         gate = json.loads((ckpt / "servo_gate.json").read_text())
         assert gate["bias"] == 1.0 and gate["carry_height"] == 0.16 and gate["held_peak"]
         assert gate["grasp_retry"] and gate["turn_release"] == 0.9
+        assert gate["stall_temperature"] == 3.0
         config = json.loads((ckpt / "config.json").read_text())
         assert config["held_peak"] and config["grasp_retry"] and config["turn_release"] == 0.9
+        assert config["stall_temperature"] == 3.0
         for doc in ("destination.json", "unseen_words.json", "fine_place_config.json"):
             assert (ckpt / doc).exists(), (ckpt, doc)
         assert (ckpt / "recipe.json").read_text() == (out / "recipe.json").read_text()

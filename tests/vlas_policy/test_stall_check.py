@@ -4,6 +4,9 @@ policy's chunk is drawn, not greedy, and the same draws repeat for the same inst
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from vlas_policy.model.checkpoint import tiny_checkpoint
@@ -11,6 +14,7 @@ from vlas_policy.policy import Observation, VLASPolicy
 from vlas_policy.stall_check import STILL_CHUNKS, STILL_JAWS_M, STILL_M, STILL_RAD, StallCheck
 
 OPENING = 0.08  # m
+CHECKPOINTS = Path(__file__).resolve().parents[2] / "src" / "vlas_policy" / "checkpoints"
 
 
 def run(tcps, yaws=None, openings=None) -> list[bool]:
@@ -83,3 +87,9 @@ def test_the_stall_escape_needs_the_tcp_in_the_proprio():
         VLASConfig(proprio_joints=joints, proprio_tcp=False, stall_temperature=1.0)
     with pytest.raises(ValueError, match="stall_temperature"):
         VLASConfig(proprio_joints=joints, stall_temperature=-1.0)
+
+
+@pytest.mark.parametrize("name", ["default", "vla"])
+def test_the_shipped_checkpoints_draw_their_stalled_chunks(name):
+    config = json.loads((CHECKPOINTS / name / "config.json").read_text())
+    assert config["stall_temperature"] > 0
