@@ -216,9 +216,9 @@ class VLASConfig:
     # Needs the TCP in the proprio. An inference setting, chosen in closed loop
     # (src/vlas_policy/EXPERIMENTS.md, *Turn release*).
     turn_release: float = 0.0
-    # A chunk begun with the TCP standing still for stall_check.STILL_CHUNKS chunks in a row
-    # has its tokens sampled at this temperature, not greedy (stall_check.py). 0: off. Needs
-    # the TCP in the proprio. An inference setting, chosen in closed loop
+    # A chunk begun with the arm standing still (the TCP, its yaw and the jaws) for
+    # stall_check.STILL_CHUNKS chunks in a row has its action tokens drawn at this
+    # temperature, not greedy (stall_check.py). 0: off. Needs the TCP in the proprio. An inference setting, chosen in closed loop
     # (src/vlas_policy/EXPERIMENTS.md, *Stall escape*).
     stall_temperature: float = 0.0
     # With the held pointer: while the jaws hold an object lifted to pointer.LIFTED_Z, the held
