@@ -13,6 +13,10 @@ switched off to measure what they save (bench/bench_policy_latency.py).
 The learned stop: after the r*7 action tokens the model emits a status token, <stop> on the
 chunk where its demonstrations ended; `Chunk.stop` reports it (read only when r equals the
 trained chunk size, since other positions were never trained).
+
+Decoding is greedy, but for the checks on the proprio that the config switches on: the
+jaws opened after a missed grasp (grasp_check.py) or a full turn (turn_check.py), and a
+chunk begun with the arm standing still drawn from the softmax (stall_check.py).
 """
 
 from __future__ import annotations
