@@ -84,6 +84,7 @@ def main(argv=None) -> int:
     from vlas_policy.asr import WhisperAsr
     from vlas_policy.data.record import quiet_native_output
     from vlas_policy.policy import STOP_PATIENCE, VLASPolicy
+    from vlas_policy.train.servo_gate import SETTINGS, apply_flags
 
     from vlas_policy import evaluation as ev
 
@@ -91,21 +92,7 @@ def main(argv=None) -> int:
     a.stop_patience = a.stop_patience or STOP_PATIENCE
     policies = {"vlas": VLASPolicy.from_checkpoint(a.vlas, r=a.chunk_size)}
     vlas = policies["vlas"].model
-    for flag, value, setting in (("--servo-gate", a.servo_gate, vlas.set_servo_gate_bias),
-                                 ("--carry-height", a.carry_height, vlas.set_carry_height),
-                                 ("--held-peak", switch(a.held_peak), vlas.set_held_peak),
-                                 ("--held-not-grasped", switch(a.held_not_grasped),
-                                  vlas.set_held_not_grasped),
-                                 ("--held-fine", switch(a.held_fine), vlas.set_held_fine),
-                                 ("--grasp-retry", switch(a.grasp_retry), vlas.set_grasp_retry),
-                                 ("--turn-release", a.turn_release, vlas.set_turn_release),
-                                 ("--stall-temperature", a.stall_temperature,
-                                  vlas.set_stall_temperature)):  # fmt: skip
-        try:
-            if value is not None:
-                setting(value)
-        except ValueError as exc:
-            ap.error(f"{flag}: {exc}")
+    apply_flags(vlas, a, ap.error)
     if a.vla:
         policies["vla"] = VLASPolicy.from_checkpoint(a.vla, r=a.chunk_size)
     cfg = vlas.cfg
@@ -139,10 +126,7 @@ def main(argv=None) -> int:
     report = {
         "vlas": a.vlas, "vla": a.vla, "episodes_per_family": a.episodes,
         "first_episode": a.first_episode, "chunk_size": policies["vlas"].r,
-        "servo_gate": a.servo_gate, "carry_height": vlas.cfg.carry_height,
-        "held_peak": vlas.cfg.held_peak, "held_not_grasped": vlas.cfg.held_not_grasped,
-        "held_fine": vlas.cfg.held_fine, "grasp_retry": vlas.cfg.grasp_retry,
-        "turn_release": vlas.cfg.turn_release, "stall_temperature": vlas.cfg.stall_temperature,
+        "servo_gate": a.servo_gate, **{name: getattr(vlas.cfg, name) for name in SETTINGS},
         "phrasings": a.phrasings, "voices": "held_out", "stop_patience": a.stop_patience,
         "needed_knowledge": a.needed_knowledge,
         "cap_factor": a.cap_factor,
@@ -161,11 +145,6 @@ def main(argv=None) -> int:
         print(ev.paired_text(report["text_speech"]))
     print(f"skipped (expert failed): {skipped}; wall {report['wall_s']} s; -> {a.out}")
     return 0
-
-
-def switch(value: str | None) -> bool | None:
-    """An on|off flag as the setting (None: the checkpoint's own)."""
-    return None if value is None else value == "on"
 
 
 if __name__ == "__main__":

@@ -96,23 +96,11 @@ def main(argv=None) -> int:
     from vlas_policy.evaluation import BASIC_CONDITIONS, make_spec, run_episode
     from vlas_policy.policy import VLASPolicy
     from vlas_policy.train.pointer_labels import pointer_target
+    from vlas_policy.train.servo_gate import apply_flags
 
     torch.set_num_threads(a.threads)
     policy = VLASPolicy.from_checkpoint(a.vlas)
-    model = policy.model
-    for flag, value, setting in (
-        ("--servo-gate", a.servo_gate, model.set_servo_gate_bias),
-        ("--turn-release", a.turn_release, model.set_turn_release),
-        ("--stall-temperature", a.stall_temperature, model.set_stall_temperature),
-        ("--held-not-grasped", a.held_not_grasped and a.held_not_grasped == "on",
-         model.set_held_not_grasped),
-        ("--held-fine", a.held_fine and a.held_fine == "on", model.set_held_fine),
-    ):  # fmt: skip
-        try:
-            if value is not None:
-                setting(value)
-        except ValueError as exc:
-            ap.error(f"{flag}: {exc}")
+    apply_flags(policy.model, a, ap.error)
     cell = SimCell("ur5", camera_size=(64, 64))
     modality = "speech" if a.speech else "text"
     cond = next(c for c in BASIC_CONDITIONS if c.modality == modality)

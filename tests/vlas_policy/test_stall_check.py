@@ -19,7 +19,7 @@ CHECKPOINTS = Path(__file__).resolve().parents[2] / "src" / "vlas_policy" / "che
 
 def run(tcps, yaws=None, openings=None) -> list[bool]:
     """Each reading: the jaws' opening, then the TCP's x, y, z, roll, pitch, yaw."""
-    check = StallCheck(grip_at=0, tcp_at=1)
+    check = StallCheck(grip_at=0, tcp_at=1, yaw_at=6)
     yaws = yaws or [0.0] * len(tcps)
     openings = openings or [OPENING] * len(tcps)
     return [check(np.array([o, *tcp, 0.0, 0.0, y])) for tcp, y, o in zip(tcps, yaws, openings,

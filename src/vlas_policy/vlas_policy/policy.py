@@ -30,6 +30,7 @@ import torch
 
 from vlas_policy.grasp_check import GraspCheck
 from vlas_policy.model.checkpoint import load_checkpoint
+from vlas_policy.model.config import PROPRIO_CHECKS
 from vlas_policy.model.fine_place import PlaceHold
 from vlas_policy.model.modeling import DRAFT_TOKENS, VLASModel
 from vlas_policy.model.processor import VLASProcessor
@@ -110,12 +111,11 @@ class VLASPolicy:
         self.stopped = False
 
     def _new_checks(self) -> tuple[list[GraspCheck | TurnCheck], StallCheck | None]:
-        """A new instruction's checks on the proprio, those on: the ones that open the jaws
-        (VLASConfig.grasp_retry: the grasp check, turn_release: the turn check) and the
-        stall check (stall_temperature)."""
+        """A new instruction's checks on the proprio (config.PROPRIO_CHECKS), those on: the
+        ones that open the jaws (grasp_retry: the grasp check, turn_release: the turn check)
+        and the stall check (stall_temperature)."""
         cfg = self.model.cfg
-        on = [name for name in ("grasp_retry", "turn_release", "stall_temperature")
-              if getattr(cfg, name)]  # fmt: skip
+        on = [name for name in PROPRIO_CHECKS if getattr(cfg, name)]
         if not on:
             return [], None
         from vlas_description.robots import load_robot
@@ -125,14 +125,14 @@ class VLASPolicy:
             raise ValueError(f"{on[0]} needs {robot.gripper_joint!r} in proprio_joints")
         grip_at = cfg.proprio_joints.index(robot.gripper_joint)
         tcp_at = len(cfg.proprio_joints)  # the FK TCP after the joints: x, y, z, r, p, yaw
+        z_at, yaw_at = tcp_at + 2, tcp_at + 5
         checks: list[GraspCheck | TurnCheck] = []
         if cfg.grasp_retry:
-            checks.append(GraspCheck(robot.jaws_open_above, robot.jaws_empty_below, grip_at,
-                                     tcp_at + 2))  # fmt: skip
+            checks.append(GraspCheck(robot.jaws_open_above, robot.jaws_empty_below, grip_at, z_at))
         if cfg.turn_release:
-            checks.append(TurnCheck(robot.jaws_open_above, cfg.turn_release, grip_at, tcp_at + 2,
-                                    tcp_at + 5))  # fmt: skip
-        return checks, StallCheck(grip_at, tcp_at) if cfg.stall_temperature else None
+            checks.append(TurnCheck(robot.jaws_open_above, cfg.turn_release, grip_at, z_at, yaw_at))
+        stall = StallCheck(grip_at, tcp_at, yaw_at) if cfg.stall_temperature else None
+        return checks, stall
 
     @property
     def has_instruction(self) -> bool:

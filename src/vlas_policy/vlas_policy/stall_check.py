@@ -28,17 +28,16 @@ STILL_CHUNKS = 2  # chunks in a row it must stand still before a chunk is sample
 
 class StallCheck:
     """Per chunk, from the raw proprio (the gripper opening, m, at `grip_at`; the FK TCP's
-    x, y, z, m, from `tcp_at`, its yaw, rad, at `tcp_at` + 5): have the TCP, its yaw and the
-    jaws stayed where they were (STILL_M, STILL_RAD, STILL_JAWS_M) over the last `chunks`
-    chunks?"""
+    x, y, z, m, from `tcp_at`; its yaw, rad, at `yaw_at`): have the TCP, its yaw and the jaws
+    stayed where they were (STILL_M, STILL_RAD, STILL_JAWS_M) over the last `chunks` chunks?"""
 
-    def __init__(self, grip_at: int, tcp_at: int, chunks: int = STILL_CHUNKS):
-        self.grip_at, self.tcp_at = grip_at, tcp_at
+    def __init__(self, grip_at: int, tcp_at: int, yaw_at: int, chunks: int = STILL_CHUNKS):
+        self.grip_at, self.tcp_at, self.yaw_at = grip_at, tcp_at, yaw_at
         self.seen: deque[tuple[np.ndarray, float, float]] = deque(maxlen=chunks)
 
     def __call__(self, proprio) -> bool:
         tcp = np.asarray(proprio[self.tcp_at : self.tcp_at + 3], dtype=np.float64)
-        yaw, opening = float(proprio[self.tcp_at + 5]), float(proprio[self.grip_at])
+        yaw, opening = float(proprio[self.yaw_at]), float(proprio[self.grip_at])
         still = len(self.seen) == self.seen.maxlen and all(
             np.linalg.norm(tcp - at) < STILL_M and abs(wrap_angle(yaw - turned)) < STILL_RAD
             and abs(opening - jaws) < STILL_JAWS_M

@@ -20,6 +20,11 @@ def _check(cond: bool, name: str, value, why: str) -> None:
         raise ValueError(f"{name}={value!r}: {why}")
 
 
+# The inference settings that read the raw proprio's gripper and FK TCP each chunk
+# (VLASPolicy's checks: grasp_check.py, turn_check.py, stall_check.py); each is off at 0.
+PROPRIO_CHECKS = ("grasp_retry", "turn_release", "stall_temperature")
+
+
 @dataclass
 class SpeechConfig:
     """Frozen Whisper encoder + time reshape (reduction) + trainable 2-layer GELU MLP.
@@ -218,8 +223,8 @@ class VLASConfig:
     turn_release: float = 0.0
     # A chunk begun with the arm standing still (the TCP, its yaw and the jaws) for
     # stall_check.STILL_CHUNKS chunks in a row has its action tokens drawn at this
-    # temperature, not greedy (stall_check.py). 0: off. Needs the TCP in the proprio. An inference setting, chosen in closed loop
-    # (src/vlas_policy/EXPERIMENTS.md, *Stall escape*).
+    # temperature, not greedy (stall_check.py). 0: off. Needs the TCP in the proprio. An
+    # inference setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md, *Stall escape*).
     stall_temperature: float = 0.0
     # With the held pointer: while the jaws hold an object lifted to pointer.LIFTED_Z, the held
     # rows' attention leaves out the token the pointer's grasp attention peaked on last before
@@ -291,14 +296,10 @@ class VLASConfig:
         classes = self.vision.pixel_classes or ()
         _check(not self.held_fine or (self.held_pointer and "tray" in classes), "held_fine",
                self.held_fine, "needs the held pointer (held_pointer) and the pixel classes")  # fmt: skip
-        _check(self.turn_release >= 0 and (not self.turn_release or self.proprio_tcp),
-               "turn_release", self.turn_release, "must be >= 0 and needs the TCP in the proprio "
-               "(proprio_tcp)")  # fmt: skip
-        _check(self.stall_temperature >= 0 and (not self.stall_temperature or self.proprio_tcp),
-               "stall_temperature", self.stall_temperature, "must be >= 0 and needs the TCP in "
-               "the proprio (proprio_tcp)")  # fmt: skip
-        _check(not self.grasp_retry or self.proprio_tcp, "grasp_retry", self.grasp_retry,
-               "needs the TCP in the proprio (proprio_tcp)")  # fmt: skip
+        for name in PROPRIO_CHECKS:
+            value = getattr(self, name)
+            _check(value >= 0 and (not value or self.proprio_tcp), name, value,
+                   "must be >= 0 and needs the TCP in the proprio (proprio_tcp)")  # fmt: skip
         _check(not self.destination_regions or self.held_pointer, "destination_regions",
                self.destination_regions, "needs the held pointer (held_pointer)")  # fmt: skip
         known = [*self.proprio_joints, "tcp"]

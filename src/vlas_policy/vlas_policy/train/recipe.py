@@ -75,6 +75,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from vlas_policy.model.checkpoint import DOCUMENTS, FILES, copy_documents
+from vlas_policy.model.config import PROPRIO_CHECKS
 from vlas_policy.train.loop import swap_dir
 from vlas_policy.train.servo_gate import RECORD, SETTINGS, set_servo_gate
 
@@ -179,7 +180,7 @@ class RecipeConfig:
         for name in ("held_peak", "held_not_grasped", "held_fine"):
             if getattr(self, name) and not (self.held_steps and self.servo_gate_bias):
                 raise ValueError(f"{name} needs held_steps and servo_gate_bias (set with it)")
-        for name in ("grasp_retry", "turn_release", "stall_temperature"):
+        for name in PROPRIO_CHECKS:
             if getattr(self, name) and not self.servo_gate_bias:
                 raise ValueError(f"{name} needs servo_gate_bias (set with it)")
 

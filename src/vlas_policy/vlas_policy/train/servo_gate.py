@@ -39,18 +39,48 @@ SETTINGS = ("carry_height", "held_peak", "held_not_grasped", "held_fine", "grasp
             "turn_release", "stall_temperature")  # fmt: skip
 
 
+def settings_given(args) -> dict:
+    """The SETTINGS an argparse namespace gives (those it has and not None), an on|off flag
+    (bench/eval_policy.py's) as its bool."""
+    given = {name: getattr(args, name, None) for name in SETTINGS}
+    return {name: value == "on" if isinstance(value, str) else value
+            for name, value in given.items() if value is not None}  # fmt: skip
+
+
+def apply_settings(model, **settings) -> None:
+    """Set each of SETTINGS given (not None) on `model` (a VLASModel) with its setter; the
+    setter's ValueError where the config refuses one."""
+    if unknown := set(settings) - set(SETTINGS):
+        raise ValueError(f"unknown settings {sorted(unknown)}: known are {SETTINGS}")
+    for name, value in settings.items():
+        if value is not None:
+            getattr(model, f"set_{name}")(value)
+
+
+def apply_flags(model, args, error) -> None:
+    """Set on `model` the gate bias `args.servo_gate` (when given) and each of SETTINGS that
+    `args` gives (settings_given), one by one: `error` (ArgumentParser.error) gets the
+    message naming the flag whose value the checkpoint refuses."""
+    given = {"servo_gate": args.servo_gate, **settings_given(args)}
+    for name, value in given.items():
+        try:
+            if name == "servo_gate":
+                if value is not None:
+                    model.set_servo_gate_bias(value)
+            else:
+                apply_settings(model, **{name: value})
+        except ValueError as exc:
+            error(f"--{name.replace('_', '-')}: {exc}")
+
+
 def set_servo_gate(checkpoint: str | Path, bias: float, **settings):
     """Rewrite `checkpoint` with the gate bias set to `bias` and each of SETTINGS given (not
     None) set; returns the bias it had."""
     if not math.isfinite(bias):
         raise ValueError(f"bias={bias}: must be finite")
-    if unknown := set(settings) - set(SETTINGS):
-        raise ValueError(f"unknown settings {sorted(unknown)}: known are {SETTINGS}")
     model, proc = load_checkpoint(checkpoint)
     before = model.set_servo_gate_bias(bias)
-    for name, value in settings.items():
-        if value is not None:
-            getattr(model, f"set_{name}")(value)
+    apply_settings(model, **settings)
     save_checkpoint(checkpoint, model, proc)
     record = Path(checkpoint) / RECORD
     trained = json.loads(record.read_text())["trained_bias"] if record.exists() else before
@@ -79,9 +109,9 @@ def main(argv=None) -> int:
     ap.add_argument("--stall-temperature", type=float, default=None, metavar="T",
                     help="draw the chunks begun with the arm standing still at T (0: greedy)")  # fmt: skip
     a = ap.parse_args(argv)
-    settings = {name: getattr(a, name) for name in SETTINGS}
+    settings = settings_given(a)
     before = set_servo_gate(a.checkpoint, a.bias, **settings)
-    given = "".join(f", {name} {value}" for name, value in settings.items() if value is not None)
+    given = "".join(f", {name} {value}" for name, value in settings.items())
     print(f"{a.checkpoint}: servo gate bias {before:.4f} -> {a.bias:.4f}{given}")
     return 0
 
