@@ -61,6 +61,12 @@ def main(argv=None) -> int:
     ap.add_argument("--stall-temperature", type=float, default=None, metavar="T",
                     help="sample the VLAS chunks begun with the arm standing still at T "
                          "(VLASConfig.stall_temperature; 0: greedy); default: the checkpoint's")  # fmt: skip
+    ap.add_argument("--release-below", type=float, default=None, metavar="Z",
+                    help="keep VLAS jaws that hold an object at or above Z m shut "
+                         "(VLASConfig.release_below; 0: never); default: the checkpoint's")  # fmt: skip
+    ap.add_argument("--held-gate", type=float, default=None, metavar="B",
+                    help="add B to the VLAS servo gate's bias where the jaws hold an object "
+                         "(VLASConfig.held_gate; 0: none); default: the checkpoint's")  # fmt: skip
     ap.add_argument("--families", nargs="*", default=[*CALVIN_FAMILIES, *PERSONAL_FAMILIES])
     ap.add_argument(
         "--conditions",

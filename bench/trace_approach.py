@@ -81,6 +81,10 @@ def main(argv=None) -> int:
                     help="as eval_policy.py's (VLASConfig.turn_release)")  # fmt: skip
     ap.add_argument("--stall-temperature", type=float, default=None, metavar="T",
                     help="as eval_policy.py's (VLASConfig.stall_temperature)")  # fmt: skip
+    ap.add_argument("--release-below", type=float, default=None, metavar="Z",
+                    help="as eval_policy.py's (VLASConfig.release_below)")  # fmt: skip
+    ap.add_argument("--held-gate", type=float, default=None, metavar="B",
+                    help="as eval_policy.py's (VLASConfig.held_gate)")  # fmt: skip
     ap.add_argument("--speech", action="store_true",
                     help="the instruction spoken (the evaluation's speech condition), not typed")  # fmt: skip
     ap.add_argument("--chunks", action="store_true",

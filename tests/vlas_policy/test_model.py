@@ -728,6 +728,41 @@ def test_a_held_object_is_servoed_up_before_it_goes_across(tok, tmp_path):
     assert model.cfg.carry_height == 0.03  # a refused height leaves the one it had
 
 
+def test_the_held_gate_opens_the_servo_only_where_an_object_is_carried(tok, tmp_path):
+    from vlas_policy.action_tokens import decode
+    from vlas_policy.model.pointer import LIFTED_Z
+
+    torch.manual_seed(7)
+    model, proc = tiny_model(tok, seed=7, pointer_weight=1.0, place_weight=1.0, place_servo=True,
+                             fine_place=True, held_pointer=True)  # fmt: skip
+    rng = np.random.default_rng(7)
+    pix, prop = proc.pixels(*views(rng)), proc.proprio(np.zeros(13))
+    prefix = proc.prefix("put the red block on the tray")
+
+    def chunk(jaws: float, z: float) -> np.ndarray:
+        """The chunk's x steps, the jaws (proprio 0 here: 1 open, -1 closed on something) and
+        the TCP at (0, 0, z), the place 0.1 m ahead at the same height."""
+        prop[0], prop[7:10] = jaws, torch.tensor([0.0, 0.0, z])
+        with torch.no_grad():  # the gate shut: the LLM's own tokens
+            model.pointer.place.calib.weight.zero_()
+            model.pointer.place.calib.bias.copy_(torch.tensor([0.1, 0.0, z]))
+            model.pointer.place.gate.bias.fill_(-5000.0)
+        tokens, _ = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids, prefix=prefix)
+        return decode(tokens, model.cfg.vocab_size)[:, 0]
+
+    up, low = LIFTED_Z + 0.05, LIFTED_Z / 2
+    free = {(jaws, z): chunk(jaws, z) for jaws in (1.0, -1.0) for z in (up, low)}
+    assert not any(np.allclose(x, 1, atol=0.02) for x in free.values())  # the LLM's own steps
+    assert model.set_held_gate(10000.0) == 0.0
+    np.testing.assert_allclose(chunk(-1.0, up), 1, atol=0.02)  # carried: full steps at the place
+    for jaws, z in ((1.0, up), (1.0, low), (-1.0, low)):  # open, or held low (a turn): as it was
+        np.testing.assert_array_equal(chunk(jaws, z), free[jaws, z])
+    save_checkpoint(tmp_path / "ck", model, proc)
+    assert load_checkpoint(tmp_path / "ck")[0].cfg.held_gate == 10000.0
+    with pytest.raises(ValueError, match="held_gate"):
+        tiny_cfg(pointer_weight=1.0, place_weight=1.0, place_servo=True, held_gate=1.0)
+
+
 def test_set_servo_gate_rewrites_the_checkpoint_and_keeps_the_trained_bias(tok, tmp_path):
     from vlas_policy.model.pointer import SERVO_GATE_INIT
     from vlas_policy.train.servo_gate import RECORD, set_servo_gate

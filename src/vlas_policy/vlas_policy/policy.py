@@ -15,8 +15,9 @@ chunk where its demonstrations ended; `Chunk.stop` reports it (read only when r 
 trained chunk size, since other positions were never trained).
 
 Decoding is greedy, but for the checks on the proprio that the config switches on: the
-jaws opened after a missed grasp (grasp_check.py) or a full turn (turn_check.py), and a
-chunk begun with the arm standing still drawn from the softmax (stall_check.py).
+jaws opened after a missed grasp (grasp_check.py) or a full turn (turn_check.py), kept shut
+on an object held high (release_check.py), and a chunk begun with the arm standing still
+drawn from the softmax (stall_check.py).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from vlas_policy.model.fine_place import PlaceHold
 from vlas_policy.model.modeling import DRAFT_TOKENS, VLASModel
 from vlas_policy.model.processor import VLASProcessor
 from vlas_policy.model.speech_encoder import SpeechEncoder
+from vlas_policy.release_check import ReleaseCheck
 from vlas_policy.stall_check import StallCheck
 from vlas_policy.turn_check import TurnCheck
 
@@ -105,19 +107,22 @@ class VLASPolicy:
         self._destination = None
         self._hold = PlaceHold()  # the fine place's reading, per instruction
         self._last_step = None  # the last chunk's last row: the decoder's first guess
-        self._jaw_checks, self._stall = self._new_checks()
+        self._jaw_checks, self._release, self._stall = self._new_checks()
         self._draws = torch.Generator().manual_seed(self.seed)  # the same draws per instruction
         self.stalled_chunks = 0  # chunks drawn since the instruction, the arm standing still
         self.stopped = False
 
-    def _new_checks(self) -> tuple[list[GraspCheck | TurnCheck], StallCheck | None]:
+    def _new_checks(
+        self,
+    ) -> tuple[list[GraspCheck | TurnCheck], ReleaseCheck | None, StallCheck | None]:
         """A new instruction's checks on the proprio (config.PROPRIO_CHECKS), those on: the
-        ones that open the jaws (grasp_retry: the grasp check, turn_release: the turn check)
-        and the stall check (stall_temperature)."""
+        ones that open the jaws (grasp_retry: the grasp check, turn_release: the turn check),
+        the one that keeps them shut (release_below: the release check) and the stall check
+        (stall_temperature)."""
         cfg = self.model.cfg
         on = [name for name in PROPRIO_CHECKS if getattr(cfg, name)]
         if not on:
-            return [], None
+            return [], None, None
         from vlas_description.robots import load_robot
 
         robot = load_robot(cfg.robot)
@@ -131,8 +136,12 @@ class VLASPolicy:
             checks.append(GraspCheck(robot.jaws_open_above, robot.jaws_empty_below, grip_at, z_at))
         if cfg.turn_release:
             checks.append(TurnCheck(robot.jaws_open_above, cfg.turn_release, grip_at, z_at, yaw_at))
+        release = None
+        if cfg.release_below:
+            release = ReleaseCheck(robot.jaws_open_above, robot.jaws_empty_below,
+                                   cfg.release_below, grip_at, z_at)  # fmt: skip
         stall = StallCheck(grip_at, tcp_at, yaw_at) if cfg.stall_temperature else None
-        return checks, stall
+        return checks, release, stall
 
     @property
     def has_instruction(self) -> bool:
@@ -207,6 +216,7 @@ class VLASPolicy:
             draft_tokens=self.draft_tokens,
             destination=self._destination if self.prefix_cache else None,
             open_jaws=any([check(obs.proprio) for check in self._jaw_checks]),
+            shut_jaws=self._release is not None and self._release(obs.proprio),
             sample=(self.model.cfg.stall_temperature, self._draws) if stalled else None,
         )
         self._last_step = tokens[-1]

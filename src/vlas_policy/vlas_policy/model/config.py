@@ -21,8 +21,9 @@ def _check(cond: bool, name: str, value, why: str) -> None:
 
 
 # The inference settings that read the raw proprio's gripper and FK TCP each chunk
-# (VLASPolicy's checks: grasp_check.py, turn_check.py, stall_check.py); each is off at 0.
-PROPRIO_CHECKS = ("grasp_retry", "turn_release", "stall_temperature")
+# (VLASPolicy's checks: grasp_check.py, turn_check.py, stall_check.py, release_check.py); each
+# is off at 0.
+PROPRIO_CHECKS = ("grasp_retry", "turn_release", "stall_temperature", "release_below")
 
 
 @dataclass
@@ -226,6 +227,17 @@ class VLASConfig:
     # temperature, not greedy (stall_check.py). 0: off. Needs the TCP in the proprio. An
     # inference setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md, *Stall escape*).
     stall_temperature: float = 0.0
+    # m, TCP height: jaws that hold an object this high or higher are kept shut
+    # (release_check.py); the demonstrations let go at most 0.07 m up. 0: off. Needs the TCP in
+    # the proprio. An inference setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md,
+    # *Release height and the carry's gate*).
+    release_below: float = 0.0
+    # Added to the servo gate's bias on rows that carry an object (the jaws hold it and the TCP
+    # is at pointer.LIFTED_Z or higher: TargetPlace.prior), so the carry follows the release
+    # point read; a turn, low, keeps the one gate. 0: off. Needs the servo prior and the fine
+    # place (which reads the jaws). An inference setting, chosen in closed loop
+    # (src/vlas_policy/EXPERIMENTS.md, *Release height and the carry's gate*).
+    held_gate: float = 0.0
     # With the held pointer: while the jaws hold an object lifted to pointer.LIFTED_Z, the held
     # rows' attention leaves out the token the pointer's grasp attention peaked on last before
     # they closed (fine_place.PlaceHold.off_grasped): what is carried is not where it goes.
@@ -300,6 +312,8 @@ class VLASConfig:
             value = getattr(self, name)
             _check(value >= 0 and (not value or self.proprio_tcp), name, value,
                    "must be >= 0 and needs the TCP in the proprio (proprio_tcp)")  # fmt: skip
+        _check(not self.held_gate or (self.place_servo and self.fine_place), "held_gate",
+               self.held_gate, "needs the servo prior and the fine place")  # fmt: skip
         _check(not self.destination_regions or self.held_pointer, "destination_regions",
                self.destination_regions, "needs the held pointer (held_pointer)")  # fmt: skip
         known = [*self.proprio_joints, "tcp"]

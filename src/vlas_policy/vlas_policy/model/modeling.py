@@ -434,6 +434,18 @@ class VLASModel(nn.Module):
         (VLASPolicy.reset)."""
         return self._set_setting("stall_temperature", float(temperature))
 
+    def set_held_gate(self, boost: float) -> float:
+        """Add `boost` to the servo gate's bias on rows that carry an object (VLASConfig.held_gate;
+        0: none); returns the one it had. ValueError without the servo prior or the fine
+        place (which reads the jaws)."""
+        return self._set_setting("held_gate", float(boost))
+
+    def set_release_below(self, limit: float) -> float:
+        """Keep jaws that hold an object at or above `limit` m shut (VLASConfig.release_below;
+        0: never); returns the limit it had. ValueError without the TCP in the proprio. A
+        policy's next instruction checks its releases so (VLASPolicy.reset)."""
+        return self._set_setting("release_below", float(limit))
+
     def _padded(self, seqs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """(n_i, width) sequences -> right-padded (B, n, width) and their attention mask."""
         lengths = torch.tensor([len(s) for s in seqs], device=self.device)
@@ -632,6 +644,7 @@ class VLASModel(nn.Module):
         draft_tokens: int = DRAFT_TOKENS,
         destination: DestinationReading | None = None,
         open_jaws: bool = False,
+        shut_jaws: bool = False,
         sample: tuple[float, torch.Generator] | None = None,
     ) -> tuple[np.ndarray, bool]:
         """Greedy decode of steps*7 action tokens (constrained to the action range), then the
@@ -643,9 +656,9 @@ class VLASModel(nn.Module):
         `prefix_state` (prefill's) with the cache; `place_hold` (fine_place.PlaceHold) holds a
         fine place's reading across the chunks of one instruction; `destination` (prefill's,
         read from the prefix when not given) sets a held object's release point to the region
-        it names. `open_jaws`: every gripper token is the best open one (grasp_check.py).
-        `sample`, (temperature, generator): the action tokens are drawn, not greedy
-        (stall_check.py)."""
+        it names. `open_jaws`: every gripper token is the best open one (grasp_check.py),
+        `shut_jaws` the best shut one (release_check.py). `sample`, (temperature, generator):
+        the action tokens are drawn, not greedy (stall_check.py)."""
         if self.cfg.vision.instruction_gate and prefix is None:
             raise ValueError("the instruction gate needs the prefix parts")
         if self.pointer is not None and prefix_state is None:
@@ -669,12 +682,18 @@ class VLASModel(nn.Module):
         n_tokens = steps * self.cfg.action_dim
         stepper = LlamaStepper(self.llm.model, cache, prefix_len, len(emb) + n_tokens)
         left = reading.servo[0].clone() if self._servo_on(reading) else None
+        boost = 0.0
+        if left is not None and self.cfg.held_gate and self.pointer.fine is not None:
+            prop = proprio[None].to(self.device)
+            carried = self.pointer.lifted(self.pointer.fine.holds(prop), prop)
+            boost = self.cfg.held_gate if bool(carried[0]) else 0.0
         tokens, done = self._greedy(stepper, emb, cond, n_tokens, left, status_ids, draft,
-                                    draft_tokens, open_jaws, sample)  # fmt: skip
+                                    draft_tokens, open_jaws, shut_jaws, sample, boost)  # fmt: skip
         return np.asarray(tokens, dtype=np.int64).reshape(steps, self.cfg.action_dim), done
 
     def _greedy(self, stepper: LlamaStepper, emb, cond, n_tokens: int, left, status_ids, draft,
-                draft_tokens: int, open_jaws: bool = False, sample=None):  # fmt: skip
+                draft_tokens: int, open_jaws: bool = False, shut_jaws: bool = False,
+                sample=None, boost: float = 0.0):  # fmt: skip
         """Greedy action tokens after the suffix `emb`, then the status, with drafts verified
         in one forward (speculative decoding: the greedy tokens up to float rounding, since a
         forward of several positions sums in another order): the guess for each token is the
@@ -682,9 +701,10 @@ class VLASModel(nn.Module):
         step), which a smooth motion repeats. Each forward feeds the last token and up to
         `draft_tokens` guesses; the guesses up to the first wrong one stand, and the model's
         own pick replaces that one. `left`: the servo prior's offsets (modified); `open_jaws`:
-        the gripper's tokens are the best open ones; `sample` (temperature, generator): each
-        action token is drawn from its softmax at that temperature (the verification holds
-        as it is: a guess stands where the draw equals it)."""
+        the gripper's tokens are the best open ones, `shut_jaws` the best shut ones; `sample`
+        (temperature, generator): each action token is drawn from its softmax at that
+        temperature (the verification holds as it is: a guess stands where the draw equals
+        it)."""
         dim, lo, table = self.cfg.action_dim, self.action_lo, self.llm.get_input_embeddings()
         go, stop = status_ids
 
@@ -695,9 +715,11 @@ class VLASModel(nn.Module):
             servo = left is not None and axis < SERVO_DIMS
             if servo:
                 act = act + self.pointer.place.prior(hidden[None], left[axis : axis + 1],
-                                                     self.action_values)[0]  # fmt: skip
+                                                     self.action_values, boost)[0]  # fmt: skip
             if open_jaws and axis == GRIP_AXIS:
                 act = act.masked_fill(self.action_values <= 0, -torch.inf)
+            elif shut_jaws and axis == GRIP_AXIS:
+                act = act.masked_fill(self.action_values > 0, -torch.inf)
             if sample is None:
                 tok = int(act.argmax()) + lo
             else:

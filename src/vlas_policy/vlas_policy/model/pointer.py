@@ -333,10 +333,12 @@ class TargetPlace(nn.Module):
         reading = PlaceReading(place, d / POS_SCALE_M, servo / POS_SCALE_M)
         return self.embed(feat.to(content.dtype)), reading
 
-    def prior(self, hidden: torch.Tensor, left: torch.Tensor, values: torch.Tensor):
+    def prior(self, hidden: torch.Tensor, left: torch.Tensor, values: torch.Tensor,
+              boost: float = 0.0):  # fmt: skip
         """(N, width) LLM states predicting x/y/z action tokens, (N,) the offset left on that
-        axis (action units), (V,) the action ids' values -> (N, V) logit prior."""
-        gate = F.softplus(self.gate(hidden).float())
+        axis (action units), (V,) the action ids' values -> (N, V) logit prior; `boost` is
+        added to the gate's bias (VLASConfig.held_gate, on rows that carry an object)."""
+        gate = F.softplus(self.gate(hidden).float() + boost)
         return -gate * (values[None] - left.clamp(-1, 1)[:, None]) ** 2
 
 

@@ -60,7 +60,8 @@ gate there (train/servo_gate.py; --carry-height Z with it: the held pointer's ca
 the grasped object; --held-fine: an object to stack on read to the pixel; --grasp-retry:
 jaws that missed their grasp opened; --turn-release RAD: jaws that turned their object RAD
 rad opened, 0.9 the demonstrations' turn; --stall-temperature T: a chunk begun with the arm
-standing still drawn at T).
+standing still drawn at T; --release-below Z: jaws holding an object Z m up or higher kept
+shut; --held-gate B: B added to the gate's bias where the jaws hold an object).
 """
 
 from __future__ import annotations
@@ -138,6 +139,8 @@ class RecipeConfig:
     grasp_retry: bool = False  # at export with the gate bias: missed grasps' jaws opened
     turn_release: float = 0.0  # rad, at export with the gate bias: turned objects' jaws opened
     stall_temperature: float = 0.0  # at export with the gate bias: stalled chunks drawn at it
+    release_below: float = 0.0  # m, at export with the gate bias: held jaws shut this high
+    held_gate: float = 0.0  # at export with the gate bias: added to it where the jaws hold
 
     def __post_init__(self):
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
@@ -183,6 +186,8 @@ class RecipeConfig:
         for name in PROPRIO_CHECKS:
             if getattr(self, name) and not self.servo_gate_bias:
                 raise ValueError(f"{name} needs servo_gate_bias (set with it)")
+        if self.held_gate and not (self.fine_place_steps and self.servo_gate_bias):
+            raise ValueError("held_gate needs fine_place_steps and servo_gate_bias (set with it)")
 
 
 def finished(out: Path, steps: int) -> bool:
