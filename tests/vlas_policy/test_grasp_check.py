@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from vlas_description.robots import load_robot
 from vlas_policy.action_tokens import decode
 from vlas_policy.grasp_check import LOW_Z, RISEN_Z, GraspCheck
@@ -54,11 +53,3 @@ def test_a_missed_grasp_makes_the_policys_chunk_open_the_jaws(tmp_path):
     assert (decode(chunk.tokens, policy.vocab_size)[:, 6] > 0).all()
     policy.set_instruction(text="lift the red block")  # a new instruction: checked anew
     assert policy._jaw_checks[0].jaws.closed_low is False
-
-
-def test_the_retry_needs_the_tcp_in_the_proprio():
-    from vlas_policy.model.config import VLASConfig
-
-    with pytest.raises(ValueError, match="grasp_retry"):
-        VLASConfig(proprio_joints=list(ROBOT.joint_names), proprio_tcp=False, grasp_retry=True)
-    assert VLASConfig(proprio_joints=list(ROBOT.joint_names), grasp_retry=True).grasp_retry

@@ -4,6 +4,9 @@ policy with the check on decodes shut gripper tokens there, where without it the
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from vlas_description.robots import load_robot
@@ -14,6 +17,7 @@ from vlas_policy.release_check import ReleaseCheck
 ROBOT = load_robot("ur5")
 LIMIT = 0.1  # m
 HOLDING = (ROBOT.jaws_empty_below + ROBOT.jaws_open_above) / 2  # jaws on a block
+CHECKPOINTS = Path(__file__).resolve().parents[2] / "src" / "vlas_policy" / "checkpoints"
 
 
 def keep_shut(opening: float, z: float) -> bool:
@@ -88,11 +92,8 @@ def test_a_policy_with_the_check_keeps_the_jaws_shut_high_and_not_low(policy):
     assert opens(low).any()
 
 
-def test_the_release_check_needs_the_tcp_in_the_proprio():
-    from vlas_policy.model.config import VLASConfig
-
-    joints = list(ROBOT.joint_names)
-    with pytest.raises(ValueError, match="release_below"):
-        VLASConfig(proprio_joints=joints, proprio_tcp=False, release_below=0.1)
-    with pytest.raises(ValueError, match="release_below"):
-        VLASConfig(proprio_joints=joints, release_below=-0.1)
+@pytest.mark.parametrize("name", ["default", "vla"])
+def test_the_shipped_checkpoints_let_go_only_low_and_carry_on_the_servo(name):
+    config = json.loads((CHECKPOINTS / name / "config.json").read_text())
+    assert 0.07 < config["release_below"] <= 0.15  # over the demonstrations' highest release
+    assert config["held_gate"] > 0

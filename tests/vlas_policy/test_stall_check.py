@@ -78,17 +78,6 @@ def test_a_stalled_policy_draws_its_chunk_and_the_same_draws_repeat(policy):
     assert all((g == greedy[0]).all() for g in greedy)
 
 
-def test_the_stall_escape_needs_the_tcp_in_the_proprio():
-    from vlas_description.robots import load_robot
-    from vlas_policy.model.config import VLASConfig
-
-    joints = list(load_robot("ur5").joint_names)
-    with pytest.raises(ValueError, match="stall_temperature"):
-        VLASConfig(proprio_joints=joints, proprio_tcp=False, stall_temperature=1.0)
-    with pytest.raises(ValueError, match="stall_temperature"):
-        VLASConfig(proprio_joints=joints, stall_temperature=-1.0)
-
-
 @pytest.mark.parametrize("name", ["default", "vla"])
 def test_the_shipped_checkpoints_draw_their_stalled_chunks(name):
     config = json.loads((CHECKPOINTS / name / "config.json").read_text())

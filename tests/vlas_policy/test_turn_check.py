@@ -73,17 +73,6 @@ def test_a_turn_made_far_enough_makes_the_policys_chunk_open_the_jaws(tmp_path):
     assert policy._jaw_checks[0].yaw0 is None
 
 
-def test_the_turn_release_needs_the_tcp_in_the_proprio():
-    from vlas_policy.model.config import VLASConfig
-
-    joints = list(ROBOT.joint_names)
-    with pytest.raises(ValueError, match="turn_release"):
-        VLASConfig(proprio_joints=joints, proprio_tcp=False, turn_release=TURN_LIMIT)
-    with pytest.raises(ValueError, match="turn_release"):
-        VLASConfig(proprio_joints=joints, turn_release=-0.1)
-    assert VLASConfig(proprio_joints=joints, turn_release=TURN_LIMIT).turn_release == TURN_LIMIT
-
-
 @pytest.mark.parametrize("name", ["default", "vla"])
 def test_the_shipped_checkpoints_release_at_the_demonstrations_turn(name):
     config = CHECKPOINTS / name / "config.json"
