@@ -65,7 +65,7 @@ def main(argv=None) -> int:
                     help="keep VLAS jaws that hold an object at or above Z m shut "
                          "(VLASConfig.release_below; 0: never); default: the checkpoint's")  # fmt: skip
     ap.add_argument("--held-gate", type=float, default=None, metavar="B",
-                    help="add B to the VLAS servo gate's bias where the jaws hold an object "
+                    help="add B to the VLAS servo gate's bias where an object is carried "
                          "(VLASConfig.held_gate; 0: none); default: the checkpoint's")  # fmt: skip
     ap.add_argument("--families", nargs="*", default=[*CALVIN_FAMILIES, *PERSONAL_FAMILIES])
     ap.add_argument(

@@ -61,7 +61,7 @@ the grasped object; --held-fine: an object to stack on read to the pixel; --gras
 jaws that missed their grasp opened; --turn-release RAD: jaws that turned their object RAD
 rad opened, 0.9 the demonstrations' turn; --stall-temperature T: a chunk begun with the arm
 standing still drawn at T; --release-below Z: jaws holding an object Z m up or higher kept
-shut; --held-gate B: B added to the gate's bias where the jaws hold an object).
+shut; --held-gate B: B added to the gate's bias where an object is carried).
 """
 
 from __future__ import annotations
@@ -140,7 +140,7 @@ class RecipeConfig:
     turn_release: float = 0.0  # rad, at export with the gate bias: turned objects' jaws opened
     stall_temperature: float = 0.0  # at export with the gate bias: stalled chunks drawn at it
     release_below: float = 0.0  # m, at export with the gate bias: held jaws shut this high
-    held_gate: float = 0.0  # at export with the gate bias: added to it where the jaws hold
+    held_gate: float = 0.0  # at export with the gate bias: added to it where one is carried
 
     def __post_init__(self):
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",

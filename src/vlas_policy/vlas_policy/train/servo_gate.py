@@ -3,7 +3,7 @@ closed-loop success on validation episodes, not by a loss.
 
     python -m vlas_policy.train.servo_gate --checkpoint DIR --bias 1.0 [--carry-height 0.16] \\
         [--held-peak] [--held-not-grasped] [--held-fine] [--grasp-retry] [--turn-release 0.9] \\
-        [--stall-temperature 3] [--release-below 0.1]
+        [--stall-temperature 3] [--release-below 0.1] [--held-gate 4]
 
 The gate (model/pointer.py, TargetPlace) scales how strongly the offset to the read place
 pulls the x, y, z action tokens: softplus(w . h + bias). Trained with the rest, its bias
@@ -21,8 +21,9 @@ eval_policy.py's `--grasp-retry on`), and `--turn-release RAD` that jaws that tu
 object RAD rad are opened (VLASConfig.turn_release; the demonstrations turn 0.9), and
 `--stall-temperature T` that a chunk begun with the arm standing still is drawn at T
 (VLASConfig.stall_temperature; stall_check.py), and `--release-below Z` that jaws holding an
-object at or above Z m are kept shut (VLASConfig.release_below; release_check.py). The
-checkpoint is rewritten in place, its
+object at or above Z m are kept shut (VLASConfig.release_below; release_check.py), and
+`--held-gate B` that B is added to the gate's bias where an object is carried
+(VLASConfig.held_gate). The checkpoint is rewritten in place, its
 earlier bias kept in `servo_gate.json` beside it.
 """
 
@@ -113,7 +114,7 @@ def main(argv=None) -> int:
     ap.add_argument("--release-below", type=float, default=None, metavar="Z",
                     help="m: keep jaws that hold an object at or above Z shut (0: never)")  # fmt: skip
     ap.add_argument("--held-gate", type=float, default=None, metavar="B",
-                    help="add B to the servo gate's bias where the jaws hold an object")  # fmt: skip
+                    help="add B to the servo gate's bias where an object is carried")  # fmt: skip
     a = ap.parse_args(argv)
     settings = settings_given(a)
     before = set_servo_gate(a.checkpoint, a.bias, **settings)
