@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 def main(argv=None) -> int:
     from sim_bridge.tasks import CALVIN_FAMILIES, PERSONAL_FAMILIES
+    from vlas_policy.train.servo_gate import SETTINGS, add_setting_flags, apply_flags
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--vlas", required=True, help="VLAS checkpoint directory")
@@ -39,34 +40,7 @@ def main(argv=None) -> int:
         metavar="B",
         help="set the VLAS servo prior's gate bias to B (VLASModel.set_servo_gate_bias)",
     )
-    ap.add_argument("--carry-height", type=float, default=None, metavar="Z",
-                    help="set the VLAS held rows' carry height to Z m (VLASConfig.carry_height; "
-                         "0: servo straight at the release point)")  # fmt: skip
-    ap.add_argument("--held-peak", choices=("on", "off"), default=None,
-                    help="read the VLAS held rows' place near the attention's peak "
-                         "(VLASConfig.held_peak); default: the checkpoint's")  # fmt: skip
-    ap.add_argument("--held-not-grasped", choices=("on", "off"), default=None,
-                    help="leave the grasp's tokens out of the attention of VLAS rows that hold an "
-                         "object lifted (VLASConfig.held_not_grasped); default: the checkpoint's")  # fmt: skip
-    ap.add_argument("--held-fine", choices=("on", "off"), default=None,
-                    help="read the release x, y of VLAS rows that hold an object lifted to the pixel "
-                         "where they point at an object (VLASConfig.held_fine); default: the "
-                         "checkpoint's")  # fmt: skip
-    ap.add_argument("--grasp-retry", choices=("on", "off"), default=None,
-                    help="open VLAS jaws that missed their grasp (VLASConfig.grasp_retry); "
-                         "default: the checkpoint's")  # fmt: skip
-    ap.add_argument("--turn-release", type=float, default=None, metavar="RAD",
-                    help="open VLAS jaws that turned their object RAD rad (VLASConfig.turn_release;"
-                         " the demonstrations turn 0.9; 0: never); default: the checkpoint's")  # fmt: skip
-    ap.add_argument("--stall-temperature", type=float, default=None, metavar="T",
-                    help="sample the VLAS chunks begun with the arm standing still at T "
-                         "(VLASConfig.stall_temperature; 0: greedy); default: the checkpoint's")  # fmt: skip
-    ap.add_argument("--release-below", type=float, default=None, metavar="Z",
-                    help="keep VLAS jaws that hold an object at or above Z m shut "
-                         "(VLASConfig.release_below; 0: never); default: the checkpoint's")  # fmt: skip
-    ap.add_argument("--held-gate", type=float, default=None, metavar="B",
-                    help="add B to the VLAS servo gate's bias where an object is carried "
-                         "(VLASConfig.held_gate; 0: none); default: the checkpoint's")  # fmt: skip
+    add_setting_flags(ap, on_off=True, default="default: the VLAS checkpoint's")
     ap.add_argument("--families", nargs="*", default=[*CALVIN_FAMILIES, *PERSONAL_FAMILIES])
     ap.add_argument(
         "--conditions",
@@ -90,7 +64,6 @@ def main(argv=None) -> int:
     from vlas_policy.asr import WhisperAsr
     from vlas_policy.data.record import quiet_native_output
     from vlas_policy.policy import STOP_PATIENCE, VLASPolicy
-    from vlas_policy.train.servo_gate import SETTINGS, apply_flags
 
     from vlas_policy import evaluation as ev
 

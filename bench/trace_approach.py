@@ -54,6 +54,8 @@ HELD_NEAR_M = 0.08  # m: a lifted object's read destination this near the pick p
 
 
 def main(argv=None) -> int:
+    from vlas_policy.train.servo_gate import add_setting_flags, apply_flags
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--vlas", required=True)
     ap.add_argument("--family", default="lift")
@@ -73,18 +75,7 @@ def main(argv=None) -> int:
     ap.add_argument("--servo-gate", type=float, default=None, metavar="B",
                     help="set the servo prior's gate bias to B (TargetPlace.gate): how much "
                          "a wider-open prior would change")  # fmt: skip
-    ap.add_argument("--held-not-grasped", choices=("on", "off"), default=None,
-                    help="as eval_policy.py's (VLASConfig.held_not_grasped)")  # fmt: skip
-    ap.add_argument("--held-fine", choices=("on", "off"), default=None,
-                    help="as eval_policy.py's (VLASConfig.held_fine)")  # fmt: skip
-    ap.add_argument("--turn-release", type=float, default=None, metavar="RAD",
-                    help="as eval_policy.py's (VLASConfig.turn_release)")  # fmt: skip
-    ap.add_argument("--stall-temperature", type=float, default=None, metavar="T",
-                    help="as eval_policy.py's (VLASConfig.stall_temperature)")  # fmt: skip
-    ap.add_argument("--release-below", type=float, default=None, metavar="Z",
-                    help="as eval_policy.py's (VLASConfig.release_below)")  # fmt: skip
-    ap.add_argument("--held-gate", type=float, default=None, metavar="B",
-                    help="as eval_policy.py's (VLASConfig.held_gate)")  # fmt: skip
+    add_setting_flags(ap, on_off=True, default="default: the checkpoint's")
     ap.add_argument("--speech", action="store_true",
                     help="the instruction spoken (the evaluation's speech condition), not typed")  # fmt: skip
     ap.add_argument("--chunks", action="store_true",
@@ -100,7 +91,6 @@ def main(argv=None) -> int:
     from vlas_policy.evaluation import BASIC_CONDITIONS, make_spec, run_episode
     from vlas_policy.policy import VLASPolicy
     from vlas_policy.train.pointer_labels import pointer_target
-    from vlas_policy.train.servo_gate import apply_flags
 
     torch.set_num_threads(a.threads)
     policy = VLASPolicy.from_checkpoint(a.vlas)

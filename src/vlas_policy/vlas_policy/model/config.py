@@ -234,8 +234,8 @@ class VLASConfig:
     release_below: float = 0.0
     # Added to the servo gate's bias on rows that carry an object (the jaws hold it and the TCP
     # is at pointer.LIFTED_Z or higher: TargetPlace.prior), so the carry follows the release
-    # point read; a turn, low, keeps the one gate. 0: off. Needs the servo prior and the fine
-    # place (which reads the jaws). An inference setting, chosen in closed loop
+    # point read; a turn, low, keeps the one gate. 0: off. Needs the servo prior and the held
+    # pointer (PlaceReading.carried). An inference setting, chosen in closed loop
     # (src/vlas_policy/EXPERIMENTS.md, *Release height and the carry's gate*).
     held_gate: float = 0.0
     # With the held pointer: while the jaws hold an object lifted to pointer.LIFTED_Z, the held
@@ -312,8 +312,8 @@ class VLASConfig:
             value = getattr(self, name)
             _check(value >= 0 and (not value or self.proprio_tcp), name, value,
                    "must be >= 0 and needs the TCP in the proprio (proprio_tcp)")  # fmt: skip
-        _check(not self.held_gate or (self.place_servo and self.fine_place), "held_gate",
-               self.held_gate, "needs the servo prior and the fine place")  # fmt: skip
+        _check(not self.held_gate or (self.place_servo and self.held_pointer), "held_gate",
+               self.held_gate, "needs the servo prior and the held pointer")  # fmt: skip
         _check(not self.destination_regions or self.held_pointer, "destination_regions",
                self.destination_regions, "needs the held pointer (held_pointer)")  # fmt: skip
         known = [*self.proprio_joints, "tcp"]

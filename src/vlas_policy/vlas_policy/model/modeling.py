@@ -436,8 +436,8 @@ class VLASModel(nn.Module):
 
     def set_held_gate(self, boost: float) -> float:
         """Add `boost` to the servo gate's bias on rows that carry an object (VLASConfig.held_gate;
-        0: none); returns the one it had. ValueError without the servo prior or the fine
-        place (which reads the jaws)."""
+        0: none); returns the one it had. ValueError without the servo prior or the held
+        pointer (whose rows say what is carried)."""
         return self._set_setting("held_gate", float(boost))
 
     def set_release_below(self, limit: float) -> float:
@@ -682,11 +682,8 @@ class VLASModel(nn.Module):
         n_tokens = steps * self.cfg.action_dim
         stepper = LlamaStepper(self.llm.model, cache, prefix_len, len(emb) + n_tokens)
         left = reading.servo[0].clone() if self._servo_on(reading) else None
-        boost = 0.0
-        if left is not None and self.cfg.held_gate and self.pointer.fine is not None:
-            prop = proprio[None].to(self.device)
-            carried = self.pointer.lifted(self.pointer.fine.holds(prop), prop)
-            boost = self.cfg.held_gate if bool(carried[0]) else 0.0
+        carried = reading is not None and reading.carried is not None and bool(reading.carried[0])
+        boost = self.cfg.held_gate if carried else 0.0
         tokens, done = self._greedy(stepper, emb, cond, n_tokens, left, status_ids, draft,
                                     draft_tokens, open_jaws, shut_jaws, sample, boost)  # fmt: skip
         return np.asarray(tokens, dtype=np.int64).reshape(steps, self.cfg.action_dim), done

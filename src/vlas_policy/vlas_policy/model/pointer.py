@@ -93,7 +93,7 @@ class TargetPointer(nn.Module):
 
     def lifted(self, held: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
         """(B,) bool: the held rows whose TCP is up at LIFTED_Z or more, carrying."""
-        return held & (self.place.tcp(proprio)[:, 2] >= LIFTED_Z)
+        return carrying(held, self.place.tcp(proprio))
 
     def forward(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None, pixels=None,
                 hold=None, destination=None, objects=None):  # fmt: skip
@@ -182,6 +182,12 @@ class PlaceReading:
     place: torch.Tensor  # (B, 3) m, base_link: where the pointed object is grasped
     offset: torch.Tensor  # (B, 3) the TCP's offset to it in action units (m / POS_SCALE_M)
     servo: torch.Tensor  # (B, 3) the offset the servo prior steps along (action units)
+    carried: torch.Tensor | None = None  # (B,) bool: held and lifted (None: no held rows read)
+
+
+def carrying(held: torch.Tensor, tcp: torch.Tensor) -> torch.Tensor:
+    """(B,) bool: the `held` rows whose (B, 3) TCP (m) is up at LIFTED_Z or more."""
+    return held & (tcp[:, 2] >= LIFTED_Z)
 
 
 def carry_waypoint(place: torch.Tensor, tcp: torch.Tensor, carry_z: float) -> torch.Tensor:
@@ -330,7 +336,8 @@ class TargetPlace(nn.Module):
                 way = carry_waypoint(place, tcp, self.carry_z)
                 servo = torch.where(held[:, None], way - tcp, d)
         feat = torch.cat([(d / POS_SCALE_M).clamp(-1, 1), (d / FAR_M).clamp(-3, 3)], -1)
-        reading = PlaceReading(place, d / POS_SCALE_M, servo / POS_SCALE_M)
+        carried = None if held is None else carrying(held, tcp)
+        reading = PlaceReading(place, d / POS_SCALE_M, servo / POS_SCALE_M, carried)
         return self.embed(feat.to(content.dtype)), reading
 
     def prior(self, hidden: torch.Tensor, left: torch.Tensor, values: torch.Tensor,

@@ -178,16 +178,12 @@ class RecipeConfig:
             raise ValueError("held_episodes and held_steps go together, with fine_place_steps")
         if self.destination_steps and not self.held_steps:
             raise ValueError("destination_steps needs held_steps (the held pointer it steers)")
-        if self.carry_height and not (self.held_steps and self.servo_gate_bias):
-            raise ValueError("carry_height needs held_steps and servo_gate_bias (set with it)")
-        for name in ("held_peak", "held_not_grasped", "held_fine"):
+        for name in ("carry_height", "held_peak", "held_not_grasped", "held_fine", "held_gate"):
             if getattr(self, name) and not (self.held_steps and self.servo_gate_bias):
                 raise ValueError(f"{name} needs held_steps and servo_gate_bias (set with it)")
         for name in PROPRIO_CHECKS:
             if getattr(self, name) and not self.servo_gate_bias:
                 raise ValueError(f"{name} needs servo_gate_bias (set with it)")
-        if self.held_gate and not (self.fine_place_steps and self.servo_gate_bias):
-            raise ValueError("held_gate needs fine_place_steps and servo_gate_bias (set with it)")
 
 
 def finished(out: Path, steps: int) -> bool:

@@ -10,21 +10,10 @@ pulls the x, y, z action tokens: softplus(w . h + bias). Trained with the rest, 
 barely leaves its nearly shut start (-4.0 -> -3.93 in the shipped recipe: Adam's per-step
 bound), so the prior hardly acts; `bench/eval_policy.py --first-episode 1000 --servo-gate B`
 measures a value on episodes the benchmark never sees (src/vlas_policy/EXPERIMENTS.md,
-*Servo gate and stop patience*). `--carry-height` sets, for a held pointer, the height the
-servo carries a held object at (VLASConfig.carry_height; `--carry-height` of eval_policy.py
-measures it), and `--held-peak` that the held rows' place is read near the attention's peak
-(VLASConfig.held_peak; eval_policy.py's `--held-peak on`), `--held-not-grasped` that, once
-lifted, they leave the grasp's tokens out of their attention (VLASConfig.held_not_grasped),
-`--held-fine` that they read an object to stack on to the pixel (VLASConfig.held_fine),
-`--grasp-retry` that jaws that missed their grasp are opened (VLASConfig.grasp_retry;
-eval_policy.py's `--grasp-retry on`), and `--turn-release RAD` that jaws that turned their
-object RAD rad are opened (VLASConfig.turn_release; the demonstrations turn 0.9), and
-`--stall-temperature T` that a chunk begun with the arm standing still is drawn at T
-(VLASConfig.stall_temperature; stall_check.py), and `--release-below Z` that jaws holding an
-object at or above Z m are kept shut (VLASConfig.release_below; release_check.py), and
-`--held-gate B` that B is added to the gate's bias where an object is carried
-(VLASConfig.held_gate). The checkpoint is rewritten in place, its
-earlier bias kept in `servo_gate.json` beside it.
+*Servo gate and stop patience*). The other inference settings, chosen the same way, are
+set with it, one flag each (SETTINGS; `--help` says what each does; eval_policy.py and
+trace_approach.py take the same flags, a bool one as on|off). The checkpoint is rewritten in
+place, its earlier bias kept in `servo_gate.json` beside it.
 """
 
 from __future__ import annotations
@@ -37,9 +26,39 @@ from pathlib import Path
 from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
 
 RECORD = "servo_gate.json"
-# The inference settings set with the bias (VLASConfig fields, each with its VLASModel setter).
-SETTINGS = ("carry_height", "held_peak", "held_not_grasped", "held_fine", "grasp_retry",
-            "turn_release", "stall_temperature", "release_below", "held_gate")  # fmt: skip
+# The inference settings set with the bias (VLASConfig fields, each with its VLASModel setter):
+# name -> (type, metavar, what it does), the flags of this script and of the bench scripts.
+SETTINGS: dict[str, tuple[type, str | None, str]] = {
+    "carry_height": (float, "Z", "m: the held rows' carry height (held pointer; 0: servo "
+                                 "straight at the release point)"),
+    "held_peak": (bool, None, "read the held rows' place near the attention's peak"),
+    "held_not_grasped": (bool, None, "leave the grasp's tokens out of the attention of rows "
+                                     "that hold an object lifted"),
+    "held_fine": (bool, None, "read the release x, y of rows that hold an object lifted to the "
+                              "pixel where they point at an object (pixel classes)"),
+    "grasp_retry": (bool, None, "open jaws that missed their grasp (TCP in the proprio)"),
+    "turn_release": (float, "RAD", "rad: open jaws that turned their object this far (the "
+                                   "demonstrations turn 0.9; 0: never)"),
+    "stall_temperature": (float, "T", "draw the chunks begun with the arm standing still at T "
+                                      "(0: greedy)"),
+    "release_below": (float, "Z", "m: keep jaws that hold an object at or above Z shut (0: "
+                                  "never)"),
+    "held_gate": (float, "B", "add B to the servo gate's bias where an object is carried (0: "
+                              "none)"),
+}  # fmt: skip
+
+
+def add_setting_flags(ap: argparse.ArgumentParser, on_off: bool, default: str) -> None:
+    """A --flag per setting of SETTINGS, None where not given (`default` says what that
+    means); a bool one --x/--no-x, or with `on_off` --x on|off (the bench scripts')."""
+    for name, (kind, metavar, what) in SETTINGS.items():
+        flag, text = f"--{name.replace('_', '-')}", f"{what} (VLASConfig.{name}); {default}"
+        if kind is bool and on_off:
+            ap.add_argument(flag, choices=("on", "off"), default=None, help=text)
+        elif kind is bool:
+            ap.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=text)
+        else:
+            ap.add_argument(flag, type=kind, default=None, metavar=metavar, help=text)
 
 
 def settings_given(args) -> dict:
@@ -54,7 +73,7 @@ def apply_settings(model, **settings) -> None:
     """Set each of SETTINGS given (not None) on `model` (a VLASModel) with its setter; the
     setter's ValueError where the config refuses one."""
     if unknown := set(settings) - set(SETTINGS):
-        raise ValueError(f"unknown settings {sorted(unknown)}: known are {SETTINGS}")
+        raise ValueError(f"unknown settings {sorted(unknown)}: known are {tuple(SETTINGS)}")
     for name, value in settings.items():
         if value is not None:
             getattr(model, f"set_{name}")(value)
@@ -97,24 +116,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--checkpoint", type=Path, required=True)
     ap.add_argument("--bias", type=float, required=True)
-    ap.add_argument("--carry-height", type=float, default=None, metavar="Z",
-                    help="m: the held rows' carry height (held pointer; 0: none)")  # fmt: skip
-    ap.add_argument("--held-peak", action=argparse.BooleanOptionalAction, default=None,
-                    help="read the held rows' place near the attention's peak (held pointer)")  # fmt: skip
-    ap.add_argument("--held-not-grasped", action=argparse.BooleanOptionalAction, default=None,
-                    help="leave the grasp's tokens out of the lifted rows' attention")  # fmt: skip
-    ap.add_argument("--held-fine", action=argparse.BooleanOptionalAction, default=None,
-                    help="read the held rows' object to stack on to the pixel (pixel classes)")  # fmt: skip
-    ap.add_argument("--grasp-retry", action=argparse.BooleanOptionalAction, default=None,
-                    help="open jaws that missed their grasp (TCP in the proprio)")  # fmt: skip
-    ap.add_argument("--turn-release", type=float, default=None, metavar="RAD",
-                    help="rad: open jaws that turned their object this far (0: never)")  # fmt: skip
-    ap.add_argument("--stall-temperature", type=float, default=None, metavar="T",
-                    help="draw the chunks begun with the arm standing still at T (0: greedy)")  # fmt: skip
-    ap.add_argument("--release-below", type=float, default=None, metavar="Z",
-                    help="m: keep jaws that hold an object at or above Z shut (0: never)")  # fmt: skip
-    ap.add_argument("--held-gate", type=float, default=None, metavar="B",
-                    help="add B to the servo gate's bias where an object is carried")  # fmt: skip
+    add_setting_flags(ap, on_off=False, default="default: left as it is")
     a = ap.parse_args(argv)
     settings = settings_given(a)
     before = set_servo_gate(a.checkpoint, a.bias, **settings)
