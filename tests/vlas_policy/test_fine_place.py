@@ -187,6 +187,29 @@ def test_lifted_attention_leaves_out_the_tokens_around_the_grasp_peak(window, mo
     assert hold.grasped == 7  # a new grasp: its own peak
 
 
+def test_open_jaws_attention_stays_near_its_first_peak_until_they_close():
+    from vlas_policy.model.fine_place import PlaceHold
+
+    hold, side = PlaceHold(), 4  # 4 x 4 tokens, the static view rows 0 and 1
+    yes, no = torch.tensor([True]), torch.tensor([False])
+    first = torch.full((1, 16), -3.0)
+    first[0, 5], first[0, 12] = 2.0, 5.0  # (1, 1) in the static view; (3, 0) in the gripper's
+    first = first.log_softmax(-1)
+    assert hold.near_first(first, yes, side, 0.5) is first  # peaked on its first: as it is
+    assert hold.first == 5
+    moved = torch.full((1, 16), -3.0)
+    moved[0, 5], moved[0, 6], moved[0, 3] = 1.0, 2.0, 4.0  # the first, beside it, 2 columns off
+    moved = moved.log_softmax(-1)
+    back = hold.near_first(moved, yes, side, 0.5)
+    assert int(back.argmax()) == 5 and float(back.exp().sum()) == pytest.approx(1.0)
+    wide = hold.near_first(moved, yes, side, 4.0)  # a wide lock barely weighs
+    assert int(wide.argmax()) == 3 and hold.first == 5
+    assert torch.equal(hold.near_first(moved, no, side, 0.5), moved)  # shut: as it is
+    assert hold.first is None
+    hold.near_first(moved, yes, side, 0.5)
+    assert hold.first == 3  # opened again (a missed grasp): its own first peak
+
+
 def test_held_fine_reading_is_the_first_since_the_jaws_closed():
     from vlas_policy.model.fine_place import PlaceHold
 

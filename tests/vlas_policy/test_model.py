@@ -545,6 +545,38 @@ def test_held_not_grasped_moves_only_the_lifted_rows_attention_and_survives_a_ch
         tiny_cfg(held_not_grasped=True)  # no held pointer
 
 
+def test_approach_lock_moves_only_the_open_jaws_attention_and_survives_a_checkpoint(
+    tok, tmp_path
+):
+    from vlas_policy.model.fine_place import PlaceHold
+
+    model, proc, pix, prop, state = fine_place_rows(tok, 14, 1)
+    opened, closed = prop.clone(), prop.clone()
+    opened[:, 0], closed[:, 0] = 1.0, -1.0
+    assert model.set_approach_lock(0.5) == 0.0
+    hold = PlaceHold()
+    with torch.no_grad():
+        tokens = model.vision(pix)
+        plain = model.pointer(state, tokens, opened, pix)[1]  # no hold: as without the lock
+        torch.testing.assert_close(plain, model.pointer.attend(state, tokens, opened))
+        first = model.pointer(state, tokens, opened, pix, hold)[1]
+        torch.testing.assert_close(first, plain)  # its first peak: as it is
+        hold.first = (hold.first + 1) % 8  # as if it had peaked first beside it
+        locked = model.pointer(state, tokens, opened, pix, hold)[1]
+        assert int(locked.argmax()) == hold.first
+        shut = model.pointer(state, tokens, closed, pix, hold)[1]
+        torch.testing.assert_close(shut, model.pointer.attend(state, tokens, closed))
+        assert hold.first is None
+    save_checkpoint(tmp_path / "ck", model.eval(), proc)
+    again, _ = load_checkpoint(tmp_path / "ck")
+    assert again.cfg.approach_lock == 0.5 and again.pointer.approach_lock == 0.5
+    with pytest.raises(ValueError, match="approach_lock"):
+        tiny_cfg(pointer_weight=1.0, place_weight=1.0, approach_lock=0.5)  # no fine place
+    with pytest.raises(ValueError, match="approach_lock"):
+        model.set_approach_lock(-1.0)
+    assert model.cfg.approach_lock == 0.5  # left as it was
+
+
 def test_held_fine_reads_the_held_rows_object_to_the_pixel_and_survives_a_checkpoint(tok, tmp_path):
     from vlas_policy.model.fine_place import PlaceHold
 

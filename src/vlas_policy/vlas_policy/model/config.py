@@ -238,6 +238,13 @@ class VLASConfig:
     # pointer (PlaceReading.carried). An inference setting, chosen in closed loop
     # (src/vlas_policy/EXPERIMENTS.md, *Release height and the carry's gate*).
     held_gate: float = 0.0
+    # Vision tokens: while the jaws are open, the pointer's attention is weighted by a Gaussian
+    # of this width about the static view's token it peaked on first since they opened
+    # (fine_place.PlaceHold.near_first), so that the reading stays on the object it first
+    # read as the arm comes into view. 0: off. Needs the fine place, which reads the jaws. An
+    # inference setting, chosen in closed loop (src/vlas_policy/EXPERIMENTS.md, *Approach
+    # lock*).
+    approach_lock: float = 0.0
     # With the held pointer: while the jaws hold an object lifted to pointer.LIFTED_Z, the held
     # rows' attention leaves out the token the pointer's grasp attention peaked on last before
     # they closed (fine_place.PlaceHold.off_grasped): what is carried is not where it goes.
@@ -312,6 +319,9 @@ class VLASConfig:
             value = getattr(self, name)
             _check(value >= 0 and (not value or self.proprio_tcp), name, value,
                    "must be >= 0 and needs the TCP in the proprio (proprio_tcp)")  # fmt: skip
+        _check(self.approach_lock >= 0 and (not self.approach_lock or self.fine_place),
+               "approach_lock", self.approach_lock,
+               "must be >= 0 and needs the fine place (fine_place)")  # fmt: skip
         _check(not self.held_gate or (self.place_servo and self.held_pointer), "held_gate",
                self.held_gate, "needs the servo prior and the held pointer")  # fmt: skip
         _check(not self.destination_regions or self.held_pointer, "destination_regions",

@@ -175,6 +175,7 @@ class PlaceHold:
         self.release: torch.Tensor | None = None
         self.grasped: int | None = None  # the static view's token the grasp attention peaked on
         self.held_fine: torch.Tensor | None = None  # the held rows' first fine x, y (held_xy)
+        self.first: int | None = None  # the token the open jaws' attention peaked on first
 
     def held_xy(self, xy: torch.Tensor, held: torch.Tensor, use: torch.Tensor) -> torch.Tensor:
         """(1, 2) the fine place's x, y over the held attention, (1,) bool the jaws hold, (1,)
@@ -204,14 +205,31 @@ class PlaceHold:
             return log_attn
         if self.grasped is None or not bool(lifted[0]):
             return log_attn
-        rows = torch.arange(side * side, device=log_attn.device) // side
-        cols = torch.arange(side * side, device=log_attn.device) % side
-        near = (
-            ((rows - self.grasped // side).abs() <= OFF_GRASPED_TOKENS)
-            & ((cols - self.grasped % side).abs() <= OFF_GRASPED_TOKENS)
-            & (rows < side // 2)
-        )
+        rows, cols = _token_offsets(self.grasped, side, log_attn.device)
+        near = (rows.abs() <= OFF_GRASPED_TOKENS) & (cols.abs() <= OFF_GRASPED_TOKENS)
+        near &= rows + self.grasped // side < side // 2  # in the static view
         return log_attn.masked_fill(near[None], float("-inf")).log_softmax(-1)
+
+    def near_first(self, log_attn: torch.Tensor, jaws_open: torch.Tensor, side: int,
+                   width: float):  # fmt: skip
+        """(1, side * side) log attention, (1,) bool the jaws are open, the lock's width in
+        tokens -> the attention to use: while the jaws stay open, as it is where it peaks on
+        the static view's token it peaked on first since they opened, else weighted by a
+        Gaussian of `width` tokens about that token. The objects stay put until the gripper
+        acts on them, yet as the arm comes into the static view the peak moved to a
+        neighbouring object or to none, and the arm went for what it read last
+        (EXPERIMENTS.md, *Approach lock*). Closing the jaws lets it go."""
+        if not bool(jaws_open[0]):
+            self.first = None
+            return log_attn
+        peak = int(log_attn[0, : (side // 2) * side].argmax())
+        if self.first is None:
+            self.first = peak
+        if peak == self.first:
+            return log_attn
+        rows, cols = _token_offsets(self.first, side, log_attn.device)
+        prior = -(rows.float() ** 2 + cols.float() ** 2) / (2 * width**2)
+        return (log_attn + prior[None]).log_softmax(-1)
 
     def __call__(self, xy: torch.Tensor, tcp: torch.Tensor, jaws_open: torch.Tensor):
         """(1, 2) the fine reading (x, y; with the grasp height (1, 3)), (1, >= 2) the TCP
@@ -227,6 +245,12 @@ class PlaceHold:
         object -> the release point to use; opening the jaws lets it go."""
         self.release = _held(self.release, place, tcp) if bool(held[0]) else None
         return place if self.release is None else self.release
+
+
+def _token_offsets(token: int, side: int, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """(side * side,) each vision token's row and column offsets from `token` (row-major)."""
+    at = torch.arange(side * side, device=device)
+    return at // side - token // side, at % side - token % side
 
 
 def _held(kept: torch.Tensor | None, reading: torch.Tensor, tcp: torch.Tensor) -> torch.Tensor:

@@ -161,6 +161,8 @@ class VLASModel(nn.Module):
             self.enable_held_with_object()
         if cfg.carry_height:
             self.set_carry_height(cfg.carry_height)
+        if cfg.approach_lock:
+            self.set_approach_lock(cfg.approach_lock)
         for name in POINTER_SETTINGS:
             if getattr(cfg, name):
                 self._set_pointer_setting(name, True)
@@ -381,6 +383,15 @@ class VLASModel(nn.Module):
         returns the height it had. ValueError without the held pointer and servo prior."""
         before = self._set_setting("carry_height", float(height))
         self.pointer.place.carry_z = float(height)
+        return before
+
+    def set_approach_lock(self, width: float) -> float:
+        """Keep the open jaws' pointer attention near the token it peaked on first, a
+        Gaussian of `width` tokens (VLASConfig.approach_lock; 0: off); returns the width it
+        had. ValueError without the fine place. Acts at inference, through
+        fine_place.PlaceHold."""
+        before = self._set_setting("approach_lock", float(width))
+        self.pointer.approach_lock = float(width)
         return before
 
     def _set_pointer_setting(self, name: str, on: bool) -> bool:

@@ -75,6 +75,7 @@ class TargetPointer(nn.Module):
         self.held_peak = False  # the held rows' cell: near the peak (peak_cell), not the mean
         self.held_not_grasped = False  # lifted rows' attention off the grasp's token (PlaceHold)
         self.held_fine = False  # lifted rows' x, y from the fine place, on an object
+        self.approach_lock = 0.0  # tokens: open jaws' attention near its first peak (PlaceHold)
 
     def add_held_query(self) -> None:
         """The held pointer's query, a copy of the query: nothing changes until trained."""
@@ -101,10 +102,13 @@ class TargetPointer(nn.Module):
         each token's share of objects less its share of the tray (VLASModel.object_shares),
         lets lifted rows that point at an object read its x, y to the pixel (held_fine)."""
         log_attn = self.attend(state, tokens, proprio)
+        side = int(round(self.coords.shape[0] ** 0.5))
+        if hold is not None and self.approach_lock > 0:
+            log_attn = hold.near_first(log_attn, self.fine.jaws_open(proprio), side,
+                                       self.approach_lock)  # fmt: skip
         if hold is not None and self.held_not_grasped and self.held_q is not None:
             held = self.held(proprio)
-            log_attn = hold.off_grasped(log_attn, held, self.lifted(held, proprio),
-                                        int(round(self.coords.shape[0] ** 0.5)))  # fmt: skip
+            log_attn = hold.off_grasped(log_attn, held, self.lifted(held, proprio), side)
         token, place = self.read(tokens, log_attn.exp(), proprio=proprio, pixels=pixels, hold=hold,
                                  destination=destination, objects=objects)  # fmt: skip
         return token, log_attn, place
