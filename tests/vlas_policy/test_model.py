@@ -545,9 +545,7 @@ def test_held_not_grasped_moves_only_the_lifted_rows_attention_and_survives_a_ch
         tiny_cfg(held_not_grasped=True)  # no held pointer
 
 
-def test_approach_lock_moves_only_the_open_jaws_attention_and_survives_a_checkpoint(
-    tok, tmp_path
-):
+def test_approach_lock_moves_only_the_open_jaws_attention_and_survives_a_checkpoint(tok, tmp_path):
     from vlas_policy.model.fine_place import PlaceHold
 
     model, proc, pix, prop, state = fine_place_rows(tok, 14, 1)
