@@ -26,7 +26,7 @@ TINY = ["--text-steps", "2", "--asr-steps", "2", "--robot-steps", "2", "--goal-s
         "--held-steps", "2", "--held-max-steps", "10", "--destination-steps", "2",
         "--unseen-steps", "2", "--servo-gate-bias", "1", "--carry-height", "0.16", "--held-peak",
         "--grasp-retry", "--turn-release", "0.9", "--stall-temperature", "3",
-        "--release-below", "0.1", "--held-gate", "4", "--ckpt-every", "1"]  # fmt: skip
+        "--release-below", "0.1", "--held-gate", "8", "--ckpt-every", "1"]  # fmt: skip
 
 
 def recipe(cmd: list[str], timeout: float) -> subprocess.CompletedProcess:
@@ -61,11 +61,11 @@ def test_the_recipe_trains_and_exports_both_branches_then_resumes_to_nothing(tmp
         assert gate["bias"] == 1.0 and gate["carry_height"] == 0.16 and gate["held_peak"]
         assert gate["grasp_retry"] and gate["turn_release"] == 0.9
         assert gate["stall_temperature"] == 3.0
-        assert gate["release_below"] == 0.1 and gate["held_gate"] == 4.0
+        assert gate["release_below"] == 0.1 and gate["held_gate"] == 8.0
         config = json.loads((ckpt / "config.json").read_text())
         assert config["held_peak"] and config["grasp_retry"] and config["turn_release"] == 0.9
         assert config["stall_temperature"] == 3.0
-        assert config["release_below"] == 0.1 and config["held_gate"] == 4.0
+        assert config["release_below"] == 0.1 and config["held_gate"] == 8.0
         for doc in ("destination.json", "unseen_words.json", "fine_place_config.json"):
             assert (ckpt / doc).exists(), (ckpt, doc)
         assert (ckpt / "recipe.json").read_text() == (out / "recipe.json").read_text()
