@@ -559,7 +559,7 @@ def test_approach_lock_moves_only_the_open_jaws_attention_and_survives_a_checkpo
         torch.testing.assert_close(plain, model.pointer.attend(state, tokens, opened))
         first = model.pointer(state, tokens, opened, pix, hold)[1]
         torch.testing.assert_close(first, plain)  # its first peak: as it is
-        hold.first = (hold.first + 1) % 8  # as if it had peaked first beside it
+        hold.first = (hold.first + 1) % 8  # as if it had peaked first on another token
         locked = model.pointer(state, tokens, opened, pix, hold)[1]
         assert int(locked.argmax()) == hold.first
         shut = model.pointer(state, tokens, closed, pix, hold)[1]

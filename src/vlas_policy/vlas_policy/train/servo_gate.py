@@ -3,7 +3,7 @@ closed-loop success on validation episodes, not by a loss.
 
     python -m vlas_policy.train.servo_gate --checkpoint DIR --bias 1.0 [--carry-height 0.16] \\
         [--held-peak] [--held-not-grasped] [--held-fine] [--grasp-retry] [--turn-release 0.9] \\
-        [--stall-temperature 3] [--release-below 0.1] [--held-gate 4] [--approach-lock 0.5]
+        [--stall-temperature 3] [--release-below 0.1] [--held-gate 8] [--approach-lock 0.5]
 
 The gate (model/pointer.py, TargetPlace) scales how strongly the offset to the read place
 pulls the x, y, z action tokens: softplus(w . h + bias). Trained with the rest, its bias
