@@ -249,7 +249,10 @@ def test_recipe_rolls_the_fine_stage_out_for_a_second_dagger_round(tmp_path):
 
 
 def test_recipe_trains_the_held_pointer_then_the_destination_then_the_unseen_words(tmp_path):
+    from dataclasses import fields
+
     from vlas_policy.train.recipe import RecipeConfig, plan
+    from vlas_policy.train.servo_gate import SETTINGS
 
     rc = RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
                       fine_place_steps=6, fine_dagger_episodes=5, fine_dagger_steps=2,
@@ -296,6 +299,10 @@ def test_recipe_trains_the_held_pointer_then_the_destination_then_the_unseen_wor
     for setting, value in (("grasp_retry", True), ("turn_release", 0.9)):
         with pytest.raises(ValueError, match=setting):
             RecipeConfig(**{setting: value})  # set with the gate bias
+    with pytest.raises(ValueError, match="approach_lock"):  # with the gate bias and fine place
+        RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
+                     place_servo=True, servo_gate_bias="1", approach_lock=0.5)  # fmt: skip
+    assert set(SETTINGS) <= {f.name for f in fields(RecipeConfig)}  # each exported from it
 
 
 def test_recipe_runs_the_branches_it_is_given(tmp_path, monkeypatch):

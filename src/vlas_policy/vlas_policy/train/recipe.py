@@ -141,6 +141,7 @@ class RecipeConfig:
     stall_temperature: float = 0.0  # at export with the gate bias: stalled chunks drawn at it
     release_below: float = 0.0  # m, at export with the gate bias: held jaws shut this high
     held_gate: float = 0.0  # at export with the gate bias: added to it where one is carried
+    approach_lock: float = 0.0  # tokens, at export with the gate bias: open jaws' attention lock
 
     def __post_init__(self):
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
@@ -181,6 +182,10 @@ class RecipeConfig:
         for name in ("carry_height", "held_peak", "held_not_grasped", "held_fine", "held_gate"):
             if getattr(self, name) and not (self.held_steps and self.servo_gate_bias):
                 raise ValueError(f"{name} needs held_steps and servo_gate_bias (set with it)")
+        if self.approach_lock and not (self.fine_place_steps and self.servo_gate_bias):
+            raise ValueError(
+                "approach_lock needs fine_place_steps and servo_gate_bias (set with it)"
+            )
         for name in PROPRIO_CHECKS:
             if getattr(self, name) and not self.servo_gate_bias:
                 raise ValueError(f"{name} needs servo_gate_bias (set with it)")
