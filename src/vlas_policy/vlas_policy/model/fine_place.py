@@ -201,7 +201,7 @@ class PlaceHold:
         first, EXPERIMENTS.md); a turn, which raises it only a little, goes on where it is.
         While the jaws are open, as it is, its peak kept."""
         if not bool(held[0]):
-            self.grasped = int(log_attn[0, : (side // 2) * side].argmax())
+            self.grasped = _static_peak(log_attn, side)
             return log_attn
         if self.grasped is None or not bool(lifted[0]):
             return log_attn
@@ -222,7 +222,7 @@ class PlaceHold:
         if not bool(jaws_open[0]):
             self.first = None
             return log_attn
-        peak = int(log_attn[0, : (side // 2) * side].argmax())
+        peak = _static_peak(log_attn, side)
         if self.first is None:
             self.first = peak
         if peak == self.first:
@@ -245,6 +245,12 @@ class PlaceHold:
         object -> the release point to use; opening the jaws lets it go."""
         self.release = _held(self.release, place, tcp) if bool(held[0]) else None
         return place if self.release is None else self.release
+
+
+def _static_peak(log_attn: torch.Tensor, side: int) -> int:
+    """The most attended token of (1, side * side) attention within the static view (the top
+    side // 2 token rows)."""
+    return int(log_attn[0, : (side // 2) * side].argmax())
 
 
 def _token_offsets(token: int, side: int, device) -> tuple[torch.Tensor, torch.Tensor]:

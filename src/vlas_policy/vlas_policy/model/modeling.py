@@ -105,7 +105,7 @@ def has_pointer(parts: list[Part]) -> bool:
 
 
 # VLASConfig's inference settings that TargetPointer acts on, each an attribute of it too
-POINTER_SETTINGS = ("held_peak", "held_not_grasped", "held_fine")
+POINTER_SETTINGS = ("held_peak", "held_not_grasped", "held_fine", "approach_lock")
 
 
 class VLASModel(nn.Module):
@@ -161,11 +161,9 @@ class VLASModel(nn.Module):
             self.enable_held_with_object()
         if cfg.carry_height:
             self.set_carry_height(cfg.carry_height)
-        if cfg.approach_lock:
-            self.set_approach_lock(cfg.approach_lock)
         for name in POINTER_SETTINGS:
             if getattr(cfg, name):
-                self._set_pointer_setting(name, True)
+                self._set_pointer_setting(name, getattr(cfg, name))
         self.destination = None
         if cfg.destination_regions:
             self.enable_destination(cfg.destination_regions)
@@ -390,15 +388,15 @@ class VLASModel(nn.Module):
         Gaussian of `width` tokens (VLASConfig.approach_lock; 0: off); returns the width it
         had. ValueError without the fine place. Acts at inference, through
         fine_place.PlaceHold."""
-        before = self._set_setting("approach_lock", float(width))
-        self.pointer.approach_lock = float(width)
-        return before
+        return self._set_pointer_setting("approach_lock", width)
 
-    def _set_pointer_setting(self, name: str, on: bool) -> bool:
+    def _set_pointer_setting(self, name: str, value):
         """Set the inference setting `name` (one of POINTER_SETTINGS) in the config and on the
-        pointer that acts on it; returns the setting it had."""
-        before = self._set_setting(name, bool(on))
-        setattr(self.pointer, name, bool(on))
+        pointer that acts on it, as the config's type (a switch or a width); returns the
+        setting it had."""
+        value = type(VLASConfig.__dataclass_fields__[name].default)(value)
+        before = self._set_setting(name, value)
+        setattr(self.pointer, name, value)
         return before
 
     def set_held_peak(self, on: bool) -> bool:
