@@ -862,6 +862,7 @@ def test_checkpoint_documents_name_every_stages_files(tmp_path):
     from vlas_policy.train import (
         destination,
         held_place,
+        held_query,
         pointer_query,
         servo_gate,
         speech_distill,
@@ -874,7 +875,7 @@ def test_checkpoint_documents_name_every_stages_files(tmp_path):
                destination.CONFIG, destination.LOSS, destination.RECORD, unseen_words.CONFIG,
                unseen_words.LOSS, unseen_words.RECORD, speech_distill.CONFIG, speech_distill.LOSS,
                speech_distill.RECORD, pointer_query.CONFIG, pointer_query.LOSS,
-               pointer_query.RECORD}  # fmt: skip
+               pointer_query.RECORD, held_query.CONFIG, held_query.LOSS, held_query.RECORD}  # fmt: skip
     assert set(DOCUMENTS) == written
     src, dst = tmp_path / "src", tmp_path / "dst"
     src.mkdir()
