@@ -56,18 +56,12 @@ def held_inputs(model, proc, table, rows: np.ndarray, voices: list[str], spoken:
 
 
 def held_hits(pointer, inp: dict) -> dict:
-    """How often the held query's most attended token is one the label covers, and the
-    attention mass on the label: all rows, typed and spoken."""
-    with torch.no_grad():
-        attn = pointer.attend(inp["state"], inp["tokens"], inp["proprio"]).exp()
-    hit = (inp["target"].gather(1, attn.argmax(1, keepdim=True))[:, 0] > 0).numpy()
-    mass = (attn * (inp["target"] > 0)).sum(1).numpy()
-    out = {}
-    for k, m in (("all", np.ones_like(inp["spoken"])), ("typed", ~inp["spoken"]),
-                 ("spoken", inp["spoken"])):  # fmt: skip
-        out[f"hit_{k}"] = float(hit[m].mean()) if m.any() else float("nan")
-        out[f"mass_{k}"] = float(mass[m].mean()) if m.any() else float("nan")
-    return out
+    """pointer_query.hits on `inp` (held_inputs), the held query reading the rows: how often
+    the most attended token is one the label covers, and the attention mass on the label."""
+    from vlas_policy.train.pointer_query import hits
+
+    got = hits(pointer, inp["state"], inp["tokens"], inp["target"], inp["spoken"], inp["proprio"])
+    return {k.removeprefix("val_"): v for k, v in got.items()}
 
 
 def dagger_split(path: Path, share: float, seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -99,11 +99,11 @@ def frame_tokens(model, proc, d: dict, frames: list[int], batch: int = 64) -> to
     return torch.cat(out)
 
 
-def hits(pointer, states, tokens, targets, spoken: np.ndarray) -> dict:
+def hits(pointer, states, tokens, targets, spoken: np.ndarray, proprio=None) -> dict:
     """How often the most attended token shows the object, and the attention mass on it:
-    all, typed and spoken."""
+    all, typed and spoken (with `proprio`, the held query where the jaws are shut)."""
     with torch.no_grad():
-        attn = pointer.attend(states, tokens).exp()
+        attn = pointer.attend(states, tokens, proprio).exp()
     hit = (targets.gather(1, attn.argmax(1, keepdim=True))[:, 0] > 0).numpy()
     mass = (attn * (targets > 0)).sum(1).numpy()
     rows = {"all": np.ones_like(spoken), "typed": ~spoken, "spoken": spoken}
