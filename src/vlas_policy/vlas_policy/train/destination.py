@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import string
 import sys
 from dataclasses import dataclass
@@ -187,17 +186,12 @@ def train_destination(args) -> dict:
     from vlas_speech.voices import sample_voices
 
     from vlas_policy.data.loader import DemoDataset
-    from vlas_policy.model.checkpoint import carry_documents, load_checkpoint
     from vlas_policy.model.speech_encoder import SpeechEncoder
     from vlas_policy.train.batches import SpeechStore, encoder_tag
-    from vlas_policy.train.loop import run_dir, train_head
+    from vlas_policy.train.loop import finish_head, frozen_start, train_head
     from vlas_policy.train.run import split
 
-    torch.set_num_threads(args.threads)
-    torch.manual_seed(args.seed)
-    out = run_dir(args, CONFIG)
-    model, proc = load_checkpoint(args.src)
-    model.requires_grad_(False)
+    out, model, proc = frozen_start(args, CONFIG)
     ds = DemoDataset(args.data / "demos", successful_only=True)
     train_i, val_i = split(list(range(len(ds.metas))), 0)  # train.run's split
     regions = regions_of(ds.metas)
@@ -237,13 +231,13 @@ def train_destination(args) -> dict:
     sizes = {"train_prompts": len(tr_p), "val_prompts": len(va_p), "regions": regions}
     last = train_head(out, model, proc, head, params, opt, args.steps, args.lr, step_loss,
                       evaluate, args.eval_every, args.ckpt_every, (LOSS, "destination"), sizes)  # fmt: skip
-    carry_documents(args.src, out, (CONFIG, LOSS, RECORD))
-    record = {**last, "places": head.places.tolist()}
-    (out / RECORD).write_text(json.dumps(record, indent=1) + "\n")
-    return record
+    return finish_head(args.src, out, (CONFIG, LOSS, RECORD),
+                       {**last, "places": head.places.tolist()})  # fmt: skip
 
 
 def main(argv=None) -> int:
+    from vlas_policy.train.loop import head_arguments
+
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -260,13 +254,7 @@ def main(argv=None) -> int:
                     help='share of "where i like" prompts with no preferred region (none)')  # fmt: skip
     ap.add_argument("--spoken", type=float, default=0.5,
                     help="share of prompts spoken (0: a text-only VLA)")  # fmt: skip
-    ap.add_argument("--steps", type=int, default=1500)
-    ap.add_argument("--batch-size", type=int, default=64)
-    ap.add_argument("--lr", type=float, default=1e-3)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--eval-every", type=int, default=250)
-    ap.add_argument("--ckpt-every", type=int, default=250)
+    head_arguments(ap, steps=1500, batch_size=64, lr=1e-3)
     train_destination(ap.parse_args(argv))
     return 0
 

@@ -9,7 +9,6 @@ that compare them (action logits, the pointer's attention, the place and the des
 from __future__ import annotations
 
 import argparse
-import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -139,42 +138,30 @@ def held_out_scores(model, pairs: list, student: str, own_key: str):
 def finish(src, out: Path, own: tuple[str, str, str], last: dict, before: dict) -> dict:
     """The other stages' documents carried from `src`, and this stage's record (`own`: its
     config, loss curve and record names) with the scores `before` training."""
-    from vlas_policy.model.checkpoint import carry_documents
+    from vlas_policy.train.loop import finish_head
 
-    carry_documents(src, out, own)
-    record = {**last, "before": before}
-    (out / own[2]).write_text(json.dumps(record, indent=1) + "\n")
-    return record
+    return finish_head(src, out, own, {**last, "before": before})
 
 
 def arguments(doc: str, lr: float) -> argparse.ArgumentParser:
     """The options every distillation stage takes (`lr` its default learning rate)."""
+    from vlas_policy.train.loop import head_arguments
+
     ap = argparse.ArgumentParser(
         description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--from", dest="src", required=True, help="VLAS checkpoint")
     ap.add_argument("--data", type=Path, required=True, help="directory with demos/")
     ap.add_argument("--out", required=True)
-    ap.add_argument("--steps", type=int, default=800)
-    ap.add_argument("--batch-size", type=int, default=16)
-    ap.add_argument("--lr", type=float, default=lr)
     ap.add_argument("--val-steps", type=int, default=128, help="held-out demo steps scored")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--eval-every", type=int, default=200)
-    ap.add_argument("--ckpt-every", type=int, default=100)
+    head_arguments(ap, steps=800, batch_size=16, lr=lr, eval_every=200, ckpt_every=100)
     return ap
 
 
 def start(args, config_name: str):
-    """Seeded threads, `<out>` with the command's arguments, the checkpoint with every weight
-    frozen (the stage unfreezes its own) and its demo steps: (out, model, proc, steps)."""
-    from vlas_policy.model.checkpoint import load_checkpoint
-    from vlas_policy.train.loop import run_dir
+    """loop.frozen_start (seeded threads, `<out>` with the command's arguments, the frozen
+    checkpoint) and the demo steps: (out, model, proc, steps)."""
+    from vlas_policy.train.loop import frozen_start
 
-    torch.set_num_threads(args.threads)
-    torch.manual_seed(args.seed)
-    out = run_dir(args, config_name)
-    model, proc = load_checkpoint(args.src)
-    model.requires_grad_(False)
+    out, model, proc = frozen_start(args, config_name)
     return out, model, proc, DemoSteps.load(args.data / "demos", model, proc)

@@ -179,6 +179,8 @@ def train_grounding(args) -> dict:
 
 
 def main(argv=None) -> int:
+    from vlas_policy.train.loop import head_arguments
+
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -198,13 +200,7 @@ def main(argv=None) -> int:
     t.add_argument("--token-pool", type=int, default=None, help="set the checkpoint's token_pool")
     t.add_argument("--probe", action="store_true",
                    help="train the linear head only: a probe of the tower as loaded")  # fmt: skip
-    t.add_argument("--steps", type=int, default=1500)
-    t.add_argument("--batch-size", type=int, default=32)
-    t.add_argument("--lr", type=float, default=5e-4)
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--threads", type=int, default=2)
-    t.add_argument("--eval-every", type=int, default=250)
-    t.add_argument("--ckpt-every", type=int, default=250)
+    head_arguments(t, steps=1500, batch_size=32, lr=5e-4)
     a = ap.parse_args(argv)
     if a.cmd == "build":
         from vlas_policy.data.loader import DemoDataset

@@ -84,20 +84,15 @@ def concat_inputs(parts: list[dict]) -> dict:
 def train_held_query(args) -> dict:
     from vlas_speech.voices import sample_voices
 
-    from vlas_policy.model.checkpoint import carry_documents, load_checkpoint
     from vlas_policy.model.speech_encoder import SpeechEncoder
     from vlas_policy.train.batches import SpeechStore, StepTable, encoder_tag
     from vlas_policy.train.held_place import held_rows
-    from vlas_policy.train.loop import run_dir, train_head
+    from vlas_policy.train.loop import finish_head, frozen_start, train_head
     from vlas_policy.train.pointer_labels import episode_targets
     from vlas_policy.train.relabel import load_table
     from vlas_policy.train.run import Corpus, split
 
-    torch.set_num_threads(args.threads)
-    torch.manual_seed(args.seed)
-    out = run_dir(args, CONFIG)
-    model, proc = load_checkpoint(args.src)
-    model.requires_grad_(False)
+    out, model, proc = frozen_start(args, CONFIG)
     cfg = model.cfg
     if model.pointer is None or model.pointer.held_q is None or cfg.vision.instruction_gate:
         raise SystemExit(f"{args.src}: needs a held pointer, and vision tokens that do not "
@@ -158,12 +153,12 @@ def train_held_query(args) -> dict:
              "before": before}  # fmt: skip
     last = train_head(out, model, proc, q, params, opt, args.steps, args.lr, step_loss,
                       evaluate, args.eval_every, args.ckpt_every, (LOSS, "held query"), sizes)  # fmt: skip
-    carry_documents(args.src, out, (CONFIG, LOSS, RECORD))
-    (out / RECORD).write_text(json.dumps(last, indent=1) + "\n")
-    return last
+    return finish_head(args.src, out, (CONFIG, LOSS, RECORD), last)
 
 
 def main(argv=None) -> int:
+    from vlas_policy.train.loop import head_arguments
+
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -180,13 +175,7 @@ def main(argv=None) -> int:
     ap.add_argument("--val-share", type=float, default=0.15,
                     help="share of each DAgger file's episodes held out")  # fmt: skip
     ap.add_argument("--spoken", type=float, default=0.5, help="share of instructions spoken")
-    ap.add_argument("--steps", type=int, default=1000)
-    ap.add_argument("--batch-size", type=int, default=64)
-    ap.add_argument("--lr", type=float, default=3e-4)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--eval-every", type=int, default=250)
-    ap.add_argument("--ckpt-every", type=int, default=250)
+    head_arguments(ap, steps=1000, batch_size=64, lr=3e-4)
     train_held_query(ap.parse_args(argv))
     return 0
 

@@ -24,7 +24,7 @@ import torch
 from safetensors.torch import load_model, save_model
 from tqdm import tqdm
 
-from vlas_policy.model.checkpoint import save_checkpoint
+from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
 from vlas_policy.model.modeling import Batch, VLASModel
 from vlas_policy.model.processor import VLASProcessor
 
@@ -164,6 +164,42 @@ def run_dir(args, config_name: str) -> Path:
     (out / config_name).write_text(json.dumps(
         {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}, indent=2))  # fmt: skip
     return out
+
+
+def head_arguments(ap, steps: int, batch_size: int, lr: float, eval_every: int = 250,
+                   ckpt_every: int = 250) -> None:  # fmt: skip
+    """The options of every stage that trains one part (train_head), with its defaults:
+    --steps, --batch-size, --lr, --seed, --threads, --eval-every and --ckpt-every."""
+    ap.add_argument("--steps", type=int, default=steps)
+    ap.add_argument("--batch-size", type=int, default=batch_size)
+    ap.add_argument("--lr", type=float, default=lr)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--eval-every", type=int, default=eval_every)
+    ap.add_argument("--ckpt-every", type=int, default=ckpt_every)
+
+
+def frozen_start(args, config_name: str) -> tuple[Path, VLASModel, VLASProcessor]:
+    """The start of a stage that trains one part of checkpoint `args.src`: torch's threads and
+    seed from `args`, the run directory (run_dir) and the checkpoint with every parameter
+    frozen (the stage unfreezes its part). Returns (out, model, processor)."""
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    out = run_dir(args, config_name)
+    model, proc = load_checkpoint(args.src)
+    model.requires_grad_(False)
+    return out, model, proc
+
+
+def finish_head(src, out: Path, own: tuple[str, str, str], record: dict) -> dict:
+    """The end of a stage that trains one part: the other stages' documents carried from
+    checkpoint `src` into `out`, and this stage's `record` (`own`: its config, loss curve and
+    record names) written beside them. Returns the record."""
+    from vlas_policy.model.checkpoint import carry_documents
+
+    carry_documents(src, out, own)
+    (out / own[2]).write_text(json.dumps(record, indent=1) + "\n")
+    return record
 
 
 def train_head(

@@ -117,19 +117,14 @@ def hits(pointer, states, tokens, targets, spoken: np.ndarray, proprio=None) -> 
 def train_pointer_query(args) -> dict:
     from vlas_speech.voices import sample_voices
 
-    from vlas_policy.model.checkpoint import carry_documents, load_checkpoint
     from vlas_policy.model.speech_encoder import SpeechEncoder
     from vlas_policy.train.batches import SpeechStore, encoder_tag
     from vlas_policy.train.destination import spoken_states
-    from vlas_policy.train.loop import run_dir, train_head
+    from vlas_policy.train.loop import finish_head, frozen_start, train_head
     from vlas_policy.train.pointer_labels import pointer_target
     from vlas_policy.train.run import held_out_episodes
 
-    torch.set_num_threads(args.threads)
-    torch.manual_seed(args.seed)
-    out = run_dir(args, CONFIG)
-    model, proc = load_checkpoint(args.src)
-    model.requires_grad_(False)
+    out, model, proc = frozen_start(args, CONFIG)
     if model.pointer is None or model.cfg.vision.instruction_gate:
         raise SystemExit(f"{args.src}: needs a target pointer, and vision tokens that do not "
                          "depend on the instruction (no instruction_gate)")  # fmt: skip
@@ -180,12 +175,12 @@ def train_pointer_query(args) -> dict:
              "val_frames": len(va_v), "before": before}  # fmt: skip
     last = train_head(out, model, proc, q, params, opt, args.steps, args.lr, step_loss,
                       evaluate, args.eval_every, args.ckpt_every, (LOSS, "pointer query"), sizes)  # fmt: skip
-    carry_documents(args.src, out, (CONFIG, LOSS, RECORD))
-    (out / RECORD).write_text(json.dumps(last, indent=1) + "\n")
-    return last
+    return finish_head(args.src, out, (CONFIG, LOSS, RECORD), last)
 
 
 def main(argv=None) -> int:
+    from vlas_policy.train.loop import head_arguments
+
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -199,13 +194,7 @@ def main(argv=None) -> int:
                     help="training demo scenes drawn at random (0: all)")  # fmt: skip
     ap.add_argument("--objects", type=int, default=2, help="objects named per frame, at most")
     ap.add_argument("--spoken", type=float, default=0.5, help="share of prompts spoken")
-    ap.add_argument("--steps", type=int, default=1500)
-    ap.add_argument("--batch-size", type=int, default=64)
-    ap.add_argument("--lr", type=float, default=3e-4)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--eval-every", type=int, default=250)
-    ap.add_argument("--ckpt-every", type=int, default=250)
+    head_arguments(ap, steps=1500, batch_size=64, lr=3e-4)
     train_pointer_query(ap.parse_args(argv))
     return 0
 
