@@ -24,7 +24,7 @@ import torch
 from safetensors.torch import load_model, save_model
 from tqdm import tqdm
 
-from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
+from vlas_policy.model.checkpoint import carry_documents, load_checkpoint, save_checkpoint
 from vlas_policy.model.modeling import Batch, VLASModel
 from vlas_policy.model.processor import VLASProcessor
 
@@ -195,8 +195,6 @@ def finish_head(src, out: Path, own: tuple[str, str, str], record: dict) -> dict
     """The end of a stage that trains one part: the other stages' documents carried from
     checkpoint `src` into `out`, and this stage's `record` (`own`: its config, loss curve and
     record names) written beside them. Returns the record."""
-    from vlas_policy.model.checkpoint import carry_documents
-
     carry_documents(src, out, own)
     (out / own[2]).write_text(json.dumps(record, indent=1) + "\n")
     return record
