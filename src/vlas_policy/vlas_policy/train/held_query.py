@@ -15,7 +15,8 @@ each batch draws `--dagger-share` of its rows from the DAgger files. Each instru
 spoken with probability `--spoken` in a random training voice. Scored on a held-out share
 of each DAgger file's episodes and on the held rows of the held-out demo episodes (train.run's
 split), spoken as often in held-out voices: a hit is the most attended token being one the
-label covers.
+label covers. Measured, and not in the default: src/vlas_policy/EXPERIMENTS.md, *Held query
+on the policy's own carries*.
 """
 
 from __future__ import annotations
