@@ -117,10 +117,13 @@ def prompts_of(metas: list[dict], regions: list[str], variants: int, split: str,
 
 
 def spoken_states(prompts: list[Prompt], store, encoder) -> list[np.ndarray | None]:
-    """The Whisper states of each spoken prompt (None for typed), through `store`."""
+    """The Whisper states of each spoken prompt (None for typed), through `store` (neither it
+    nor `encoder` is touched where no prompt is spoken)."""
     from vlas_policy.train.batches import speak_into
 
     spoken = [(p.text, p.voice) for p in prompts if p.voice is not None]
+    if not spoken:
+        return [None] * len(prompts)
     clips = iter(speak_into(store, encoder, spoken))
     return [None if p.voice is None else store.get(next(clips)) for p in prompts]
 

@@ -47,9 +47,7 @@ def held_inputs(model, proc, table, rows: np.ndarray, voices: list[str], spoken:
     said = sorted({(table.instruction[e], table.knowledge[e]) for e in table.episode[rows]})
     prompts = [SimpleNamespace(text=t, knowledge=k, voice=str(rng.choice(voices))
                                if rng.random() < spoken else None) for t, k in said]  # fmt: skip
-    said_states = (spoken_states(prompts, store, encoder) if any(p.voice for p in prompts)
-                   else [None] * len(prompts))  # fmt: skip
-    states = prefix_states(model, proc, prompts, said_states)
+    states = prefix_states(model, proc, prompts, spoken_states(prompts, store, encoder))
     at = {key: i for i, key in enumerate(said)}
     pick = [at[table.instruction[e], table.knowledge[e]] for e in table.episode[rows]]
     return {"state": states[pick], **row_views(table, rows, proc, model),

@@ -179,13 +179,13 @@ class RecipeConfig:
             raise ValueError("held_episodes and held_steps go together, with fine_place_steps")
         if self.destination_steps and not self.held_steps:
             raise ValueError("destination_steps needs held_steps (the held pointer it steers)")
-        for name in ("carry_height", "held_peak", "held_not_grasped", "held_fine", "held_gate"):
-            if getattr(self, name) and not (self.held_steps and self.servo_gate_bias):
-                raise ValueError(f"{name} needs held_steps and servo_gate_bias (set with it)")
-        if self.approach_lock and not (self.fine_place_steps and self.servo_gate_bias):
-            raise ValueError(
-                "approach_lock needs fine_place_steps and servo_gate_bias (set with it)"
-            )
+        # the stage whose part each of these inference settings acts on
+        stage_of = dict.fromkeys(("carry_height", "held_peak", "held_not_grasped", "held_fine",
+                                  "held_gate"), "held_steps")  # fmt: skip
+        stage_of["approach_lock"] = "fine_place_steps"
+        for name, stage in stage_of.items():
+            if getattr(self, name) and not (getattr(self, stage) and self.servo_gate_bias):
+                raise ValueError(f"{name} needs {stage} and servo_gate_bias (set with it)")
         for name in PROPRIO_CHECKS:
             if getattr(self, name) and not self.servo_gate_bias:
                 raise ValueError(f"{name} needs servo_gate_bias (set with it)")
