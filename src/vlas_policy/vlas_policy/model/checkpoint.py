@@ -37,7 +37,8 @@ DOCUMENTS = ("recipe.json", "train_config.json", "loss.csv", "loss.png", FINE_PL
              "unseen_words_config.json", "unseen_words_loss.png", "unseen_words.json",
              "speech_distill_config.json", "speech_distill_loss.png", "speech_distill.json",
              "pointer_query_config.json", "pointer_query_loss.png", "pointer_query.json",
-             "held_query_config.json", "held_query_loss.png", "held_query.json")  # fmt: skip
+             "held_query_config.json", "held_query_loss.png", "held_query.json",
+             "goal_query_config.json", "goal_query_loss.png", "goal_query.json")  # fmt: skip
 
 
 def carry_documents(src: str | Path, dst: str | Path, own) -> None:

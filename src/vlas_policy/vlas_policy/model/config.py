@@ -261,6 +261,13 @@ class VLASConfig:
     # is read, the release point is that region's. Empty: none. Needs the held pointer.
     # Set after training (train/destination.py).
     destination_regions: list[str] = field(default_factory=list)
+    # The goal query (destination.GoalQuery): the pointer's query of what a held object goes
+    # onto, read over the instruction's first frame; once the jaws hold an object lifted to
+    # pointer.LIFTED_Z and no region was read, where that attention lies on an object (a block
+    # to stack on, not the tray) the release point's x, y is the fine place's there, until
+    # the jaws open (fine_place.PlaceHold.goal_xy). Needs the destination reading and the
+    # pixel classes. Set after training (train/goal_query.py).
+    goal_query: bool = False
 
     def __post_init__(self):
         for name, cls in (("speech", SpeechConfig), ("vision", VisionConfig), ("llm", LLMConfig)):
@@ -326,6 +333,9 @@ class VLASConfig:
                self.held_gate, "needs the servo prior and the held pointer")  # fmt: skip
         _check(not self.destination_regions or self.held_pointer, "destination_regions",
                self.destination_regions, "needs the held pointer (held_pointer)")  # fmt: skip
+        _check(not self.goal_query or (self.destination_regions and "tray" in classes),
+               "goal_query", self.goal_query,
+               "needs the destination reading (destination_regions) and the pixel classes")  # fmt: skip
         known = [*self.proprio_joints, "tcp"]
         _check(
             self.proprio_keep is None or set(self.proprio_keep) <= set(known),

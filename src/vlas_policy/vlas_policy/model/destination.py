@@ -11,6 +11,13 @@ knowledge's), then an MLP to one class per region or `none` (the tray, a block, 
 While the jaws hold an object and a region is read, the place head's release point is that
 region's place (`places`: the demonstrations' mean release point there), not the pointer's.
 Trained on the frozen LLM's states of re-rendered demo prompts (train/destination.py).
+
+The goal query (`GoalQuery`) pools the same features into the query of what a held object
+goes onto, for the target pointer's keys: the held query, from the prefix's last state
+alone, pointed at the block named first, the one to pick up, even before the grasp (9 of 12
+typed and 12 of 12 spoken validation stacks), so the stack never had a base to go to
+(src/vlas_policy/EXPERIMENTS.md, *Goal query*). Trained on the first frames of sampled scenes
+(train/goal_query.py).
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ class DestinationReading:
     place: torch.Tensor  # (B, 3) m, base_link: the read region's release point
     region: torch.Tensor  # (B,) bool: a region was read (else the pointer's place stands)
     index: torch.Tensor | None = None  # (B,) the class read: a region's index, or n_regions
+    goal: torch.Tensor | None = None  # (B, width) the goal query (GoalQuery), None without one
 
 
 def features(embeds: torch.Tensor, hidden: torch.Tensor) -> torch.Tensor:
@@ -33,16 +41,29 @@ def features(embeds: torch.Tensor, hidden: torch.Tensor) -> torch.Tensor:
     return torch.cat([embeds, hidden], -1)
 
 
-class DestinationHead(nn.Module):
+class PrefixPool(nn.Module):
+    """Attention pooling over the prefix's positions: (B, T, 2 width) features and (B, T)
+    mask -> (B, heads * dim), each head a softmax over the positions."""
+
+    def __init__(self, width: int, heads: int = 4, dim: int = 64):
+        super().__init__()
+        self.norm = nn.LayerNorm(2 * width)
+        self.score = nn.Linear(2 * width, heads)
+        self.value = nn.Linear(2 * width, dim)
+
+    def pooled(self, feats: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        x = self.norm(feats.float())
+        attn = self.score(x).masked_fill(~mask[..., None], float("-inf")).softmax(1)
+        return torch.einsum("bth,btd->bhd", attn, self.value(x)).flatten(1)
+
+
+class DestinationHead(PrefixPool):
     """(B, T, 2 width) prefix features and (B, T) mask -> (B, n_regions + 1) logits, the
     last class `none`."""
 
     def __init__(self, width: int, n_regions: int, heads: int = 4, dim: int = 64,
                  hidden: int = 128):  # fmt: skip
-        super().__init__()
-        self.norm = nn.LayerNorm(2 * width)
-        self.score = nn.Linear(2 * width, heads)
-        self.value = nn.Linear(2 * width, dim)
+        super().__init__(width, heads, dim)
         self.out = nn.Sequential(
             nn.Linear(heads * dim, hidden), nn.GELU(), nn.Linear(hidden, n_regions + 1)
         )
@@ -50,13 +71,25 @@ class DestinationHead(nn.Module):
         self.register_buffer("places", torch.zeros(n_regions, 3))
 
     def forward(self, feats: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        x = self.norm(feats.float())
-        attn = self.score(x).masked_fill(~mask[..., None], float("-inf")).softmax(1)
-        pooled = torch.einsum("bth,btd->bhd", attn, self.value(x))
-        return self.out(pooled.flatten(1))
+        return self.out(self.pooled(feats, mask))
 
     def reading(self, logits: torch.Tensor) -> DestinationReading:
         cls = logits.argmax(-1)
         region = cls < len(self.places)
         place = self.places[cls.clamp(max=len(self.places) - 1)]
         return DestinationReading(place, region, cls)
+
+
+class GoalQuery(PrefixPool):
+    """(B, T, 2 width) prefix features and (B, T) mask -> (B, width), added to the held
+    query of the prefix's last state: the query of what a held object goes onto. Its last
+    layer starts at zero, so that it starts as the held query."""
+
+    def __init__(self, width: int, heads: int = 4, dim: int = 64, hidden: int = 128):
+        super().__init__(width, heads, dim)
+        self.out = nn.Sequential(nn.Linear(heads * dim, hidden), nn.GELU(), nn.Linear(hidden, width))
+        nn.init.zeros_(self.out[-1].weight)
+        nn.init.zeros_(self.out[-1].bias)
+
+    def forward(self, feats: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        return self.out(self.pooled(feats, mask))

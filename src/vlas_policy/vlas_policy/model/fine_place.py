@@ -167,8 +167,9 @@ class PlaceHold:
     waypoint's NEAR_XY_M, which sent the object back up to read it again, up and down until
     the step cap (src/vlas_policy/EXPERIMENTS.md, *Held peak and release hold*). It also keeps
     the token the grasp attention peaked on last while the jaws were open, for the held
-    attention to leave out (`off_grasped`), and the first fine reading of where a lifted
-    object goes (`held_xy`). Inference only, batch of one."""
+    attention to leave out (`off_grasped`), the first fine reading of where a lifted
+    object goes (`held_xy`), and the goal query's reading of the instruction's first frame
+    (`goal_xy`). Inference only, batch of one."""
 
     def __init__(self):
         self.xy: torch.Tensor | None = None
@@ -176,6 +177,8 @@ class PlaceHold:
         self.grasped: int | None = None  # the static view's token the grasp attention peaked on
         self.held_fine: torch.Tensor | None = None  # the held rows' first fine x, y (held_xy)
         self.first: int | None = None  # the token the open jaws' attention peaked on first
+        self.goal: tuple[torch.Tensor, torch.Tensor] | None = None  # goal_xy's first reading
+        self.carried = False  # the jaws have held the object lifted since they closed
 
     def held_xy(self, xy: torch.Tensor, held: torch.Tensor, use: torch.Tensor) -> torch.Tensor:
         """(1, 2) the fine place's x, y over the held attention, (1,) bool the jaws hold, (1,)
@@ -190,6 +193,18 @@ class PlaceHold:
         if self.held_fine is None:
             self.held_fine = xy.detach().clone()
         return self.held_fine
+
+    def goal_xy(self, read, held: torch.Tensor, lifted: torch.Tensor):
+        """`read()` -> the goal query's (1, 2) x, y and (1,) bool on an object, called on the
+        instruction's first frame only: the arm is away and nothing has moved yet, as on the
+        frames it was trained on; (1,) bool the jaws hold, (1,) bool lifted -> that x, y and
+        where to use it: from the lift until the jaws open, so that the release, lower than
+        the lift, still goes there."""
+        if self.goal is None:
+            self.goal = tuple(t.detach().clone() for t in read())
+        self.carried = bool(held[0]) and (self.carried or bool(lifted[0]))
+        xy, on = self.goal
+        return xy, on & self.carried
 
     def off_grasped(self, log_attn: torch.Tensor, held: torch.Tensor, lifted: torch.Tensor,
                     side: int):  # fmt: skip

@@ -35,7 +35,7 @@ from transformers import DynamicCache, LlamaConfig, LlamaForCausalLM
 
 from vlas_policy.action_tokens import action_token_range, decode
 from vlas_policy.model.config import VLASConfig
-from vlas_policy.model.destination import DestinationHead, DestinationReading
+from vlas_policy.model.destination import DestinationHead, DestinationReading, GoalQuery
 from vlas_policy.model.destination import features as destination_features
 from vlas_policy.model.fine_place import FinePlace
 from vlas_policy.model.llama_step import LlamaStepper
@@ -167,6 +167,9 @@ class VLASModel(nn.Module):
         self.destination = None
         if cfg.destination_regions:
             self.enable_destination(cfg.destination_regions)
+        self.goal_query = None
+        if cfg.goal_query:
+            self.enable_goal_query()
         n_cls = len(cfg.vision.pixel_classes or ())
         # the text ids of each pixel class name (-1: padding), set by set_pixel_classes;
         # saved only by grounded models (older checkpoints have none)
@@ -242,14 +245,14 @@ class VLASModel(nn.Module):
         return torch.stack(rows)
 
     def _modal_tokens(self, pixels, proprio, query=None):
-        """The image tokens, the proprio token and, with held_fine, each image token's share
-        of objects less its share of the tray (object_shares; else None), from the one pass
-        of the vision tower."""
+        """The image tokens, the proprio token and, with held_fine or the goal query, each image
+        token's share of objects less its share of the tray (object_shares; else None), from
+        the one pass of the vision tower."""
         img = objects = None
+        shares = self.cfg.held_fine or self.cfg.goal_query
         if pixels is not None:
-            img = self.vision(pixels.to(self.device), self.class_words(), query,
-                              shares=self.cfg.held_fine)  # fmt: skip
-            if self.cfg.held_fine:
+            img = self.vision(pixels.to(self.device), self.class_words(), query, shares=shares)
+            if shares:
                 img, objects = img[0], self.object_shares(img[1])
         prop = self.proprio_projector(proprio.to(self.device)) if proprio is not None else None
         return img, prop, objects
@@ -337,6 +340,22 @@ class VLASModel(nn.Module):
         self.cfg.destination_regions = list(regions)
         self.cfg.__post_init__()
         self.destination = DestinationHead(self.cfg.llm.hidden_size, len(regions)).to(self.device)
+
+    def enable_goal_query(self) -> None:
+        """Add the goal query (destination.GoalQuery), untrained: it starts as the held query.
+        ValueError without the destination reading or the pixel classes."""
+        self.cfg.goal_query = True
+        try:
+            self.cfg.__post_init__()
+        except ValueError:
+            self.cfg.goal_query = False
+            raise
+        self.goal_query = GoalQuery(self.cfg.llm.hidden_size).to(self.device)
+
+    def goal_queries(self, feats: torch.Tensor, mask: torch.Tensor, last: torch.Tensor):
+        """(B, width) the goal query of prefixes with (B, T, 2 width) features, (B, T) mask
+        and (B, width) last hidden states."""
+        return self.pointer.held_q(last) + self.goal_query(feats, mask)
 
     def prefix_features(self, prefixes: list[list[Part]]) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, T, 2 width) destination.features of each prefix position, and the (B, T) mask:
@@ -634,6 +653,8 @@ class VLASModel(nn.Module):
             feats = destination_features(emb, out.last_hidden_state)
             mask = torch.ones(feats.shape[:2], dtype=torch.bool, device=feats.device)
             dest = self.destination.reading(self.destination(feats, mask))
+            if self.goal_query is not None:
+                dest.goal = self.goal_queries(feats, mask, out.last_hidden_state[:, -1])
         return cache, emb.shape[1], out.last_hidden_state[0, -1], dest
 
     @torch.no_grad()

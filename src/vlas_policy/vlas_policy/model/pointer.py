@@ -171,14 +171,28 @@ class TargetPointer(nn.Module):
         held = self.fine.holds(proprio, jaws_open) if self.held_q is not None else None
         if held is not None and self.held_peak:
             inside = torch.where(held[:, None], self.peak_cell(attn).to(inside), inside)
-        held_fine = None
+        held_fine = goal = None
         if fine is not None and held is not None and self.held_fine and objects is not None:
-            use = self.lifted(held, proprio) & ((attn.float() * objects.float()).sum(-1) > 0)
+            use = self.lifted(held, proprio) & on_object(attn, objects)
             xy = fine[0][:, :2]
             held_fine = (xy if hold is None else hold.held_xy(xy, held, use)), use
+        if (fine is not None and held is not None and hold is not None and objects is not None
+                and destination is not None and destination.goal is not None):  # fmt: skip
+            goal = hold.goal_xy(lambda: self.goal_reading(destination.goal, tokens, pixels, objects),
+                                held, self.lifted(held, proprio))  # fmt: skip
         embedding, reading = self.place(content, inside, proprio, fine, held, destination, hold,
-                                        held_fine)  # fmt: skip
+                                        held_fine, goal)  # fmt: skip
         return token + embedding, reading
+
+    def goal_reading(self, query: torch.Tensor, tokens: torch.Tensor, pixels: torch.Tensor,
+                     objects: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+        """(B, width) goal queries (destination.GoalQuery) over (B, T, width) vision tokens ->
+        the fine place's (B, 2) x, y over their attention and (B,) bool whether it lies on
+        objects more than on the tray (`objects`, as in forward)."""
+        score = (self.k(tokens) * query[:, None].to(tokens.dtype)).sum(-1)
+        attn = (score / tokens.shape[-1] ** 0.5).float().softmax(-1)
+        content = (attn.to(tokens.dtype)[..., None] * tokens).sum(1)
+        return self.fine(pixels, attn, content)[0][:, :2], on_object(attn, objects)
 
 
 @dataclass
@@ -187,6 +201,25 @@ class PlaceReading:
     offset: torch.Tensor  # (B, 3) the TCP's offset to it in action units (m / POS_SCALE_M)
     servo: torch.Tensor  # (B, 3) the offset the servo prior steps along (action units)
     carried: torch.Tensor | None = None  # (B,) bool: held and lifted (None: no held rows read)
+
+
+def put_place(place: torch.Tensor, xy: torch.Tensor, use: torch.Tensor) -> torch.Tensor:
+    """(B, 3) `place` with its first k columns (x, y; or x, y, z) set to (B, k) `xy` on the
+    (B,) `use` rows."""
+    k = xy.shape[1]
+    return torch.cat([torch.where(use[:, None], xy.float(), place[:, :k]), place[:, k:]], 1)
+
+
+def off_region(xy_use: tuple[torch.Tensor, torch.Tensor], destination):
+    """(xy, use) with `use` off where the destination reading (or None) read a region."""
+    xy, use = xy_use
+    return xy, use if destination is None else use & ~destination.region.to(use.device)
+
+
+def on_object(attn: torch.Tensor, objects: torch.Tensor) -> torch.Tensor:
+    """(B,) bool: (B, T) attention lies on objects more than on the tray (`objects`, each
+    token's share of objects less its share of the tray)."""
+    return (attn.float() * objects.float()).sum(-1) > 0
 
 
 def carrying(held: torch.Tensor, tcp: torch.Tensor) -> torch.Tensor:
@@ -304,14 +337,16 @@ class TargetPlace(nn.Module):
     def forward(self, content: torch.Tensor, where: torch.Tensor, proprio: torch.Tensor,
                 fine: tuple[torch.Tensor, torch.Tensor] | None = None,
                 held: torch.Tensor | None = None, destination=None, hold=None,
-                held_fine=None):  # fmt: skip
+                held_fine=None, goal=None):  # fmt: skip
         """`fine`, a fine place's (B, 2) x, y (fine_place.py; (B, 3) with its grasp height)
         and (B,) where to use it, replaces the place's x, y (and z) there; `held` (B,) bool,
         the rows whose jaws are closed, read the held place map (with one) and servo along
         `carry_waypoint` (with carry_z); on those, a `destination` that read a region puts
         the place at that region's, `held_fine`, the fine place's (B, 2) x, y over the held
         attention and (B,) where it points at an object, puts the place's x, y there where no
-        region was read, and `hold` (fine_place.PlaceHold) holds the release point near it."""
+        region was read, and `hold` (fine_place.PlaceHold) holds the release point near it;
+        `goal`, the goal query's (B, 2) x, y and (B,) where to use it (PlaceHold.goal_xy),
+        then puts the place's x, y there where no region was read."""
         with torch.autocast(where.device.type, enabled=False):  # millimetres matter here
             place = self.grasp_map(content, where)
             if held is not None and self.held_calib is not None:
@@ -321,19 +356,14 @@ class TargetPlace(nn.Module):
                 to_region = held & destination.region.to(held.device)
                 place = torch.where(to_region[:, None], destination.place.to(place), place)
             if held_fine is not None:
-                xy, use = held_fine
-                if destination is not None:
-                    use = use & ~destination.region.to(use.device)
-                place = torch.cat([torch.where(use[:, None], xy.float(), place[:, :2]),
-                                   place[:, 2:]], 1)  # fmt: skip
+                place = put_place(place, *off_region(held_fine, destination))
             if fine is not None:
-                xy, use = fine
-                k = xy.shape[1]
-                place = torch.cat([torch.where(use[:, None], xy.float(), place[:, :k]),
-                                   place[:, k:]], 1)  # fmt: skip
+                place = put_place(place, *fine)
             tcp = self.tcp(proprio.to(place.device))
             if held is not None and hold is not None:
                 place = hold.release_point(place, tcp, held)
+            if goal is not None:
+                place = put_place(place, *off_region(goal, destination))
             d = place - tcp
             servo = d
             if held is not None and self.carry_z > 0:  # the jaws closed: carry, then lower

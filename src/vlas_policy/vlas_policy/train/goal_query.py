@@ -1,0 +1,206 @@
+"""Train the goal query (model/destination.py GoalQuery) of a VLAS checkpoint, the rest frozen.
+
+    python -m vlas_policy.train.goal_query --from src/vlas_policy/checkpoints/default \\
+        --speech-store runs/goal_speech.h5 --out runs/ft/goal_query
+
+No demonstrations are needed: the rows are the first frames of freshly sampled scenes, the arm
+at home, as the policy sees them when an instruction comes. Per scene a task of a family
+whose first stage puts its object onto something the camera shows (a stack: the block to
+stack on; a tray stage of place_tray or two_stage: the tray), its instruction in a random
+training phrasing (data/paraphrases.py) with the task's knowledge where the family has one,
+with probability `--noise` some words made up and put in (train/destination.py `noisy`,
+never an object's name), and a share `--spoken` spoken in a random training voice (encoded
+by the frozen Whisper into `--speech-store`, once). The label is that goal's share of pixels
+per vision token (the sim's label map, as the target pointer's); the loss is the cross
+entropy of the query's attention over the frozen keys to it. Scored on as many scenes of
+other seeds in held-out phrasings and held-out voices: how often the most attended token of
+the static view shows the goal, per family, typed and spoken. The checkpoint (the source's
+weights, the goal query on) goes to --out with goal_query.json (the scores) and the run's
+arguments beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+CONFIG, LOSS, RECORD = "goal_query_config.json", "goal_query_loss.png", "goal_query.json"
+FAMILIES = ("stack", "place_tray", "two_stage")  # first stages that put the object onto a goal
+TRAIN_SEED_BASE = 1_500_000_000  # scene seeds of the training rows: below the evaluation's
+VAL_SEED_BASE = 3_100_000_000  # and of the scored rows: above the evaluation episodes' seeds
+
+
+@dataclass
+class GoalPrompt:
+    text: str
+    knowledge: str
+    voice: str | None  # spoken in this voice (key), else typed
+    family: str
+
+
+def goal_of(task) -> str:
+    """The pixel class the first stage puts its object onto."""
+    stage = task.stages[0]
+    return stage.target if stage.primitive == "stack" else "tray"
+
+
+def first_frames(proc, vcfg, scenes: int, seed_base: int, split: str, voices: list[str],
+                 spoken: float, noise: float, seed: int):  # fmt: skip
+    """The prompts, (N, 3, S, S) stacked first frames (normalized) and (N, T) labels (the
+    goal's share of pixels per vision token) of scenes `seed_base + i` (i < `scenes`), the
+    families in turn; scenes without a task of the family, or whose goal the static camera
+    does not show, are skipped."""
+    from sim_bridge.cell import SimCell
+    from sim_bridge.tasks import TaskSamplingError
+    from tqdm import tqdm
+    from voice_rag.knowledge import render_knowledge
+
+    from vlas_policy.data import paraphrases
+    from vlas_policy.data.record import phrasing_key, stage_values, task_knowledge
+    from vlas_policy.train.destination import noisy
+    from vlas_policy.train.pointer_labels import pointer_target
+
+    rng = np.random.default_rng(seed)
+    prompts, pixels, labels = [], [], []
+    cell = SimCell("ur5", camera_size=(vcfg.image_size, vcfg.image_size))
+    try:
+        for i in tqdm(range(scenes), desc=f"first frames ({split})"):
+            family = FAMILIES[i % len(FAMILIES)]
+            try:
+                task = cell.reset(seed=seed_base + i, family=family)
+            except TaskSamplingError:
+                continue
+            label = pointer_target(cell.scene.label_map(cell.world.render_segmented("static")[1]),
+                                   goal_of(task), vcfg)  # fmt: skip
+            if not label.any():
+                continue
+            names = cell.scene.object_names()
+            knowledge, aliases = task_knowledge(task, rng, names)
+            text, _ = paraphrases.render(phrasing_key(task, 0), stage_values(task, 0, aliases),
+                                         rng, split)  # fmt: skip
+            if rng.random() < noise:
+                text = noisy(text, {w for n in (*names, "tray") for w in n.split()}, rng)
+            voice = voices[int(rng.integers(len(voices)))] if rng.random() < spoken else None
+            know = render_knowledge(knowledge) if task.knowledge else ""
+            prompts.append(GoalPrompt(text, know, voice, family))
+            obs = cell.observe(images=True)
+            pixels.append(proc.pixels(obs.static_rgb, obs.gripper_rgb))
+            labels.append(torch.from_numpy(label))
+    finally:
+        cell.close()
+    return prompts, torch.stack(pixels), torch.stack(labels)
+
+
+@torch.no_grad()
+def row_inputs(model, proc, prompts: list[GoalPrompt], pixels, store, encoder, batch: int = 64):
+    """The rows' (N, T', 2 width) prefix features, (N, T') mask, (N, width) held queries of
+    their last states and (N, T, width) frozen keys of their frames' vision tokens."""
+    from vlas_policy.train.destination import features, prefixes, spoken_states
+
+    states = spoken_states(prompts, store, encoder)
+    feats, mask = features(model, proc, prompts, states, batch)
+    parts = prefixes(proc, prompts, states)
+    held, keys = [], []
+    for i in range(0, len(parts), batch):
+        held.append(model.pointer.held_q(model.last_states(parts[i : i + batch])).float())
+        keys.append(model.pointer.k(model._modal_tokens(pixels[i : i + batch], None)[0]).float())
+    return feats, mask, torch.cat(held), torch.cat(keys)
+
+
+def log_attention(model, feats, mask, held, keys) -> torch.Tensor:
+    """(N, T) the goal query's log attention over the keys (GoalQuery on the held query)."""
+    query = held + model.goal_query(feats, mask)
+    return ((keys * query[:, None]).sum(-1) / keys.shape[-1] ** 0.5).log_softmax(-1)
+
+
+def scores(model, inputs, labels: torch.Tensor, prompts: list[GoalPrompt], side: int) -> dict:
+    """The loss and, per family, typed and spoken, the share of rows whose most attended
+    token of the static view shows the goal."""
+    with torch.no_grad():
+        log_attn = log_attention(model, *inputs)
+    peak = log_attn[:, : (side // 2) * side].argmax(1)
+    hit = (labels[torch.arange(len(labels)), peak] > 0).numpy()
+    out = {"val_loss": float(-(labels * log_attn).sum(1).mean())}
+    spoken = np.array([p.voice is not None for p in prompts])
+    for family in FAMILIES:
+        of = np.array([p.family == family for p in prompts])
+        for name, sel in (("typed", of & ~spoken), ("spoken", of & spoken)):
+            out[f"val_hit_{family}_{name}"] = float(hit[sel].mean()) if sel.any() else float("nan")
+    return out
+
+
+def train_goal_query(args) -> dict:
+    from vlas_speech.voices import sample_voices
+
+    from vlas_policy.model.speech_encoder import SpeechEncoder
+    from vlas_policy.train.batches import SpeechStore, encoder_tag
+    from vlas_policy.train.loop import finish_head, frozen_start, train_head
+
+    out, model, proc = frozen_start(args, CONFIG)
+    model.enable_goal_query()
+    store = SpeechStore(args.speech_store, encoder_tag(model.cfg.speech))
+    encoder = SpeechEncoder(model.cfg.speech)
+    vcfg = model.cfg.vision
+    sets = {}
+    for name, base, split, noise in (("train", TRAIN_SEED_BASE, "train", args.noise),
+                                     ("val", VAL_SEED_BASE, "held_out", 0.0)):  # fmt: skip
+        voices = [v.key for v in sample_voices(split, 60, seed=args.seed)]
+        n = args.scenes if name == "train" else args.val_scenes
+        prompts, pixels, labels = first_frames(proc, vcfg, n, base, split, voices, args.spoken,
+                                               noise, args.seed + len(sets))  # fmt: skip
+        sets[name] = prompts, labels, row_inputs(model, proc, prompts, pixels, store, encoder)
+    (tr_p, tr_y, tr_x), (va_p, va_y, va_x) = sets["train"], sets["val"]
+    head = model.goal_query
+    head.requires_grad_(True)
+    params = list(head.parameters())
+    opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=0.01)
+
+    def step_loss(step):
+        idx = torch.from_numpy(np.random.default_rng([args.seed, step]).choice(
+            len(tr_p), args.batch_size))  # fmt: skip
+        log_attn = log_attention(model, *(x[idx] for x in tr_x))
+        return -(tr_y[idx] * log_attn).sum(1).mean(), {}
+
+    def evaluate():
+        head.eval()
+        got = scores(model, va_x, va_y, va_p, vcfg.token_side)
+        with torch.no_grad():
+            got["train_loss_all"] = float(-(tr_y * log_attention(model, *tr_x)).sum(1).mean())
+        head.train()
+        return got
+
+    before = {f"before_{k}": v for k, v in evaluate().items()}
+    sizes = {"train_rows": len(tr_p), "val_rows": len(va_p), **before}
+    last = train_head(out, model, proc, head, params, opt, args.steps, args.lr, step_loss,
+                      evaluate, args.eval_every, args.ckpt_every, (LOSS, "goal query"), sizes)  # fmt: skip
+    return finish_head(args.src, out, (CONFIG, LOSS, RECORD), last)
+
+
+def main(argv=None) -> int:
+    from vlas_policy.train.loop import head_arguments
+
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--from", dest="src", required=True,
+                    help="VLAS checkpoint with the destination reading")  # fmt: skip
+    ap.add_argument("--speech-store", type=Path, required=True,
+                    help="HDF5 cache of the spoken instructions' Whisper states")  # fmt: skip
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--scenes", type=int, default=2000, help="training scenes sampled")
+    ap.add_argument("--val-scenes", type=int, default=400, help="scored scenes sampled")
+    ap.add_argument("--noise", type=float, default=0.5,
+                    help="share of training prompts with words made up and put in")  # fmt: skip
+    ap.add_argument("--spoken", type=float, default=0.5, help="share of instructions spoken")
+    head_arguments(ap, steps=1500, batch_size=64, lr=1e-3)
+    train_goal_query(ap.parse_args(argv))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
