@@ -86,7 +86,10 @@ def test_training_changes_only_the_goal_query_and_lowers_its_loss(tiny_full_chec
     record = train_goal_query(args)
     assert record["train_rows"] >= 6 and record["val_rows"] >= 2
     assert record["train_loss_all"] < record["before_train_loss_all"]
-    before, after = load_file(src / "model.safetensors"), load_file(tmp_path / "out" / "model.safetensors")
+    before, after = (
+        load_file(src / "model.safetensors"),
+        load_file(tmp_path / "out" / "model.safetensors"),
+    )
     new = set(after) - set(before)
     assert new and all(k.startswith("goal_query.") for k in new)
     assert all(torch.equal(before[k], after[k]) for k in before)

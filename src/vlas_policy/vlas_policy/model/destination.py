@@ -87,7 +87,9 @@ class GoalQuery(PrefixPool):
 
     def __init__(self, width: int, heads: int = 4, dim: int = 64, hidden: int = 128):
         super().__init__(width, heads, dim)
-        self.out = nn.Sequential(nn.Linear(heads * dim, hidden), nn.GELU(), nn.Linear(hidden, width))
+        self.out = nn.Sequential(
+            nn.Linear(heads * dim, hidden), nn.GELU(), nn.Linear(hidden, width)
+        )
         nn.init.zeros_(self.out[-1].weight)
         nn.init.zeros_(self.out[-1].bias)
 
