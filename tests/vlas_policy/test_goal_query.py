@@ -14,7 +14,13 @@ from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
 from vlas_policy.model.destination import DestinationReading, GoalQuery
 from vlas_policy.model.fine_place import PlaceHold
 from vlas_policy.model.pointer import TargetPlace
-from vlas_policy.train.goal_query import goal_of, train_goal_query
+from vlas_policy.train.goal_query import (
+    GOAL_FAMILIES,
+    OTHER_FAMILIES,
+    family_of,
+    goal_of,
+    train_goal_query,
+)
 
 
 def test_goal_is_read_on_the_first_frame_and_used_from_the_lift_until_the_jaws_open():
@@ -64,16 +70,18 @@ def test_goal_beats_the_kept_release_point_where_no_region_was_read():
     torch.testing.assert_close(rows[2], kept[0])  # a region read: no goal, as without one
 
 
-def test_goal_of_a_stack_is_its_base_and_of_a_tray_stage_the_tray():
+def test_goal_of_a_stack_is_its_base_of_a_tray_stage_the_tray_and_else_none():
     stack = Task("stack", (Stage("stack", "red block", "blue block", "stack it"),))
     tray = Task("place_tray", (Stage("place_tray", "pink cup", None, "on the tray"),))
-    assert goal_of(stack) == "blue block" and goal_of(tray) == "tray"
+    turn = Task("rotate", (Stage("rotate", "red block", "left", "turn it"),))
+    assert (goal_of(stack), goal_of(tray), goal_of(turn)) == ("blue block", "tray", None)
+    families = [family_of(i) for i in range(2 * len(OTHER_FAMILIES) * len(GOAL_FAMILIES))]
+    assert set(families[::2]) == set(GOAL_FAMILIES) and set(families[1::2]) == set(OTHER_FAMILIES)
 
 
 def test_untrained_goal_query_is_the_held_query():
-    head = GoalQuery(8)
-    assert torch.equal(head(torch.randn(2, 5, 16), torch.ones(2, 5, dtype=torch.bool)),
-                       torch.zeros(2, 8))  # fmt: skip
+    delta, named = GoalQuery(8)(torch.randn(2, 5, 16), torch.ones(2, 5, dtype=torch.bool))
+    assert torch.equal(delta, torch.zeros(2, 8)) and named.shape == (2,)
 
 
 def test_training_changes_only_the_goal_query_and_lowers_its_loss(tiny_full_checkpoint, tmp_path):
@@ -81,10 +89,10 @@ def test_training_changes_only_the_goal_query_and_lowers_its_loss(tiny_full_chec
     model.set_pixel_classes(list(PIXEL_CLASSES), proc.tok)
     src = save_checkpoint(tmp_path / "classes", model.eval(), proc)
     args = Namespace(src=str(src), speech_store=tmp_path / "speech.h5", out=str(tmp_path / "out"),
-                     scenes=9, val_scenes=3, noise=0.5, spoken=0.0, steps=60, batch_size=8,
+                     scenes=12, val_scenes=6, noise=0.5, spoken=0.0, steps=60, batch_size=8,
                      lr=3e-3, seed=0, threads=1, eval_every=60, ckpt_every=60)  # fmt: skip
     record = train_goal_query(args)
-    assert record["train_rows"] >= 6 and record["val_rows"] >= 2
+    assert record["train_rows"] >= 8 and record["val_rows"] >= 4
     assert record["train_loss_all"] < record["before_train_loss_all"]
     before, after = (
         load_file(src / "model.safetensors"),
@@ -98,5 +106,16 @@ def test_training_changes_only_the_goal_query_and_lowers_its_loss(tiny_full_chec
     assert json.loads((tmp_path / "out" / "goal_query.json").read_text())["val_rows"] >= 2
     again, proc2 = load_checkpoint(tmp_path / "out")
     assert again.cfg.goal_query
-    goal = again.prefill(proc2.prefix("stack the red block on the blue block"))[3].goal
-    assert goal.shape == (1, again.cfg.llm.hidden_size)
+    dest = again.prefill(proc2.prefix("stack the red block on the blue block"))[3]
+    assert dest.goal.shape == (1, again.cfg.llm.hidden_size) and dest.goal_named.shape == (1,)
+    side, size = again.cfg.vision.token_side, again.cfg.vision.image_size
+    tokens, pixels = (
+        torch.randn(1, side * side, again.cfg.llm.hidden_size),
+        torch.randn(1, 3, size, size),
+    )
+    for named, objects in ((True, 1.0), (False, 1.0), (True, -1.0)):  # -1: on the tray
+        dest.goal_named = torch.tensor([named])
+        xy, use = again.pointer.goal_reading(
+            dest, tokens, pixels, torch.full((1, side * side), objects)
+        )
+        assert xy.shape == (1, 2) and use.tolist() == [named and objects > 0]

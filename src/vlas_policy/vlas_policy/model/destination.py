@@ -34,6 +34,7 @@ class DestinationReading:
     region: torch.Tensor  # (B,) bool: a region was read (else the pointer's place stands)
     index: torch.Tensor | None = None  # (B,) the class read: a region's index, or n_regions
     goal: torch.Tensor | None = None  # (B, width) the goal query (GoalQuery), None without one
+    goal_named: torch.Tensor | None = None  # (B,) bool: an object to put it on is named
 
 
 def features(embeds: torch.Tensor, hidden: torch.Tensor) -> torch.Tensor:
@@ -82,8 +83,11 @@ class DestinationHead(PrefixPool):
 
 class GoalQuery(PrefixPool):
     """(B, T, 2 width) prefix features and (B, T) mask -> (B, width), added to the held
-    query of the prefix's last state: the query of what a held object goes onto. Its last
-    layer starts at zero, so that it starts as the held query."""
+    query of the prefix's last state: the query of what a held object goes onto, and (B,)
+    the logit that the instruction names an object to put it on (a block to stack on; not a
+    tray, a region or nothing: a turn lifts its block too, and carried it off to whatever
+    the query pointed at). The query's last layer starts at zero, so that it starts as the
+    held query."""
 
     def __init__(self, width: int, heads: int = 4, dim: int = 64, hidden: int = 128):
         super().__init__(width, heads, dim)
@@ -92,6 +96,8 @@ class GoalQuery(PrefixPool):
         )
         nn.init.zeros_(self.out[-1].weight)
         nn.init.zeros_(self.out[-1].bias)
+        self.gate = nn.Linear(heads * dim, 1)
 
-    def forward(self, feats: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        return self.out(self.pooled(feats, mask))
+    def forward(self, feats: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        pooled = self.pooled(feats, mask)
+        return self.out(pooled), self.gate(pooled)[:, 0]

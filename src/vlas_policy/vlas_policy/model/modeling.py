@@ -354,8 +354,10 @@ class VLASModel(nn.Module):
 
     def goal_queries(self, feats: torch.Tensor, mask: torch.Tensor, last: torch.Tensor):
         """(B, width) the goal query of prefixes with (B, T, 2 width) features, (B, T) mask
-        and (B, width) last hidden states."""
-        return self.pointer.held_q(last) + self.goal_query(feats, mask)
+        and (B, width) last hidden states, and (B,) the logit that they name an object to put
+        the held one on."""
+        delta, named = self.goal_query(feats, mask)
+        return self.pointer.held_q(last) + delta, named
 
     def prefix_features(self, prefixes: list[list[Part]]) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, T, 2 width) destination.features of each prefix position, and the (B, T) mask:
@@ -654,7 +656,8 @@ class VLASModel(nn.Module):
             mask = torch.ones(feats.shape[:2], dtype=torch.bool, device=feats.device)
             dest = self.destination.reading(self.destination(feats, mask))
             if self.goal_query is not None:
-                dest.goal = self.goal_queries(feats, mask, out.last_hidden_state[:, -1])
+                dest.goal, named = self.goal_queries(feats, mask, out.last_hidden_state[:, -1])
+                dest.goal_named = named > 0
         return cache, emb.shape[1], out.last_hidden_state[0, -1], dest
 
     @torch.no_grad()

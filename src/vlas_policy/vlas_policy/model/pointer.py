@@ -178,21 +178,23 @@ class TargetPointer(nn.Module):
             held_fine = (xy if hold is None else hold.held_xy(xy, held, use)), use
         if (fine is not None and held is not None and hold is not None and objects is not None
                 and destination is not None and destination.goal is not None):  # fmt: skip
-            goal = hold.goal_xy(lambda: self.goal_reading(destination.goal, tokens, pixels, objects),
+            goal = hold.goal_xy(lambda: self.goal_reading(destination, tokens, pixels, objects),
                                 held, self.lifted(held, proprio))  # fmt: skip
         embedding, reading = self.place(content, inside, proprio, fine, held, destination, hold,
                                         held_fine, goal)  # fmt: skip
         return token + embedding, reading
 
-    def goal_reading(self, query: torch.Tensor, tokens: torch.Tensor, pixels: torch.Tensor,
+    def goal_reading(self, destination, tokens: torch.Tensor, pixels: torch.Tensor,
                      objects: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
-        """(B, width) goal queries (destination.GoalQuery) over (B, T, width) vision tokens ->
-        the fine place's (B, 2) x, y over their attention and (B,) bool whether it lies on
-        objects more than on the tray (`objects`, as in forward)."""
-        score = (self.k(tokens) * query[:, None].to(tokens.dtype)).sum(-1)
+        """A DestinationReading's goal queries (destination.GoalQuery) over (B, T, width)
+        vision tokens -> the fine place's (B, 2) x, y over their attention and (B,) bool
+        whether the instruction names an object to put the held one on and the attention
+        lies on objects more than on the tray (`objects`, as in forward)."""
+        score = (self.k(tokens) * destination.goal[:, None].to(tokens.dtype)).sum(-1)
         attn = (score / tokens.shape[-1] ** 0.5).float().softmax(-1)
         content = (attn.to(tokens.dtype)[..., None] * tokens).sum(1)
-        return self.fine(pixels, attn, content)[0][:, :2], on_object(attn, objects)
+        named = destination.goal_named.to(attn.device)
+        return self.fine(pixels, attn, content)[0][:, :2], named & on_object(attn, objects)
 
 
 @dataclass

@@ -4,19 +4,21 @@
         --speech-store runs/goal_speech.h5 --out runs/ft/goal_query
 
 No demonstrations are needed: the rows are the first frames of freshly sampled scenes, the arm
-at home, as the policy sees them when an instruction comes. Per scene a task of a family
-whose first stage puts its object onto something the camera shows (a stack: the block to
-stack on; a tray stage of place_tray or two_stage: the tray), its instruction in a random
-training phrasing (data/paraphrases.py) with the task's knowledge where the family has one,
-with probability `--noise` some words made up and put in (train/destination.py `noisy`,
-never an object's name), and a share `--spoken` spoken in a random training voice (encoded
-by the frozen Whisper into `--speech-store`, once). The label is that goal's share of pixels
-per vision token (the sim's label map, as the target pointer's); the loss is the cross
-entropy of the query's attention over the frozen keys to it. Scored on as many scenes of
-other seeds in held-out phrasings and held-out voices: how often the most attended token of
-the static view shows the goal, per family, typed and spoken. The checkpoint (the source's
-weights, the goal query on) goes to --out with goal_query.json (the scores) and the run's
-arguments beside it.
+at home, as the policy sees them when an instruction comes. Every other scene has a task of a
+family whose first stage puts its object onto something the camera shows (a stack: the
+block to stack on; a tray stage of place_tray or two_stage: the tray), the others one of
+the rest (a lift, a push, a turn, a region), which name no object to put it on. Each
+instruction is in a random training phrasing (data/paraphrases.py) with the task's knowledge
+where the family has one, with probability `--noise` some words made up and put in
+(train/destination.py `noisy`, never an object's name), and a share `--spoken` spoken in a
+random training voice (encoded by the frozen Whisper into `--speech-store`, once). The
+labels: the goal's share of pixels per vision token (the sim's label map, as the target
+pointer's), for the cross entropy of the query's attention over the frozen keys, and
+whether the goal is an object (a stack), for the binary cross entropy of the query's
+logit. Scored on scenes of other seeds in held-out phrasings and held-out voices: how often
+the most attended token of the static view shows the goal, and how often the logit is
+right, per family, typed and spoken. The checkpoint (the source's weights, the goal query
+on) goes to --out with goal_query.json (the scores) and the run's arguments beside it.
 """
 
 from __future__ import annotations
@@ -28,9 +30,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 CONFIG, LOSS, RECORD = "goal_query_config.json", "goal_query_loss.png", "goal_query.json"
-FAMILIES = ("stack", "place_tray", "two_stage")  # first stages that put the object onto a goal
+GOAL_FAMILIES = ("stack", "place_tray", "two_stage")  # first stages that put it onto a goal
+OTHER_FAMILIES = ("lift", "push", "rotate", "place_region", "ownership", "preference", "compound")
 TRAIN_SEED_BASE = 1_500_000_000  # scene seeds of the training rows: below the evaluation's
 VAL_SEED_BASE = 3_100_000_000  # and of the scored rows: above the evaluation episodes' seeds
 
@@ -41,20 +45,27 @@ class GoalPrompt:
     knowledge: str
     voice: str | None  # spoken in this voice (key), else typed
     family: str
+    named: bool  # the first stage puts its object onto another object (a stack)
 
 
-def goal_of(task) -> str:
-    """The pixel class the first stage puts its object onto."""
+def goal_of(task) -> str | None:
+    """The pixel class the first stage puts its object onto; None where it is no object."""
     stage = task.stages[0]
-    return stage.target if stage.primitive == "stack" else "tray"
+    return {"stack": stage.target, "place_tray": "tray"}.get(stage.primitive)
+
+
+def family_of(i: int) -> str:
+    """Row i's family: every other one of GOAL_FAMILIES, in turn, the others of OTHER_FAMILIES."""
+    pool = GOAL_FAMILIES if i % 2 == 0 else OTHER_FAMILIES
+    return pool[(i // 2) % len(pool)]
 
 
 def first_frames(proc, vcfg, scenes: int, seed_base: int, split: str, voices: list[str],
                  spoken: float, noise: float, seed: int):  # fmt: skip
     """The prompts, (N, 3, S, S) stacked first frames (normalized) and (N, T) labels (the
-    goal's share of pixels per vision token) of scenes `seed_base + i` (i < `scenes`), the
-    families in turn; scenes without a task of the family, or whose goal the static camera
-    does not show, are skipped."""
+    goal's share of pixels per vision token; zeros where it is no object) of scenes
+    `seed_base + i` (i < `scenes`), the families in turn (family_of); scenes without a task
+    of the family, or whose goal the static camera does not show, are skipped."""
     from sim_bridge.cell import SimCell
     from sim_bridge.tasks import TaskSamplingError
     from tqdm import tqdm
@@ -70,15 +81,18 @@ def first_frames(proc, vcfg, scenes: int, seed_base: int, split: str, voices: li
     cell = SimCell("ur5", camera_size=(vcfg.image_size, vcfg.image_size))
     try:
         for i in tqdm(range(scenes), desc=f"first frames ({split})"):
-            family = FAMILIES[i % len(FAMILIES)]
+            family = family_of(i)
             try:
                 task = cell.reset(seed=seed_base + i, family=family)
             except TaskSamplingError:
                 continue
-            label = pointer_target(cell.scene.label_map(cell.world.render_segmented("static")[1]),
-                                   goal_of(task), vcfg)  # fmt: skip
-            if not label.any():
-                continue
+            goal = goal_of(task)
+            label = np.zeros(vcfg.token_side**2, np.float32)
+            if goal is not None:
+                label = pointer_target(cell.scene.label_map(
+                    cell.world.render_segmented("static")[1]), goal, vcfg)  # fmt: skip
+                if not label.any():
+                    continue
             names = cell.scene.object_names()
             knowledge, aliases = task_knowledge(task, rng, names)
             text, _ = paraphrases.render(phrasing_key(task, 0), stage_values(task, 0, aliases),
@@ -87,7 +101,7 @@ def first_frames(proc, vcfg, scenes: int, seed_base: int, split: str, voices: li
                 text = noisy(text, {w for n in (*names, "tray") for w in n.split()}, rng)
             voice = voices[int(rng.integers(len(voices)))] if rng.random() < spoken else None
             know = render_knowledge(knowledge) if task.knowledge else ""
-            prompts.append(GoalPrompt(text, know, voice, family))
+            prompts.append(GoalPrompt(text, know, voice, family, goal not in (None, "tray")))
             obs = cell.observe(images=True)
             pixels.append(proc.pixels(obs.static_rgb, obs.gripper_rgb))
             labels.append(torch.from_numpy(label))
@@ -112,25 +126,44 @@ def row_inputs(model, proc, prompts: list[GoalPrompt], pixels, store, encoder, b
     return feats, mask, torch.cat(held), torch.cat(keys)
 
 
-def log_attention(model, feats, mask, held, keys) -> torch.Tensor:
-    """(N, T) the goal query's log attention over the keys (GoalQuery on the held query)."""
-    query = held + model.goal_query(feats, mask)
-    return ((keys * query[:, None]).sum(-1) / keys.shape[-1] ** 0.5).log_softmax(-1)
+def readings(model, feats, mask, held, keys) -> tuple[torch.Tensor, torch.Tensor]:
+    """(N, T) the goal query's log attention over the keys (GoalQuery on the held query) and
+    (N,) its logit that an object to put the held one on is named."""
+    delta, named = model.goal_query(feats, mask)
+    query = held + delta
+    return ((keys * query[:, None]).sum(-1) / keys.shape[-1] ** 0.5).log_softmax(-1), named
+
+
+def goal_loss(model, inputs, labels: torch.Tensor, named: torch.Tensor) -> torch.Tensor:
+    """The cross entropy of the attention to the labels (on rows with a goal) plus the binary
+    cross entropy of the logit to `named`."""
+    log_attn, logit = readings(model, *inputs)
+    has = labels.sum(1) > 0
+    attend = -(labels[has] * log_attn[has]).sum(1).mean() if has.any() else log_attn.sum() * 0
+    return attend + F.binary_cross_entropy_with_logits(logit, named.float())
 
 
 def scores(model, inputs, labels: torch.Tensor, prompts: list[GoalPrompt], side: int) -> dict:
     """The loss and, per family, typed and spoken, the share of rows whose most attended
-    token of the static view shows the goal."""
+    token of the static view shows the goal (GOAL_FAMILIES) and whose logit is right about
+    an object named (all)."""
+    named = torch.tensor([p.named for p in prompts])
     with torch.no_grad():
-        log_attn = log_attention(model, *inputs)
+        loss = goal_loss(model, inputs, labels, named)
+        log_attn, logit = readings(model, *inputs)
     peak = log_attn[:, : (side // 2) * side].argmax(1)
     hit = (labels[torch.arange(len(labels)), peak] > 0).numpy()
-    out = {"val_loss": float(-(labels * log_attn).sum(1).mean())}
+    right = ((logit > 0) == named).numpy()
+    out = {"val_loss": float(loss)}
     spoken = np.array([p.voice is not None for p in prompts])
-    for family in FAMILIES:
+    for family in (*GOAL_FAMILIES, *OTHER_FAMILIES):
         of = np.array([p.family == family for p in prompts])
         for name, sel in (("typed", of & ~spoken), ("spoken", of & spoken)):
-            out[f"val_hit_{family}_{name}"] = float(hit[sel].mean()) if sel.any() else float("nan")
+            if family in GOAL_FAMILIES:
+                out[f"val_hit_{family}_{name}"] = float(hit[sel].mean()) if sel.any() else None
+            out[f"val_named_right_{family}_{name}"] = (
+                float(right[sel].mean()) if sel.any() else None
+            )
     return out
 
 
@@ -155,6 +188,7 @@ def train_goal_query(args) -> dict:
                                                noise, args.seed + len(sets))  # fmt: skip
         sets[name] = prompts, labels, row_inputs(model, proc, prompts, pixels, store, encoder)
     (tr_p, tr_y, tr_x), (va_p, va_y, va_x) = sets["train"], sets["val"]
+    tr_named = torch.tensor([p.named for p in tr_p])
     head = model.goal_query
     head.requires_grad_(True)
     params = list(head.parameters())
@@ -163,14 +197,13 @@ def train_goal_query(args) -> dict:
     def step_loss(step):
         idx = torch.from_numpy(np.random.default_rng([args.seed, step]).choice(
             len(tr_p), args.batch_size))  # fmt: skip
-        log_attn = log_attention(model, *(x[idx] for x in tr_x))
-        return -(tr_y[idx] * log_attn).sum(1).mean(), {}
+        return goal_loss(model, [x[idx] for x in tr_x], tr_y[idx], tr_named[idx]), {}
 
     def evaluate():
         head.eval()
         got = scores(model, va_x, va_y, va_p, vcfg.token_side)
         with torch.no_grad():
-            got["train_loss_all"] = float(-(tr_y * log_attention(model, *tr_x)).sum(1).mean())
+            got["train_loss_all"] = float(goal_loss(model, tr_x, tr_y, tr_named))
         head.train()
         return got
 
@@ -192,12 +225,12 @@ def main(argv=None) -> int:
     ap.add_argument("--speech-store", type=Path, required=True,
                     help="HDF5 cache of the spoken instructions' Whisper states")  # fmt: skip
     ap.add_argument("--out", required=True)
-    ap.add_argument("--scenes", type=int, default=2000, help="training scenes sampled")
-    ap.add_argument("--val-scenes", type=int, default=400, help="scored scenes sampled")
-    ap.add_argument("--noise", type=float, default=0.5,
+    ap.add_argument("--scenes", type=int, default=6000, help="training scenes sampled")
+    ap.add_argument("--val-scenes", type=int, default=800, help="scored scenes sampled")
+    ap.add_argument("--noise", type=float, default=0.3,
                     help="share of training prompts with words made up and put in")  # fmt: skip
     ap.add_argument("--spoken", type=float, default=0.5, help="share of instructions spoken")
-    head_arguments(ap, steps=1500, batch_size=64, lr=1e-3)
+    head_arguments(ap, steps=3000, batch_size=64, lr=1e-3)
     train_goal_query(ap.parse_args(argv))
     return 0
 
