@@ -861,6 +861,7 @@ def test_checkpoint_documents_name_every_stages_files(tmp_path):
     from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
     from vlas_policy.train import (
         destination,
+        goal_query,
         held_place,
         held_query,
         pointer_query,
@@ -875,7 +876,8 @@ def test_checkpoint_documents_name_every_stages_files(tmp_path):
                destination.CONFIG, destination.LOSS, destination.RECORD, unseen_words.CONFIG,
                unseen_words.LOSS, unseen_words.RECORD, speech_distill.CONFIG, speech_distill.LOSS,
                speech_distill.RECORD, pointer_query.CONFIG, pointer_query.LOSS,
-               pointer_query.RECORD, held_query.CONFIG, held_query.LOSS, held_query.RECORD}  # fmt: skip
+               pointer_query.RECORD, held_query.CONFIG, held_query.LOSS, held_query.RECORD,
+               goal_query.CONFIG, goal_query.LOSS, goal_query.RECORD}  # fmt: skip
     assert set(DOCUMENTS) == written
     src, dst = tmp_path / "src", tmp_path / "dst"
     src.mkdir()

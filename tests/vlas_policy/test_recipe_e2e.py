@@ -17,14 +17,15 @@ from vlas_policy.model.checkpoint import FILES
 FIXTURE = Path(__file__).parent / "fixtures" / "data_demos"
 
 STAGES = ("grounded", "goal", "pointer", "dagger_rows", "dagger", "fine", "fine_dagger_rows",
-          "fine_dagger", "held_rows", "held", "destination", "unseen_words")  # fmt: skip
+          "fine_dagger", "held_rows", "held", "destination", "unseen_words", "goal_query")  # fmt: skip
 TINY = ["--text-steps", "2", "--asr-steps", "2", "--robot-steps", "2", "--goal-steps", "2",
         "--ground-steps", "2", "--pointer-steps", "2", "--place-weight", "1", "--place-servo",
         "--dagger-episodes", "1", "--dagger-steps", "2", "--dagger-max-steps", "10",
         "--dagger-workers", "1", "--fine-place-steps", "2", "--fine-place-scenes", "2",
         "--fine-dagger-episodes", "1", "--fine-dagger-steps", "2", "--held-episodes", "1",
         "--held-steps", "2", "--held-max-steps", "10", "--destination-steps", "2",
-        "--unseen-steps", "2", "--servo-gate-bias", "1", "--carry-height", "0.16", "--held-peak",
+        "--unseen-steps", "2", "--goal-query-steps", "2", "--goal-query-scenes", "6",
+        "--goal-query-val-scenes", "4", "--servo-gate-bias", "1", "--carry-height", "0.16", "--held-peak",
         "--grasp-retry", "--turn-release", "0.9", "--stall-temperature", "3",
         "--release-below", "0.1", "--held-gate", "8", "--ckpt-every", "1"]  # fmt: skip
 
@@ -66,11 +67,17 @@ def test_the_recipe_trains_and_exports_both_branches_then_resumes_to_nothing(tmp
         assert config["held_peak"] and config["grasp_retry"] and config["turn_release"] == 0.9
         assert config["stall_temperature"] == 3.0
         assert config["release_below"] == 0.1 and config["held_gate"] == 8.0
-        for doc in ("destination.json", "unseen_words.json", "fine_place_config.json"):
+        for doc in (
+            "destination.json",
+            "unseen_words.json",
+            "fine_place_config.json",
+            "goal_query.json",
+        ):
             assert (ckpt / doc).exists(), (ckpt, doc)
         assert (ckpt / "recipe.json").read_text() == (out / "recipe.json").read_text()
     assert (out / "robot_destination_speech.h5").exists()  # VLAS spoke half its prompts
     assert not (out / "vla_destination_speech.h5").exists()  # the VLA none
+    assert config["goal_query"] and not (out / "vla_goal_query_speech.h5").exists()
     again = recipe(cmd, timeout=280)
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     skipped = {line.split("] ")[1].split(":")[0] for line in again.stdout.splitlines()

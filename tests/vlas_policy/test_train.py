@@ -257,20 +257,23 @@ def test_recipe_trains_the_held_pointer_then_the_destination_then_the_unseen_wor
     rc = RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
                       fine_place_steps=6, fine_dagger_episodes=5, fine_dagger_steps=2,
                       held_episodes=4, held_steps=3, destination_steps=9, unseen_steps=8,
-                      seed=3)  # fmt: skip
+                      goal_query_steps=7, seed=3)  # fmt: skip
     stages = plan(rc, tmp_path / "data", tmp_path)
     for kind, spoken in (("robot", "0.5"), ("vla", "0.0")):
         branch = stages["vlas" if kind == "robot" else "vla"]
-        rows, held, dest, unseen = branch[-4:]
-        assert [s.name for s in branch[-4:]] == [f"{kind}_held_rows", f"{kind}_held",
-                                                 f"{kind}_destination", f"{kind}_unseen_words"]  # fmt: skip
+        rows, held, dest, unseen, goal = branch[-5:]
+        assert [s.name for s in branch[-5:]] == [f"{kind}_held_rows", f"{kind}_held",
+                                                 f"{kind}_destination", f"{kind}_unseen_words",
+                                                 f"{kind}_goal_query"]  # fmt: skip
+        assert goal.cmd[goal.cmd.index("--from") + 1] == str(tmp_path / f"{kind}_unseen_words")
+        assert goal.cmd[goal.cmd.index("--spoken") + 1] == spoken and goal.steps == 7
         assert rows.cmd[rows.cmd.index("--policy") + 1] == str(tmp_path / f"{kind}_fine_dagger")
         assert rows.cmd[rows.cmd.index("--seed") + 1] == "5"  # the third round's scenes
         assert rows.cmd[rows.cmd.index("--beta-after-grasp") + 1] == "0.6"
         assert rows.cmd[rows.cmd.index("--max-steps") + 1] == "150"
         assert "--held-pointer" in held.cmd and held.steps == 3
         assert held.cmd[held.cmd.index("--dagger") + 1] == str(tmp_path / f"{kind}_held.npz")
-        assert "--held-pointer" not in branch[-5].cmd  # the fine DAgger round has none
+        assert "--held-pointer" not in branch[-6].cmd  # the fine DAgger round has none
         assert dest.cmd[dest.cmd.index("--from") + 1] == str(tmp_path / f"{kind}_held")
         assert dest.cmd[dest.cmd.index("--spoken") + 1] == spoken  # the VLA reads text only
         assert dest.cmd[dest.cmd.index("--unknown") + 1] == "0.25" and dest.steps == 9
@@ -287,6 +290,8 @@ def test_recipe_trains_the_held_pointer_then_the_destination_then_the_unseen_wor
     with pytest.raises(ValueError, match="destination_steps"):
         RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
                      fine_place_steps=6, destination_steps=9)  # fmt: skip
+    with pytest.raises(ValueError, match="goal_query_steps"):
+        RecipeConfig(unseen_steps=8, goal_query_steps=7)  # no destination reading to join
     with pytest.raises(ValueError, match="carry_height"):
         RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
                      place_servo=True, fine_place_steps=6, held_episodes=4, held_steps=3,

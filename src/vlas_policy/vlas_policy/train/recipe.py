@@ -37,9 +37,11 @@ into `<out>/fine_place.npz`). With --fine-dagger-episodes E2 --fine-dagger-steps
 trains `robot_held` with the held pointer (`train.run --held-pointer`: where the held object
 goes). With --destination-steps N as well, `robot_destination` trains the destination
 reading on it (train/destination.py, LLM frozen, --destination-unknown; the VLA's prompts
-all typed). --unseen-steps U trains the typed words no training prompt holds last
-(train/unseen_words.py, `robot_unseen_words`). The last of these stages is the checkpoint
-`--export` ships (`--export-vla`: the VLA's, the baseline).
+all typed). --unseen-steps U trains the typed words no training prompt holds
+(train/unseen_words.py, `robot_unseen_words`), and --goal-query-steps G with
+--destination-steps the goal query last (train/goal_query.py, on first frames of
+--goal-query-scenes sampled scenes; `robot_goal_query`). The last of these stages is the
+checkpoint `--export` ships (`--export-vla`: the VLA's, the baseline).
 
 The VLA trains with the same steps, batch and lr in every part. The two branches run at the
 same time as two processes (one thread each, 2 cores); the prefill encodes every demo clip
@@ -123,6 +125,9 @@ class RecipeConfig:
     destination_steps: int = 0  # with held_steps: the destination reading (LLM frozen)
     destination_unknown: float = 0.25  # its share of "where i like" with nothing known
     unseen_steps: int = 0  # the typed words no training prompt holds, last (LLM frozen)
+    goal_query_steps: int = 0  # with destination_steps: the goal query, after all (LLM frozen)
+    goal_query_scenes: int = 6000  # its first frames of sampled scenes
+    goal_query_val_scenes: int = 800  # and of the scenes it is scored on
     speech_fraction: float = 0.5
     seed: int = 0
     threads: int = 1  # per branch (its DAgger workers share them)
@@ -148,7 +153,8 @@ class RecipeConfig:
                      "ground_steps", "pointer_steps", "batch_size", "ckpt_every",
                      "dagger_episodes", "dagger_steps", "fine_place_steps",
                      "fine_place_scenes", "fine_dagger_episodes", "fine_dagger_steps",
-                     "held_episodes", "held_steps", "destination_steps", "unseen_steps"):  # fmt: skip
+                     "held_episodes", "held_steps", "destination_steps", "unseen_steps",
+                     "goal_query_steps", "goal_query_scenes", "goal_query_val_scenes"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)}: must be >= 0")
         if self.pointer_steps and not (self.goal_steps and self.ground_steps):
@@ -179,6 +185,8 @@ class RecipeConfig:
             raise ValueError("held_episodes and held_steps go together, with fine_place_steps")
         if self.destination_steps and not self.held_steps:
             raise ValueError("destination_steps needs held_steps (the held pointer it steers)")
+        if self.goal_query_steps and not self.destination_steps:
+            raise ValueError("goal_query_steps needs destination_steps (the reading it joins)")
         # the stage whose part each of these inference settings acts on
         stage_of = dict.fromkeys(("carry_height", "held_peak", "held_not_grasped", "held_fine",
                                   "held_gate"), "held_steps")  # fmt: skip
@@ -398,6 +406,15 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
         for kind, branch in (("robot", vlas), ("vla", vla)):
             branch.append(frozen_rest(kind, "unseen_words", out / branch[-1].name,
                                       rc.unseen_steps, ["unseen_words", "--data", str(data)]))  # fmt: skip
+    if rc.goal_query_steps:
+        for kind, branch in (("robot", vlas), ("vla", vla)):
+            spoken = rc.speech_fraction if kind == "robot" else 0.0  # the VLA reads typed only
+            branch.append(frozen_rest(kind, "goal_query", out / branch[-1].name,
+                                      rc.goal_query_steps,
+                                      ["goal_query", "--speech-store",
+                                       str(out / f"{kind}_goal_query_speech.h5"), "--scenes",
+                                       str(rc.goal_query_scenes), "--val-scenes",
+                                       str(rc.goal_query_val_scenes), "--spoken", str(spoken)]))  # fmt: skip
     return {"vla": vla, "vlas": vlas}
 
 
