@@ -89,7 +89,7 @@ def test_training_changes_only_the_goal_query_and_lowers_its_loss(tiny_full_chec
     model.set_pixel_classes(list(PIXEL_CLASSES), proc.tok)
     src = save_checkpoint(tmp_path / "classes", model.eval(), proc)
     args = Namespace(src=str(src), speech_store=tmp_path / "speech.h5", out=str(tmp_path / "out"),
-                     scenes=12, val_scenes=6, noise=0.5, spoken=0.0, steps=60, batch_size=8,
+                     scenes=12, val_scenes=6, noise=0.5, spoken=0.0, bare=0.2, steps=60, batch_size=8,
                      lr=3e-3, seed=0, threads=1, eval_every=60, ckpt_every=60)  # fmt: skip
     record = train_goal_query(args)
     assert record["train_rows"] >= 8 and record["val_rows"] >= 4

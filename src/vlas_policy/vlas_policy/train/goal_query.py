@@ -9,7 +9,9 @@ family whose first stage puts its object onto something the camera shows (a stac
 block to stack on; a tray stage of place_tray or two_stage: the tray), the others one of
 the rest (a lift, a push, a turn, a region), which name no object to put it on. Each
 instruction is in a random training phrasing (data/paraphrases.py) with the task's knowledge
-where the family has one, with probability `--noise` some words made up and put in
+(a random speaker's where the family needs none: the cell retrieves one for whoever speaks,
+and with one a turn was read as naming an object to put it on), none in a share `--bare`,
+with probability `--noise` some words made up and put in
 (train/destination.py `noisy`, never an object's name), and a share `--spoken` spoken in a
 random training voice (encoded by the frozen Whisper into `--speech-store`, once). The
 labels: the goal's share of pixels per vision token (the sim's label map, as the target
@@ -61,11 +63,13 @@ def family_of(i: int) -> str:
 
 
 def first_frames(proc, vcfg, scenes: int, seed_base: int, split: str, voices: list[str],
-                 spoken: float, noise: float, seed: int):  # fmt: skip
+                 spoken: float, noise: float, seed: int, bare: float = 0.0):  # fmt: skip
     """The prompts, (N, 3, S, S) stacked first frames (normalized) and (N, T) labels (the
     goal's share of pixels per vision token; zeros where it is no object) of scenes
     `seed_base + i` (i < `scenes`), the families in turn (family_of); scenes without a task
-    of the family, or whose goal the static camera does not show, are skipped."""
+    of the family, or whose goal the static camera does not show, are skipped. Each prompt
+    has a speaker's knowledge (the task's, or a random one where it needs none, as the cell
+    retrieves one for whoever speaks), but a share `bare` of them none."""
     from sim_bridge.cell import SimCell
     from sim_bridge.tasks import TaskSamplingError
     from tqdm import tqdm
@@ -100,7 +104,7 @@ def first_frames(proc, vcfg, scenes: int, seed_base: int, split: str, voices: li
             if rng.random() < noise:
                 text = noisy(text, {w for n in (*names, "tray") for w in n.split()}, rng)
             voice = voices[int(rng.integers(len(voices)))] if rng.random() < spoken else None
-            know = render_knowledge(knowledge) if task.knowledge else ""
+            know = "" if rng.random() < bare else render_knowledge(knowledge)
             prompts.append(GoalPrompt(text, know, voice, family, goal not in (None, "tray")))
             obs = cell.observe(images=True)
             pixels.append(proc.pixels(obs.static_rgb, obs.gripper_rgb))
@@ -185,7 +189,7 @@ def train_goal_query(args) -> dict:
         voices = [v.key for v in sample_voices(split, 60, seed=args.seed)]
         n = args.scenes if name == "train" else args.val_scenes
         prompts, pixels, labels = first_frames(proc, vcfg, n, base, split, voices, args.spoken,
-                                               noise, args.seed + len(sets))  # fmt: skip
+                                               noise, args.seed + len(sets), args.bare)  # fmt: skip
         sets[name] = prompts, labels, row_inputs(model, proc, prompts, pixels, store, encoder)
     (tr_p, tr_y, tr_x), (va_p, va_y, va_x) = sets["train"], sets["val"]
     tr_named = torch.tensor([p.named for p in tr_p])
@@ -230,6 +234,8 @@ def main(argv=None) -> int:
     ap.add_argument("--noise", type=float, default=0.3,
                     help="share of training prompts with words made up and put in")  # fmt: skip
     ap.add_argument("--spoken", type=float, default=0.5, help="share of instructions spoken")
+    ap.add_argument("--bare", type=float, default=0.2,
+                    help="share of prompts with no knowledge (the rest have a speaker's)")  # fmt: skip
     head_arguments(ap, steps=3000, batch_size=64, lr=1e-3)
     train_goal_query(ap.parse_args(argv))
     return 0
