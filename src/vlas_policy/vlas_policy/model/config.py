@@ -263,8 +263,9 @@ class VLASConfig:
     destination_regions: list[str] = field(default_factory=list)
     # The goal query (destination.GoalQuery): the pointer's query of what a held object goes
     # onto, read over the instruction's first frame; once the jaws hold an object lifted to
-    # pointer.LIFTED_Z and no region was read, where that attention lies on an object (a block
-    # to stack on, not the tray) the release point's x, y is the fine place's there, until
+    # pointer.LIFTED_Z and no region was read, where its logit says the instruction names an
+    # object to put it on and that attention lies on an object (a block to stack on, not the
+    # tray), the release point's x, y is the fine place's there, until
     # the jaws open (fine_place.PlaceHold.goal_xy). Needs the destination reading and the
     # pixel classes. Set after training (train/goal_query.py).
     goal_query: bool = False

@@ -195,7 +195,8 @@ class PlaceHold:
         return self.held_fine
 
     def goal_xy(self, read, held: torch.Tensor, lifted: torch.Tensor):
-        """`read()` -> the goal query's (1, 2) x, y and (1,) bool on an object, called on the
+        """`read()` -> the goal query's (1, 2) x, y and (1,) bool whether an object to put the
+        held one on is named and attended (pointer.TargetPointer.goal_reading), called on the
         instruction's first frame only: the arm is away and nothing has moved yet, as on the
         frames it was trained on; (1,) bool the jaws hold, (1,) bool lifted -> that x, y and
         where to use it: from the lift until the jaws open, so that the release, lower than
