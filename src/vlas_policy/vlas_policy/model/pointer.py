@@ -192,9 +192,9 @@ class TargetPointer(nn.Module):
         lies on objects more than on the tray (`objects`, as in forward)."""
         score = (self.k(tokens) * destination.goal[:, None].to(tokens.dtype)).sum(-1)
         attn = (score / tokens.shape[-1] ** 0.5).float().softmax(-1)
-        content = (attn.to(tokens.dtype)[..., None] * tokens).sum(1)
         named = destination.goal_named.to(attn.device)
-        return self.fine(pixels, attn, content)[0][:, :2], named & on_object(attn, objects)
+        xy = self.fine(pixels, attn, self.look(tokens, attn)[0])[0][:, :2]
+        return xy, named & on_object(attn, objects)
 
 
 @dataclass
