@@ -165,8 +165,16 @@ def test_missing_checkpoint_is_an_error_not_a_crash(ros_graph, ros_client, tmp_p
     ros_client.wait_for(lambda: "checkpoint_missing" in ros_graph.logs(), STARTUP_S, "the error")
     text = ros_client.node.create_publisher(String, topics.TEXT_CMD.name, COMMAND_QOS)
     sensors = Sensors(ros_client)
-    ros_client.wait_for(lambda: text.get_subscription_count(), 10.0, "discovery")
+    ros_client.wait_for(  # both ways: its status must reach us, volatile as it is
+        lambda: (
+            text.get_subscription_count()
+            and ros_client.node.count_publishers(topics.STATUS.name) >= 1
+        ),
+        10.0,
+        "discovery",
+    )
     text.publish(String(data="pick up the red block"))
+    ros_client.wait_for(lambda: events(status, "policy_unavailable"), 10.0, "the status event")
     spin_with_sensors(ros_client, sensors, 2.0)
     assert events(status, "policy_unavailable") and not chunks
     assert ros_graph.nodes[0].alive, ros_graph.logs()
