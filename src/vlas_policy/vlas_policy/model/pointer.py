@@ -115,8 +115,7 @@ class TargetPointer(nn.Module):
 
     def attend(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None) -> torch.Tensor:
         """(B, T) log attention of the prefix states over the vision tokens."""
-        score = (self.k(tokens) * self.query(state, proprio)[:, None]).sum(-1)
-        return (score / tokens.shape[-1] ** 0.5).float().log_softmax(-1)
+        return key_scores(self.k(tokens), self.query(state, proprio)).float().log_softmax(-1)
 
     def look(self, tokens: torch.Tensor, attn: torch.Tensor, where: torch.Tensor | None = None):
         """What (B, T) attention over `tokens` points at: the (B, width) content, the (B, 2)
@@ -190,8 +189,7 @@ class TargetPointer(nn.Module):
         vision tokens -> the fine place's (B, 2) x, y over their attention and (B,) bool
         whether the instruction names an object to put the held one on and the attention
         lies on objects more than on the tray (`objects`, as in forward)."""
-        score = (self.k(tokens) * destination.goal[:, None].to(tokens.dtype)).sum(-1)
-        attn = (score / tokens.shape[-1] ** 0.5).float().softmax(-1)
+        attn = key_scores(self.k(tokens), destination.goal.to(tokens.dtype)).float().softmax(-1)
         named = destination.goal_named.to(attn.device)
         xy = self.fine(pixels, attn, self.look(tokens, attn)[0])[0][:, :2]
         return xy, named & on_object(attn, objects)
@@ -203,6 +201,11 @@ class PlaceReading:
     offset: torch.Tensor  # (B, 3) the TCP's offset to it in action units (m / POS_SCALE_M)
     servo: torch.Tensor  # (B, 3) the offset the servo prior steps along (action units)
     carried: torch.Tensor | None = None  # (B,) bool: held and lifted (None: no held rows read)
+
+
+def key_scores(keys: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
+    """(B, T, width) keys and (B, width) queries -> (B, T) scaled dot-product scores."""
+    return (keys * query[:, None]).sum(-1) / keys.shape[-1] ** 0.5
 
 
 def put_place(place: torch.Tensor, xy: torch.Tensor, use: torch.Tensor) -> torch.Tensor:

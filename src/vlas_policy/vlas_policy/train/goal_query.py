@@ -133,9 +133,10 @@ def row_inputs(model, proc, prompts: list[GoalPrompt], pixels, store, encoder, b
 def readings(model, feats, mask, held, keys) -> tuple[torch.Tensor, torch.Tensor]:
     """(N, T) the goal query's log attention over the keys (GoalQuery on the held query) and
     (N,) its logit that an object to put the held one on is named."""
+    from vlas_policy.model.pointer import key_scores
+
     delta, named = model.goal_query(feats, mask)
-    query = held + delta
-    return ((keys * query[:, None]).sum(-1) / keys.shape[-1] ** 0.5).log_softmax(-1), named
+    return key_scores(keys, held + delta).log_softmax(-1), named
 
 
 def goal_loss(model, inputs, labels: torch.Tensor, named: torch.Tensor) -> torch.Tensor:
