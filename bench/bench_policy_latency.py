@@ -2,9 +2,13 @@
 
     source env.sh && python bench/bench_policy_latency.py [--checkpoint DIR] [--chunks 10]
 
-For each r, `VLASPolicy.predict_chunk` on a spoken instruction (a held-out voice, espeak-ng)
-with knowledge, on 64x64 camera frames, timed over --chunks chunks after one warm-up, in
-three set-ups side by side:
+For each r, `VLASPolicy.predict_chunk` on a spoken instruction with the speaker's knowledge,
+timed over --chunks chunks after one warm-up, in three set-ups side by side. The instruction
+and the observations (64x64 views and joint states) are those of one evaluation episode in
+closed loop (vlas_policy.evaluation's first ownership episode: an unseen scene, a held-out
+voice and phrasing), recorded once and replayed for every set-up: the drafted decoding's
+guesses (the step before, per axis) stand as often as the motion the policy sees allows,
+which noise frames would not show.
     cached     speech states computed once per instruction, prefix KV cache reused
     no_prefix  speech states cached, the prefix (speech + knowledge) run again every chunk
     none       neither: Whisper and the prefix run again every chunk
@@ -35,20 +39,46 @@ RS = (1, 5, 12, 20)
 SETUPS = {"cached": (True, True), "no_prefix": (False, True), "none": (False, False)}
 
 
+def episode(base, n: int):
+    """The first ownership evaluation episode's clip samples and knowledge, and the
+    observations of its first n chunks (fewer where it ends sooner) in closed loop."""
+    from sim_bridge.cell import SimCell
+    from vlas_policy.data.record import quiet_native_output
+    from vlas_policy.policy import VLASPolicy
+    from vlas_speech.frontend import decode_audio
+    from vlas_speech.voices import synthesize
+
+    from vlas_policy import evaluation as ev
+
+    with quiet_native_output():
+        cell = SimCell(base.model.cfg.robot, camera_size=(64, 64))
+    try:
+        spec = ev.make_spec(cell, "ownership", 0, "held_out", None)
+        samples, info = decode_audio(synthesize(spec.instructions[0], spec.voice))
+        cell.reset(seed=spec.seed, task=spec.task)
+        pol = VLASPolicy(base.model, base.proc, base.speech_encoder)
+        pol.set_instruction(speech_samples=samples, knowledge=spec.knowledge)
+        seen = []
+        ev.run_stage(cell, pol, n * pol.r, stop_patience=n + 1,
+                     on_chunk=lambda obs, chunk, given: seen.append(given))  # fmt: skip
+    finally:
+        cell.close()
+    return samples, info, spec, seen[:n]
+
+
 def chunk_latencies(base, r, setup, samples, knowledge, frames, n, **kw) -> list[float]:
-    """`kw`: more VLASPolicy options (draft_tokens)."""
-    from vlas_policy.policy import Observation, VLASPolicy
+    """`frames`: the Observations replayed in turn; `kw`: more VLASPolicy options
+    (draft_tokens)."""
+    from vlas_policy.policy import VLASPolicy
 
     prefix_cache, speech_cache = SETUPS[setup]
     pol = VLASPolicy(base.model, base.proc, base.speech_encoder, r=r,
                      prefix_cache=prefix_cache, speech_cache=speech_cache, **kw)  # fmt: skip
     pol.set_instruction(speech_samples=samples, knowledge=knowledge)
-    prop = np.zeros(pol.model.cfg.proprio_dim, np.float32)
     out = []
     for i in range(n + 1):
-        obs = Observation(frames[i % len(frames)][0], frames[i % len(frames)][1], prop)
         t0 = time.perf_counter()
-        pol.predict_chunk(obs)
+        pol.predict_chunk(frames[i % len(frames)])
         if i:  # the first chunk of an instruction also pays Whisper and the prefix: warm-up
             out.append(time.perf_counter() - t0)
     return out
@@ -56,15 +86,12 @@ def chunk_latencies(base, r, setup, samples, knowledge, frames, n, **kw) -> list
 
 def first_chunk(pol, samples, knowledge, frames) -> dict:
     """The once-per-instruction costs: Whisper encode, prefix prefill, first chunk."""
-    from vlas_policy.policy import Observation
-
     pol.speech_encoder.encode(samples)  # warm-up (first call allocates)
     t0 = time.perf_counter()
     states = pol.speech_encoder.encode(samples)
     t1 = time.perf_counter()
     pol.set_instruction(speech_states=states, knowledge=knowledge)
-    prop = np.zeros(pol.model.cfg.proprio_dim, np.float32)
-    pol.predict_chunk(Observation(frames[0][0], frames[0][1], prop))
+    pol.predict_chunk(frames[0])
     t2 = time.perf_counter()
     return {"whisper_ms": 1000 * (t1 - t0), "first_chunk_ms": 1000 * (t2 - t1),
             "speech_tokens": len(states) // pol.model.cfg.speech.reduction}  # fmt: skip
@@ -186,21 +213,16 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
     import torch
-    from vlas_speech.frontend import decode_audio
-    from vlas_speech.voices import held_out_voices, synthesize
+    from vlas_policy.policy import VLASPolicy
 
     torch.set_num_threads(a.threads)
     ckpt = str(resolve_checkpoint(a.checkpoint))
-    samples, info = decode_audio(synthesize("please pick up my cup", held_out_voices()[0]))
-    knowledge = "my cup is the blue cup. i like things put on the left."
-    rng = np.random.default_rng(0)
-    frames = [tuple(rng.integers(0, 255, (64, 64, 3), dtype=np.uint8) for _ in range(2))
-              for _ in range(4)]  # fmt: skip
-    print(f"checkpoint {ckpt}; clip {info.duration_s:.2f} s; threads {a.threads}; "
-          f"load average {os.getloadavg()[0]:.1f}")  # fmt: skip
-    from vlas_policy.policy import VLASPolicy
-
     base = VLASPolicy.from_checkpoint(ckpt)
+    samples, info, spec, frames = episode(base, a.chunks + 1)
+    knowledge = spec.knowledge
+    print(f"checkpoint {ckpt}; \"{spec.instructions[0]}\" ({spec.voice.key}, "
+          f"{info.duration_s:.2f} s), {len(frames)} observations; threads {a.threads}; "
+          f"load average {os.getloadavg()[0]:.1f}")  # fmt: skip
     once = first_chunk(base, samples, knowledge, frames)
     print(f"per instruction, trimmed to the clip: Whisper-base encode {once['whisper_ms']:.0f} ms "
           f"({once['speech_tokens']} speech tokens), first chunk {once['first_chunk_ms']:.0f} ms")  # fmt: skip
@@ -227,7 +249,8 @@ def main(argv=None) -> int:
     drafted = drafting(base, samples, knowledge, frames, a.chunks)
     print("r = 5, cached, " + ", ".join(f"{k.replace('_', ' ')}: {v['median_ms']:.1f} ms/chunk, "
                                         f"{v['forwards']} forwards" for k, v in drafted.items()))  # fmt: skip
-    report = {"checkpoint": ckpt, "load_average": os.getloadavg()[0], "per_instruction": once,
+    report = {"checkpoint": ckpt, "instruction": spec.instructions[0], "voice": spec.voice.key,
+              "observations": len(frames), "load_average": os.getloadavg()[0], "per_instruction": once,
               "per_instruction_untrimmed": full, "chunks": rows,
               "one_core_busy_ms": loaded, "decoding": drafted}  # fmt: skip
     if not a.no_node:

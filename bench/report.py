@@ -402,8 +402,12 @@ def section_latency(r: dict) -> list[str]:
     rows = [[rr, *(v for k in setups for v in (row[k]["median_ms"], row[k]["actions_per_s"]))]
             for rr, row in r["chunks"].items()]  # fmt: skip
     once, full = r["per_instruction"], r["per_instruction_untrimmed"]
-    out = [ran("latency"), "",
-           *md_table(["r", "cached ms/chunk", "actions/s", "no prefix cache ms", "actions/s",
+    out = [ran("latency"), ""]
+    if "instruction" in r:
+        out += [f"On the observations of the first {r['observations']} chunks of one evaluation "
+                f"episode in closed loop (\"{r['instruction']}\", voice {r['voice']}), replayed "
+                "for every set-up.", ""]  # fmt: skip
+    out += [*md_table(["r", "cached ms/chunk", "actions/s", "no prefix cache ms", "actions/s",
                       "no caches ms", "actions/s"], rows),
            "", f"Per instruction: Whisper-base {once['whisper_ms']:.0f} ms for "
            f"{once['speech_tokens']} speech tokens trimmed to the clip, against "
