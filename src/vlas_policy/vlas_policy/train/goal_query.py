@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -39,15 +38,6 @@ GOAL_FAMILIES = ("stack", "place_tray", "two_stage")  # first stages that put it
 OTHER_FAMILIES = ("lift", "push", "rotate", "place_region", "ownership", "preference", "compound")
 TRAIN_SEED_BASE = 1_500_000_000  # scene seeds of the training rows: below the evaluation's
 VAL_SEED_BASE = 3_100_000_000  # and of the scored rows: above the evaluation episodes' seeds
-
-
-@dataclass
-class GoalPrompt:
-    text: str
-    knowledge: str
-    voice: str | None  # spoken in this voice (key), else typed
-    family: str
-    named: bool  # the first stage puts its object onto another object (a stack)
 
 
 def goal_of(task) -> str | None:
@@ -62,60 +52,13 @@ def family_of(i: int) -> str:
     return pool[(i // 2) % len(pool)]
 
 
-def first_frames(proc, vcfg, scenes: int, seed_base: int, split: str, voices: list[str],
-                 spoken: float, noise: float, seed: int, bare: float = 0.0):  # fmt: skip
-    """The prompts, (N, 3, S, S) stacked first frames (normalized) and (N, T) labels (the
-    goal's share of pixels per vision token; zeros where it is no object) of scenes
-    `seed_base + i` (i < `scenes`), the families in turn (family_of); scenes without a task
-    of the family, or whose goal the static camera does not show, are skipped. Each prompt
-    has a speaker's knowledge (the task's, or a random one where it needs none, as the cell
-    retrieves one for whoever speaks), but a share `bare` of them none."""
-    from sim_bridge.cell import SimCell
-    from sim_bridge.tasks import TaskSamplingError
-    from tqdm import tqdm
-    from voice_rag.knowledge import render_knowledge
-
-    from vlas_policy.data import paraphrases
-    from vlas_policy.data.record import phrasing_key, stage_values, task_knowledge
-    from vlas_policy.train.destination import noisy
-    from vlas_policy.train.pointer_labels import pointer_target
-
-    rng = np.random.default_rng(seed)
-    prompts, pixels, labels = [], [], []
-    cell = SimCell("ur5", camera_size=(vcfg.image_size, vcfg.image_size))
-    try:
-        for i in tqdm(range(scenes), desc=f"first frames ({split})"):
-            family = family_of(i)
-            try:
-                task = cell.reset(seed=seed_base + i, family=family)
-            except TaskSamplingError:
-                continue
-            goal = goal_of(task)
-            label = np.zeros(vcfg.token_side**2, np.float32)
-            if goal is not None:
-                label = pointer_target(cell.scene.label_map(
-                    cell.world.render_segmented("static")[1]), goal, vcfg)  # fmt: skip
-                if not label.any():
-                    continue
-            names = cell.scene.object_names()
-            knowledge, aliases = task_knowledge(task, rng, names)
-            text, _ = paraphrases.render(phrasing_key(task, 0), stage_values(task, 0, aliases),
-                                         rng, split)  # fmt: skip
-            if rng.random() < noise:
-                text = noisy(text, {w for n in (*names, "tray") for w in n.split()}, rng)
-            voice = voices[int(rng.integers(len(voices)))] if rng.random() < spoken else None
-            know = "" if rng.random() < bare else render_knowledge(knowledge)
-            prompts.append(GoalPrompt(text, know, voice, family, goal not in (None, "tray")))
-            obs = cell.observe(images=True)
-            pixels.append(proc.pixels(obs.static_rgb, obs.gripper_rgb))
-            labels.append(torch.from_numpy(label))
-    finally:
-        cell.close()
-    return prompts, torch.stack(pixels), torch.stack(labels)
+def names_object(prompts) -> torch.Tensor:
+    """(N,) bool: each row's first stage puts its object onto another object (a stack)."""
+    return torch.tensor([p.target not in (None, "tray") for p in prompts])
 
 
 @torch.no_grad()
-def row_inputs(model, proc, prompts: list[GoalPrompt], pixels, store, encoder, batch: int = 64):
+def row_inputs(model, proc, prompts, pixels, store, encoder, batch: int = 64):
     """The rows' (N, T', 2 width) prefix features, (N, T') mask, (N, width) held queries of
     their last states and (N, T, width) frozen keys of their frames' vision tokens."""
     from vlas_policy.train.destination import features, prefixes, spoken_states
@@ -148,24 +91,22 @@ def goal_loss(model, inputs, labels: torch.Tensor, named: torch.Tensor) -> torch
     return attend + F.binary_cross_entropy_with_logits(logit, named.float())
 
 
-def scores(model, inputs, labels: torch.Tensor, prompts: list[GoalPrompt], side: int) -> dict:
+def scores(model, inputs, labels: torch.Tensor, prompts, side: int) -> dict:
     """The loss and, per family, typed and spoken, the share of rows whose most attended
     token of the static view shows the goal (GOAL_FAMILIES) and whose logit is right about
     an object named (all)."""
-    named = torch.tensor([p.named for p in prompts])
+    from vlas_policy.train.scene_frames import family_hits
+
+    is_named = names_object(prompts)
     with torch.no_grad():
-        loss = goal_loss(model, inputs, labels, named)
+        loss = goal_loss(model, inputs, labels, is_named)
         log_attn, logit = readings(model, *inputs)
-    peak = log_attn[:, : (side // 2) * side].argmax(1)
-    hit = (labels[torch.arange(len(labels)), peak] > 0).numpy()
-    right = ((logit > 0) == named).numpy()
-    out = {"val_loss": float(loss)}
+    right = ((logit > 0) == is_named).numpy()
+    out = {"val_loss": float(loss), **family_hits(log_attn, labels, prompts, side, GOAL_FAMILIES)}
     spoken = np.array([p.voice is not None for p in prompts])
     for family in (*GOAL_FAMILIES, *OTHER_FAMILIES):
         of = np.array([p.family == family for p in prompts])
         for name, sel in (("typed", of & ~spoken), ("spoken", of & spoken)):
-            if family in GOAL_FAMILIES:
-                out[f"val_hit_{family}_{name}"] = float(hit[sel].mean()) if sel.any() else None
             out[f"val_named_right_{family}_{name}"] = (
                 float(right[sel].mean()) if sel.any() else None
             )
@@ -178,6 +119,7 @@ def train_goal_query(args) -> dict:
     from vlas_policy.model.speech_encoder import SpeechEncoder
     from vlas_policy.train.batches import SpeechStore, encoder_tag
     from vlas_policy.train.loop import finish_head, frozen_start, train_head
+    from vlas_policy.train.scene_frames import scene_rows
 
     out, model, proc = frozen_start(args, CONFIG)
     model.enable_goal_query()
@@ -189,11 +131,12 @@ def train_goal_query(args) -> dict:
                                      ("val", VAL_SEED_BASE, "held_out", 0.0)):  # fmt: skip
         voices = [v.key for v in sample_voices(split, 60, seed=args.seed)]
         n = args.scenes if name == "train" else args.val_scenes
-        prompts, pixels, labels = first_frames(proc, vcfg, n, base, split, voices, args.spoken,
-                                               noise, args.seed + len(sets), args.bare)  # fmt: skip
+        prompts, pixels, labels = scene_rows(proc, vcfg, n, base, split, voices, args.spoken,
+                                             noise, args.seed + len(sets), family_of, goal_of,
+                                             args.bare)  # fmt: skip
         sets[name] = prompts, labels, row_inputs(model, proc, prompts, pixels, store, encoder)
     (tr_p, tr_y, tr_x), (va_p, va_y, va_x) = sets["train"], sets["val"]
-    tr_named = torch.tensor([p.named for p in tr_p])
+    tr_named = names_object(tr_p)
     head = model.goal_query
     head.requires_grad_(True)
     params = list(head.parameters())
