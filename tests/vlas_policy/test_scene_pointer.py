@@ -50,12 +50,17 @@ def test_training_changes_only_the_query_and_lowers_its_loss(tiny_full_checkpoin
     record = train_scene_pointer(args)
     assert record["train_rows"] >= 10 and record["val_rows"] >= 5
     assert record["train_loss_all"] < record["before_train_loss_all"]
-    before, after = load_file(src / "model.safetensors"), load_file(tmp_path / "out" / "model.safetensors")
+    before, after = (
+        load_file(src / "model.safetensors"),
+        load_file(tmp_path / "out" / "model.safetensors"),
+    )
     assert set(before) == set(after)
     changed = {k for k in before if not torch.equal(before[k], after[k])}
     assert changed == {"pointer.q.weight", "pointer.q.bias"}
     for name in ("scene_pointer.json", "scene_pointer_config.json", "scene_pointer_loss.png"):
         assert (tmp_path / "out" / name).exists()
     saved = json.loads((tmp_path / "out" / "scene_pointer.json").read_text())
-    assert any(np.isfinite(v) for k, v in saved.items() if k.startswith("val_hit_") and v is not None)
+    assert any(
+        np.isfinite(v) for k, v in saved.items() if k.startswith("val_hit_") and v is not None
+    )
     load_checkpoint(tmp_path / "out")
