@@ -865,6 +865,7 @@ def test_checkpoint_documents_name_every_stages_files(tmp_path):
         held_place,
         held_query,
         pointer_query,
+        scene_pointer,
         servo_gate,
         speech_distill,
         unseen_words,
@@ -877,7 +878,8 @@ def test_checkpoint_documents_name_every_stages_files(tmp_path):
                unseen_words.LOSS, unseen_words.RECORD, speech_distill.CONFIG, speech_distill.LOSS,
                speech_distill.RECORD, pointer_query.CONFIG, pointer_query.LOSS,
                pointer_query.RECORD, held_query.CONFIG, held_query.LOSS, held_query.RECORD,
-               goal_query.CONFIG, goal_query.LOSS, goal_query.RECORD}  # fmt: skip
+               goal_query.CONFIG, goal_query.LOSS, goal_query.RECORD, scene_pointer.CONFIG,
+               scene_pointer.LOSS, scene_pointer.RECORD}  # fmt: skip
     assert set(DOCUMENTS) == written
     src, dst = tmp_path / "src", tmp_path / "dst"
     src.mkdir()

@@ -38,7 +38,8 @@ DOCUMENTS = ("recipe.json", "train_config.json", "loss.csv", "loss.png", FINE_PL
              "speech_distill_config.json", "speech_distill_loss.png", "speech_distill.json",
              "pointer_query_config.json", "pointer_query_loss.png", "pointer_query.json",
              "held_query_config.json", "held_query_loss.png", "held_query.json",
-             "goal_query_config.json", "goal_query_loss.png", "goal_query.json")  # fmt: skip
+             "goal_query_config.json", "goal_query_loss.png", "goal_query.json",
+             "scene_pointer_config.json", "scene_pointer_loss.png", "scene_pointer.json")  # fmt: skip
 
 
 def carry_documents(src: str | Path, dst: str | Path, own) -> None:
