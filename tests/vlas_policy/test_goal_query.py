@@ -19,10 +19,8 @@ from vlas_policy.train.goal_query import (
     OTHER_FAMILIES,
     family_of,
     goal_of,
-    names_object,
     train_goal_query,
 )
-from vlas_policy.train.scene_frames import ScenePrompt
 
 
 def test_goal_is_read_on_the_first_frame_and_used_from_the_lift_until_the_jaws_open():
@@ -79,9 +77,6 @@ def test_goal_of_a_stack_is_its_base_of_a_tray_stage_the_tray_and_else_none():
     assert (goal_of(stack), goal_of(tray), goal_of(turn)) == ("blue block", "tray", None)
     families = [family_of(i) for i in range(2 * len(OTHER_FAMILIES) * len(GOAL_FAMILIES))]
     assert set(families[::2]) == set(GOAL_FAMILIES) and set(families[1::2]) == set(OTHER_FAMILIES)
-    rows = [ScenePrompt("", "", None, t.family, goal_of(t)) for t in (stack, tray, turn)]
-    assert names_object(rows).tolist() == [True, False, False]
-    assert names_object(rows, tray=True).tolist() == [True, True, False]
 
 
 def test_untrained_goal_query_is_the_held_query():
@@ -94,9 +89,8 @@ def test_training_changes_only_the_goal_query_and_lowers_its_loss(tiny_full_chec
     model.set_pixel_classes(list(PIXEL_CLASSES), proc.tok)
     src = save_checkpoint(tmp_path / "classes", model.eval(), proc)
     args = Namespace(src=str(src), speech_store=tmp_path / "speech.h5", out=str(tmp_path / "out"),
-                     scenes=12, val_scenes=6, noise=0.5, spoken=0.0, bare=0.2, tray=False,
-                     steps=60, batch_size=8, lr=3e-3, seed=0, threads=1, eval_every=60,
-                     ckpt_every=60)  # fmt: skip
+                     scenes=12, val_scenes=6, noise=0.5, spoken=0.0, bare=0.2, steps=60, batch_size=8,
+                     lr=3e-3, seed=0, threads=1, eval_every=60, ckpt_every=60)  # fmt: skip
     record = train_goal_query(args)
     assert record["train_rows"] >= 8 and record["val_rows"] >= 4
     assert record["train_loss_all"] < record["before_train_loss_all"]
@@ -125,11 +119,3 @@ def test_training_changes_only_the_goal_query_and_lowers_its_loss(tiny_full_chec
             dest, tokens, pixels, torch.full((1, side * side), objects)
         )
         assert xy.shape == (1, 2) and use.tolist() == [named and objects > 0]
-    again.enable_goal_query(tray=True)  # the logit of any goal: used on the tray too
-    assert again.cfg.goal_tray and again.pointer.goal_tray
-    for named, objects in ((True, -1.0), (False, 1.0)):
-        dest.goal_named = torch.tensor([named])
-        use = again.pointer.goal_reading(
-            dest, tokens, pixels, torch.full((1, side * side), objects)
-        )[1]
-        assert use.tolist() == [named]

@@ -269,9 +269,6 @@ class VLASConfig:
     # the jaws open (fine_place.PlaceHold.goal_xy). Needs the destination reading and the
     # pixel classes. Set after training (train/goal_query.py).
     goal_query: bool = False
-    # With the goal query: its logit says the instruction names a goal at all, an object or
-    # the tray, and the reading is used on the tray too (train/goal_query.py --tray).
-    goal_tray: bool = False
 
     def __post_init__(self):
         for name, cls in (("speech", SpeechConfig), ("vision", VisionConfig), ("llm", LLMConfig)):
@@ -340,8 +337,6 @@ class VLASConfig:
         _check(not self.goal_query or (self.destination_regions and "tray" in classes),
                "goal_query", self.goal_query,
                "needs the destination reading (destination_regions) and the pixel classes")  # fmt: skip
-        _check(not self.goal_tray or self.goal_query, "goal_tray", self.goal_tray,
-               "needs the goal query")  # fmt: skip
         known = [*self.proprio_joints, "tcp"]
         _check(
             self.proprio_keep is None or set(self.proprio_keep) <= set(known),

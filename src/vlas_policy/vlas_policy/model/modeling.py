@@ -169,7 +169,7 @@ class VLASModel(nn.Module):
             self.enable_destination(cfg.destination_regions)
         self.goal_query = None
         if cfg.goal_query:
-            self.enable_goal_query(cfg.goal_tray)
+            self.enable_goal_query()
         n_cls = len(cfg.vision.pixel_classes or ())
         # the text ids of each pixel class name (-1: padding), set by set_pixel_classes;
         # saved only by grounded models (older checkpoints have none)
@@ -341,18 +341,16 @@ class VLASModel(nn.Module):
         self.cfg.__post_init__()
         self.destination = DestinationHead(self.cfg.llm.hidden_size, len(regions)).to(self.device)
 
-    def enable_goal_query(self, tray: bool = False) -> None:
-        """Add the goal query (destination.GoalQuery), untrained: it starts as the held query;
-        `tray`: its logit is of a goal named at all, the tray too (VLASConfig.goal_tray).
+    def enable_goal_query(self) -> None:
+        """Add the goal query (destination.GoalQuery), untrained: it starts as the held query.
         ValueError without the destination reading or the pixel classes."""
-        self.cfg.goal_query, self.cfg.goal_tray = True, tray
+        self.cfg.goal_query = True
         try:
             self.cfg.__post_init__()
         except ValueError:
-            self.cfg.goal_query = self.cfg.goal_tray = False
+            self.cfg.goal_query = False
             raise
         self.goal_query = GoalQuery(self.cfg.llm.hidden_size).to(self.device)
-        self.pointer.goal_tray = tray
 
     def goal_queries(self, feats: torch.Tensor, mask: torch.Tensor, last: torch.Tensor):
         """(B, width) the goal query of prefixes with (B, T, 2 width) features, (B, T) mask

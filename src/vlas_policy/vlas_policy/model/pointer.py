@@ -76,7 +76,6 @@ class TargetPointer(nn.Module):
         self.held_not_grasped = False  # lifted rows' attention off the grasp's token (PlaceHold)
         self.held_fine = False  # lifted rows' x, y from the fine place, on an object
         self.approach_lock = 0.0  # tokens: open jaws' attention near its first peak (PlaceHold)
-        self.goal_tray = False  # the goal reading is used on the tray too (VLASConfig.goal_tray)
 
     def add_held_query(self) -> None:
         """The held pointer's query, a copy of the query: nothing changes until trained."""
@@ -189,12 +188,11 @@ class TargetPointer(nn.Module):
         """A DestinationReading's goal queries (destination.GoalQuery) over (B, T, width)
         vision tokens -> the fine place's (B, 2) x, y over their attention and (B,) bool
         whether the instruction names an object to put the held one on and the attention
-        lies on objects more than on the tray (`objects`, as in forward); with goal_tray,
-        whether it names a goal at all, an object or the tray."""
+        lies on objects more than on the tray (`objects`, as in forward)."""
         attn = key_scores(self.k(tokens), destination.goal.to(tokens.dtype)).float().softmax(-1)
         named = destination.goal_named.to(attn.device)
         xy = self.fine(pixels, attn, self.look(tokens, attn)[0])[0][:, :2]
-        return xy, named if self.goal_tray else named & on_object(attn, objects)
+        return xy, named & on_object(attn, objects)
 
 
 @dataclass

@@ -52,11 +52,9 @@ def family_of(i: int) -> str:
     return pool[(i // 2) % len(pool)]
 
 
-def names_object(prompts, tray: bool = False) -> torch.Tensor:
-    """(N,) bool: each row's first stage puts its object onto another object (a stack), or
-    with `tray` onto any goal (the tray too)."""
-    return torch.tensor([p.target is not None if tray else p.target not in (None, "tray")
-                         for p in prompts])  # fmt: skip
+def names_object(prompts) -> torch.Tensor:
+    """(N,) bool: each row's first stage puts its object onto another object (a stack)."""
+    return torch.tensor([p.target not in (None, "tray") for p in prompts])
 
 
 @torch.no_grad()
@@ -99,7 +97,7 @@ def scores(model, inputs, labels: torch.Tensor, prompts, side: int) -> dict:
     an object named (all)."""
     from vlas_policy.train.scene_frames import family_hits
 
-    is_named = names_object(prompts, model.cfg.goal_tray)
+    is_named = names_object(prompts)
     with torch.no_grad():
         loss = goal_loss(model, inputs, labels, is_named)
         log_attn, logit = readings(model, *inputs)
@@ -124,7 +122,7 @@ def train_goal_query(args) -> dict:
     from vlas_policy.train.scene_frames import scene_rows
 
     out, model, proc = frozen_start(args, CONFIG)
-    model.enable_goal_query(args.tray)
+    model.enable_goal_query()
     store = SpeechStore(args.speech_store, encoder_tag(model.cfg.speech))
     encoder = SpeechEncoder(model.cfg.speech)
     vcfg = model.cfg.vision
@@ -138,7 +136,7 @@ def train_goal_query(args) -> dict:
                                              args.bare)  # fmt: skip
         sets[name] = prompts, labels, row_inputs(model, proc, prompts, pixels, store, encoder)
     (tr_p, tr_y, tr_x), (va_p, va_y, va_x) = sets["train"], sets["val"]
-    tr_named = names_object(tr_p, args.tray)
+    tr_named = names_object(tr_p)
     head = model.goal_query
     head.requires_grad_(True)
     params = list(head.parameters())
@@ -182,9 +180,6 @@ def main(argv=None) -> int:
     ap.add_argument("--spoken", type=float, default=0.5, help="share of instructions spoken")
     ap.add_argument("--bare", type=float, default=0.2,
                     help="share of prompts with no knowledge (the rest have a speaker's)")  # fmt: skip
-    ap.add_argument("--tray", action="store_true",
-                    help="the logit says a goal is named at all, the tray too, and the tray's "
-                         "reading is used (VLASConfig.goal_tray)")  # fmt: skip
     head_arguments(ap, steps=3000, batch_size=64, lr=1e-3)
     train_goal_query(ap.parse_args(argv))
     return 0

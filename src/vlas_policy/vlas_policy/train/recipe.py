@@ -40,8 +40,7 @@ reading on it (train/destination.py, LLM frozen, --destination-unknown; the VLA'
 all typed). --unseen-steps U trains the typed words no training prompt holds
 (train/unseen_words.py, `robot_unseen_words`), and --goal-query-steps G with
 --destination-steps the goal query last (train/goal_query.py, on first frames of
---goal-query-scenes sampled scenes; `robot_goal_query`; with --goal-query-tray its logit
-is of any goal named, the tray too, and a tray's reading is used). The last of these stages is the
+--goal-query-scenes sampled scenes; `robot_goal_query`). The last of these stages is the
 checkpoint `--export` ships (`--export-vla`: the VLA's, the baseline).
 
 The VLA trains with the same steps, batch and lr in every part. The two branches run at the
@@ -129,7 +128,6 @@ class RecipeConfig:
     goal_query_steps: int = 0  # with destination_steps: the goal query, after all (LLM frozen)
     goal_query_scenes: int = 6000  # its first frames of sampled scenes
     goal_query_val_scenes: int = 800  # and of the scenes it is scored on
-    goal_query_tray: bool = False  # its logit of any goal named, the tray too (--tray)
     speech_fraction: float = 0.5
     seed: int = 0
     threads: int = 1  # per branch (its DAgger workers share them)
@@ -189,8 +187,6 @@ class RecipeConfig:
             raise ValueError("destination_steps needs held_steps (the held pointer it steers)")
         if self.goal_query_steps and not self.destination_steps:
             raise ValueError("goal_query_steps needs destination_steps (the reading it joins)")
-        if self.goal_query_tray and not self.goal_query_steps:
-            raise ValueError("goal_query_tray needs goal_query_steps")
         # the stage whose part each of these inference settings acts on
         stage_of = dict.fromkeys(("carry_height", "held_peak", "held_not_grasped", "held_fine",
                                   "held_gate"), "held_steps")  # fmt: skip
@@ -418,8 +414,7 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
                                       ["goal_query", "--speech-store",
                                        str(out / f"{kind}_goal_query_speech.h5"), "--scenes",
                                        str(rc.goal_query_scenes), "--val-scenes",
-                                       str(rc.goal_query_val_scenes), "--spoken", str(spoken),
-                                       *(["--tray"] if rc.goal_query_tray else [])]))  # fmt: skip
+                                       str(rc.goal_query_val_scenes), "--spoken", str(spoken)]))  # fmt: skip
     return {"vla": vla, "vlas": vlas}
 
 
