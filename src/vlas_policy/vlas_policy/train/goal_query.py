@@ -62,15 +62,14 @@ def row_inputs(model, proc, prompts, pixels, store, encoder, batch: int = 64):
     """The rows' (N, T', 2 width) prefix features, (N, T') mask, (N, width) held queries of
     their last states and (N, T, width) frozen keys of their frames' vision tokens."""
     from vlas_policy.train.destination import features, prefixes, spoken_states
+    from vlas_policy.train.scene_frames import frame_keys
 
     states = spoken_states(prompts, store, encoder)
     feats, mask = features(model, proc, prompts, states, batch)
     parts = prefixes(proc, prompts, states)
-    held, keys = [], []
-    for i in range(0, len(parts), batch):
-        held.append(model.pointer.held_q(model.last_states(parts[i : i + batch])).float())
-        keys.append(model.pointer.k(model._modal_tokens(pixels[i : i + batch], None)[0]).float())
-    return feats, mask, torch.cat(held), torch.cat(keys)
+    held = [model.pointer.held_q(model.last_states(parts[i : i + batch])).float()
+            for i in range(0, len(parts), batch)]  # fmt: skip
+    return feats, mask, torch.cat(held), frame_keys(model, pixels, batch)
 
 
 def readings(model, feats, mask, held, keys) -> tuple[torch.Tensor, torch.Tensor]:
@@ -95,22 +94,18 @@ def scores(model, inputs, labels: torch.Tensor, prompts, side: int) -> dict:
     """The loss and, per family, typed and spoken, the share of rows whose most attended
     token of the static view shows the goal (GOAL_FAMILIES) and whose logit is right about
     an object named (all)."""
-    from vlas_policy.train.scene_frames import family_hits
+    from vlas_policy.train.scene_frames import family_hits, per_family
 
     is_named = names_object(prompts)
     with torch.no_grad():
         loss = goal_loss(model, inputs, labels, is_named)
         log_attn, logit = readings(model, *inputs)
     right = ((logit > 0) == is_named).numpy()
-    out = {"val_loss": float(loss), **family_hits(log_attn, labels, prompts, side, GOAL_FAMILIES)}
-    spoken = np.array([p.voice is not None for p in prompts])
-    for family in (*GOAL_FAMILIES, *OTHER_FAMILIES):
-        of = np.array([p.family == family for p in prompts])
-        for name, sel in (("typed", of & ~spoken), ("spoken", of & spoken)):
-            out[f"val_named_right_{family}_{name}"] = (
-                float(right[sel].mean()) if sel.any() else None
-            )
-    return out
+    return {
+        "val_loss": float(loss),
+        **family_hits(log_attn, labels, prompts, side, GOAL_FAMILIES),
+        **per_family(right, prompts, (*GOAL_FAMILIES, *OTHER_FAMILIES), "val_named_right"),
+    }
 
 
 def train_goal_query(args) -> dict:

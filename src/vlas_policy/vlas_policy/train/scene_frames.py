@@ -78,20 +78,42 @@ def scene_rows(proc, vcfg, scenes: int, seed_base: int, split: str, voices: list
             voice = voices[int(rng.integers(len(voices)))] if rng.random() < spoken else None
             prompt = ScenePrompt(text, "" if rng.random() < bare else render_knowledge(knowledge),
                                  voice, family, target)  # fmt: skip
-            frames = [first]
             for k in range(previews + 1):
+                shares = first
                 if k:
                     expert_chunk(cell, task.stages[0].obj, int(rng.integers(1, preview_steps + 1)))
-                    frames.append(label(target))
-                    if target is not None and not frames[-1].any():
+                    shares = label(target)
+                    if target is not None and not shares.any():
                         continue
                 obs = cell.observe(images=True)
                 prompts.append(prompt)
                 pixels.append(proc.pixels(obs.static_rgb, obs.gripper_rgb))
-                labels.append(torch.from_numpy(frames[-1]))
+                labels.append(torch.from_numpy(shares))
     finally:
         cell.close()
     return prompts, torch.stack(pixels), torch.stack(labels)
+
+
+@torch.no_grad()
+def frame_keys(model, pixels: torch.Tensor, batch: int = 64) -> torch.Tensor:
+    """(N, T, width) the target pointer's frozen keys of (N, 3, S, S) frames' vision tokens."""
+    return torch.cat([model.pointer.k(model._modal_tokens(pixels[i : i + batch], None)[0]).float()
+                      for i in range(0, len(pixels), batch)])  # fmt: skip
+
+
+def per_family(ok: np.ndarray, prompts: list[ScenePrompt], families, name: str,
+               rows: np.ndarray | None = None) -> dict:  # fmt: skip
+    """`{name}_{family}_{typed|spoken}`: the share of (N,) `ok` over each family's typed and
+    spoken rows (of `rows` only, if given), None where there are none."""
+    spoken = np.array([p.voice is not None for p in prompts])
+    out = {}
+    for family in families:
+        of = np.array([p.family == family for p in prompts])
+        if rows is not None:
+            of &= rows
+        for kind, sel in (("typed", of & ~spoken), ("spoken", of & spoken)):
+            out[f"{name}_{family}_{kind}"] = float(ok[sel].mean()) if sel.any() else None
+    return out
 
 
 def family_hits(log_attn: torch.Tensor, labels: torch.Tensor, prompts: list[ScenePrompt],
@@ -100,11 +122,4 @@ def family_hits(log_attn: torch.Tensor, labels: torch.Tensor, prompts: list[Scen
     attended token of the static view (the stacked image's top half) shows the target."""
     peak = log_attn[:, : (side // 2) * side].argmax(1)
     hit = (labels[torch.arange(len(labels)), peak] > 0).numpy()
-    labelled = (labels.sum(1) > 0).numpy()
-    spoken = np.array([p.voice is not None for p in prompts])
-    out = {}
-    for family in families:
-        of = np.array([p.family == family for p in prompts]) & labelled
-        for name, sel in (("typed", of & ~spoken), ("spoken", of & spoken)):
-            out[f"val_hit_{family}_{name}"] = float(hit[sel].mean()) if sel.any() else None
-    return out
+    return per_family(hit, prompts, families, "val_hit", (labels.sum(1) > 0).numpy())

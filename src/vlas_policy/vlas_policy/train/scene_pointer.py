@@ -43,18 +43,15 @@ def first_object(task) -> str:
     return task.stages[0].obj
 
 
-@torch.no_grad()
-def row_inputs(model, proc, prompts, pixels, store, encoder, batch: int = 64):
+def row_inputs(model, proc, prompts, pixels, store, encoder) -> tuple[torch.Tensor, torch.Tensor]:
     """The rows' (N, width) prefix last states (the query's input) and (N, T, width) frozen
     keys of their frames' vision tokens."""
-    from vlas_policy.train.destination import prefixes, spoken_states
+    from vlas_policy.train.destination import spoken_states
+    from vlas_policy.train.pointer_query import prefix_states
+    from vlas_policy.train.scene_frames import frame_keys
 
-    parts = prefixes(proc, prompts, spoken_states(prompts, store, encoder))
-    states, keys = [], []
-    for i in range(0, len(parts), batch):
-        states.append(model.last_states(parts[i : i + batch]).float())
-        keys.append(model.pointer.k(model._modal_tokens(pixels[i : i + batch], None)[0]).float())
-    return torch.cat(states), torch.cat(keys)
+    states = prefix_states(model, proc, prompts, spoken_states(prompts, store, encoder))
+    return states, frame_keys(model, pixels)
 
 
 def log_attention(model, states: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
