@@ -43,12 +43,14 @@ from voice_rag.store import ProfileStore
 
 N_ENROLLED, N_STRANGERS = 40, 20
 POPULATIONS = ("held_out", "held_out_people", "train")
-STEPS = (  # (label, projection, s-norm, enrollment clips)
-    ("resemblyzer cosine, 8 enrollment clips", "identity", False, 8),
-    ("resemblyzer cosine, 20 enrollment clips", "identity", False, 20),
-    ("+ s-norm against training-voice cohort", "identity", True, 20),
-    ("LDA(embedding + pitch/spectrum/rhythm cues)", "lda", False, 20),
-    ("LDA + s-norm", "lda", True, 20),
+STEPS = (  # (label, projection, s-norm, speaker offset, enrollment clips)
+    ("resemblyzer cosine, 8 enrollment clips", "identity", False, False, 8),
+    ("resemblyzer cosine, 20 enrollment clips", "identity", False, False, 20),
+    ("+ s-norm against training-voice cohort", "identity", True, False, 20),
+    ("LDA(embedding + pitch/spectrum/rhythm cues)", "lda", False, False, 20),
+    ("LDA + s-norm", "lda", True, False, 20),
+    ("LDA + speaker offset", "lda", False, True, 20),
+    ("LDA + speaker offset, 8 enrollment clips", "lda", False, True, 8),
 )
 
 
@@ -81,8 +83,8 @@ def print_rows(population: str, seed: int, rows: list[dict], t: TrainConfig) -> 
 def step_rows(t: TrainConfig, held: ve.TrialSet, feats, labels, cal) -> list[dict]:
     """Every step of STEPS fitted on (`feats`, `labels`), calibrated on `cal`, tried on `held`."""
     rows = []
-    for label, projection, snorm, n_enroll in STEPS:
-        config = scoring_config(t, projection, snorm, int(labels.max()) + 1)
+    for label, projection, snorm, offset, n_enroll in STEPS:
+        config = scoring_config(t, projection, snorm, int(labels.max()) + 1, offset)
         model, cal_rates = ve.fit_and_calibrate(config, feats, labels, cal, n_enroll)
         rates = ve.evaluate(ve.trial_scores(model, held, n_enroll), model.threshold)
         rows.append({"step": label, "threshold": model.threshold, **rates, "cal": cal_rates})
@@ -99,7 +101,7 @@ def enroll_store(path: Path, model: ScoringModel, held: ve.TrialSet, n_enroll: i
     per = held.enroll.reshape(len(held.enrolled), held.max_enroll, -1)[:, :n_enroll]
     with ProfileStore(path) as store:
         for i, f in enumerate(per):
-            store.add_features(f"voice{i:02d}", f, model.centroid, model.version)
+            store.add_features(f"voice{i:02d}", f, model.speaker_model, model.version)
             store.add_knowledge(f"voice{i:02d}", Ownership(f"cup number {i}", "cup"))
 
 

@@ -6,9 +6,10 @@
 1. Voiceprint features (resemblyzer embedding + pitch/spectrum/rhythm cues) of `per_variant`
    training voices of every training variant, each reading `n_sentences` enrollment
    sentences and `n_commands` robot commands.
-2. LDA on those clips (standardized features -> `out_dim`), cosine to centroids; the
-   per-voice centroids of the same clips are the s-norm cohort (s-norm off by default: it
-   lost on the calibration voices, see src/voice_rag/README.md).
+2. LDA on those clips (standardized features -> `out_dim`), cosine to centroids less each
+   speaker's offset (the mean leave-one-out cosine of its enrollment clips); the per-voice
+   centroids of the same clips are the s-norm cohort (s-norm off by default: it lost on the
+   calibration voices, see src/voice_rag/README.md).
 3. The threshold: on `cal_draws` sets of `cal_voices` other training voices (each 2/3
    enrolled with `n_enroll` clips, 1/3 strangers; with `cal_people` each set is different
    people, as the users of a cell are), the lowest score whose false-accept rate over all
@@ -38,9 +39,10 @@ class TrainConfig:
     cal_draws: int = 5
     cal_people: bool = True
     n_enroll: int = 20
-    out_dim: int = 32
-    within_reg: float = 1e-2
+    out_dim: int = 48
+    within_reg: float = 1e-3
     snorm: bool = False  # LDA alone beat LDA + s-norm on the calibration voices (README)
+    speaker_offset: bool = True  # halved the false rejects on the calibration voices (README)
     cohort_top: int = 100
     target_fa: float = 0.01  # half the 2% target: margin for timbres calibration never saw
 
@@ -57,7 +59,9 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
 
-def scoring_config(t: TrainConfig, projection: str, snorm: bool, n_voices: int) -> ScoringConfig:
+def scoring_config(
+    t: TrainConfig, projection: str, snorm: bool, n_voices: int, speaker_offset: bool
+) -> ScoringConfig:
     lda = projection == "lda"
     return ScoringConfig(
         feature_dim=FEATURE_DIM,
@@ -65,6 +69,7 @@ def scoring_config(t: TrainConfig, projection: str, snorm: bool, n_voices: int) 
         projection=projection,
         within_reg=t.within_reg,
         snorm=snorm,
+        speaker_offset=speaker_offset,
         cohort_top=t.cohort_top,
         target_fa=t.target_fa,
         n_train_voices=n_voices,
@@ -88,7 +93,7 @@ def main() -> None:
     torch.set_num_threads(1)
     feats, labels = ve.fit_data(t.per_variant, t.n_sentences, t.n_commands)
     cal = ve.calibration_trials(t.per_variant, t.cal_voices, t.n_enroll, t.cal_draws, t.cal_people)
-    config = scoring_config(t, "lda", t.snorm, int(labels.max()) + 1)
+    config = scoring_config(t, "lda", t.snorm, int(labels.max()) + 1, t.speaker_offset)
     model, rates = ve.fit_and_calibrate(config, feats, labels, cal, t.n_enroll)
     model.save(out, extra={"train": asdict(t), "calibration_on_training_voices": rates})
     print(json.dumps({"out": out, "threshold": model.threshold, "calibration": rates}, indent=1))

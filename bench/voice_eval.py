@@ -60,7 +60,7 @@ class TrialSet:
         if n_enroll > self.max_enroll:
             raise ValueError(f"trial set has {self.max_enroll} enrollment clips, asked {n_enroll}")
         per = self.enroll.reshape(len(self.enrolled), self.max_enroll, -1)[:, :n_enroll]
-        return np.stack([model.centroid(f) for f in per])
+        return np.stack([model.speaker_model(f) for f in per])
 
 
 def trial_scores(model: ScoringModel, trials: TrialSet, n_enroll: int) -> dict:

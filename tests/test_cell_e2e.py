@@ -5,7 +5,7 @@ the arm (the client echoes /joint_cmd) until the task ends, and the sim answers 
 was done; a stranger saying the same words gets no personal knowledge. Then the
 orchestrator: it brings the graph up, restarts a killed node and leaves no process behind.
 
-voice_rag_node runs at threshold 0.6 here, as in its own process test: these tests check
+voice_rag_node runs at threshold -0.3 here, as in its own process test: these tests check
 the plumbing; the shipped threshold's accept and reject rates are bench/bench_voice_id.py's.
 """
 
@@ -58,7 +58,7 @@ def cell(ros_graph, ros_client, tmp_path):
         *cfg("vlas_policy", "detokenizer_ur5.yaml"),
     )  # fmt: skip
     ros_graph.start(
-        "voice_rag", "voice_rag_node", "--ros-args", "-p", f"db_path:={db}", "-p", "threshold:=0.6"
+        "voice_rag", "voice_rag_node", "--ros-args", "-p", f"db_path:={db}", "-p", "threshold:=-0.3"
     )
     ros_graph.start(
         "vlas_policy", "policy_node", "--ros-args", *cfg("vlas_policy", "policy.yaml"),

@@ -13,7 +13,7 @@ BOB = Voice.from_key("en-029+boris:p35:s140")
 
 def run(db, *argv):
     # threshold: see tests/voice_rag/test_service.py
-    return main(["--db", str(db), "--threshold", "0.6", *argv])
+    return main(["--db", str(db), "--threshold", "-0.3", *argv])
 
 
 def test_profiles_lifecycle(tmp_path, capsys):

@@ -1,5 +1,5 @@
-"""Scoring: LDA separates classes that raw cosine mixes, s-norm, threshold calibration, the
-safetensors round trip and the shipped artifact."""
+"""Scoring: LDA separates classes that raw cosine mixes, s-norm, the speaker offset,
+threshold calibration, the safetensors round trip and the shipped artifact."""
 
 import json
 from dataclasses import asdict
@@ -28,7 +28,7 @@ def blobs(n_classes, per_class, seed, dim=20, noise_dims=16):
 
 
 def top1(model, x, y, n_classes):
-    cents = np.stack([model.centroid(x[y == c][:5]) for c in range(n_classes)])
+    cents = np.stack([model.speaker_model(x[y == c][:5]) for c in range(n_classes)])
     s, _ = model.scores(model.project(x[5::1]), cents)
     return np.mean(s.argmax(1) == y[5:])
 
@@ -49,13 +49,39 @@ def test_snorm_scores_and_identify():
     x, y = blobs(40, 10, seed=2)
     model = ScoringModel.fit(x, y, ScoringConfig(feature_dim=20, out_dim=6, cohort_top=10))
     assert model.cohort.shape == (40, 6)
-    cents = {f"s{c}": model.centroid(x[y == c]) for c in range(3)}
+    cents = {f"s{c}": model.speaker_model(x[y == c]) for c in range(3)}
     m = model.with_threshold(1.0).identify(x[y == 1][0], cents)
     assert m.speaker == "s1" and m.accepted and m.ranked[0][0] == "s1" and len(m.ranked) == 3
     assert m.score > m.ranked[1][1]
     assert not model.with_threshold(1e9).identify(x[0], cents).accepted
     empty = model.identify(x[0], {})
     assert empty.speaker == "unknown" and not empty.accepted
+
+
+def test_speaker_offset_levels_a_tight_and_a_scattered_speaker():
+    """Two unseen speakers whose clips scatter differently: raw cosines of their genuine
+    probes sit at different levels, less each speaker's offset at one level near 0."""
+    x, y = blobs(40, 10, seed=4)
+    config = ScoringConfig(feature_dim=20, out_dim=6, snorm=False, speaker_offset=True)
+    model = ScoringModel.fit(x, y, config)
+    assert 0 < model.config.offset_prior < 1  # the fit voices' mean, for a one-clip speaker
+    rng = np.random.default_rng(5)
+    centre = rng.normal(0, 1, 20).astype(np.float32)
+    centre[4:] = 0
+    tight, loose = (
+        centre + np.concatenate([rng.normal(0, s, (30, 4)), rng.normal(0, 3, (30, 16))], axis=1)
+        for s in (0.05, 0.4)
+    )
+    models = np.stack([model.speaker_model(tight[:20]), model.speaker_model(loose[:20])])
+    assert models.shape == (2, 7) and models[0, -1] > models[1, -1]
+    scores, raw = model.scores(model.project(np.concatenate([tight[20:], loose[20:]])), models)
+    genuine_raw = [raw[:10, 0].mean(), raw[10:, 1].mean()]
+    genuine = [scores[:10, 0].mean(), scores[10:, 1].mean()]
+    assert genuine_raw[0] - genuine_raw[1] > 0.05
+    assert abs(genuine[0] - genuine[1]) < 0.5 * (genuine_raw[0] - genuine_raw[1])
+    assert model.offset(tight[:1]) == model.config.offset_prior
+    with pytest.raises(ValueError, match="speaker_offset"):
+        ScoringConfig(feature_dim=20, out_dim=6, snorm=True, speaker_offset=True)
 
 
 def test_calibrated_threshold_meets_the_false_accept_target():

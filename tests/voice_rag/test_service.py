@@ -17,9 +17,9 @@ BOB = Voice.from_key("en-029+boris:p35:s140")
 STRANGER = Voice.from_key("en-gb-scotland+m4:p45:s180")
 N_ENROLL = 8
 # The shipped threshold is calibrated for 1% false accepts and rejects a share of genuine
-# clips (bench/bench_voice_id.py: bob's are rejected); these tests check the plumbing at a
+# clips (about one in five, bench/bench_voice_id.py); these tests check the plumbing at a
 # lower one, and the stranger stays unknown at both.
-THRESHOLD = 0.6
+THRESHOLD = -0.3
 
 
 @pytest.fixture(scope="module")

@@ -28,7 +28,7 @@ def test_context_enrollment_and_bad_clips_over_ros(tmp_path, ros_graph, ros_clie
     assert voice_profiles(["--db", str(db), "enroll", "alice", "--voice", ALICE, "--n", "8"]) == 0
     assert voice_profiles(["--db", str(db), "own", "alice", "blue cup"]) == 0
     # threshold: the shipped one rejects most genuine clips (see test_service.py)
-    params = {"db_path": str(db), "threshold": 0.6}
+    params = {"db_path": str(db), "threshold": -0.3}
     node = ros_graph.start("voice_rag", "voice_rag_node", params=params)
     contexts = ros_client.collect(topics.CONTEXT, LATCHED_QOS)
     status = ros_client.collect(topics.STATUS, STATUS_QOS)

@@ -85,7 +85,9 @@ def cmd_export(store: ProfileStore, args) -> int:
 def cmd_import(store: ProfileStore, args) -> int:
     rag = _rag(store, args)
     data = json.loads(sys.stdin.read() if args.file == "-" else Path(args.file).read_text())
-    names = store.import_json(data, rag.model.centroid, rag.model_version, replace=args.replace)
+    names = store.import_json(
+        data, rag.model.speaker_model, rag.model_version, replace=args.replace
+    )
     print(f"imported {len(names)} speakers: {', '.join(names)}")
     return 0
 

@@ -1,17 +1,21 @@
 """Speaker scoring: a linear projection of voiceprint features (LDA, fitted on training
-voices only), cosine to each enrolled centroid, symmetric score normalization (s-norm)
-against a cohort of training-voice centroids, and one calibrated threshold.
+voices only), cosine to each enrolled centroid less that speaker's own offset, and one
+calibrated threshold.
 
-    model = ScoringModel.load()                  # the committed artifact in voice_rag/data
-    centroid = model.centroid(enroll_features)   # (k,) stored per speaker
-    best = model.identify(probe_features, {"alice": c_alice, "bob": c_bob})
+    model = ScoringModel.load()                        # the committed artifact in voice_rag/data
+    speaker = model.speaker_model(enroll_features)     # (k + 1,) stored per speaker
+    best = model.identify(probe_features, {"alice": speaker_alice, "bob": speaker_bob})
     best.speaker, best.score, best.accepted
 
 Why each step (bench/bench_voice_id.py measures each): cosine on resemblyzer embeddings
 confuses espeak-ng voices that differ in pitch, speed or accent; the projection weights the
-embedding and the pitch, spectrum and rhythm cues by how well they separate training voices;
-s-norm makes the scores of different enrolled speakers comparable, so one threshold serves
-every speaker. The artifact is made by bench/train_voice_scoring.py.
+embedding and the pitch, spectrum and rhythm cues by how well they separate training voices.
+A timbre the projection never saw scatters more in it, so its genuine cosines run lower:
+the speaker offset (the mean cosine of each enrollment clip to the centroid of the others)
+measures that on the speaker's own enrollment and takes it off, so one threshold serves
+every speaker. Symmetric score normalization (s-norm) against a cohort of training-voice
+centroids is the other way to that end; it lost on the calibration voices. The artifact is
+made by bench/train_voice_scoring.py.
 """
 
 from __future__ import annotations
@@ -37,13 +41,15 @@ class ScoringConfig:
     projection: str = "lda"  # "identity": the first out_dim features as they are
     within_reg: float = 1e-3  # ridge added to the within-class scatter, relative to its trace
     snorm: bool = True
+    speaker_offset: bool = False  # score = cosine - the speaker's leave-one-out mean cosine
+    offset_prior: float = 0.0  # the offset of a speaker with one clip: the fit voices' mean
     cohort_top: int = 100  # adaptive s-norm: mean/std over this many closest cohort voices
     threshold: float = 3.0  # accept the best speaker when its score is at least this
     target_fa: float = 0.01  # false-accept rate the threshold was calibrated for
     n_train_voices: int = 0
     clips_per_voice: int = 0
     seed: int = 0
-    version: str = "voice-scoring-2"
+    version: str = "voice-scoring-3"
 
     def __post_init__(self):
         if self.feature_dim <= 0:
@@ -54,6 +60,8 @@ class ScoringConfig:
             raise ValueError(f"projection must be one of {PROJECTIONS}, got {self.projection!r}")
         if self.within_reg < 0:
             raise ValueError(f"within_reg must be >= 0, got {self.within_reg}")
+        if self.snorm and self.speaker_offset:
+            raise ValueError("snorm and speaker_offset are two normalizations: choose one")
         if self.cohort_top < 2:
             raise ValueError(f"cohort_top must be >= 2, got {self.cohort_top}")
         if not 0 < self.target_fa < 1:
@@ -65,7 +73,7 @@ class Match:
     """The best enrolled speaker for a probe; `accepted` iff score >= threshold."""
 
     speaker: str
-    score: float  # score of the best speaker (s-norm or cosine, as the model scores)
+    score: float  # score of the best speaker (s-norm, or cosine less its offset)
     cosine: float  # raw cosine to its centroid in the projected space
     accepted: bool
     ranked: tuple[tuple[str, float], ...]  # (speaker, score), best first
@@ -141,11 +149,26 @@ class ScoringModel:
         return _unit(((f - self.mean) / self.scale) @ self.w)
 
     def centroid(self, features: np.ndarray) -> np.ndarray:
-        """(k,) speaker model from (N, D) enrollment features."""
+        """(k,) centroid in the projected space of (N, D) enrollment features."""
         f = np.atleast_2d(features)
         if len(f) == 0:
             raise ValueError("a centroid needs at least one enrollment clip")
         return _unit(self.project(f).mean(axis=0))
+
+    def offset(self, features: np.ndarray) -> float:
+        """What this speaker's genuine cosines run at: the mean cosine of each enrollment clip
+        to the centroid of the others (`offset_prior` with one clip; 0 without speaker_offset)."""
+        if not self.config.speaker_offset:
+            return 0.0
+        p = self.project(np.atleast_2d(features))
+        if len(p) < 2:
+            return self.config.offset_prior
+        others = _unit(p.sum(axis=0, keepdims=True) - p)
+        return float(np.mean(np.sum(p * others, axis=1)))
+
+    def speaker_model(self, features: np.ndarray) -> np.ndarray:
+        """(k + 1,) what the store keeps per speaker: the centroid, then the offset."""
+        return np.append(self.centroid(features), np.float32(self.offset(features)))
 
     def _cohort_stats(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(mean, std) of each row's cosines to its `cohort_top` closest cohort voices."""
@@ -154,24 +177,27 @@ class ScoringModel:
         best = -np.partition(-sims, top - 1, axis=1)[:, :top]
         return best.mean(axis=1), best.std(axis=1) + 1e-6
 
-    def scores(self, probes: np.ndarray, centroids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(scores, raw cosines), each (P, S), of projected probes against centroids."""
+    def scores(self, probes: np.ndarray, speakers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(scores, raw cosines), each (P, S), of projected probes against (S, k + 1) speaker
+        models."""
         p = np.atleast_2d(probes)
-        c = np.atleast_2d(centroids)
+        models = np.atleast_2d(speakers)
+        c, offsets = models[:, :-1], models[:, -1]
         raw = p @ c.T
         if not self.config.snorm:
-            return raw, raw
+            return raw - offsets[None, :], raw
         mp, sp = self._cohort_stats(p)
         mc, sc = self._cohort_stats(c)
         norm = 0.5 * ((raw - mp[:, None]) / sp[:, None] + (raw - mc[None, :]) / sc[None, :])
         return norm, raw
 
-    def identify(self, features: np.ndarray, centroids: dict[str, np.ndarray]) -> Match:
-        """Best enrolled speaker for one clip's features; not accepted below the threshold."""
-        if not centroids:
+    def identify(self, features: np.ndarray, speakers: dict[str, np.ndarray]) -> Match:
+        """Best enrolled speaker (name -> speaker_model) for one clip's features; not
+        accepted below the threshold."""
+        if not speakers:
             return Match("unknown", float("-inf"), float("nan"), False, ())
-        names = list(centroids)
-        norm, raw = self.scores(self.project(features), np.stack([centroids[n] for n in names]))
+        names = list(speakers)
+        norm, raw = self.scores(self.project(features), np.stack([speakers[n] for n in names]))
         order = np.argsort(-norm[0])
         ranked = tuple((names[i], float(norm[0, i])) for i in order)
         i = order[0]
@@ -210,7 +236,7 @@ class ScoringModel:
     @classmethod
     def fit(cls, features: np.ndarray, labels: np.ndarray, config: ScoringConfig) -> ScoringModel:
         """Fit the projection on training-voice clips; their per-voice centroids become the
-        s-norm cohort."""
+        s-norm cohort and their mean offset the prior of a one-clip speaker."""
         labels = np.asarray(labels)
         if config.projection == "lda":
             mean, scale, w = fit_lda(features, labels, config.out_dim, config.within_reg)
@@ -219,7 +245,11 @@ class ScoringModel:
             mean, scale = np.zeros(d, np.float32), np.ones(d, np.float32)
             w = np.eye(d, config.out_dim, dtype=np.float32)
         model = cls(config, mean, scale, w, np.zeros((1, config.out_dim), np.float32))
-        cohort = np.stack([model.centroid(features[labels == c]) for c in np.unique(labels)])
+        voices = [features[labels == c] for c in np.unique(labels)]
+        cohort = np.stack([model.centroid(f) for f in voices])
+        if config.speaker_offset:
+            prior = float(np.mean([model.offset(f) for f in voices if len(f) > 1]))
+            config = ScoringConfig(**{**asdict(config), "offset_prior": prior})
         return cls(config, mean, scale, w, cohort)
 
     def with_threshold(self, threshold: float) -> ScoringModel:

@@ -53,20 +53,21 @@ class VoiceRag:
         return self.model.version
 
     def refresh(self, force: bool = False) -> None:
-        """Reload centroids when another connection committed (PRAGMA data_version)."""
+        """Reload the speaker models when another connection committed (PRAGMA
+        data_version); those another scoring model made are rebuilt from the stored clips."""
         version = self.store.data_version()
         if not force and version == self._seen_version:
             return
         cents = self.store.centroids()
         if any(v != self.model_version for _, v in cents.values()):
-            self.store.recompute_centroids(self.model.centroid, self.model_version)
+            self.store.recompute_centroids(self.model.speaker_model, self.model_version)
             cents = self.store.centroids()
         self._centroids = {n: c for n, (c, _) in cents.items()}
         self._seen_version = self.store.data_version()
 
     @property
     def centroids(self) -> dict[str, np.ndarray]:
-        """The enrolled speakers' centroids as last loaded from the store."""
+        """The enrolled speakers' models (ScoringModel.speaker_model) as last loaded."""
         return dict(self._centroids)
 
     def clip_features(self, data: bytes) -> tuple[np.ndarray, AudioInfo, str]:
@@ -120,7 +121,7 @@ class VoiceRag:
         for data in clips:
             feats, _, cid = self.clip_features(data)
             n = self.store.add_features(
-                name, feats[None], self.model.centroid, self.model_version, clip_ids=[cid]
+                name, feats[None], self.model.speaker_model, self.model_version, clip_ids=[cid]
             )
         self.refresh(force=True)
         return n

@@ -1,5 +1,6 @@
-"""The profile store: speakers, their enrollment features and centroid, and their knowledge,
-in one SQLite file (WAL journal, so one process can enroll while another identifies).
+"""The profile store: speakers, their enrollment features and speaker model (the scoring
+model's vector per speaker, in the `centroid` column), and their knowledge, in one SQLite
+file (WAL journal, so one process can enroll while another identifies).
 
 Every change is one transaction: a process killed mid-enrollment keeps every clip it had
 committed and never leaves a half-written speaker. The schema carries a version
@@ -192,7 +193,8 @@ class ProfileStore:
     ) -> int:
         """Store enrollment features (N, D) and the recomputed centroid in one transaction.
 
-        `centroid_fn` maps all of the speaker's features to its centroid. Returns the number
+        `centroid_fn` maps all of the speaker's features to its speaker model
+        (ScoringModel.speaker_model: the centroid and the offset). Returns the number
         of clips the speaker has afterwards; a clip_id already enrolled is skipped.
         """
         feats = np.atleast_2d(np.asarray(features, dtype=np.float32))

@@ -42,7 +42,8 @@ class VoiceRagParams:
         "", "scoring model .safetensors; empty: the calibrated one shipped in voice_rag"
     )
     threshold: float = param(
-        float("nan"), "accept score (s-norm); NaN keeps the model's calibrated threshold"
+        float("nan"),
+        "accept score (cosine less the speaker offset); NaN keeps the model's calibrated one",
     )
     torch_threads: int = param(1, "CPU threads for the speaker encoder")
 
