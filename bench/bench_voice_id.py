@@ -16,7 +16,9 @@ used for enrollment): 6 per enrolled voice, 10 per stranger. Held-out voices sha
 variant, pitch or speed value with the training voices the projection was fitted on.
 Every step's threshold is calibrated on TRAINING voices as the shipped one is
 (bench/train_voice_scoring.py: pooled sets of different people, TrainConfig.target_fa false
-accepts); the last row is the shipped artifact with its stored threshold.
+accepts); the last row is the shipped artifact with its stored threshold. Then, per
+population, the shipped model with fewer speakers enrolled: its threshold for that many
+against the 40-speaker one.
 Latency: VoiceRag.context() per clip (decode 22.05 kHz espeak-ng WAV, features, scoring,
 knowledge). Memory: resident set of a real voice_rag_node after it answered 10 clips.
 """
@@ -96,6 +98,31 @@ def step_rows(t: TrainConfig, held: ve.TrialSet, feats, labels, cal) -> list[dic
     return rows
 
 
+def gallery_rows(t: TrainConfig, held: ve.TrialSet) -> list[dict]:
+    """The shipped model with fewer speakers enrolled (`gallery_draws` random subsets of
+    the enrolled voices per size): its threshold for that many against the largest one."""
+    shipped = ScoringModel.load()
+    rows = []
+    for size, threshold in shipped.config.gallery_thresholds:
+        scores = ve.gallery_scores(shipped, held, t.n_enroll, size, t.gallery_draws, size)
+        fixed = ve.evaluate(scores, shipped.threshold)
+        rows.append({"speakers": size, "threshold": threshold, **ve.evaluate(scores, threshold),
+                     "fixed": {"threshold": shipped.threshold, **fixed}})  # fmt: skip
+    return rows
+
+
+def print_gallery(rows: list[dict]) -> None:
+    print(f"by number of enrolled speakers (threshold for that many | the {rows[-1]['speakers']}"
+          "-speaker one):")  # fmt: skip
+    print(f"{'speakers':>8s} {'thr':>7s} {'open':>6s} {'FA':>6s} {'FR':>6s} | {'open':>6s} "
+          f"{'FA':>6s} {'FR':>6s}")  # fmt: skip
+    for r in rows:
+        f = r["fixed"]
+        print(f"{r['speakers']:8d} {r['threshold']:7.4f} {r['open_set_correct']:6.1%} "
+              f"{r['false_accept']:6.1%} {r['false_reject']:6.1%} | {f['open_set_correct']:6.1%}"
+              f" {f['false_accept']:6.1%} {f['false_reject']:6.1%}")  # fmt: skip
+
+
 def enroll_store(path: Path, model: ScoringModel, held: ve.TrialSet, n_enroll: int) -> None:
     """The enrolled held-out voices in a profile store, each owning a differently named cup."""
     per = held.enroll.reshape(len(held.enrolled), held.max_enroll, -1)[:, :n_enroll]
@@ -172,6 +199,8 @@ def main() -> None:
         rows = step_rows(t, sets[population], feats, labels, cal)
         print_rows(population, args.seed, rows, t)
         result[population] = rows
+        result[f"{population}_gallery"] = gallery_rows(t, sets[population])
+        print_gallery(result[f"{population}_gallery"])
     held = sets[populations[0]]  # latency and memory: the first population's enrolled voices
     with tempfile.TemporaryDirectory() as tmp:
         db = Path(tmp) / "profiles.db"

@@ -13,7 +13,10 @@
 3. The threshold: on `cal_draws` sets of `cal_voices` other training voices (each 2/3
    enrolled with `n_enroll` clips, 1/3 strangers; with `cal_people` each set is different
    people, as the users of a cell are), the lowest score whose false-accept rate over all
-   their stranger probes is <= `target_fa`.
+   their stranger probes is <= `target_fa`; and one such threshold per number of enrolled
+   speakers (1, 2, 3, 5, 10, 20, up to the sets' 40), each on `gallery_draws` random
+   subsets of every set's enrolled speakers: the fewer speakers a stranger is compared
+   with, the lower its best score, so a small cell accepts more of its own people.
 Held-out voices are never touched here; bench/bench_voice_id.py evaluates on them.
 Features are cached (bench/voice_data.py), so a rerun with other settings is fast.
 """
@@ -45,6 +48,7 @@ class TrainConfig:
     speaker_offset: bool = True  # halved the false rejects on the calibration voices (README)
     cohort_top: int = 100
     target_fa: float = 0.01  # half the 2% target: margin for timbres calibration never saw
+    gallery_draws: int = 20  # subsets of each calibration set per number of speakers
 
     def __post_init__(self):
         for name in (
@@ -54,6 +58,7 @@ class TrainConfig:
             "cal_voices",
             "cal_draws",
             "n_enroll",
+            "gallery_draws",
         ):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -77,6 +82,13 @@ def scoring_config(
     )
 
 
+def gallery_sizes(t: TrainConfig) -> tuple[int, ...]:
+    """The numbers of enrolled speakers a threshold is calibrated for: up to the calibration
+    sets' enrolled speakers (2/3 of each set)."""
+    enrolled = 2 * t.cal_voices // 3
+    return (*(n for n in (1, 2, 3, 5, 10, 20) if n < enrolled), enrolled)
+
+
 def _flag(text: str) -> bool:
     return text.lower() in ("1", "true", "yes")
 
@@ -94,9 +106,12 @@ def main() -> None:
     feats, labels = ve.fit_data(t.per_variant, t.n_sentences, t.n_commands)
     cal = ve.calibration_trials(t.per_variant, t.cal_voices, t.n_enroll, t.cal_draws, t.cal_people)
     config = scoring_config(t, "lda", t.snorm, int(labels.max()) + 1, t.speaker_offset)
-    model, rates = ve.fit_and_calibrate(config, feats, labels, cal, t.n_enroll)
+    model, rates = ve.fit_and_calibrate(
+        config, feats, labels, cal, t.n_enroll, gallery_sizes(t), t.gallery_draws
+    )
     model.save(out, extra={"train": asdict(t), "calibration_on_training_voices": rates})
-    print(json.dumps({"out": out, "threshold": model.threshold, "calibration": rates}, indent=1))
+    summary = {"threshold": model.threshold, "gallery": model.config.gallery_thresholds}
+    print(json.dumps({**summary, "calibration": rates}, indent=1))
 
 
 if __name__ == "__main__":

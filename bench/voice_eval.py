@@ -2,7 +2,8 @@
 
 A trial set is enrolled voices (enrollment sentences), probes of those voices (robot
 commands, never used for enrollment) and probes of never-enrolled strangers. The threshold
-is calibrated on the strangers' best scores: the false-accept rate is theirs.
+is calibrated on the strangers' scores against their nearest enrolled speaker: the
+false-accept rate is theirs.
 """
 
 from __future__ import annotations
@@ -64,41 +65,48 @@ class TrialSet:
 
 
 def trial_scores(model: ScoringModel, trials: TrialSet, n_enroll: int) -> dict:
-    """Genuine, best-other and stranger-best scores, and closed-set top-1 hits."""
+    """Per probe of the trial set against its enrolled speakers: the score of the nearest
+    speaker (genuine probes and strangers) and whether it is the right one."""
     cents = trials.centroids(model, n_enroll)
-    sp, _ = model.scores(model.project(trials.probe), cents)
-    ss, _ = model.scores(model.project(trials.stranger), cents)
-    lab = trials.probe_labels()
-    rows = np.arange(len(lab))
-    genuine = sp[rows, lab]
-    others = sp.copy()
-    others[rows, lab] = -np.inf
-    return {
-        "genuine": genuine,
-        "best_other": others.max(axis=1),
-        "stranger_best": ss.max(axis=1),
-        "top1_hit": sp.argmax(axis=1) == lab,
-    }
+    best, score = model.nearest(model.project(trials.probe), cents)
+    _, stranger = model.nearest(model.project(trials.stranger), cents)
+    return {"score": score, "stranger": stranger, "top1_hit": best == trials.probe_labels()}
 
 
-def impostor_scores(scores: dict) -> np.ndarray:
-    """What the threshold must keep out: never-enrolled voices' best scores. (A known
-    person taken for another is a top-1 error, measured as such.)"""
-    return scores["stranger_best"]
+def gallery_scores(
+    model: ScoringModel, trials: TrialSet, n_enroll: int, size: int, draws: int, seed: int
+) -> dict:
+    """trial_scores with only `size` of the enrolled speakers enrolled, over `draws` random
+    subsets (one, all of them, when `size` is every enrolled speaker): genuine probes are
+    those of the subset's speakers."""
+    cents = trials.centroids(model, n_enroll)
+    probe, stranger = model.project(trials.probe), model.project(trials.stranger)
+    labels = trials.probe_labels()
+    rng = np.random.default_rng(seed)
+    runs = []
+    for _ in range(1 if size >= len(cents) else draws):
+        idx = np.sort(rng.choice(len(cents), min(size, len(cents)), replace=False))
+        mine = np.isin(labels, idx)
+        best, score = model.nearest(probe[mine], cents[idx])
+        _, strange = model.nearest(stranger, cents[idx])
+        hit = idx[best] == labels[mine]
+        runs.append({"score": score, "stranger": strange, "top1_hit": hit})
+    return {key: np.concatenate([r[key] for r in runs]) for key in runs[0]}
 
 
 def evaluate(scores: dict, threshold: float) -> dict:
     """Rates at `threshold`: closed-set top-1, open-set correct (right and accepted),
-    false accepts of strangers, false rejects of enrolled speakers."""
+    false accepts of strangers (never-enrolled voices: a known person taken for another is
+    a top-1 error, measured as such), false rejects of enrolled speakers."""
     hit = scores["top1_hit"]
-    accepted = np.maximum(scores["genuine"], scores["best_other"]) >= threshold
+    accepted = scores["score"] >= threshold
     return {
         "top1": float(hit.mean()),
         "open_set_correct": float(np.mean(hit & accepted)),
-        "false_accept": float(np.mean(scores["stranger_best"] >= threshold)),
+        "false_accept": float(np.mean(scores["stranger"] >= threshold)),
         "false_reject": float(np.mean(~accepted)),
         "n_genuine": int(len(hit)),
-        "n_stranger": int(len(scores["stranger_best"])),
+        "n_stranger": int(len(scores["stranger"])),
     }
 
 
@@ -124,9 +132,8 @@ def calibration_trials(
     ]
 
 
-def pooled_scores(model: ScoringModel, sets: list[TrialSet], n_enroll: int) -> dict:
-    """trial_scores of several trial sets, concatenated."""
-    each = [trial_scores(model, t, n_enroll) for t in sets]
+def pooled(each: list[dict]) -> dict:
+    """Trial scores of several trial sets, concatenated."""
     return {key: np.concatenate([s[key] for s in each]) for key in each[0]}
 
 
@@ -136,12 +143,19 @@ def fit_and_calibrate(
     fit_labels: np.ndarray,
     cal: list[TrialSet],
     n_enroll: int,
+    gallery: tuple[int, ...] = (),
+    draws: int = 20,
 ) -> tuple[ScoringModel, dict]:
     """Fit on training voices, then set the threshold for config.target_fa on the pooled
-    calibration sets `cal`."""
+    calibration sets `cal`, and one per number of enrolled speakers in `gallery` (each on
+    `draws` random subsets of every set's enrolled speakers)."""
     from voice_rag.scoring import calibrate_threshold
 
     model = ScoringModel.fit(fit_features, fit_labels, config)
-    scores = pooled_scores(model, cal, n_enroll)
-    threshold = calibrate_threshold(impostor_scores(scores), config.target_fa)
-    return model.with_threshold(threshold), evaluate(scores, threshold)
+    scores = pooled([trial_scores(model, t, n_enroll) for t in cal])
+    threshold = calibrate_threshold(scores["stranger"], config.target_fa)
+    table = []
+    for size in gallery:
+        each = [gallery_scores(model, t, n_enroll, size, draws, i) for i, t in enumerate(cal)]
+        table.append((size, calibrate_threshold(pooled(each)["stranger"], config.target_fa)))
+    return model.with_threshold(threshold, tuple(table)), evaluate(scores, threshold)

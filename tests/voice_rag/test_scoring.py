@@ -2,7 +2,6 @@
 threshold calibration, the safetensors round trip and the shipped artifact."""
 
 import json
-from dataclasses import asdict
 
 import numpy as np
 import pytest
@@ -84,6 +83,25 @@ def test_speaker_offset_levels_a_tight_and_a_scattered_speaker():
         ScoringConfig(feature_dim=20, out_dim=6, snorm=True, speaker_offset=True)
 
 
+def test_fewer_speakers_take_their_own_threshold():
+    x, y = blobs(12, 6, seed=6)
+    fitted = ScoringModel.fit(x, y, ScoringConfig(feature_dim=20, out_dim=5, snorm=False))
+    model = fitted.with_threshold(0.9, ((1, -0.5), (5, 0.2), (40, 0.9)))
+    got = [model.threshold_for(n) for n in (1, 2, 5, 6, 40, 100)]
+    assert got == [-0.5, 0.2, 0.2, 0.9, 0.9, 0.9]
+    assert model.with_threshold(0.3).threshold_for(1) == 0.3  # a set threshold: for every n
+    one = {"s0": fitted.speaker_model(x[y == 0])}
+    six = {**one, **{f"s{c}": fitted.speaker_model(x[y == c]) for c in range(1, 6)}}
+    probe = x[y == 0][0]
+    score = fitted.identify(probe, one).score
+    model = fitted.with_threshold(score + 1e-3, ((1, score - 1e-3), (6, score + 1e-3)))
+    assert model.identify(probe, one).accepted  # alone, the one-speaker threshold
+    among = model.identify(probe, six)
+    assert among.speaker == "s0" and among.score == score and not among.accepted
+    with pytest.raises(ValueError, match="gallery_thresholds"):
+        ScoringConfig(feature_dim=20, out_dim=5, gallery_thresholds=((5, 0.1), (2, 0.2)))
+
+
 def test_calibrated_threshold_meets_the_false_accept_target():
     imp = np.random.default_rng(0).normal(size=1000)
     thr = calibrate_threshold(imp, 0.01)
@@ -120,6 +138,8 @@ def test_shipped_model_fits_the_voiceprint_features():
     model = ScoringModel.load(DEFAULT_MODEL)
     assert model.config.feature_dim == FEATURE_DIM and model.config.projection == "lda"
     record = json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())
-    assert record["config"] == asdict(model.config)  # the JSON beside is this artifact's
+    assert ScoringConfig(**record["config"]) == model.config  # the JSON beside is this one's
+    sizes = [n for n, _ in model.config.gallery_thresholds]
+    assert sizes[0] == 1 and model.threshold_for(sizes[-1]) == model.threshold
     assert np.isfinite(model.threshold) and len(model.cohort) >= 100
     assert DEFAULT_MODEL.stat().st_size < 1_000_000  # small enough to commit

@@ -45,13 +45,20 @@ class ScoringConfig:
     offset_prior: float = 0.0  # the offset of a speaker with one clip: the fit voices' mean
     cohort_top: int = 100  # adaptive s-norm: mean/std over this many closest cohort voices
     threshold: float = 3.0  # accept the best speaker when its score is at least this
-    target_fa: float = 0.01  # false-accept rate the threshold was calibrated for
+    # (enrolled speakers, threshold) pairs, fewest first: with n speakers enrolled, the
+    # threshold of the first size >= n (the last past the end); empty: `threshold` for any n
+    gallery_thresholds: tuple[tuple[int, float], ...] = ()
+    target_fa: float = 0.01  # false-accept rate the thresholds were calibrated for
     n_train_voices: int = 0
     clips_per_voice: int = 0
     seed: int = 0
     version: str = "voice-scoring-3"
 
     def __post_init__(self):
+        table = tuple((int(n), float(t)) for n, t in self.gallery_thresholds)  # JSON: lists
+        object.__setattr__(self, "gallery_thresholds", table)
+        if [n for n, _ in table] != sorted({n for n, _ in table}) or any(n < 1 for n, _ in table):
+            raise ValueError(f"gallery_thresholds sizes must rise from 1 up, got {table}")
         if self.feature_dim <= 0:
             raise ValueError(f"feature_dim must be positive, got {self.feature_dim}")
         if not 0 < self.out_dim <= self.feature_dim:
@@ -70,13 +77,14 @@ class ScoringConfig:
 
 @dataclass(frozen=True)
 class Match:
-    """The best enrolled speaker for a probe; `accepted` iff score >= threshold."""
+    """The nearest enrolled speaker for a probe; `accepted` iff score >= the threshold for
+    the number of speakers enrolled."""
 
     speaker: str
-    score: float  # score of the best speaker (s-norm, or cosine less its offset)
+    score: float  # score of the nearest speaker (s-norm, or cosine less its offset)
     cosine: float  # raw cosine to its centroid in the projected space
     accepted: bool
-    ranked: tuple[tuple[str, float], ...]  # (speaker, score), best first
+    ranked: tuple[tuple[str, float], ...]  # (speaker, score), nearest first
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
@@ -131,6 +139,15 @@ class ScoringModel:
     @property
     def threshold(self) -> float:
         return self.config.threshold
+
+    def threshold_for(self, n_speakers: int) -> float:
+        """The accept threshold with `n_speakers` enrolled: a stranger's best score rises with
+        the number of speakers it is compared with, so fewer speakers allow a lower one."""
+        for n, t in self.config.gallery_thresholds:
+            if n >= n_speakers:
+                return t
+        table = self.config.gallery_thresholds
+        return table[-1][1] if table else self.config.threshold
 
     @property
     def version(self) -> str:
@@ -191,18 +208,26 @@ class ScoringModel:
         norm = 0.5 * ((raw - mp[:, None]) / sp[:, None] + (raw - mc[None, :]) / sc[None, :])
         return norm, raw
 
+    def nearest(self, probes: np.ndarray, speakers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(index, score), each (P,), of the speaker nearest each projected probe: the highest
+        cosine decides who, that speaker's normalized score whether to accept."""
+        scores, raw = self.scores(probes, speakers)
+        best = raw.argmax(axis=1)
+        return best, scores[np.arange(len(best)), best]
+
     def identify(self, features: np.ndarray, speakers: dict[str, np.ndarray]) -> Match:
-        """Best enrolled speaker (name -> speaker_model) for one clip's features; not
-        accepted below the threshold."""
+        """Nearest enrolled speaker (name -> speaker_model) for one clip's features; not
+        accepted below the threshold for this many speakers."""
         if not speakers:
             return Match("unknown", float("-inf"), float("nan"), False, ())
         names = list(speakers)
         norm, raw = self.scores(self.project(features), np.stack([speakers[n] for n in names]))
-        order = np.argsort(-norm[0])
+        order = np.argsort(-raw[0])
         ranked = tuple((names[i], float(norm[0, i])) for i in order)
         i = order[0]
         score = float(norm[0, i])
-        return Match(names[i], score, float(raw[0, i]), score >= self.threshold, ranked)
+        accepted = score >= self.threshold_for(len(names))
+        return Match(names[i], score, float(raw[0, i]), accepted, ranked)
 
     def save(self, path: Path | str = DEFAULT_MODEL, extra: dict | None = None) -> None:
         """safetensors (the arrays, the config in its metadata) plus a JSON beside: the config
@@ -252,8 +277,13 @@ class ScoringModel:
             config = ScoringConfig(**{**asdict(config), "offset_prior": prior})
         return cls(config, mean, scale, w, cohort)
 
-    def with_threshold(self, threshold: float) -> ScoringModel:
-        config = ScoringConfig(**{**asdict(self.config), "threshold": float(threshold)})
+    def with_threshold(
+        self, threshold: float, gallery: tuple[tuple[int, float], ...] = ()
+    ) -> ScoringModel:
+        """The same model accepting at `threshold` (and `gallery`'s per-size thresholds; none:
+        `threshold` whatever the number of speakers)."""
+        fields = {**asdict(self.config), "threshold": float(threshold)}
+        config = ScoringConfig(**{**fields, "gallery_thresholds": gallery})
         return ScoringModel(config, self.mean, self.scale, self.w, self.cohort)
 
 

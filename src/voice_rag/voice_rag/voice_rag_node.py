@@ -71,7 +71,7 @@ class VoiceRagNode(Node):
         self.status(
             "ready",
             speakers=self.store.speakers(),
-            threshold=model.threshold,
+            threshold=self.rag.model.threshold_for(len(self.rag.centroids)),
             db_path=str(self.store.path),
         )
 
