@@ -13,10 +13,11 @@
 3. The threshold: on `cal_draws` sets of `cal_voices` other training voices (each 2/3
    enrolled with `n_enroll` clips, 1/3 strangers; with `cal_people` each set is different
    people, as the users of a cell are), the lowest score whose false-accept rate over all
-   their stranger probes is <= `target_fa`; and one such threshold per number of enrolled
-   speakers (1, 2, 3, 5, 10, 20, up to the sets' 40), each on `gallery_draws` random
-   subsets of every set's enrolled speakers: the fewer speakers a stranger is compared
-   with, the lower its best score, so a small cell accepts more of its own people.
+   their stranger probes is <= `target_fa`; and one threshold per number of enrolled
+   speakers (1, 2, 3, 5, 10, 20 and the sets' 40), each on `gallery_draws` random subsets
+   of every set's enrolled speakers, for `gallery_fa` false accepts and never above the
+   40-speaker one: the fewer speakers a stranger is compared with, the lower its best
+   score, so a small cell accepts more of its own people.
 Held-out voices are never touched here; bench/bench_voice_id.py evaluates on them.
 Features are cached (bench/voice_data.py), so a rerun with other settings is fast.
 """
@@ -49,6 +50,8 @@ class TrainConfig:
     cohort_top: int = 100
     target_fa: float = 0.01  # half the 2% target: margin for timbres calibration never saw
     gallery_draws: int = 20  # subsets of each calibration set per number of speakers
+    # fewer speakers: at 1%, unseen training-bank voices had 2.2% false accepts at one speaker
+    gallery_fa: float = 0.005
 
     def __post_init__(self):
         for name in (
@@ -107,7 +110,7 @@ def main() -> None:
     cal = ve.calibration_trials(t.per_variant, t.cal_voices, t.n_enroll, t.cal_draws, t.cal_people)
     config = scoring_config(t, "lda", t.snorm, int(labels.max()) + 1, t.speaker_offset)
     model, rates = ve.fit_and_calibrate(
-        config, feats, labels, cal, t.n_enroll, gallery_sizes(t), t.gallery_draws
+        config, feats, labels, cal, t.n_enroll, gallery_sizes(t), t.gallery_draws, t.gallery_fa
     )
     model.save(out, extra={"train": asdict(t), "calibration_on_training_voices": rates})
     summary = {"threshold": model.threshold, "gallery": model.config.gallery_thresholds}

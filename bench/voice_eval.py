@@ -145,10 +145,12 @@ def fit_and_calibrate(
     n_enroll: int,
     gallery: tuple[int, ...] = (),
     draws: int = 20,
+    gallery_fa: float = 0.005,
 ) -> tuple[ScoringModel, dict]:
     """Fit on training voices, then set the threshold for config.target_fa on the pooled
-    calibration sets `cal`, and one per number of enrolled speakers in `gallery` (each on
-    `draws` random subsets of every set's enrolled speakers)."""
+    calibration sets `cal`, and one per number of enrolled speakers in `gallery`: for fewer
+    than the sets' own, on `draws` random subsets of every set's enrolled speakers, for
+    `gallery_fa` false accepts and never above the threshold for all of them."""
     from voice_rag.scoring import calibrate_threshold
 
     model = ScoringModel.fit(fit_features, fit_labels, config)
@@ -156,6 +158,10 @@ def fit_and_calibrate(
     threshold = calibrate_threshold(scores["stranger"], config.target_fa)
     table = []
     for size in gallery:
+        if size >= min(len(t.enrolled) for t in cal):
+            table.append((size, threshold))
+            continue
         each = [gallery_scores(model, t, n_enroll, size, draws, i) for i, t in enumerate(cal)]
-        table.append((size, calibrate_threshold(pooled(each)["stranger"], config.target_fa)))
+        fewer = calibrate_threshold(pooled(each)["stranger"], gallery_fa)
+        table.append((size, min(fewer, threshold)))
     return model.with_threshold(threshold, tuple(table)), evaluate(scores, threshold)
