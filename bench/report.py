@@ -431,6 +431,13 @@ def section_latency(r: dict) -> list[str]:
     return [*out, ""]
 
 
+def gallery_row(g: dict) -> list:
+    f = g["fixed"]
+    return [g["speakers"], f"{g['threshold']:.4f}", pct(g["open_set_correct"]),
+            pct(g["false_accept"]), pct(g["false_reject"]), pct(f["false_accept"]),
+            pct(f["false_reject"])]  # fmt: skip
+
+
 def section_voice(r: dict) -> list[str]:
     cal = r.get("calibration", {})
     out = [ran("voice"), "",
@@ -441,11 +448,18 @@ def section_voice(r: dict) -> list[str]:
            f"{pct(cal.get('target_fa'))}% false accepts. Targets: top-1 >= 98%, false accepts <= 2%.",
            ""]  # fmt: skip
     head = ["step", "threshold", "top-1", "open-set correct", "false accept", "false reject"]
+    gallery_head = ["speakers", "threshold", "open-set correct", "false accept", "false reject",
+                    "false accept at 40's", "false reject at 40's"]  # fmt: skip
     for split in (s for s in ("held_out", "held_out_people", "train") if s in r):
-        rows = [[st["step"], f"{st['threshold']:.2f}",
+        rows = [[st["step"], f"{st['threshold']:.4f}",
                  *(pct(st[k]) for k in ("top1", "open_set_correct", "false_accept", "false_reject"))]
                 for st in r[split]]  # fmt: skip
         out += [f"**{split.replace('_', '-')} voices**", "", *md_table(head, rows), ""]
+        if f"{split}_gallery" in r:
+            out += ["The shipped model with fewer of them enrolled (random subsets), at its "
+                    "threshold for that many and at the 40-speaker one:", "",
+                    *md_table(gallery_head, [gallery_row(g) for g in r[f"{split}_gallery"]]),
+                    ""]  # fmt: skip
     lat, mem = r.get("latency", {}), r.get("node_memory", {})
     out += [f"Identification latency per clip: median {lat.get('median_ms')} ms, p95 "
             f"{lat.get('p95_ms')} ms (target <= 150 ms); voice_rag_node resident "

@@ -1,6 +1,6 @@
 """Speaker scoring: a linear projection of voiceprint features (LDA, fitted on training
-voices only), cosine to each enrolled centroid less that speaker's own offset, and one
-calibrated threshold.
+voices only), cosine to each enrolled centroid less that speaker's own offset, and a
+threshold calibrated for each number of enrolled speakers.
 
     model = ScoringModel.load()                        # the committed artifact in voice_rag/data
     speaker = model.speaker_model(enroll_features)     # (k + 1,) stored per speaker
@@ -151,7 +151,7 @@ class ScoringModel:
 
     @property
     def version(self) -> str:
-        """Names the projection: stored centroids made by another one are recomputed."""
+        """Names the projection: stored speaker models made by another one are recomputed."""
         c = self.config
         digest = hashlib.sha1(self.w.tobytes() + self.mean.tobytes()).hexdigest()[:8]
         return f"{c.version}:{c.projection}:{c.feature_dim}x{c.out_dim}:{digest}"
