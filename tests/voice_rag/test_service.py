@@ -132,3 +132,19 @@ def test_telling_knowledge_adds_or_replaces_it_whole(parts, tmp_path):
     with pytest.raises(ValueError):  # a bad item rolls the whole replace back
         rag.tell("carol", Knowledge(notes=["fine", ""]), replace=True)
     assert rag.knowledge_text("carol") == "my block is the red block."
+
+
+def test_a_store_made_by_another_scoring_model_is_rebuilt_from_its_clips(parts, tmp_path):
+    """A profile file from an earlier release keeps bare centroids under another model
+    version: opening it rebuilds every speaker model (centroid and offset) from the clips."""
+    model, printer = parts
+    clips = enroll_clips(ALICE)
+    with ProfileStore(tmp_path / "p.db") as old:
+        for data in clips:
+            feats = printer.features(decode_audio(data)[0])[None]
+            old.add_features("alice", feats, lambda f: f.mean(axis=0)[:32], "voice-scoring-2:old")
+    rag = VoiceRag(ProfileStore(tmp_path / "p.db"), model, printer)
+    speaker = rag.centroids["alice"]
+    np.testing.assert_allclose(speaker, model.speaker_model(rag.store.features("alice")))
+    assert speaker.shape == (model.config.out_dim + 1,) and 0.5 < speaker[-1] < 1
+    assert rag.context(synthesize("please pick up my cup", ALICE))["speaker"] == "alice"
