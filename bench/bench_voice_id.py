@@ -53,6 +53,7 @@ STEPS = (  # (label, projection, s-norm, speaker offset, enrollment clips)
     ("LDA + s-norm", "lda", True, False, 20),
     ("LDA + speaker offset", "lda", False, True, 20),
     ("LDA + speaker offset, 8 enrollment clips", "lda", False, True, 8),
+    ("LDA + speaker offset, 3 enrollment clips", "lda", False, True, 3),
 )
 
 

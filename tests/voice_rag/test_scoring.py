@@ -9,7 +9,9 @@ from voice_rag.scoring import (
     DEFAULT_MODEL,
     ScoringConfig,
     ScoringModel,
+    _unit,
     calibrate_threshold,
+    centroid_cosine,
 )
 from voice_rag.voiceprint import FEATURE_DIM
 
@@ -81,6 +83,25 @@ def test_speaker_offset_levels_a_tight_and_a_scattered_speaker():
     assert model.offset(tight[:1]) == model.config.offset_prior
     with pytest.raises(ValueError, match="speaker_offset"):
         ScoringConfig(feature_dim=20, out_dim=6, snorm=True, speaker_offset=True)
+
+
+def test_centroid_cosine_carries_a_level_over_to_a_centroid_of_more_clips():
+    """Clips = one direction plus scatter: a new clip's cosine to the centroid of n clips is
+    predicted from the leave-one-out level at n - 1, where that level alone runs low."""
+    rng = np.random.default_rng(7)
+    direction = _unit(rng.normal(size=32))
+    for n, scatter in ((2, 0.06), (3, 0.05), (8, 0.08)):
+        loo, truth = [], []
+        for _ in range(400):
+            clips = _unit(direction + rng.normal(0, scatter, (n + 1, 32)))
+            enrolled, probe = clips[:n], clips[n]
+            others = _unit(enrolled.sum(axis=0, keepdims=True) - enrolled)
+            loo.append(np.mean(np.sum(enrolled * others, axis=1)))
+            truth.append(probe @ _unit(enrolled.mean(axis=0)))
+        predicted = centroid_cosine(float(np.mean(loo)), n - 1, n)
+        gap = np.mean(truth) - np.mean(loo)
+        assert gap > 0 and abs(predicted - np.mean(truth)) < (0.2 if n < 4 else 0.7) * gap
+    assert centroid_cosine(0.9, 4, 4) == pytest.approx(0.9)
 
 
 def test_fewer_speakers_take_their_own_threshold():

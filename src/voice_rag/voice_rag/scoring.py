@@ -173,15 +173,16 @@ class ScoringModel:
         return _unit(self.project(f).mean(axis=0))
 
     def offset(self, features: np.ndarray) -> float:
-        """What this speaker's genuine cosines run at: the mean cosine of each enrollment clip
-        to the centroid of the others (`offset_prior` with one clip; 0 without speaker_offset)."""
+        """What this speaker's genuine cosines run at: from the mean cosine of each enrollment
+        clip to the centroid of the others (`offset_prior` with one clip; 0 without
+        speaker_offset), carried over from a centroid of n - 1 clips to one of n."""
         if not self.config.speaker_offset:
             return 0.0
         p = self.project(np.atleast_2d(features))
         if len(p) < 2:
             return self.config.offset_prior
         others = _unit(p.sum(axis=0, keepdims=True) - p)
-        return float(np.mean(np.sum(p * others, axis=1)))
+        return centroid_cosine(float(np.mean(np.sum(p * others, axis=1))), len(p) - 1, len(p))
 
     def speaker_model(self, features: np.ndarray) -> np.ndarray:
         """(k + 1,) what the store keeps per speaker: the centroid, then the offset."""
@@ -285,6 +286,18 @@ class ScoringModel:
         fields = {**asdict(self.config), "threshold": float(threshold)}
         config = ScoringConfig(**{**fields, "gallery_thresholds": gallery})
         return ScoringModel(config, self.mean, self.scale, self.w, self.cohort)
+
+
+def centroid_cosine(level: float, m: int, n: int) -> float:
+    """The mean cosine of a clip to the centroid of n other clips, given `level` to the
+    centroid of m. With clips = a speaker's direction plus independent scatter, pairwise
+    cosine rho, a clip's cosine to the centroid of m others is rho / sqrt(rho + (1 - rho) / m):
+    solved for rho at m, read at n. Fewer clips scatter their centroid more, so the
+    leave-one-out mean alone undershoots most where a speaker has the fewest clips."""
+    level = float(np.clip(level, 1e-6, 1.0))
+    a = level * level * (1 - 1 / m)
+    rho = (a + np.sqrt(a * a + 4 * level * level / m)) / 2
+    return float(rho / np.sqrt(rho + (1 - rho) / n))
 
 
 def calibrate_threshold(impostor_scores: np.ndarray, target_fa: float) -> float:
