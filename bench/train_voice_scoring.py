@@ -7,7 +7,8 @@
    training voices of every training variant, each reading `n_sentences` enrollment
    sentences and `n_commands` robot commands.
 2. LDA on those clips (standardized features -> `out_dim`), cosine to centroids less each
-   speaker's offset (the mean leave-one-out cosine of its enrollment clips); the per-voice
+   speaker's offset (the mean leave-one-out cosine of its enrollment clips, carried over
+   to a centroid of all of them: scoring.centroid_cosine); the per-voice
    centroids of the same clips are the s-norm cohort (s-norm off by default: it lost on the
    calibration voices, see src/voice_rag/README.md).
 3. The threshold: on `cal_draws` sets of `cal_voices` other training voices (each 2/3
