@@ -83,15 +83,17 @@ def print_rows(population: str, seed: int, rows: list[dict], t: TrainConfig) -> 
     )
 
 
-def step_rows(t: TrainConfig, held: ve.TrialSet, feats, labels, cal) -> list[dict]:
-    """Every step of STEPS fitted on (`feats`, `labels`), calibrated on `cal`, tried on `held`."""
+def step_rows(
+    t: TrainConfig, held: ve.TrialSet, feats, labels, cal, shipped: ScoringModel
+) -> list[dict]:
+    """Every step of STEPS fitted on (`feats`, `labels`), calibrated on `cal`, tried on `held`,
+    then the shipped model."""
     rows = []
     for label, projection, snorm, offset, n_enroll in STEPS:
         config = scoring_config(t, projection, snorm, int(labels.max()) + 1, offset)
         model, cal_rates = ve.fit_and_calibrate(config, feats, labels, cal, n_enroll)
         rates = ve.evaluate(ve.trial_scores(model, held, n_enroll), model.threshold)
         rows.append({"step": label, "threshold": model.threshold, **rates, "cal": cal_rates})
-    shipped = ScoringModel.load()
     rates = ve.evaluate(ve.trial_scores(shipped, held, t.n_enroll), shipped.threshold)
     rows.append(
         {"step": "shipped voice_scoring.safetensors", "threshold": shipped.threshold, **rates}
@@ -99,10 +101,9 @@ def step_rows(t: TrainConfig, held: ve.TrialSet, feats, labels, cal) -> list[dic
     return rows
 
 
-def gallery_rows(t: TrainConfig, held: ve.TrialSet) -> list[dict]:
+def gallery_rows(t: TrainConfig, held: ve.TrialSet, shipped: ScoringModel) -> list[dict]:
     """The shipped model with fewer speakers enrolled (`gallery_draws` random subsets of
     the enrolled voices per size): its threshold for that many against the largest one."""
-    shipped = ScoringModel.load()
     rows = []
     for size, threshold in shipped.config.gallery_thresholds:
         scores = ve.gallery_scores(shipped, held, t.n_enroll, size, t.gallery_draws, size)
@@ -195,17 +196,18 @@ def main() -> None:
     result, sets = {"seed": args.seed, "calibration": asdict(t)}, {}
     feats, labels = ve.fit_data(t.per_variant, t.n_sentences, t.n_commands)
     cal = ve.calibration_trials(t.per_variant, t.cal_voices, 20, t.cal_draws, t.cal_people)
+    shipped = ScoringModel.load()
     for population in populations:
         sets[population] = trial_set(population, args.seed, t)
-        rows = step_rows(t, sets[population], feats, labels, cal)
+        rows = step_rows(t, sets[population], feats, labels, cal, shipped)
         print_rows(population, args.seed, rows, t)
         result[population] = rows
-        result[f"{population}_gallery"] = gallery_rows(t, sets[population])
+        result[f"{population}_gallery"] = gallery_rows(t, sets[population], shipped)
         print_gallery(result[f"{population}_gallery"])
     held = sets[populations[0]]  # latency and memory: the first population's enrolled voices
     with tempfile.TemporaryDirectory() as tmp:
         db = Path(tmp) / "profiles.db"
-        enroll_store(db, ScoringModel.load(), held, t.n_enroll)
+        enroll_store(db, shipped, held, t.n_enroll)
         result["latency"] = latency(db, held, N_ENROLLED)
         print(f"latency per clip: {result['latency']}")
         if not args.no_node:

@@ -34,6 +34,10 @@ import voice_eval as ve
 from voice_rag.scoring import DEFAULT_MODEL, ScoringConfig
 from voice_rag.voiceprint import FEATURE_DIM
 
+# Numbers of enrolled speakers given a threshold of their own, below the calibration sets'
+# own (which keeps the pooled threshold); fit_and_calibrate adds that one.
+GALLERY_SIZES = (1, 2, 3, 5, 10, 20)
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -86,13 +90,6 @@ def scoring_config(
     )
 
 
-def gallery_sizes(t: TrainConfig) -> tuple[int, ...]:
-    """The numbers of enrolled speakers a threshold is calibrated for: up to the calibration
-    sets' enrolled speakers (2/3 of each set)."""
-    enrolled = 2 * t.cal_voices // 3
-    return (*(n for n in (1, 2, 3, 5, 10, 20) if n < enrolled), enrolled)
-
-
 def _flag(text: str) -> bool:
     return text.lower() in ("1", "true", "yes")
 
@@ -111,7 +108,7 @@ def main() -> None:
     cal = ve.calibration_trials(t.per_variant, t.cal_voices, t.n_enroll, t.cal_draws, t.cal_people)
     config = scoring_config(t, "lda", t.snorm, int(labels.max()) + 1, t.speaker_offset)
     model, rates = ve.fit_and_calibrate(
-        config, feats, labels, cal, t.n_enroll, gallery_sizes(t), t.gallery_draws, t.gallery_fa
+        config, feats, labels, cal, t.n_enroll, GALLERY_SIZES, t.gallery_draws, t.gallery_fa
     )
     model.save(out, extra={"train": asdict(t), "calibration_on_training_voices": rates})
     summary = {"threshold": model.threshold, "gallery": model.config.gallery_thresholds}

@@ -65,12 +65,9 @@ class TrialSet:
 
 
 def trial_scores(model: ScoringModel, trials: TrialSet, n_enroll: int) -> dict:
-    """Per probe of the trial set against its enrolled speakers: the score of the nearest
+    """Per probe of the trial set against all its enrolled speakers: the score of the nearest
     speaker (genuine probes and strangers) and whether it is the right one."""
-    cents = trials.centroids(model, n_enroll)
-    best, score = model.nearest(model.project(trials.probe), cents)
-    _, stranger = model.nearest(model.project(trials.stranger), cents)
-    return {"score": score, "stranger": stranger, "top1_hit": best == trials.probe_labels()}
+    return gallery_scores(model, trials, n_enroll, len(trials.enrolled), 1, 0)
 
 
 def gallery_scores(
@@ -148,20 +145,21 @@ def fit_and_calibrate(
     gallery_fa: float = 0.005,
 ) -> tuple[ScoringModel, dict]:
     """Fit on training voices, then set the threshold for config.target_fa on the pooled
-    calibration sets `cal`, and one per number of enrolled speakers in `gallery`: for fewer
-    than the sets' own, on `draws` random subsets of every set's enrolled speakers, for
-    `gallery_fa` false accepts and never above the threshold for all of them."""
+    calibration sets `cal`; with `gallery`, also one per number of enrolled speakers: for
+    each size below the sets' own, on `draws` random subsets of every set's enrolled
+    speakers, for `gallery_fa` false accepts and never above the threshold for all of them,
+    then the sets' own size with that threshold."""
     from voice_rag.scoring import calibrate_threshold
 
     model = ScoringModel.fit(fit_features, fit_labels, config)
     scores = pooled([trial_scores(model, t, n_enroll) for t in cal])
     threshold = calibrate_threshold(scores["stranger"], config.target_fa)
+    enrolled = min(len(t.enrolled) for t in cal)
     table = []
-    for size in gallery:
-        if size >= min(len(t.enrolled) for t in cal):
-            table.append((size, threshold))
-            continue
+    for size in (n for n in gallery if n < enrolled):
         each = [gallery_scores(model, t, n_enroll, size, draws, i) for i, t in enumerate(cal)]
         fewer = calibrate_threshold(pooled(each)["stranger"], gallery_fa)
         table.append((size, min(fewer, threshold)))
+    if gallery:
+        table.append((enrolled, threshold))
     return model.with_threshold(threshold, tuple(table)), evaluate(scores, threshold)

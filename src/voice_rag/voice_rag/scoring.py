@@ -85,6 +85,7 @@ class Match:
     cosine: float  # raw cosine to its centroid in the projected space
     accepted: bool
     ranked: tuple[tuple[str, float], ...]  # (speaker, score), nearest first
+    threshold: float  # the one for the number of speakers it was compared with
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
@@ -165,20 +166,27 @@ class ScoringModel:
             )
         return _unit(((f - self.mean) / self.scale) @ self.w)
 
-    def centroid(self, features: np.ndarray) -> np.ndarray:
-        """(k,) centroid in the projected space of (N, D) enrollment features."""
+    def _enrolled(self, features: np.ndarray) -> np.ndarray:
+        """(N, k) projected enrollment clips; at least one."""
         f = np.atleast_2d(features)
         if len(f) == 0:
             raise ValueError("a centroid needs at least one enrollment clip")
-        return _unit(self.project(f).mean(axis=0))
+        return self.project(f)
+
+    def centroid(self, features: np.ndarray) -> np.ndarray:
+        """(k,) centroid in the projected space of (N, D) enrollment features."""
+        return _unit(self._enrolled(features).mean(axis=0))
 
     def offset(self, features: np.ndarray) -> float:
-        """What this speaker's genuine cosines run at: from the mean cosine of each enrollment
-        clip to the centroid of the others (`offset_prior` with one clip; 0 without
-        speaker_offset), carried over from a centroid of n - 1 clips to one of n."""
+        """What this speaker's genuine cosines run at (see `_offset`)."""
+        return self._offset(self._enrolled(features))
+
+    def _offset(self, p: np.ndarray) -> float:
+        """From the mean cosine of each projected enrollment clip `p` to the centroid of the
+        others (`offset_prior` with one clip; 0 without speaker_offset), carried over from a
+        centroid of n - 1 clips to one of n."""
         if not self.config.speaker_offset:
             return 0.0
-        p = self.project(np.atleast_2d(features))
         if len(p) < 2:
             return self.config.offset_prior
         others = _unit(p.sum(axis=0, keepdims=True) - p)
@@ -186,7 +194,8 @@ class ScoringModel:
 
     def speaker_model(self, features: np.ndarray) -> np.ndarray:
         """(k + 1,) what the store keeps per speaker: the centroid, then the offset."""
-        return np.append(self.centroid(features), np.float32(self.offset(features)))
+        p = self._enrolled(features)
+        return np.append(_unit(p.mean(axis=0)), np.float32(self._offset(p)))
 
     def _cohort_stats(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(mean, std) of each row's cosines to its `cohort_top` closest cohort voices."""
@@ -219,16 +228,16 @@ class ScoringModel:
     def identify(self, features: np.ndarray, speakers: dict[str, np.ndarray]) -> Match:
         """Nearest enrolled speaker (name -> speaker_model) for one clip's features; not
         accepted below the threshold for this many speakers."""
+        threshold = self.threshold_for(len(speakers))
         if not speakers:
-            return Match("unknown", float("-inf"), float("nan"), False, ())
+            return Match("unknown", float("-inf"), float("nan"), False, (), threshold)
         names = list(speakers)
         norm, raw = self.scores(self.project(features), np.stack([speakers[n] for n in names]))
         order = np.argsort(-raw[0])
         ranked = tuple((names[i], float(norm[0, i])) for i in order)
         i = order[0]
         score = float(norm[0, i])
-        accepted = score >= self.threshold_for(len(names))
-        return Match(names[i], score, float(raw[0, i]), accepted, ranked)
+        return Match(names[i], score, float(raw[0, i]), score >= threshold, ranked, threshold)
 
     def save(self, path: Path | str = DEFAULT_MODEL, extra: dict | None = None) -> None:
         """safetensors (the arrays, the config in its metadata) plus a JSON beside: the config
@@ -271,10 +280,10 @@ class ScoringModel:
             mean, scale = np.zeros(d, np.float32), np.ones(d, np.float32)
             w = np.eye(d, config.out_dim, dtype=np.float32)
         model = cls(config, mean, scale, w, np.zeros((1, config.out_dim), np.float32))
-        voices = [features[labels == c] for c in np.unique(labels)]
-        cohort = np.stack([model.centroid(f) for f in voices])
+        voices = [model.project(features[labels == c]) for c in np.unique(labels)]
+        cohort = np.stack([_unit(p.mean(axis=0)) for p in voices])
         if config.speaker_offset:
-            prior = float(np.mean([model.offset(f) for f in voices if len(f) > 1]))
+            prior = float(np.mean([model._offset(p) for p in voices if len(p) > 1]))
             config = ScoringConfig(**{**asdict(config), "offset_prior": prior})
         return cls(config, mean, scale, w, cohort)
 

@@ -94,7 +94,7 @@ class VoiceRag:
             "clip_id": cid,
             "speaker": speaker,
             "score": round(match.score, 4) if np.isfinite(match.score) else None,
-            "threshold": self.model.threshold_for(len(self._centroids)),
+            "threshold": match.threshold,
             "knowledge": knowledge,
             "latency_s": round(time.perf_counter() - t0, 4),
             "duration_s": round(info.duration_s, 3),
