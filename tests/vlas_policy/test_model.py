@@ -758,16 +758,22 @@ def test_a_held_object_is_servoed_up_before_it_goes_across(tok, tmp_path):
     assert model.cfg.carry_height == 0.03  # a refused height leaves the one it had
 
 
-def test_the_held_gate_opens_the_servo_only_where_an_object_is_carried(tok, tmp_path):
-    from vlas_policy.action_tokens import decode
-    from vlas_policy.model.pointer import LIFTED_Z
-
+def held_carry_model(tok):
+    """A tiny model with the servo prior, the fine place and the held pointer; its processor,
+    a stacked image, a zero proprio and a tray prompt's prefix."""
     torch.manual_seed(7)
     model, proc = tiny_model(tok, seed=7, pointer_weight=1.0, place_weight=1.0, place_servo=True,
                              fine_place=True, held_pointer=True)  # fmt: skip
     rng = np.random.default_rng(7)
     pix, prop = proc.pixels(*views(rng)), proc.proprio(np.zeros(13))
-    prefix = proc.prefix("put the red block on the tray")
+    return model, proc, pix, prop, proc.prefix("put the red block on the tray")
+
+
+def test_the_held_gate_opens_the_servo_only_where_an_object_is_carried(tok, tmp_path):
+    from vlas_policy.action_tokens import decode
+    from vlas_policy.model.pointer import LIFTED_Z
+
+    model, proc, pix, prop, prefix = held_carry_model(tok)
 
     def chunk(jaws: float, z: float) -> np.ndarray:
         """The chunk's x steps, the jaws (proprio 0 here: 1 open, -1 closed on something) and
@@ -791,6 +797,52 @@ def test_the_held_gate_opens_the_servo_only_where_an_object_is_carried(tok, tmp_
     assert load_checkpoint(tmp_path / "ck")[0].cfg.held_gate == 10000.0
     with pytest.raises(ValueError, match="held_gate"):
         tiny_cfg(pointer_weight=1.0, place_weight=1.0, place_servo=True, held_gate=1.0)
+
+
+def test_the_touchdown_release_opens_jaws_that_carried_an_object_onto_its_release_point(tok):
+    from vlas_policy.action_tokens import decode
+    from vlas_policy.model.fine_place import PlaceHold
+    from vlas_policy.model.modeling import GRIP_AXIS
+    from vlas_policy.model.pointer import LIFTED_Z
+
+    model, proc, pix, prop, prefix = held_carry_model(tok)
+    with torch.no_grad():  # the release point read: 0.1 m ahead, 0.05 m up
+        model.pointer.place.calib.weight.zero_()
+        model.pointer.place.calib.bias.copy_(torch.tensor([0.1, 0.0, 0.05]))
+
+    def grip(x: float, z: float, hold: PlaceHold) -> np.ndarray:
+        """The chunk's gripper steps, the jaws closed on something (proprio 0 here: -1) and
+        the TCP at (x, 0, z)."""
+        prop[0], prop[7:10] = -1.0, torch.tensor([x, 0.0, z])
+        tokens, _ = model.decode_chunk(proc.suffix(), pix, prop, 5, proc.status_ids,
+                                       prefix=prefix, place_hold=hold)  # fmt: skip
+        return decode(tokens, model.cfg.vocab_size)[:, GRIP_AXIS]
+
+    down, near, far = 0.05 + 0.005, 0.1 + 0.01, 0.1 + 0.05
+    free = {x: grip(x, down, PlaceHold()) for x in (near, far)}  # the LLM's own
+    assert not (free[near] > 0).all()
+    assert model.set_touchdown_release(0.015) == 0.0
+    carried = PlaceHold()
+    grip(0.0, LIFTED_Z + 0.05, carried)  # taken at x = 0 and lifted: carried since
+    assert carried.carried
+    np.testing.assert_array_equal(grip(far, down, carried), free[far])  # not over it yet
+    assert (grip(near, down, carried) > 0).all()  # down on it: every gripper step opens
+    np.testing.assert_array_equal(grip(near, down, PlaceHold()), free[near])  # never lifted
+    lifted_there = PlaceHold()  # a lift: taken and lifted where the release point is read
+    grip(near, LIFTED_Z + 0.05, lifted_there)
+    np.testing.assert_array_equal(grip(near, down, lifted_there), free[near])
+    with torch.no_grad():  # a release point read high, 0.12 m up
+        model.pointer.place.calib.bias.copy_(torch.tensor([0.1, 0.0, 0.12]))
+    model.set_touchdown_release(0.0)
+    rising = grip(near, LIFTED_Z + 0.01, PlaceHold())  # the LLM's own
+    assert not (rising > 0).all()
+    model.set_touchdown_release(0.015)
+    carried = PlaceHold()
+    grip(0.0, 0.03, carried)  # taken low at x = 0, then carried across as it rises
+    np.testing.assert_array_equal(grip(near, LIFTED_Z + 0.01, carried), rising)
+    assert (grip(near, LIFTED_Z - 0.03, carried) > 0).all()  # lowered from there: opens
+    with pytest.raises(ValueError, match="touchdown_release"):
+        tiny_cfg(pointer_weight=1.0, place_weight=1.0, place_servo=True, touchdown_release=0.01)
 
 
 def test_set_servo_gate_rewrites_the_checkpoint_and_keeps_the_trained_bias(tok, tmp_path):

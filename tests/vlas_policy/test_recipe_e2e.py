@@ -27,7 +27,8 @@ TINY = ["--text-steps", "2", "--asr-steps", "2", "--robot-steps", "2", "--goal-s
         "--unseen-steps", "2", "--goal-query-steps", "2", "--goal-query-scenes", "6",
         "--goal-query-val-scenes", "4", "--servo-gate-bias", "1", "--carry-height", "0.16", "--held-peak",
         "--grasp-retry", "--turn-release", "0.9", "--stall-temperature", "3",
-        "--release-below", "0.1", "--held-gate", "8", "--ckpt-every", "1"]  # fmt: skip
+        "--release-below", "0.1", "--held-gate", "8", "--touchdown-release", "0.015",
+        "--ckpt-every", "1"]  # fmt: skip
 
 
 def recipe(cmd: list[str], timeout: float) -> subprocess.CompletedProcess:
@@ -63,10 +64,12 @@ def test_the_recipe_trains_and_exports_both_branches_then_resumes_to_nothing(tmp
         assert gate["grasp_retry"] and gate["turn_release"] == 0.9
         assert gate["stall_temperature"] == 3.0
         assert gate["release_below"] == 0.1 and gate["held_gate"] == 8.0
+        assert gate["touchdown_release"] == 0.015
         config = json.loads((ckpt / "config.json").read_text())
         assert config["held_peak"] and config["grasp_retry"] and config["turn_release"] == 0.9
         assert config["stall_temperature"] == 3.0
         assert config["release_below"] == 0.1 and config["held_gate"] == 8.0
+        assert config["touchdown_release"] == 0.015
         for doc in (
             "destination.json",
             "unseen_words.json",

@@ -17,7 +17,8 @@ trained chunk size, since other positions were never trained).
 Decoding is greedy, but for the checks on the proprio that the config switches on: the
 jaws opened after a missed grasp (grasp_check.py) or a full turn (turn_check.py), kept shut
 on an object held high (release_check.py), and a chunk begun with the arm standing still
-drawn from the softmax (stall_check.py).
+drawn from the softmax (stall_check.py); and, in the model, jaws that carried an object
+opened once it is lowered onto the release point read (VLASConfig.touchdown_release).
 """
 
 from __future__ import annotations

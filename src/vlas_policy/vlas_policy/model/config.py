@@ -238,6 +238,14 @@ class VLASConfig:
     # pointer (PlaceReading.carried). An inference setting, chosen in closed loop
     # (src/vlas_policy/EXPERIMENTS.md, *Release height and the carry's gate*).
     held_gate: float = 0.0
+    # m: jaws that have carried an object (held it lifted to pointer.LIFTED_Z since they
+    # closed) open once the TCP, lowered from the carry and away from where they took it, is
+    # this near the release point read across and down at its height (modeling.TOUCHDOWN_*),
+    # as the demonstrations release there: lowered onto its support, the LLM often lifted the
+    # object again instead, up and down until the step cap (src/vlas_policy/EXPERIMENTS.md,
+    # *Touchdown release*). 0: off. Needs the held pointer and the fine place. An inference
+    # setting, chosen in closed loop.
+    touchdown_release: float = 0.0
     # Vision tokens: while the jaws are open, the pointer's attention is weighted by a Gaussian
     # of this width about the static view's token it peaked on first since they opened
     # (fine_place.PlaceHold.near_first), so that the reading stays on the object it first
@@ -332,6 +340,9 @@ class VLASConfig:
                "must be >= 0 and needs the fine place (fine_place)")  # fmt: skip
         _check(not self.held_gate or (self.place_servo and self.held_pointer), "held_gate",
                self.held_gate, "needs the servo prior and the held pointer")  # fmt: skip
+        _check(self.touchdown_release >= 0 and (not self.touchdown_release or (
+            self.held_pointer and self.fine_place)), "touchdown_release", self.touchdown_release,
+            "must be >= 0 and needs the held pointer and the fine place")  # fmt: skip
         _check(not self.destination_regions or self.held_pointer, "destination_regions",
                self.destination_regions, "needs the held pointer (held_pointer)")  # fmt: skip
         _check(not self.goal_query or (self.destination_regions and "tray" in classes),

@@ -179,6 +179,8 @@ class PlaceHold:
         self.first: int | None = None  # the token the open jaws' attention peaked on first
         self.goal: tuple[torch.Tensor, torch.Tensor] | None = None  # goal_xy's first reading
         self.carried = False  # the jaws have held the object lifted since they closed
+        self.picked: torch.Tensor | None = None  # (2,) the TCP's x, y as the jaws first held
+        self.top = 0.0  # m: the TCP's highest z since then
 
     def held_xy(self, xy: torch.Tensor, held: torch.Tensor, use: torch.Tensor) -> torch.Tensor:
         """(1, 2) the fine place's x, y over the held attention, (1,) bool the jaws hold, (1,)
@@ -203,9 +205,29 @@ class PlaceHold:
         the lift, still goes there."""
         if self.goal is None:
             self.goal = tuple(t.detach().clone() for t in read())
-        self.carried = bool(held[0]) and (self.carried or bool(lifted[0]))
         xy, on = self.goal
-        return xy, on & self.carried
+        return xy, on & self.note_carry(held, lifted)
+
+    def since_held(
+        self, held: torch.Tensor, tcp: torch.Tensor
+    ) -> tuple[torch.Tensor, float] | None:
+        """(1,) bool the jaws hold, (1, 3) the TCP (m) -> its (2,) x, y on the first chunk they
+        held since they closed and its highest z since (m), kept while they hold; None while
+        they hold nothing."""
+        if not bool(held[0]):
+            self.picked = None
+            return None
+        z = float(tcp[0, 2])
+        if self.picked is None:
+            self.picked, self.top = tcp[0, :2].detach().clone(), z
+        self.top = max(self.top, z)
+        return self.picked, self.top
+
+    def note_carry(self, held: torch.Tensor, lifted: torch.Tensor) -> bool:
+        """(1,) bool the jaws hold, (1,) bool they hold it lifted -> whether they have held it
+        lifted since they closed (`carried`), updated."""
+        self.carried = bool(held[0]) and (self.carried or bool(lifted[0]))
+        return self.carried
 
     def off_grasped(self, log_attn: torch.Tensor, held: torch.Tensor, lifted: torch.Tensor,
                     side: int):  # fmt: skip

@@ -37,7 +37,7 @@ from vlas_policy.action_tokens import action_token_range, decode
 from vlas_policy.model.config import VLASConfig
 from vlas_policy.model.destination import DestinationHead, DestinationReading, GoalQuery
 from vlas_policy.model.destination import features as destination_features
-from vlas_policy.model.fine_place import FinePlace
+from vlas_policy.model.fine_place import FinePlace, PlaceHold
 from vlas_policy.model.llama_step import LlamaStepper
 from vlas_policy.model.pointer import SERVO_DIMS, PlaceReading, TargetPlace, TargetPointer
 from vlas_policy.model.vision import VisionTower
@@ -47,6 +47,13 @@ GOAL_SCALE = 0.1  # m: goal offsets are regressed in tenths of a metre
 CLASS_NAME_TOKENS = 4  # text ids kept per pixel class name ("red block": 2 here)
 DRAFT_TOKENS = 7  # guessed action tokens verified per decoding forward (one step)
 GRIP_AXIS = 6  # the gripper's action dimension (> 0 open, <= 0 close: ee_action.gripper_open)
+TOUCHDOWN_Z = 0.01  # m: a carried object's TCP this little above its release point is down
+# m: and this far across from where the jaws took it; a lift or a turn, which read their
+# release point near the pick, was let go there (src/vlas_policy/EXPERIMENTS.md)
+TOUCHDOWN_AWAY_M = 0.05
+# m: and this far below the highest the TCP was since: a lift carried across as it rose was
+# let go on the way up (EXPERIMENTS.md); the demonstrations lower from 0.16 m to 0.07 or less
+TOUCHDOWN_LOWERED_M = 0.03
 
 
 class SpeechProjector(nn.Module):
@@ -470,6 +477,12 @@ class VLASModel(nn.Module):
         pointer (whose rows say what is carried)."""
         return self._set_setting("held_gate", float(boost))
 
+    def set_touchdown_release(self, tolerance: float) -> float:
+        """Open jaws that carried an object once the TCP is within `tolerance` m of the release
+        point across and down at its height (VLASConfig.touchdown_release; 0: never); returns
+        the one it had. ValueError without the held pointer or the fine place."""
+        return self._set_setting("touchdown_release", float(tolerance))
+
     def set_release_below(self, limit: float) -> float:
         """Keep jaws that hold an object at or above `limit` m shut (VLASConfig.release_below;
         0: never); returns the limit it had. ValueError without the TCP in the proprio. A
@@ -717,9 +730,31 @@ class VLASModel(nn.Module):
         left = reading.servo[0].clone() if self._servo_on(reading) else None
         carried = reading is not None and reading.carried is not None and bool(reading.carried[0])
         boost = self.cfg.held_gate if carried else 0.0
+        open_jaws = self._touched_down(reading, proprio, place_hold) or open_jaws
         tokens, done = self._greedy(stepper, emb, cond, n_tokens, left, status_ids, draft,
                                     draft_tokens, open_jaws, shut_jaws, sample, boost)  # fmt: skip
         return np.asarray(tokens, dtype=np.int64).reshape(steps, self.cfg.action_dim), done
+
+    def _touched_down(self, reading: PlaceReading | None, proprio: torch.Tensor,
+                      hold: PlaceHold | None) -> bool:  # fmt: skip
+        """Whether jaws that carried an object have lowered it onto the release point read
+        (VLASConfig.touchdown_release): within that tolerance across, at most TOUCHDOWN_Z
+        above it, TOUCHDOWN_AWAY_M or more from where the jaws took it and TOUCHDOWN_LOWERED_M
+        or more below the highest they carried it since."""
+        tolerance = self.cfg.touchdown_release
+        if not tolerance or hold is None or reading is None or reading.carried is None:
+            return False
+        prop = proprio[None].to(self.device)
+        fine, tcp = self.pointer.fine, self.pointer.place.tcp(prop).to(reading.place)
+        held = fine.holds(prop, fine.jaws_open(prop))
+        since = hold.since_held(held, tcp)
+        if not hold.note_carry(held, reading.carried) or since is None:
+            return False
+        (picked, top), off = since, reading.place[0] - tcp[0]
+        away = float((tcp[0, :2] - picked).norm()) >= TOUCHDOWN_AWAY_M
+        lowered = top - float(tcp[0, 2]) >= TOUCHDOWN_LOWERED_M
+        near = float(off[:2].norm()) <= tolerance and float(off[2]) >= -TOUCHDOWN_Z
+        return away and lowered and near
 
     def _greedy(self, stepper: LlamaStepper, emb, cond, n_tokens: int, left, status_ids, draft,
                 draft_tokens: int, open_jaws: bool = False, shut_jaws: bool = False,

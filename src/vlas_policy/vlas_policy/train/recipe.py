@@ -63,7 +63,9 @@ the grasped object; --held-fine: an object to stack on read to the pixel; --gras
 jaws that missed their grasp opened; --turn-release RAD: jaws that turned their object RAD
 rad opened, 0.9 the demonstrations' turn; --stall-temperature T: a chunk begun with the arm
 standing still drawn at T; --release-below Z: jaws holding an object Z m up or higher kept
-shut; --held-gate B: B added to the gate's bias where an object is carried).
+shut; --held-gate B: B added to the gate's bias where an object is carried;
+--touchdown-release M: jaws that carried an object opened once lowered within M m of the
+release point read).
 """
 
 from __future__ import annotations
@@ -146,6 +148,7 @@ class RecipeConfig:
     stall_temperature: float = 0.0  # at export with the gate bias: stalled chunks drawn at it
     release_below: float = 0.0  # m, at export with the gate bias: held jaws shut this high
     held_gate: float = 0.0  # at export with the gate bias: added to it where one is carried
+    touchdown_release: float = 0.0  # m, at export with the gate bias: carried jaws opened there
     approach_lock: float = 0.0  # tokens, at export with the gate bias: open jaws' attention lock
 
     def __post_init__(self):
@@ -189,7 +192,7 @@ class RecipeConfig:
             raise ValueError("goal_query_steps needs destination_steps (the reading it joins)")
         # the stage whose part each of these inference settings acts on
         stage_of = dict.fromkeys(("carry_height", "held_peak", "held_not_grasped", "held_fine",
-                                  "held_gate"), "held_steps")  # fmt: skip
+                                  "held_gate", "touchdown_release"), "held_steps")  # fmt: skip
         stage_of["approach_lock"] = "fine_place_steps"
         for name, stage in stage_of.items():
             if getattr(self, name) and not (getattr(self, stage) and self.servo_gate_bias):

@@ -45,6 +45,8 @@ SETTINGS: dict[str, tuple[type, str | None, str]] = {
                                   "never)"),
     "held_gate": (float, "B", "add B to the servo gate's bias where an object is carried (0: "
                               "none)"),
+    "touchdown_release": (float, "M", "m: open jaws that carried an object once this near "
+                                      "the release point read, down at its height (0: never)"),
     "approach_lock": (float, "TOKENS", "tokens: keep the open jaws' pointer attention near "
                                        "the token it peaked on first, a Gaussian this wide "
                                        "(0: off)"),
