@@ -31,8 +31,13 @@ def test_goal_is_read_on_the_first_frame_and_used_from_the_lift_until_the_jaws_o
         reads.append(1)
         return base, torch.tensor([True])
 
-    yes, no = torch.tensor([True]), torch.tensor([False])
-    uses = [bool(hold.goal_xy(read, held, lifted)[1][0]) for held, lifted in (
+    yes, no, tcp = torch.tensor([True]), torch.tensor([False]), torch.zeros(1, 3)
+
+    def use(held, lifted) -> bool:
+        hold.note_held(held, lifted, tcp)  # the pointer's, once per chunk
+        return bool(hold.goal_xy(read)[1][0])
+
+    uses = [use(held, lifted) for held, lifted in (
         (no, no),  # the approach
         (yes, no),  # the jaws shut on the block, still low
         (yes, yes),  # lifted: carried to the base
@@ -42,7 +47,8 @@ def test_goal_is_read_on_the_first_frame_and_used_from_the_lift_until_the_jaws_o
     )]  # fmt: skip
     assert uses == [False, False, True, True, False, False]
     assert len(reads) == 1  # once per instruction
-    torch.testing.assert_close(hold.goal_xy(read, yes, yes)[0], base)
+    hold.note_held(yes, yes, tcp)
+    torch.testing.assert_close(hold.goal_xy(read)[0], base)
 
 
 def test_goal_beats_the_kept_release_point_where_no_region_was_read():

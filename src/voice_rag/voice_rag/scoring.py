@@ -92,6 +92,11 @@ def _unit(x: np.ndarray) -> np.ndarray:
     return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-12)
 
 
+def _centroid(p: np.ndarray) -> np.ndarray:
+    """(k,) the unit centroid of (N, k) projected clips."""
+    return _unit(p.mean(axis=0))
+
+
 def fit_lda(
     x: np.ndarray, labels: np.ndarray, out_dim: int, within_reg: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -173,10 +178,6 @@ class ScoringModel:
             raise ValueError("a centroid needs at least one enrollment clip")
         return self.project(f)
 
-    def centroid(self, features: np.ndarray) -> np.ndarray:
-        """(k,) centroid in the projected space of (N, D) enrollment features."""
-        return _unit(self._enrolled(features).mean(axis=0))
-
     def offset(self, features: np.ndarray) -> float:
         """What this speaker's genuine cosines run at (see `_offset`)."""
         return self._offset(self._enrolled(features))
@@ -195,7 +196,7 @@ class ScoringModel:
     def speaker_model(self, features: np.ndarray) -> np.ndarray:
         """(k + 1,) what the store keeps per speaker: the centroid, then the offset."""
         p = self._enrolled(features)
-        return np.append(_unit(p.mean(axis=0)), np.float32(self._offset(p)))
+        return np.append(_centroid(p), np.float32(self._offset(p)))
 
     def _cohort_stats(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(mean, std) of each row's cosines to its `cohort_top` closest cohort voices."""
@@ -281,7 +282,7 @@ class ScoringModel:
             w = np.eye(d, config.out_dim, dtype=np.float32)
         model = cls(config, mean, scale, w, np.zeros((1, config.out_dim), np.float32))
         voices = [model.project(features[labels == c]) for c in np.unique(labels)]
-        cohort = np.stack([_unit(p.mean(axis=0)) for p in voices])
+        cohort = np.stack([_centroid(p) for p in voices])
         if config.speaker_offset:
             prior = float(np.mean([model._offset(p) for p in voices if len(p) > 1]))
             config = ScoringConfig(**{**asdict(config), "offset_prior": prior})

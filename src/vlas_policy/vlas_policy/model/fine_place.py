@@ -178,9 +178,11 @@ class PlaceHold:
         self.held_fine: torch.Tensor | None = None  # the held rows' first fine x, y (held_xy)
         self.first: int | None = None  # the token the open jaws' attention peaked on first
         self.goal: tuple[torch.Tensor, torch.Tensor] | None = None  # goal_xy's first reading
-        self.carried = False  # the jaws have held the object lifted since they closed
-        self.picked: torch.Tensor | None = None  # (2,) the TCP's x, y as the jaws first held
-        self.top = 0.0  # m: the TCP's highest z since then
+        # Since the jaws last closed on something (note_held): whether they have held it
+        # lifted, the TCP's (2,) x, y on the first chunk they held, its highest z (m) since.
+        self.carried = False
+        self.picked: torch.Tensor | None = None
+        self.top = 0.0
 
     def held_xy(self, xy: torch.Tensor, held: torch.Tensor, use: torch.Tensor) -> torch.Tensor:
         """(1, 2) the fine place's x, y over the held attention, (1,) bool the jaws hold, (1,)
@@ -196,38 +198,28 @@ class PlaceHold:
             self.held_fine = xy.detach().clone()
         return self.held_fine
 
-    def goal_xy(self, read, held: torch.Tensor, lifted: torch.Tensor):
+    def goal_xy(self, read):
         """`read()` -> the goal query's (1, 2) x, y and (1,) bool whether an object to put the
         held one on is named and attended (pointer.TargetPointer.goal_reading), called on the
         instruction's first frame only: the arm is away and nothing has moved yet, as on the
-        frames it was trained on; (1,) bool the jaws hold, (1,) bool lifted -> that x, y and
-        where to use it: from the lift until the jaws open, so that the release, lower than
-        the lift, still goes there."""
+        frames it was trained on -> that x, y and where to use it: from the lift until the
+        jaws open (`carried`), so that the release, lower than the lift, still goes there."""
         if self.goal is None:
             self.goal = tuple(t.detach().clone() for t in read())
         xy, on = self.goal
-        return xy, on & self.note_carry(held, lifted)
+        return xy, on & self.carried
 
-    def since_held(
-        self, held: torch.Tensor, tcp: torch.Tensor
-    ) -> tuple[torch.Tensor, float] | None:
-        """(1,) bool the jaws hold, (1, 3) the TCP (m) -> its (2,) x, y on the first chunk they
-        held since they closed and its highest z since (m), kept while they hold; None while
-        they hold nothing."""
+    def note_held(self, held: torch.Tensor, lifted: torch.Tensor, tcp: torch.Tensor) -> None:
+        """Once per chunk, before the readings that use it: (1,) bool the jaws hold, (1,) bool
+        they hold it lifted, (1, 3) the TCP (m) -> `carried`, `picked` and `top`."""
         if not bool(held[0]):
-            self.picked = None
-            return None
+            self.carried, self.picked = False, None
+            return
         z = float(tcp[0, 2])
+        self.carried = self.carried or bool(lifted[0])
         if self.picked is None:
             self.picked, self.top = tcp[0, :2].detach().clone(), z
         self.top = max(self.top, z)
-        return self.picked, self.top
-
-    def note_carry(self, held: torch.Tensor, lifted: torch.Tensor) -> bool:
-        """(1,) bool the jaws hold, (1,) bool they hold it lifted -> whether they have held it
-        lifted since they closed (`carried`), updated."""
-        self.carried = bool(held[0]) and (self.carried or bool(lifted[0]))
-        return self.carried
 
     def off_grasped(self, log_attn: torch.Tensor, held: torch.Tensor, lifted: torch.Tensor,
                     side: int):  # fmt: skip

@@ -742,17 +742,12 @@ class VLASModel(nn.Module):
         above it, TOUCHDOWN_AWAY_M or more from where the jaws took it and TOUCHDOWN_LOWERED_M
         or more below the highest they carried it since."""
         tolerance = self.cfg.touchdown_release
-        if not tolerance or hold is None or reading is None or reading.carried is None:
+        if not tolerance or hold is None or reading is None or not hold.carried:
             return False
-        prop = proprio[None].to(self.device)
-        fine, tcp = self.pointer.fine, self.pointer.place.tcp(prop).to(reading.place)
-        held = fine.holds(prop, fine.jaws_open(prop))
-        since = hold.since_held(held, tcp)
-        if not hold.note_carry(held, reading.carried) or since is None:
-            return False
-        (picked, top), off = since, reading.place[0] - tcp[0]
-        away = float((tcp[0, :2] - picked).norm()) >= TOUCHDOWN_AWAY_M
-        lowered = top - float(tcp[0, 2]) >= TOUCHDOWN_LOWERED_M
+        tcp = self.pointer.place.tcp(proprio[None].to(self.device))[0].to(reading.place)
+        off = reading.place[0] - tcp
+        away = float((tcp[:2] - hold.picked).norm()) >= TOUCHDOWN_AWAY_M
+        lowered = hold.top - float(tcp[2]) >= TOUCHDOWN_LOWERED_M
         near = float(off[:2].norm()) <= tolerance and float(off[2]) >= -TOUCHDOWN_Z
         return away and lowered and near
 

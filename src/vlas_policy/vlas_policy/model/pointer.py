@@ -168,6 +168,9 @@ class TargetPointer(nn.Module):
                 xy = hold(xy, self.place.tcp(proprio), jaws_open)
             fine = xy, jaws_open
         held = self.fine.holds(proprio, jaws_open) if self.held_q is not None else None
+        if held is not None and hold is not None:
+            tcp = self.place.tcp(proprio)
+            hold.note_held(held, carrying(held, tcp), tcp)
         if held is not None and self.held_peak:
             inside = torch.where(held[:, None], self.peak_cell(attn).to(inside), inside)
         held_fine = goal = None
@@ -177,8 +180,7 @@ class TargetPointer(nn.Module):
             held_fine = (xy if hold is None else hold.held_xy(xy, held, use)), use
         if (fine is not None and held is not None and hold is not None and objects is not None
                 and destination is not None and destination.goal is not None):  # fmt: skip
-            goal = hold.goal_xy(lambda: self.goal_reading(destination, tokens, pixels, objects),
-                                held, self.lifted(held, proprio))  # fmt: skip
+            goal = hold.goal_xy(lambda: self.goal_reading(destination, tokens, pixels, objects))
         embedding, reading = self.place(content, inside, proprio, fine, held, destination, hold,
                                         held_fine, goal)  # fmt: skip
         return token + embedding, reading
