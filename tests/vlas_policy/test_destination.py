@@ -7,6 +7,7 @@ from argparse import Namespace
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 from sim_bridge.scene import region_contains
 from sim_bridge.tasks import REGION_PHRASES
@@ -157,7 +158,8 @@ def test_training_writes_a_checkpoint_that_reads_the_demos_regions(tmp_path):
     args = Namespace(src=str(tmp_path / "src"), data=tmp_path / "data",
                      speech_store=tmp_path / "speech.h5", out=str(tmp_path / "dest"), variants=4,
                      val_variants=2, noise=0.5, unknown=0.25, spoken=0.5, steps=40, batch_size=8,
-                     lr=3e-3, seed=0, threads=1, eval_every=20, ckpt_every=20)  # fmt: skip
+                     lr=3e-3, seed=0, threads=1, eval_every=20, ckpt_every=20, swap=0.2,
+                     train_voices=0, source_places=False)  # fmt: skip
     record = train_destination(args)
     assert record["regions"] == ["right"] and record["train_prompts"] == 12
     assert 0.0 <= record["val_acc_all"] <= 1.0
@@ -170,3 +172,13 @@ def test_training_writes_a_checkpoint_that_reads_the_demos_regions(tmp_path):
     assert region_contains("right", trained.destination.places[0, :2].numpy(), margin=0.02)
     for k, v in trained.llm.state_dict().items():
         torch.testing.assert_close(v, llm[k])  # frozen
+    assert "before" not in record  # the source read no destination
+
+    # again from that checkpoint, in other voices: its head scored first, its places kept
+    args.src, args.out = str(tmp_path / "dest"), str(tmp_path / "again")
+    args.train_voices, args.source_places, args.steps = 3, True, 20
+    again = train_destination(args)
+    assert set(again["before"]) == {k for k in again if k.startswith("val_acc")}
+    assert again["before"]["val_acc_all"] == pytest.approx(record["val_acc_all"])
+    torch.testing.assert_close(load_checkpoint(tmp_path / "again")[0].destination.places,
+                               trained.destination.places)  # fmt: skip

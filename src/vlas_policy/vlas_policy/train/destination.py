@@ -9,15 +9,18 @@ values), a random region where the stage names one, a random preferred region
 in the knowledge (so the region and the scene are independent, and the instruction's
 region must beat the knowledge's; for a stage that goes "where i like", with probability
 `--unknown` no preferred region at all, labelled `none`: nothing says where, so the head
-must not guess one), with probability `--noise` some words, never a region's
-name, made up anew and a few made-up words put in (a new phrasing's words are ones the
-tokenizer has never seen and fall apart into letters), and a share `--spoken` (half) of them
-spoken in the record's training voice (encoded by the frozen Whisper into `--speech-store`,
-once; 0 for a text-only VLA). The label is the region the stage's object goes to, or `none`.
-Scored on the held-out records (train.run's split) in held-out phrasings, as many spoken, in
-held-out voices. Each region's release point is the mean TCP where the training
-demonstrations let go in it. The checkpoint (the source's weights and the head) goes to
---out with destination.json (the scores) and the run's arguments beside it.
+must not guess one), with probability `--noise` some words (a share `--swap`), never a
+region's name, made up anew and a few made-up words put in (a new phrasing's words are ones
+the tokenizer has never seen and fall apart into letters), and a share `--spoken` (half) of
+them spoken in the record's training voice, or with `--train-voices N` in one of N training
+voices drawn at random (encoded by the frozen Whisper into `--speech-store`, once; 0 for a
+text-only VLA). The label is the region the stage's object goes to, or `none`. Scored on
+the held-out records (train.run's split) in held-out phrasings, as many spoken, in held-out
+voices, and the source checkpoint's own head on the same prompts (`before`). Each region's
+release point is the mean TCP where the training demonstrations let go in it
+(`--source-places`: the source head's, so that only the reading changes). The checkpoint
+(the source's weights and the head) goes to --out with destination.json (the scores) and
+the run's arguments beside it.
 """
 
 from __future__ import annotations
@@ -65,7 +68,8 @@ def noisy(text: str, keep: set[str], rng: np.random.Generator, swap: float = 0.2
 
 
 def variant(meta: dict, regions: list[str], rng: np.random.Generator, split: str,
-            noise: float, unknown: float = 0.0) -> tuple[str, str, int, bool]:  # fmt: skip
+            noise: float, unknown: float = 0.0,
+            swap: float = 0.2) -> tuple[str, str, int, bool]:  # fmt: skip
     """A re-rendered (instruction, knowledge, label, unknown) of a demo record's stage."""
     from sim_bridge.tasks import Task
     from voice_rag.knowledge import Knowledge, render_knowledge
@@ -95,20 +99,22 @@ def variant(meta: dict, regions: list[str], rng: np.random.Generator, split: str
         label = len(regions) if unknown_place else regions.index(stage["target"])
     text = stage_phrasing(Task.from_dict(task), i, know["ownership"], rng, split)
     if rng.random() < noise:
-        text = noisy(text, set(regions), rng)
+        text = noisy(text, set(regions), rng, swap)
     return text, render_knowledge(Knowledge.from_dict(know)), label, unknown_place
 
 
 def prompts_of(metas: list[dict], regions: list[str], variants: int, split: str,
                voices: list[str] | None, noise: float, seed: int,
-               unknown: float = 0.0, spoken: float = 0.5) -> list[Prompt]:  # fmt: skip
+               unknown: float = 0.0, spoken: float = 0.5,
+               swap: float = 0.2) -> list[Prompt]:  # fmt: skip
     """`variants` prompts per record, a share `spoken` of them spoken: in the record's voice,
     or one of `voices`."""
     rng = np.random.default_rng(seed)
     out = []
     for m in metas:
         for _ in range(variants):
-            text, know, label, unknown_place = variant(m, regions, rng, split, noise, unknown)
+            text, know, label, unknown_place = variant(m, regions, rng, split, noise, unknown,
+                                                       swap)  # fmt: skip
             voice = None
             if rng.random() < spoken:
                 voice = m["voice"] if voices is None else voices[int(rng.integers(len(voices)))]
@@ -198,19 +204,29 @@ def train_destination(args) -> dict:
     ds = DemoDataset(args.data / "demos", successful_only=True)
     train_i, val_i = split(list(range(len(ds.metas))), 0)  # train.run's split
     regions = regions_of(ds.metas)
+    source_head = model.destination  # scored on the same held-out prompts, if it reads these
+    if source_head is not None and model.cfg.destination_regions != regions:
+        source_head = None
     model.enable_destination(regions)
     head = model.destination
-    head.places.copy_(torch.as_tensor(release_places(ds, train_i, regions), dtype=torch.float32))
+    if args.source_places and source_head is None:
+        raise SystemExit(f"--source-places: {args.src} reads no destination of {regions}")
+    places = source_head.places if args.source_places else release_places(ds, train_i, regions)
+    head.places.copy_(torch.as_tensor(places, dtype=torch.float32))
     store = SpeechStore(args.speech_store, encoder_tag(model.cfg.speech))
     encoder = SpeechEncoder(model.cfg.speech)
     held_voices = [v.key for v in sample_voices("held_out", 60, seed=args.seed)]
+    train_voices = None  # each record's own
+    if args.train_voices:
+        train_voices = [v.key for v in sample_voices("train", args.train_voices, seed=args.seed)]
     sets = {}
     for name, idx, phrasings, voices, n, noise in (
-        ("train", train_i, "train", None, args.variants, args.noise),
+        ("train", train_i, "train", train_voices, args.variants, args.noise),
         ("val", val_i, "held_out", held_voices, args.val_variants, 0.0),
     ):
         prompts = prompts_of([ds.metas[j] for j in idx], regions, n, phrasings, voices, noise,
-                             args.seed + len(sets), args.unknown, args.spoken)  # fmt: skip
+                             args.seed + len(sets), args.unknown, args.spoken,
+                             args.swap)  # fmt: skip
         sets[name] = (
             prompts,
             *features(model, proc, prompts, spoken_states(prompts, store, encoder)),
@@ -232,6 +248,8 @@ def train_destination(args) -> dict:
         return out
 
     sizes = {"train_prompts": len(tr_p), "val_prompts": len(va_p), "regions": regions}
+    if source_head is not None:
+        sizes["before"] = scores(source_head.eval(), va_x, va_m, va_p, len(regions))
     last = train_head(out, model, proc, head, params, opt, args.steps, args.lr, step_loss,
                       evaluate, args.eval_every, args.ckpt_every, (LOSS, "destination"), sizes)  # fmt: skip
     return finish_head(args.src, out, (CONFIG, LOSS, RECORD),
@@ -253,10 +271,17 @@ def main(argv=None) -> int:
     ap.add_argument("--val-variants", type=int, default=6, help="prompts per held-out record")
     ap.add_argument("--noise", type=float, default=0.5,
                     help="share of training prompts with words made up and put in")  # fmt: skip
+    ap.add_argument("--swap", type=float, default=0.2,
+                    help="in those, the share of words (never a region's name) made up anew")  # fmt: skip
     ap.add_argument("--unknown", type=float, default=0.25,
                     help='share of "where i like" prompts with no preferred region (none)')  # fmt: skip
     ap.add_argument("--spoken", type=float, default=0.5,
                     help="share of prompts spoken (0: a text-only VLA)")  # fmt: skip
+    ap.add_argument("--train-voices", type=int, default=0,
+                    help="speak the training prompts in this many random training voices (0: "
+                         "each in its record's voice)")  # fmt: skip
+    ap.add_argument("--source-places", action="store_true",
+                    help="keep the source head's release points, not those of these demos")  # fmt: skip
     head_arguments(ap, steps=1500, batch_size=64, lr=1e-3)
     train_destination(ap.parse_args(argv))
     return 0
