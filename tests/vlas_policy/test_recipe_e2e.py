@@ -24,6 +24,7 @@ TINY = ["--text-steps", "2", "--asr-steps", "2", "--robot-steps", "2", "--goal-s
         "--dagger-workers", "1", "--fine-place-steps", "2", "--fine-place-scenes", "2",
         "--fine-dagger-episodes", "1", "--fine-dagger-steps", "2", "--held-episodes", "1",
         "--held-steps", "2", "--held-max-steps", "10", "--destination-steps", "2",
+        "--destination-variants", "3", "--destination-voices", "4",
         "--unseen-steps", "2", "--goal-query-steps", "2", "--goal-query-scenes", "6",
         "--goal-query-val-scenes", "4", "--servo-gate-bias", "1", "--carry-height", "0.16", "--held-peak",
         "--grasp-retry", "--turn-release", "0.9", "--stall-temperature", "3",
@@ -78,6 +79,9 @@ def test_the_recipe_trains_and_exports_both_branches_then_resumes_to_nothing(tmp
         ):
             assert (ckpt / doc).exists(), (ckpt, doc)
         assert (ckpt / "recipe.json").read_text() == (out / "recipe.json").read_text()
+    for kind in ("robot", "vla"):
+        dest = json.loads((out / f"{kind}_destination" / "destination_config.json").read_text())
+        assert dest["variants"] == 3 and dest["train_voices"] == 4
     assert (out / "robot_destination_speech.h5").exists()  # VLAS spoke half its prompts
     assert not (out / "vla_destination_speech.h5").exists()  # the VLA none
     assert config["goal_query"] and not (out / "vla_goal_query_speech.h5").exists()

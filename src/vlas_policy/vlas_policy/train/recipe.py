@@ -36,8 +36,9 @@ into `<out>/fine_place.npz`). With --fine-dagger-episodes E2 --fine-dagger-steps
 --held-beta-after-grasp of the chunks once the arm grasped, --held-max-steps per episode)
 trains `robot_held` with the held pointer (`train.run --held-pointer`: where the held object
 goes). With --destination-steps N as well, `robot_destination` trains the destination
-reading on it (train/destination.py, LLM frozen, --destination-unknown; the VLA's prompts
-all typed). --unseen-steps U trains the typed words no training prompt holds
+reading on it (train/destination.py, LLM frozen, --destination-unknown,
+--destination-variants prompts per record, the spoken ones in --destination-voices training
+voices; the VLA's prompts all typed). --unseen-steps U trains the typed words no training prompt holds
 (train/unseen_words.py, `robot_unseen_words`), and --goal-query-steps G with
 --destination-steps the goal query last (train/goal_query.py, on first frames of
 --goal-query-scenes sampled scenes; `robot_goal_query`). The last of these stages is the
@@ -126,6 +127,8 @@ class RecipeConfig:
     held_max_steps: int = 150
     destination_steps: int = 0  # with held_steps: the destination reading (LLM frozen)
     destination_unknown: float = 0.25  # its share of "where i like" with nothing known
+    destination_variants: int = 10  # its prompts per demo record
+    destination_voices: int = 0  # its spoken prompts' training voices (0: the records' own)
     unseen_steps: int = 0  # the typed words no training prompt holds, last (LLM frozen)
     goal_query_steps: int = 0  # with destination_steps: the goal query, after all (LLM frozen)
     goal_query_scenes: int = 6000  # its first frames of sampled scenes
@@ -348,7 +351,9 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
             stages.append(frozen_rest(kind, "destination", stages[-1].out, rc.destination_steps,
                                       ["destination", "--data", str(data), "--speech-store",
                                        str(out / f"{kind}_destination_speech.h5"), "--unknown",
-                                       str(rc.destination_unknown), "--spoken", str(spoken)]))  # fmt: skip
+                                       str(rc.destination_unknown), "--spoken", str(spoken),
+                                       "--variants", str(rc.destination_variants),
+                                       "--train-voices", str(rc.destination_voices)]))  # fmt: skip
         return stages
 
     def frozen_rest(kind: str, suffix: str, init: Path, steps: int, args: list[str]) -> Stage:
