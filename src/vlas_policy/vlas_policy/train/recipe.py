@@ -38,8 +38,8 @@ trains `robot_held` with the held pointer (`train.run --held-pointer`: where the
 goes). With --destination-steps N as well, `robot_destination` trains the destination
 reading on it (train/destination.py, LLM frozen, --destination-unknown,
 --destination-variants prompts per record, the spoken ones in --destination-voices training
-voices; the VLA's prompts all typed). --unseen-steps U trains the typed words no training prompt holds
-(train/unseen_words.py, `robot_unseen_words`), and --goal-query-steps G with
+voices; the VLA's prompts all typed). --unseen-steps U trains the typed words no training
+prompt holds (train/unseen_words.py, `robot_unseen_words`), and --goal-query-steps G with
 --destination-steps the goal query last (train/goal_query.py, on first frames of
 --goal-query-scenes sampled scenes; `robot_goal_query`). The last of these stages is the
 checkpoint `--export` ships (`--export-vla`: the VLA's, the baseline).
