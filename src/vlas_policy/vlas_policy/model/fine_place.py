@@ -179,10 +179,12 @@ class PlaceHold:
         self.first: int | None = None  # the token the open jaws' attention peaked on first
         self.goal: tuple[torch.Tensor, torch.Tensor] | None = None  # goal_xy's first reading
         # Since the jaws last closed on something (note_held): whether they have held it
-        # lifted, the TCP's (2,) x, y on the first chunk they held, its highest z (m) since.
+        # lifted, the TCP's (2,) x, y on the first chunk they held, its highest z (m) since;
+        # and the (3,) TCP of the chunk noted last.
         self.carried = False
         self.picked: torch.Tensor | None = None
         self.top = 0.0
+        self.tcp: torch.Tensor | None = None
 
     def held_xy(self, xy: torch.Tensor, held: torch.Tensor, use: torch.Tensor) -> torch.Tensor:
         """(1, 2) the fine place's x, y over the held attention, (1,) bool the jaws hold, (1,)
@@ -211,7 +213,8 @@ class PlaceHold:
 
     def note_held(self, held: torch.Tensor, lifted: torch.Tensor, tcp: torch.Tensor) -> None:
         """Once per chunk, before the readings that use it: (1,) bool the jaws hold, (1,) bool
-        they hold it lifted, (1, 3) the TCP (m) -> `carried`, `picked` and `top`."""
+        they hold it lifted, (1, 3) the TCP (m) -> `carried`, `picked`, `top` and `tcp`."""
+        self.tcp = tcp[0]
         if not bool(held[0]):
             self.carried, self.picked = False, None
             return

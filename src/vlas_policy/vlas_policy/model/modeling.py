@@ -730,21 +730,20 @@ class VLASModel(nn.Module):
         left = reading.servo[0].clone() if self._servo_on(reading) else None
         carried = reading is not None and reading.carried is not None and bool(reading.carried[0])
         boost = self.cfg.held_gate if carried else 0.0
-        open_jaws = self._touched_down(reading, proprio, place_hold) or open_jaws
+        open_jaws = self._touched_down(reading, place_hold) or open_jaws
         tokens, done = self._greedy(stepper, emb, cond, n_tokens, left, status_ids, draft,
                                     draft_tokens, open_jaws, shut_jaws, sample, boost)  # fmt: skip
         return np.asarray(tokens, dtype=np.int64).reshape(steps, self.cfg.action_dim), done
 
-    def _touched_down(self, reading: PlaceReading | None, proprio: torch.Tensor,
-                      hold: PlaceHold | None) -> bool:  # fmt: skip
+    def _touched_down(self, reading: PlaceReading | None, hold: PlaceHold | None) -> bool:
         """Whether jaws that carried an object have lowered it onto the release point read
         (VLASConfig.touchdown_release): within that tolerance across, at most TOUCHDOWN_Z
         above it, TOUCHDOWN_AWAY_M or more from where the jaws took it and TOUCHDOWN_LOWERED_M
-        or more below the highest they carried it since."""
+        or more below the highest they carried it since (the TCP as the pointer noted it)."""
         tolerance = self.cfg.touchdown_release
         if not tolerance or hold is None or reading is None or not hold.carried:
             return False
-        tcp = self.pointer.place.tcp(proprio[None].to(self.device))[0].to(reading.place)
+        tcp = hold.tcp.to(reading.place)
         off = reading.place[0] - tcp
         away = float((tcp[:2] - hold.picked).norm()) >= TOUCHDOWN_AWAY_M
         lowered = hold.top - float(tcp[2]) >= TOUCHDOWN_LOWERED_M

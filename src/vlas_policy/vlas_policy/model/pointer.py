@@ -159,23 +159,23 @@ class TargetPointer(nn.Module):
         if self.place is None or proprio is None:
             return token, None
         jaws_open = self.fine.jaws_open(proprio) if self.fine is not None else None
+        tcp = self.place.tcp(proprio)
         fine = None
         if jaws_open is not None and pixels is not None:
             xy = self.fine(pixels, attn, content)[0]
             if self.fine.height is not None:
                 xy = torch.cat([xy, self.fine.grasp_z(content)], 1)
             if hold is not None:
-                xy = hold(xy, self.place.tcp(proprio), jaws_open)
+                xy = hold(xy, tcp, jaws_open)
             fine = xy, jaws_open
         held = self.fine.holds(proprio, jaws_open) if self.held_q is not None else None
         if held is not None and hold is not None:
-            tcp = self.place.tcp(proprio)
             hold.note_held(held, carrying(held, tcp), tcp)
         if held is not None and self.held_peak:
             inside = torch.where(held[:, None], self.peak_cell(attn).to(inside), inside)
         held_fine = goal = None
         if fine is not None and held is not None and self.held_fine and objects is not None:
-            use = self.lifted(held, proprio) & on_object(attn, objects)
+            use = carrying(held, tcp) & on_object(attn, objects)
             xy = fine[0][:, :2]
             held_fine = (xy if hold is None else hold.held_xy(xy, held, use)), use
         if (fine is not None and held is not None and hold is not None and objects is not None
