@@ -1,16 +1,18 @@
 #!/usr/bin/env python3
 """Which region does the destination reading send the held object to? Per evaluation episode
-of the region families, against the region the task names.
+and stage, against the region the stage names (or none).
 
     python bench/probe_destination.py --vlas src/vlas_policy/checkpoints/default \\
         --families place_region preference compound two_stage --first-episode 1000 \\
-        --episodes 12 [--speech]
+        --episodes 12 [--speech] [--destination-margin L]
 
 Builds the evaluation's episodes (vlas_policy.evaluation: unseen scenes, held-out phrasings;
-typed, or with --speech spoken by the episode's held-out voice; the personal families with
-the speaker's knowledge) and reads, for the stage that names a region (a two-stage task's
-second), the region VLASPolicy.destination_readout gives, or none. No episode is run: this
-tells a misread destination from a failure to carry or let go in closed loop.
+typed, or with --speech spoken by the episode's held-out voice; with the speaker's knowledge,
+as the evaluation gives it to VLAS) and reads, for each stage, the region
+VLASPolicy.destination_readout gives, or none: a region stage's own region (a two-stage
+task's second), none for the rest (a tray, a block, a lift, a push, a turn). No episode is
+run: this tells a misread destination from a failure to carry or let go in closed loop. The
+inference settings' flags (train/servo_gate.py) apply, --destination-margin among them.
 """
 
 from __future__ import annotations
@@ -25,15 +27,20 @@ REGION_FAMILIES = ("place_region", "preference", "compound", "two_stage")
 
 
 def main(argv=None) -> int:
+    from sim_bridge.tasks import FAMILIES
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--vlas", required=True)
-    ap.add_argument("--families", nargs="+", choices=REGION_FAMILIES, default=REGION_FAMILIES)
+    ap.add_argument("--families", nargs="+", choices=FAMILIES, default=REGION_FAMILIES)
     ap.add_argument("--episodes", type=int, default=12)
     ap.add_argument("--first-episode", type=int, default=1000,
                     help="as eval_policy.py's: 1000 on for episodes the benchmark never sees")  # fmt: skip
     ap.add_argument("--speech", action="store_true", help="spoken instructions")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None, help="every reading, as JSON")
+    from vlas_policy.train.servo_gate import add_setting_flags, apply_settings, settings_given
+
+    add_setting_flags(ap, on_off=True, default="default: the checkpoint's")
     a = ap.parse_args(argv)
 
     import torch
@@ -45,6 +52,10 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(a.threads)
     policy = VLASPolicy.from_checkpoint(a.vlas)
+    try:
+        apply_settings(policy.model, **settings_given(a))
+    except ValueError as exc:
+        ap.error(str(exc))
     if policy.model.destination is None:
         raise SystemExit(f"{a.vlas} has no destination reading")
     with quiet_native_output():
@@ -57,25 +68,30 @@ def main(argv=None) -> int:
                 spec = ev.make_spec(cell, family, i, "held_out", encoder)
                 if spec is None:
                     continue
-                k = next(j for j, s in enumerate(spec.task.stages) if s.primitive == "place_region")
-                knowledge = spec.knowledge if family in ev.PERSONAL_FAMILIES else ""
-                if a.speech:
-                    policy.set_instruction(speech_states=spec.speech_states[k], knowledge=knowledge)
-                else:
-                    policy.set_instruction(text=spec.instructions[k], knowledge=knowledge)
-                read, want = policy.destination_readout(), spec.task.stages[k].target
-                verdict = "right" if read == want else ("none" if read is None else "other")
-                counts.setdefault(family, Counter())[verdict] += 1
-                row = {"family": family, "seed": spec.seed, "instruction": spec.instructions[k],
-                       "knowledge": knowledge, "region": want, "read": read}  # fmt: skip
-                rows.append(row)
-                print(json.dumps(row))
+                for k, stage in enumerate(spec.task.stages):
+                    if a.speech:
+                        policy.set_instruction(speech_states=spec.speech_states[k],
+                                               knowledge=spec.knowledge)  # fmt: skip
+                    else:
+                        policy.set_instruction(text=spec.instructions[k], knowledge=spec.knowledge)
+                    read = policy.destination_readout()
+                    want = stage.target if stage.primitive == "place_region" else None
+                    verdict = "right" if read == want else ("none" if read is None else "other")
+                    counts.setdefault((family, want is not None), Counter())[verdict] += 1
+                    row = {"family": family, "seed": spec.seed, "stage": k,
+                           "instruction": spec.instructions[k], "knowledge": spec.knowledge,
+                           "region": want, "read": read}  # fmt: skip
+                    rows.append(row)
+                    print(json.dumps(row))
     finally:
         cell.close()
-    for family, c in counts.items():
+    for (family, region), c in counts.items():
         n = sum(c.values())
-        print(f"{family}: {c['right']} of {n} read right, {c['none']} none, "
-              f"{c['other']} another region")  # fmt: skip
+        if region:
+            print(f"{family}: {c['right']} of {n} read right, {c['none']} none, "
+                  f"{c['other']} another region")  # fmt: skip
+        else:
+            print(f"{family}, stages that name no region: {c['right']} of {n} read none")
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1))
     return 0

@@ -46,6 +46,27 @@ def test_head_learns_which_position_names_the_region_and_reads_its_place():
     assert torch.equal(reading.place[reading.region], head.places[logits.argmax(1)[reading.region]])
 
 
+def test_the_margin_reads_a_region_only_where_it_is_that_near_none():
+    head = DestinationHead(8, 3)
+    logits = torch.tensor([[0.0, 1.2, 0.0, 2.0],  # none by 0.8 over region 1
+                           [0.0, 0.5, 0.0, 2.0],  # none by 1.5
+                           [3.0, 0.0, 0.0, 2.0]])  # region 0 already  # fmt: skip
+    assert head.reading(logits).index.tolist() == [3, 3, 0]
+    assert head.reading(logits, margin=1.0).index.tolist() == [1, 3, 0]
+    assert head.reading(logits, margin=1.0).region.tolist() == [True, False, True]
+    assert logits[0, 3] == 2.0  # the logits given are left as they are
+
+
+def test_the_margin_needs_the_destination_reading_and_refuses_a_negative_one():
+    from vlas_description.robots import load_robot
+    from vlas_policy.model.config import VLASConfig
+
+    joints = list(load_robot("ur5").joint_names)
+    for margin in (1.0, -1.0):  # no destination reading; negative
+        with pytest.raises(ValueError, match="destination_margin"):
+            VLASConfig(proprio_joints=joints, destination_margin=margin)
+
+
 def test_a_read_region_sets_the_release_point_of_held_rows_only():
     place = TargetPlace(width=8, tcp_at=0, tcp_mean=[0.0] * 3, tcp_std=[1.0] * 3)
     content, where, proprio = torch.randn(4, 8), torch.zeros(4, 2), torch.zeros(4, 3)

@@ -665,6 +665,14 @@ def test_the_policy_says_which_region_its_destination_reading_sends_a_held_objec
         policy.model.destination.out[-1].bias.copy_(torch.tensor([0.0, 0.0, 50.0]))  # none
     policy.set_instruction(text="lift the red block")
     assert policy.destination_readout() is None
+    with torch.no_grad():  # none over "right" by 10: a margin of 20 reads "right"
+        policy.model.destination.out[-1].bias.copy_(torch.tensor([0.0, 40.0, 50.0]))
+    assert policy.model.set_destination_margin(20.0) == 0.0
+    policy.set_instruction(text="lift the red block")
+    assert policy.destination_readout() == "right"
+    policy.model.set_destination_margin(5.0)
+    policy.set_instruction(text="lift the red block")
+    assert policy.destination_readout() is None
 
 
 def test_jaws_closed_on_nothing_read_the_grasp_query_with_held_with_object(tok, tmp_path):

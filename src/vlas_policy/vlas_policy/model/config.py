@@ -269,6 +269,11 @@ class VLASConfig:
     # is read, the release point is that region's. Empty: none. Needs the held pointer.
     # Set after training (train/destination.py).
     destination_regions: list[str] = field(default_factory=list)
+    # Logit units taken off the destination reading's `none` class before its argmax: spoken
+    # "where i like" instructions, with the place named in the knowledge, were read `none`
+    # (src/vlas_policy/EXPERIMENTS.md, *Destination margin*). 0: the plain argmax. An inference
+    # setting, chosen on validation episodes.
+    destination_margin: float = 0.0
     # The goal query (destination.GoalQuery): the pointer's query of what a held object goes
     # onto, read over the instruction's first frame; once the jaws hold an object lifted to
     # pointer.LIFTED_Z and no region was read, where its logit says the instruction names an
@@ -345,6 +350,10 @@ class VLASConfig:
             "must be >= 0 and needs the held pointer and the fine place")  # fmt: skip
         _check(not self.destination_regions or self.held_pointer, "destination_regions",
                self.destination_regions, "needs the held pointer (held_pointer)")  # fmt: skip
+        _check(self.destination_margin >= 0 and (not self.destination_margin
+                                                 or self.destination_regions),
+               "destination_margin", self.destination_margin,
+               "must be >= 0 and needs the destination reading (destination_regions)")  # fmt: skip
         _check(not self.goal_query or (self.destination_regions and "tray" in classes),
                "goal_query", self.goal_query,
                "needs the destination reading (destination_regions) and the pixel classes")  # fmt: skip

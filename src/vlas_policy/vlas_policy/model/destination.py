@@ -74,7 +74,11 @@ class DestinationHead(PrefixPool):
     def forward(self, feats: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         return self.out(self.pooled(feats, mask))
 
-    def reading(self, logits: torch.Tensor) -> DestinationReading:
+    def reading(self, logits: torch.Tensor, margin: float = 0.0) -> DestinationReading:
+        """The class read from (B, n_regions + 1) logits, a region's over `none` by `margin`
+        (VLASConfig.destination_margin)."""
+        logits = logits.clone()
+        logits[..., -1] -= margin
         cls = logits.argmax(-1)
         region = cls < len(self.places)
         place = self.places[cls.clamp(max=len(self.places) - 1)]

@@ -483,6 +483,12 @@ class VLASModel(nn.Module):
         the one it had. ValueError without the held pointer or the fine place."""
         return self._set_setting("touchdown_release", float(tolerance))
 
+    def set_destination_margin(self, margin: float) -> float:
+        """Read a region where its logit is within `margin` of `none`'s
+        (VLASConfig.destination_margin; 0: the plain argmax); returns the one it had.
+        ValueError without the destination reading."""
+        return self._set_setting("destination_margin", float(margin))
+
     def set_release_below(self, limit: float) -> float:
         """Keep jaws that hold an object at or above `limit` m shut (VLASConfig.release_below;
         0: never); returns the limit it had. ValueError without the TCP in the proprio. A
@@ -667,7 +673,8 @@ class VLASModel(nn.Module):
         if self.destination is not None:
             feats = destination_features(emb, out.last_hidden_state)
             mask = torch.ones(feats.shape[:2], dtype=torch.bool, device=feats.device)
-            dest = self.destination.reading(self.destination(feats, mask))
+            logits = self.destination(feats, mask)
+            dest = self.destination.reading(logits, self.cfg.destination_margin)
             if self.goal_query is not None:
                 dest.goal, named = self.goal_queries(feats, mask, out.last_hidden_state[:, -1])
                 dest.goal_named = named > 0

@@ -66,7 +66,8 @@ rad opened, 0.9 the demonstrations' turn; --stall-temperature T: a chunk begun w
 standing still drawn at T; --release-below Z: jaws holding an object Z m up or higher kept
 shut; --held-gate B: B added to the gate's bias where an object is carried;
 --touchdown-release M: jaws that carried an object opened once lowered within M m of the
-release point read).
+release point read; --destination-margin L: a region read where its logit is within L of
+none's).
 """
 
 from __future__ import annotations
@@ -153,6 +154,7 @@ class RecipeConfig:
     held_gate: float = 0.0  # at export with the gate bias: added to it where one is carried
     touchdown_release: float = 0.0  # m, at export with the gate bias: carried jaws opened there
     approach_lock: float = 0.0  # tokens, at export with the gate bias: open jaws' attention lock
+    destination_margin: float = 0.0  # logits, at export with the gate bias: regions over none
 
     def __post_init__(self):
         for name in ("text_steps", "asr_steps", "sqa_steps", "robot_steps", "goal_steps",
@@ -197,6 +199,7 @@ class RecipeConfig:
         stage_of = dict.fromkeys(("carry_height", "held_peak", "held_not_grasped", "held_fine",
                                   "held_gate", "touchdown_release"), "held_steps")  # fmt: skip
         stage_of["approach_lock"] = "fine_place_steps"
+        stage_of["destination_margin"] = "destination_steps"
         for name, stage in stage_of.items():
             if getattr(self, name) and not (getattr(self, stage) and self.servo_gate_bias):
                 raise ValueError(f"{name} needs {stage} and servo_gate_bias (set with it)")

@@ -3,7 +3,8 @@ closed-loop success on validation episodes, not by a loss.
 
     python -m vlas_policy.train.servo_gate --checkpoint DIR --bias 1.0 [--carry-height 0.16] \\
         [--held-peak] [--held-not-grasped] [--held-fine] [--grasp-retry] [--turn-release 0.9] \\
-        [--stall-temperature 3] [--release-below 0.1] [--held-gate 8] [--approach-lock 0.5]
+        [--stall-temperature 3] [--release-below 0.1] [--held-gate 8] [--approach-lock 0.5] \\
+        [--destination-margin 1]
 
 The gate (model/pointer.py, TargetPlace) scales how strongly the offset to the read place
 pulls the x, y, z action tokens: softplus(w . h + bias). Trained with the rest, its bias
@@ -47,6 +48,8 @@ SETTINGS: dict[str, tuple[type, str | None, str]] = {
                               "none)"),
     "touchdown_release": (float, "M", "m: open jaws that carried an object once this near "
                                       "the release point read, down at its height (0: never)"),
+    "destination_margin": (float, "L", "logits: read a region where its logit is within L of "
+                                       "the destination reading's none (0: the argmax)"),
     "approach_lock": (float, "TOKENS", "tokens: keep the open jaws' pointer attention near "
                                        "the token it peaked on first, a Gaussian this wide "
                                        "(0: off)"),
