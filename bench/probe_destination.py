@@ -28,6 +28,7 @@ REGION_FAMILIES = ("place_region", "preference", "compound", "two_stage")
 
 def main(argv=None) -> int:
     from sim_bridge.tasks import FAMILIES
+    from vlas_policy.train.servo_gate import add_setting_flags, apply_settings, settings_given
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--vlas", required=True)
@@ -38,8 +39,6 @@ def main(argv=None) -> int:
     ap.add_argument("--speech", action="store_true", help="spoken instructions")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None, help="every reading, as JSON")
-    from vlas_policy.train.servo_gate import add_setting_flags, apply_settings, settings_given
-
     add_setting_flags(ap, on_off=True, default="default: the checkpoint's")
     a = ap.parse_args(argv)
 
