@@ -17,7 +17,8 @@ from vlas_policy.model.checkpoint import FILES
 FIXTURE = Path(__file__).parent / "fixtures" / "data_demos"
 
 STAGES = ("grounded", "goal", "pointer", "dagger_rows", "dagger", "fine", "fine_dagger_rows",
-          "fine_dagger", "held_rows", "held", "destination", "unseen_words", "goal_query")  # fmt: skip
+          "fine_dagger", "held_rows", "held", "destination", "unseen_words", "goal_query",
+          "grasp_height")  # fmt: skip
 TINY = ["--text-steps", "2", "--asr-steps", "2", "--robot-steps", "2", "--goal-steps", "2",
         "--ground-steps", "2", "--pointer-steps", "2", "--place-weight", "1", "--place-servo",
         "--dagger-episodes", "1", "--dagger-steps", "2", "--dagger-max-steps", "10",
@@ -26,7 +27,7 @@ TINY = ["--text-steps", "2", "--asr-steps", "2", "--robot-steps", "2", "--goal-s
         "--held-steps", "2", "--held-max-steps", "10", "--destination-steps", "2",
         "--destination-variants", "3", "--destination-voices", "4",
         "--unseen-steps", "2", "--goal-query-steps", "2", "--goal-query-scenes", "6",
-        "--goal-query-val-scenes", "4", "--servo-gate-bias", "1", "--carry-height", "0.16", "--held-peak",
+        "--goal-query-val-scenes", "4", "--grasp-height", "--servo-gate-bias", "1", "--carry-height", "0.16", "--held-peak",
         "--grasp-retry", "--turn-release", "0.9", "--stall-temperature", "3",
         "--release-below", "0.1", "--held-gate", "8", "--touchdown-release", "0.015",
         "--ckpt-every", "1"]  # fmt: skip
@@ -70,12 +71,13 @@ def test_the_recipe_trains_and_exports_both_branches_then_resumes_to_nothing(tmp
         assert config["held_peak"] and config["grasp_retry"] and config["turn_release"] == 0.9
         assert config["stall_temperature"] == 3.0
         assert config["release_below"] == 0.1 and config["held_gate"] == 8.0
-        assert config["touchdown_release"] == 0.015
+        assert config["touchdown_release"] == 0.015 and config["grasp_height"]
         for doc in (
             "destination.json",
             "unseen_words.json",
             "fine_place_config.json",
             "goal_query.json",
+            "grasp_height.json",
         ):
             assert (ckpt / doc).exists(), (ckpt, doc)
         assert (ckpt / "recipe.json").read_text() == (out / "recipe.json").read_text()
@@ -89,4 +91,5 @@ def test_the_recipe_trains_and_exports_both_branches_then_resumes_to_nothing(tmp
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     skipped = {line.split("] ")[1].split(":")[0] for line in again.stdout.splitlines()
                if line.endswith("already finished, skipped")}  # fmt: skip
-    assert skipped == names - {"prefill", *(n for n in names if n.endswith("_rows"))}
+    refit = {n for n in names if n.endswith(("_rows", "_grasp_height"))}  # no resume state
+    assert skipped == names - {"prefill", *refit}

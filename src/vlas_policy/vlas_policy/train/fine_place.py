@@ -294,12 +294,14 @@ def fit_grasp_height(args) -> dict:
     model.enable_grasp_height()
     fine = model.pointer.fine
     fit_err = fine.calibrate_height(contents(fit), z[fit], args.ridge)
-    with torch.no_grad():
-        err = (fine.grasp_z(contents(held))[:, 0] - z[held]).abs()
-    record = {"fit_rows": len(fit), "held_out_rows": len(held), "fit_err": fit_err,
-              "val_err": float(err.mean()), "val_within_1cm": float((err < 0.01).float().mean()),
-              "val_err_constant": float((z[held] - z[fit].mean()).abs().mean()),
-              "args": {k: str(v) for k, v in vars(args).items()}}  # fmt: skip
+    record = {"fit_rows": len(fit), "held_out_rows": len(held), "fit_err": fit_err}
+    if len(held):  # a few scenes may hold none out (HELD_SHARE): nothing to score then
+        with torch.no_grad():
+            err = (fine.grasp_z(contents(held))[:, 0] - z[held]).abs()
+        record |= {"val_err": float(err.mean()),
+                   "val_within_1cm": float((err < 0.01).float().mean()),
+                   "val_err_constant": float((z[held] - z[fit].mean()).abs().mean())}  # fmt: skip
+    record["args"] = {k: str(v) for k, v in vars(args).items()}
     out = save_checkpoint(args.out, model, proc)
     copy_documents(args.src, out, [p.name for p in Path(args.src).iterdir()
                                    if p.is_file() and p.name not in FILES])  # fmt: skip

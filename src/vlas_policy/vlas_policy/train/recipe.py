@@ -41,8 +41,11 @@ reading on it (train/destination.py, LLM frozen, --destination-unknown,
 voices; the VLA's prompts all typed). --unseen-steps U trains the typed words no training
 prompt holds (train/unseen_words.py, `robot_unseen_words`), and --goal-query-steps G with
 --destination-steps the goal query last (train/goal_query.py, on first frames of
---goal-query-scenes sampled scenes; `robot_goal_query`). The last of these stages is the
-checkpoint `--export` ships (`--export-vla`: the VLA's, the baseline).
+--goal-query-scenes sampled scenes; `robot_goal_query`). --grasp-height, with
+--fine-place-steps, fits the fine place's grasp height last (train/fine_place.py height, on
+`<out>/fine_place.npz`; `robot_grasp_height`, a ridge fit, run again each time). The last
+of these stages is the checkpoint `--export` ships (`--export-vla`: the VLA's, the
+baseline).
 
 The VLA trains with the same steps, batch and lr in every part. The two branches run at the
 same time as two processes (one thread each, 2 cores); the prefill encodes every demo clip
@@ -134,6 +137,7 @@ class RecipeConfig:
     goal_query_steps: int = 0  # with destination_steps: the goal query, after all (LLM frozen)
     goal_query_scenes: int = 6000  # its first frames of sampled scenes
     goal_query_val_scenes: int = 800  # and of the scenes it is scored on
+    grasp_height: bool = False  # with fine_place_steps: the fine place's grasp height, last
     speech_fraction: float = 0.5
     seed: int = 0
     threads: int = 1  # per branch (its DAgger workers share them)
@@ -195,6 +199,8 @@ class RecipeConfig:
             raise ValueError("destination_steps needs held_steps (the held pointer it steers)")
         if self.goal_query_steps and not self.destination_steps:
             raise ValueError("goal_query_steps needs destination_steps (the reading it joins)")
+        if self.grasp_height and not self.fine_place_steps:
+            raise ValueError("grasp_height needs fine_place_steps (the fine place it reads)")
         # the stage whose part each of these inference settings acts on
         stage_of = dict.fromkeys(("carry_height", "held_peak", "held_not_grasped", "held_fine",
                                   "held_gate", "touchdown_release"), "held_steps")  # fmt: skip
@@ -426,6 +432,13 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
                                        str(out / f"{kind}_goal_query_speech.h5"), "--scenes",
                                        str(rc.goal_query_scenes), "--val-scenes",
                                        str(rc.goal_query_val_scenes), "--spoken", str(spoken)]))  # fmt: skip
+    if rc.grasp_height:
+        for kind, branch in (("robot", vlas), ("vla", vla)):
+            name = f"{kind}_grasp_height"
+            cmd = [sys.executable, "-m", "vlas_policy.train.fine_place", "height", "--from",
+                   str(out / branch[-1].name), "--data", str(out / FINE_PLACE), "--out",
+                   str(out / name), "--seed", str(rc.seed), "--threads", str(rc.threads)]  # fmt: skip
+            branch.append(Stage(name, cmd, out / name))  # no resume state: fitted each run
     return {"vla": vla, "vlas": vlas}
 
 
