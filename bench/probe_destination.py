@@ -60,6 +60,8 @@ def main(argv=None) -> int:
     with quiet_native_output():
         cell = SimCell(policy.model.cfg.robot, camera_size=(64, 64))
     encoder = policy.speech_encoder if a.speech else None
+    # typed or spoken, with the speaker's knowledge, as the evaluation instructs VLAS
+    cond = {c.name: c for c in ev.BASIC_CONDITIONS}["speech" if a.speech else "text"]
     rows, counts = [], {}
     try:
         for family in a.families:
@@ -68,11 +70,7 @@ def main(argv=None) -> int:
                 if spec is None:
                     continue
                 for k, stage in enumerate(spec.task.stages):
-                    if a.speech:
-                        policy.set_instruction(speech_states=spec.speech_states[k],
-                                               knowledge=spec.knowledge)  # fmt: skip
-                    else:
-                        policy.set_instruction(text=spec.instructions[k], knowledge=spec.knowledge)
+                    ev.instruct(policy, spec, cond, k)
                     read = policy.destination_readout()
                     want = stage.target if stage.primitive == "place_region" else None
                     verdict = "right" if read == want else ("none" if read is None else "other")

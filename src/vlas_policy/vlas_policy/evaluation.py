@@ -232,6 +232,19 @@ def run_stage(
     return False, steps, "step_cap", chunk_s
 
 
+def instruct(policy: VLASPolicy, spec: EpisodeSpec, cond: Condition, stage: int) -> None:
+    """Give the policy stage `stage`'s instruction of `spec` as `cond` has it: spoken (the
+    episode's Whisper states), through the ASR transcript, or typed; with the speaker's
+    knowledge where `cond` has it."""
+    knowledge = spec.knowledge if cond.knowledge else ""
+    if cond.modality == "speech":
+        policy.set_instruction(speech_states=spec.speech_states[stage], knowledge=knowledge)
+    elif cond.modality == "asr":
+        policy.set_instruction(text=spec.transcripts[stage], knowledge=knowledge)
+    else:
+        policy.set_instruction(text=spec.instructions[stage], knowledge=knowledge)
+
+
 def run_episode(
     cell: SimCell, policy: VLASPolicy, spec: EpisodeSpec, cond: Condition,
     stop_patience: int = STOP_PATIENCE, on_chunk=None,
@@ -239,16 +252,9 @@ def run_episode(
     """One episode of `spec` under `cond`: each stage gets its instruction, the step cap is
     shared by the stages (`on_chunk`: see run_stage)."""
     cell.reset(seed=spec.seed, task=spec.task)
-    knowledge = spec.knowledge if cond.knowledge else ""
     steps, ended_by, chunk_s, stalled = 0, "step_cap", [], 0
     while not cell.monitor.done and steps < spec.max_steps:
-        stage = cell.monitor.stage_index
-        if cond.modality == "speech":
-            policy.set_instruction(speech_states=spec.speech_states[stage], knowledge=knowledge)
-        elif cond.modality == "asr":
-            policy.set_instruction(text=spec.transcripts[stage], knowledge=knowledge)
-        else:
-            policy.set_instruction(text=spec.instructions[stage], knowledge=knowledge)
+        instruct(policy, spec, cond, cell.monitor.stage_index)
         passed, n, ended_by, secs = run_stage(cell, policy, spec.max_steps - steps, stop_patience,
                                               on_chunk)  # fmt: skip
         steps += n

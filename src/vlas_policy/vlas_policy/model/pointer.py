@@ -92,10 +92,6 @@ class TargetPointer(nn.Module):
             return q
         return torch.where(self.held(proprio)[:, None], self.held_q(state), q)
 
-    def lifted(self, held: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
-        """(B,) bool: the held rows whose TCP is up at LIFTED_Z or more, carrying."""
-        return carrying(held, self.place.tcp(proprio))
-
     def forward(self, state: torch.Tensor, tokens: torch.Tensor, proprio=None, pixels=None,
                 hold=None, destination=None, objects=None):  # fmt: skip
         """Also the PlaceReading, or None without a place head (or proprio). `objects` (B, T),
@@ -108,7 +104,8 @@ class TargetPointer(nn.Module):
                                        self.approach_lock)  # fmt: skip
         if hold is not None and self.held_not_grasped and self.held_q is not None:
             held = self.held(proprio)
-            log_attn = hold.off_grasped(log_attn, held, self.lifted(held, proprio), side)
+            lifted = carrying(held, self.place.tcp(proprio))
+            log_attn = hold.off_grasped(log_attn, held, lifted, side)
         token, place = self.read(tokens, log_attn.exp(), proprio=proprio, pixels=pixels, hold=hold,
                                  destination=destination, objects=objects)  # fmt: skip
         return token, log_attn, place

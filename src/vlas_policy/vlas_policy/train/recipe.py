@@ -367,11 +367,12 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
 
     def frozen_rest(kind: str, suffix: str, init: Path, steps: int, args: list[str]) -> Stage:
         """`<kind>_<suffix>`: a stage that trains one part of `init` with all else frozen
-        (`args`: its module under vlas_policy.train and its own options)."""
+        (`args`: its module under vlas_policy.train and its own options) for `steps` steps
+        (0: a fit that takes none)."""
         name = f"{kind}_{suffix}"
         cmd = [sys.executable, "-m", f"vlas_policy.train.{args[0]}", *args[1:], "--from",
-               str(init), "--out", str(out / name), "--steps", str(steps), "--seed",
-               str(rc.seed), "--threads", str(rc.threads)]  # fmt: skip
+               str(init), "--out", str(out / name), *(["--steps", str(steps)] if steps else []),
+               "--seed", str(rc.seed), "--threads", str(rc.threads)]  # fmt: skip
         return Stage(name, cmd, out / name, steps)
 
     def pointer_stage(kind: str, suffix: str, init: Path, steps: int, dagger=None,
@@ -432,13 +433,10 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
                                        str(out / f"{kind}_goal_query_speech.h5"), "--scenes",
                                        str(rc.goal_query_scenes), "--val-scenes",
                                        str(rc.goal_query_val_scenes), "--spoken", str(spoken)]))  # fmt: skip
-    if rc.grasp_height:
+    if rc.grasp_height:  # a ridge fit: no steps, no resume state, so fitted on every run
         for kind, branch in (("robot", vlas), ("vla", vla)):
-            name = f"{kind}_grasp_height"
-            cmd = [sys.executable, "-m", "vlas_policy.train.fine_place", "height", "--from",
-                   str(out / branch[-1].name), "--data", str(out / FINE_PLACE), "--out",
-                   str(out / name), "--seed", str(rc.seed), "--threads", str(rc.threads)]  # fmt: skip
-            branch.append(Stage(name, cmd, out / name))  # no resume state: fitted each run
+            branch.append(frozen_rest(kind, "grasp_height", out / branch[-1].name, 0,
+                                      ["fine_place", "height", "--data", str(out / FINE_PLACE)]))  # fmt: skip
     return {"vla": vla, "vlas": vlas}
 
 
