@@ -921,6 +921,7 @@ def test_checkpoint_documents_name_every_stages_files(tmp_path):
     from vlas_policy.model.fine_place import FINE_PLACE_CONFIG, FINE_PLACE_LOSS
     from vlas_policy.train import (
         destination,
+        drop_spot,
         goal_query,
         held_place,
         held_query,
@@ -939,7 +940,8 @@ def test_checkpoint_documents_name_every_stages_files(tmp_path):
                speech_distill.RECORD, pointer_query.CONFIG, pointer_query.LOSS,
                pointer_query.RECORD, held_query.CONFIG, held_query.LOSS, held_query.RECORD,
                goal_query.CONFIG, goal_query.LOSS, goal_query.RECORD, scene_pointer.CONFIG,
-               scene_pointer.LOSS, scene_pointer.RECORD}  # fmt: skip
+               scene_pointer.LOSS, scene_pointer.RECORD, drop_spot.CONFIG, drop_spot.LOSS,
+               drop_spot.RECORD}  # fmt: skip
     assert set(DOCUMENTS) == written
     src, dst = tmp_path / "src", tmp_path / "dst"
     src.mkdir()

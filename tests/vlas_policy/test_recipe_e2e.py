@@ -18,7 +18,7 @@ FIXTURE = Path(__file__).parent / "fixtures" / "data_demos"
 
 STAGES = ("grounded", "goal", "pointer", "dagger_rows", "dagger", "fine", "fine_dagger_rows",
           "fine_dagger", "held_rows", "held", "destination", "unseen_words", "goal_query",
-          "grasp_height")  # fmt: skip
+          "grasp_height", "drop_spot")  # fmt: skip
 TINY = ["--text-steps", "2", "--asr-steps", "2", "--robot-steps", "2", "--goal-steps", "2",
         "--ground-steps", "2", "--pointer-steps", "2", "--place-weight", "1", "--place-servo",
         "--dagger-episodes", "1", "--dagger-steps", "2", "--dagger-max-steps", "10",
@@ -27,7 +27,7 @@ TINY = ["--text-steps", "2", "--asr-steps", "2", "--robot-steps", "2", "--goal-s
         "--held-steps", "2", "--held-max-steps", "10", "--destination-steps", "2",
         "--destination-variants", "3", "--destination-voices", "4",
         "--unseen-steps", "2", "--goal-query-steps", "2", "--goal-query-scenes", "6",
-        "--goal-query-val-scenes", "4", "--grasp-height", "--servo-gate-bias", "1", "--carry-height", "0.16", "--held-peak",
+        "--goal-query-val-scenes", "4", "--grasp-height", "--drop-spot-steps", "2", "--servo-gate-bias", "1", "--carry-height", "0.16", "--held-peak",
         "--grasp-retry", "--turn-release", "0.9", "--stall-temperature", "3",
         "--release-below", "0.1", "--held-gate", "8", "--touchdown-release", "0.015",
         "--ckpt-every", "1"]  # fmt: skip
@@ -72,12 +72,14 @@ def test_the_recipe_trains_and_exports_both_branches_then_resumes_to_nothing(tmp
         assert config["stall_temperature"] == 3.0
         assert config["release_below"] == 0.1 and config["held_gate"] == 8.0
         assert config["touchdown_release"] == 0.015 and config["grasp_height"]
+        assert config["drop_spot"]
         for doc in (
             "destination.json",
             "unseen_words.json",
             "fine_place_config.json",
             "goal_query.json",
             "grasp_height.json",
+            "drop_spot.json",
         ):
             assert (ckpt / doc).exists(), (ckpt, doc)
         assert (ckpt / "recipe.json").read_text() == (out / "recipe.json").read_text()

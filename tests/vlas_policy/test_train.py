@@ -257,14 +257,18 @@ def test_recipe_trains_the_held_pointer_then_the_destination_then_the_unseen_wor
     rc = RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
                       fine_place_steps=6, fine_dagger_episodes=5, fine_dagger_steps=2,
                       held_episodes=4, held_steps=3, destination_steps=9, unseen_steps=8,
-                      goal_query_steps=7, grasp_height=True, seed=3)  # fmt: skip
+                      goal_query_steps=7, grasp_height=True, drop_spot_steps=4, seed=3)  # fmt: skip
     stages = plan(rc, tmp_path / "data", tmp_path)
     for kind, spoken in (("robot", "0.5"), ("vla", "0.0")):
         branch = stages["vlas" if kind == "robot" else "vla"]
-        rows, held, dest, unseen, goal, height = branch[-6:]
-        assert [s.name for s in branch[-6:]] == [f"{kind}_held_rows", f"{kind}_held",
+        rows, held, dest, unseen, goal, height, drop = branch[-7:]
+        assert [s.name for s in branch[-7:]] == [f"{kind}_held_rows", f"{kind}_held",
                                                  f"{kind}_destination", f"{kind}_unseen_words",
-                                                 f"{kind}_goal_query", f"{kind}_grasp_height"]  # fmt: skip
+                                                 f"{kind}_goal_query", f"{kind}_grasp_height",
+                                                 f"{kind}_drop_spot"]  # fmt: skip
+        assert drop.cmd[2] == "vlas_policy.train.drop_spot" and drop.steps == 4
+        assert drop.cmd[drop.cmd.index("--from") + 1] == str(tmp_path / f"{kind}_grasp_height")
+        assert drop.cmd[drop.cmd.index("--data") + 1] == str(tmp_path / "fine_place.npz")
         assert height.cmd[2:4] == ["vlas_policy.train.fine_place", "height"]
         assert height.cmd[height.cmd.index("--from") + 1] == str(tmp_path / f"{kind}_goal_query")
         assert height.cmd[height.cmd.index("--data") + 1] == str(tmp_path / "fine_place.npz")
@@ -277,7 +281,7 @@ def test_recipe_trains_the_held_pointer_then_the_destination_then_the_unseen_wor
         assert rows.cmd[rows.cmd.index("--max-steps") + 1] == "150"
         assert "--held-pointer" in held.cmd and held.steps == 3
         assert held.cmd[held.cmd.index("--dagger") + 1] == str(tmp_path / f"{kind}_held.npz")
-        assert "--held-pointer" not in branch[-7].cmd  # the fine DAgger round has none
+        assert "--held-pointer" not in branch[-8].cmd  # the fine DAgger round has none
         assert dest.cmd[dest.cmd.index("--from") + 1] == str(tmp_path / f"{kind}_held")
         assert dest.cmd[dest.cmd.index("--spoken") + 1] == spoken  # the VLA reads text only
         assert dest.cmd[dest.cmd.index("--unknown") + 1] == "0.25" and dest.steps == 9
@@ -298,6 +302,8 @@ def test_recipe_trains_the_held_pointer_then_the_destination_then_the_unseen_wor
         RecipeConfig(unseen_steps=8, goal_query_steps=7)  # no destination reading to join
     with pytest.raises(ValueError, match="grasp_height"):
         RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, grasp_height=True)
+    with pytest.raises(ValueError, match="drop_spot_steps"):
+        RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, drop_spot_steps=4)
     with pytest.raises(ValueError, match="carry_height"):
         RecipeConfig(goal_steps=10, ground_steps=5, pointer_steps=7, place_weight=1.0,
                      place_servo=True, fine_place_steps=6, held_episodes=4, held_steps=3,

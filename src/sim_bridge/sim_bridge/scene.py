@@ -57,6 +57,8 @@ OBJECT_SPINNING_FRICTION = 0.03
 OBJECT_ANGULAR_DAMPING = 0.3  # a released cup stops rocking on its rim within ~0.3 s
 TRAY_HALF = (0.08, 0.08, 0.006)  # half extents; a static plate on the table
 TRAY_TOP = 2 * TRAY_HALF[2]
+# What an object and the tray keep free around their centres on the table (m; obstacles_xy).
+OBJECT_RADIUS, TRAY_RADIUS = 0.03, TRAY_HALF[0] + 0.015
 
 # Named target regions: 2-D boxes on the table [x_min, y_min, x_max, y_max] (m, base frame).
 REGIONS: dict[str, tuple[float, float, float, float]] = {
@@ -217,8 +219,8 @@ class Scene:
 
     def obstacles_xy(self, exclude: tuple[str, ...] = ()) -> list[tuple[np.ndarray, float]]:
         """(center xy, radius) of everything on the table except `exclude` (object names)."""
-        out = [(self.pose(n).pos[:2], 0.03) for n in self.objects if n not in exclude]
-        out.append((self.tray_xy, TRAY_HALF[0] + 0.015))
+        out = [(self.pose(n).pos[:2], OBJECT_RADIUS) for n in self.objects if n not in exclude]
+        out.append((self.tray_xy, TRAY_RADIUS))
         return out
 
     def state(self) -> dict:

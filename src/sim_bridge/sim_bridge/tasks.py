@@ -263,22 +263,31 @@ def drop_spot(scene: Scene, obj: str, box, clearance: float = PLACE_CLEARANCE) -
     xs = np.linspace(x0 + 0.01, x1 - 0.01, 7)
     ys = np.linspace(y0 + 0.01, y1 - 0.01, 7)
     grid = np.array([(x, y) for x in xs for y in ys])
-    gaps = np.full(len(grid), np.inf)
-    for center, radius in scene.obstacles_xy(exclude=(obj,)):
-        gaps = np.minimum(gaps, np.linalg.norm(grid - center, axis=1) - radius)
-    ok = gaps >= clearance - 0.03
-    if not np.any(ok):
+    score = drop_scores(grid, scene.obstacles_xy(exclude=(obj,)), box, clearance)
+    if not np.isfinite(score).any():
         return None
+    return grid[int(np.argmax(score))]
+
+
+def drop_scores(points: np.ndarray, obstacles, box, clearance: float = PLACE_CLEARANCE):
+    """(N,) how good a drop spot each of the (N, 2) `points` of `box` is among `obstacles`
+    ((center xy, radius) pairs, Scene.obstacles_xy), as drop_spot ranks them: -inf where
+    not clear enough, or outside the box by 1 cm or less of its edges."""
+    x0, y0, x1, y1 = box
+    gaps = np.full(len(points), np.inf)
+    for center, radius in obstacles:
+        gaps = np.minimum(gaps, np.linalg.norm(points - center, axis=1) - radius)
     middle = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
-    edge = np.minimum(grid - [x0, y0], [x1, y1] - grid).min(axis=1)
+    edge = np.minimum(points - [x0, y0], [x1, y1] - points).min(axis=1)
     # Thin regions (6 cm) cannot keep the margin: their midline is as far in as it gets.
     margin = min(DROP_MARGIN, (x1 - x0) / 2 - 0.01, (y1 - y0) / 2 - 0.01)
     score = (
         np.minimum(gaps, clearance)
-        - 0.3 * np.linalg.norm(grid - middle, axis=1)
+        - 0.3 * np.linalg.norm(points - middle, axis=1)
         - np.maximum(0.0, margin - edge)
     )
-    return grid[int(np.argmax(np.where(ok, score, -np.inf)))]
+    ok = (gaps >= clearance - 0.03) & (edge >= 0.01 - 1e-9)
+    return np.where(ok, score, -np.inf)
 
 
 def push_path_clear(scene: Scene, obj: str, direction: str) -> bool:

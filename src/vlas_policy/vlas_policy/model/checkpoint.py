@@ -39,7 +39,8 @@ DOCUMENTS = ("recipe.json", "train_config.json", "loss.csv", "loss.png", FINE_PL
              "pointer_query_config.json", "pointer_query_loss.png", "pointer_query.json",
              "held_query_config.json", "held_query_loss.png", "held_query.json",
              "goal_query_config.json", "goal_query_loss.png", "goal_query.json",
-             "scene_pointer_config.json", "scene_pointer_loss.png", "scene_pointer.json")  # fmt: skip
+             "scene_pointer_config.json", "scene_pointer_loss.png", "scene_pointer.json",
+             "drop_spot_config.json", "drop_spot_loss.png", "drop_spot.json")  # fmt: skip
 
 
 def carry_documents(src: str | Path, dst: str | Path, own) -> None:

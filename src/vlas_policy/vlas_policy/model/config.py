@@ -282,6 +282,12 @@ class VLASConfig:
     # the jaws open (fine_place.PlaceHold.goal_xy). Needs the destination reading and the
     # pixel classes. Set after training (train/goal_query.py).
     goal_query: bool = False
+    # The drop spot (model/drop_spot.py): while the jaws hold an object and a region is read,
+    # the release point's x, y is the point of that region the static view shows clear,
+    # read on the instruction's first frame (fine_place.PlaceHold.drop_xy), not the region's
+    # one place. Needs the destination reading and the fine place (whose map it copies).
+    # Set after training (train/drop_spot.py).
+    drop_spot: bool = False
 
     def __post_init__(self):
         for name, cls in (("speech", SpeechConfig), ("vision", VisionConfig), ("llm", LLMConfig)):
@@ -354,6 +360,9 @@ class VLASConfig:
                                                  or self.destination_regions),
                "destination_margin", self.destination_margin,
                "must be >= 0 and needs the destination reading (destination_regions)")  # fmt: skip
+        _check(not self.drop_spot or (self.destination_regions and self.fine_place),
+               "drop_spot", self.drop_spot,
+               "needs the destination reading (destination_regions) and the fine place")  # fmt: skip
         _check(not self.goal_query or (self.destination_regions and "tray" in classes),
                "goal_query", self.goal_query,
                "needs the destination reading (destination_regions) and the pixel classes")  # fmt: skip

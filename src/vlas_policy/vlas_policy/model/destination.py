@@ -9,7 +9,8 @@ pooling over the prefix's positions (each position its input embedding and the L
 hidden state: the words and their context, so an instruction's region can win over the
 knowledge's), then an MLP to one class per region or `none` (the tray, a block, no place).
 While the jaws hold an object and a region is read, the place head's release point is that
-region's place (`places`: the demonstrations' mean release point there), not the pointer's.
+region's place (`places`: the demonstrations' mean release point there), not the pointer's;
+with the drop spot (drop_spot.py), its x, y is the point of the region the view shows clear.
 Trained on the frozen LLM's states of re-rendered demo prompts (train/destination.py).
 
 The goal query (`GoalQuery`) pools the same features into the query of what a held object

@@ -64,16 +64,9 @@ class FinePlace(nn.Module):
         nn.init.zeros_(self.correct.bias)
         self.height: nn.Linear | None = None  # the grasp height (add_height)
         self.half, self.side, self.token_px = image_size // 2, token_side, image_size // token_side
-        rows, cols = torch.meshgrid(torch.arange(self.half), torch.arange(image_size),
-                                    indexing="ij")  # fmt: skip
-        pix = torch.stack([rows, cols], -1).reshape(-1, 2).float()
-        # pixel (row, column) of the static half in [-1, 1], row-major
-        coords = torch.stack(
-            [unit_coords(pix[:, 0], self.half), unit_coords(pix[:, 1], image_size)], -1
-        )
+        coords, window = static_grid(image_size)
         self.register_buffer("coords", coords, persistent=False)
-        window = torch.tensor([PEAK_ROWS * 2 / (self.half - 1), PEAK_COLS * 2 / (image_size - 1)])
-        self.register_buffer("window", window + 1e-6, persistent=False)  # in those units
+        self.register_buffer("window", window, persistent=False)
         self.register_buffer("grip_at", torch.tensor(int(grip_at)))
         self.register_buffer("open_above", torch.tensor(float(open_above)))
         # normalized opening at or below which closed jaws hold nothing (set_empty_below)
@@ -131,10 +124,7 @@ class FinePlace(nn.Module):
         """(B, 2) the heatmap's expected pixel (row, column) in [-1, 1], within a window
         around its peak: where the pointer is unsure between two objects of one kind, the
         heat has two modes, and their mean would be neither object."""
-        heat = log_heat.exp()
-        peak = self.coords[heat.argmax(1)]  # (B, 2)
-        local = heat * ((self.coords[None] - peak[:, None]).abs() <= self.window).all(-1)
-        return (local / local.sum(1, keepdim=True)) @ self.coords
+        return peak_mean(log_heat, self.coords, self.window)
 
     def forward(self, pixels, attn, content) -> tuple[torch.Tensor, torch.Tensor]:
         log_heat = self.heatmap(pixels, attn, content)
@@ -153,6 +143,27 @@ class FinePlace(nn.Module):
         return float((feats @ w - xy.double()).norm(dim=1).mean())
 
 
+def static_grid(image_size: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(half * size, 2) every pixel (row, column) of the stacked image's static half in
+    [-1, 1], row-major, and (2,) the peak window's half extents (PEAK_ROWS, PEAK_COLS) in
+    those units."""
+    half = image_size // 2
+    rows, cols = torch.meshgrid(torch.arange(half), torch.arange(image_size), indexing="ij")
+    pix = torch.stack([rows, cols], -1).reshape(-1, 2).float()
+    coords = torch.stack([unit_coords(pix[:, 0], half), unit_coords(pix[:, 1], image_size)], -1)
+    window = torch.tensor([PEAK_ROWS * 2 / (half - 1), PEAK_COLS * 2 / (image_size - 1)])
+    return coords, window + 1e-6
+
+
+def peak_mean(log_heat: torch.Tensor, coords: torch.Tensor, window: torch.Tensor):
+    """(B, N) log heat over N pixels at (N, 2) `coords` -> (B, 2) its expected pixel within
+    `window` of its peak."""
+    heat = log_heat.exp()
+    peak = coords[heat.argmax(1)]  # (B, 2)
+    local = heat * ((coords[None] - peak[:, None]).abs() <= window).all(-1)
+    return (local / local.sum(1, keepdim=True)) @ coords
+
+
 class PlaceHold:
     """One instruction's place readings, each held while the arm is near it.
 
@@ -168,8 +179,8 @@ class PlaceHold:
     the step cap (src/vlas_policy/EXPERIMENTS.md, *Held peak and release hold*). It also keeps
     the token the grasp attention peaked on last while the jaws were open, for the held
     attention to leave out (`off_grasped`), the first fine reading of where a lifted
-    object goes (`held_xy`), and the goal query's reading of the instruction's first frame
-    (`goal_xy`). Inference only, batch of one."""
+    object goes (`held_xy`), and the goal query's and the drop spot's readings of the
+    instruction's first frame (`goal_xy`, `drop_xy`). Inference only, batch of one."""
 
     def __init__(self):
         self.xy: torch.Tensor | None = None
@@ -178,6 +189,7 @@ class PlaceHold:
         self.held_fine: torch.Tensor | None = None  # the held rows' first fine x, y (held_xy)
         self.first: int | None = None  # the token the open jaws' attention peaked on first
         self.goal: tuple[torch.Tensor, torch.Tensor] | None = None  # goal_xy's first reading
+        self.drop: torch.Tensor | None = None  # drop_xy's first reading
         # Since the jaws last closed on something (note_held): whether they have held it
         # lifted, the TCP's (2,) x, y on the first chunk they held, its highest z (m) since;
         # and the (3,) TCP of the chunk noted last.
@@ -210,6 +222,14 @@ class PlaceHold:
             self.goal = tuple(t.detach().clone() for t in read())
         xy, on = self.goal
         return xy, on & self.carried
+
+    def drop_xy(self, read) -> torch.Tensor:
+        """`read()` -> the drop spot's (1, 2) x, y (VLASModel.spotted), called on the
+        instruction's first frame only, as goal_xy: later frames show the arm, and the
+        object it carries, over the table."""
+        if self.drop is None:
+            self.drop = read().detach().clone()
+        return self.drop
 
     def note_held(self, held: torch.Tensor, lifted: torch.Tensor, tcp: torch.Tensor) -> None:
         """Once per chunk, before the readings that use it: (1,) bool the jaws hold, (1,) bool

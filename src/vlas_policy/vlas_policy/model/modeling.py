@@ -23,7 +23,7 @@ with `held_pointer` it reads, while the jaws are closed, where the held object g
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from itertools import takewhile
 
 import numpy as np
@@ -37,9 +37,16 @@ from vlas_policy.action_tokens import action_token_range, decode
 from vlas_policy.model.config import VLASConfig
 from vlas_policy.model.destination import DestinationHead, DestinationReading, GoalQuery
 from vlas_policy.model.destination import features as destination_features
+from vlas_policy.model.drop_spot import DropSpot
 from vlas_policy.model.fine_place import FinePlace, PlaceHold
 from vlas_policy.model.llama_step import LlamaStepper
-from vlas_policy.model.pointer import SERVO_DIMS, PlaceReading, TargetPlace, TargetPointer
+from vlas_policy.model.pointer import (
+    SERVO_DIMS,
+    PlaceReading,
+    TargetPlace,
+    TargetPointer,
+    put_place,
+)  # fmt: skip
 from vlas_policy.model.vision import VisionTower
 
 IGNORE = -100
@@ -177,6 +184,9 @@ class VLASModel(nn.Module):
         self.goal_query = None
         if cfg.goal_query:
             self.enable_goal_query()
+        self.drop_spot = None
+        if cfg.drop_spot:
+            self.enable_drop_spot()
         n_cls = len(cfg.vision.pixel_classes or ())
         # the text ids of each pixel class name (-1: padding), set by set_pixel_classes;
         # saved only by grounded models (older checkpoints have none)
@@ -358,6 +368,37 @@ class VLASModel(nn.Module):
             self.cfg.goal_query = False
             raise
         self.goal_query = GoalQuery(self.cfg.llm.hidden_size).to(self.device)
+
+    def enable_drop_spot(self) -> bool:
+        """Add the drop spot (model/drop_spot.py), untrained, with the fine place's pixel map;
+        True when a new one was made. ValueError without the destination or the fine place."""
+        self.cfg.drop_spot = True
+        try:
+            self.cfg.__post_init__()
+        except ValueError:
+            self.cfg.drop_spot = False
+            raise
+        if self.drop_spot is not None:
+            return False
+        n, size = len(self.cfg.destination_regions), self.cfg.vision.image_size
+        self.drop_spot = DropSpot(n, size).to(self.device)
+        self.drop_spot.copy_map(self.pointer.fine.calib)
+        return True
+
+    def spotted(self, destination: DestinationReading, pixels: torch.Tensor, hold=None):
+        """`destination` with the drop spot's x, y over (B, 3, S, S) `pixels` on the rows that
+        read a region (as it is without the head or such rows); `hold`
+        (fine_place.PlaceHold) keeps the reading of its first frame."""
+        if self.drop_spot is None or not bool(destination.region.any()):
+            return destination
+
+        def read():
+            index = destination.index.clamp(max=len(self.cfg.destination_regions) - 1)
+            return self.drop_spot(pixels.to(self.device), index.to(self.device))[0]
+
+        xy = read() if hold is None else hold.drop_xy(read)
+        place = put_place(destination.place, xy, destination.region.to(xy.device))
+        return replace(destination, place=place)
 
     def goal_queries(self, feats: torch.Tensor, mask: torch.Tensor, last: torch.Tensor):
         """(B, width) the goal query of prefixes with (B, T, 2 width) features, (B, T) mask
@@ -720,6 +761,8 @@ class VLASModel(nn.Module):
             cache, prefix_len, prefix_state, destination = self.prefill(prefix)
         elif self.destination is not None and destination is None and prefix is not None:
             destination = self.prefill(prefix)[3]  # a prefix state given without it
+        if destination is not None:
+            destination = self.spotted(destination, pixels[None], place_hold)
         query = self.instruction_query([prefix]) if prefix is not None else None
         img, prop, objects = self._modal_tokens(pixels[None], proprio[None], query)
         ptr = reading = None

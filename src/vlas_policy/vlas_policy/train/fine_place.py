@@ -10,7 +10,7 @@
 sampling): per scene its home frame and frames on the way to random objects (the expert's
 first 1 to `--max-steps` steps of lifting one, stepped kinematically: the objects stay
 put), each as the stacked image at the model's resolution with the static view's label map,
-and every object's x, y. `train` keeps the whole model frozen and trains only the head:
+and every object's x, y and the tray's (the drop spot's targets, train/drop_spot.py). `train` keeps the whole model frozen and trains only the head:
 given the pointer's attention on an object (its true share per token, blurred with noise
 as the trained pointer's is) and the content the tower's tokens give under it, the heatmap
 over the static half is matched to the object's pixels (cross-entropy) and the x, y read
@@ -50,7 +50,8 @@ def build_frames(scenes: int, robot: str, previews: int, max_steps: int, size: i
     """`scenes` scenes' home frames plus `previews` frames each towards random objects:
     stacked images (N, size, size, 3), static label maps (N, H, W), scene index (N,) and per
     scene every PIXEL_CLASSES object's x, y (S, C, 2; NaN: not in the scene) and the height
-    the scripted expert grasps it at (S, C; its centre plus expert.GRASP_OFFSET)."""
+    the scripted expert grasps it at (S, C; its centre plus expert.GRASP_OFFSET), and the
+    tray's x, y (S, 2)."""
     from sim_bridge.cell import SimCell
     from sim_bridge.expert import GRASP_OFFSET
     from sim_bridge.scene import PIXEL_CLASSES
@@ -61,7 +62,7 @@ def build_frames(scenes: int, robot: str, previews: int, max_steps: int, size: i
     from vlas_policy.train.relabel import expert_chunk
 
     rng = np.random.default_rng([seed, 53])
-    out: dict[str, list] = {"image": [], "labels": [], "scene": [], "xy": [], "grasp_z": []}
+    out: dict[str, list] = {k: [] for k in ("image", "labels", "scene", "xy", "grasp_z", "tray_xy")}
     with quiet_native_output():
         cell = SimCell(robot, camera_size=(size, size))
     try:
@@ -93,6 +94,7 @@ def build_frames(scenes: int, robot: str, previews: int, max_steps: int, size: i
                 grab()
             out["xy"].append(xy)
             out["grasp_z"].append(grasp_z)
+            out["tray_xy"].append(cell.scene.tray_xy.astype(np.float32))
     finally:
         cell.close()
     return {k: np.stack(v) for k, v in out.items()}

@@ -43,7 +43,9 @@ prompt holds (train/unseen_words.py, `robot_unseen_words`), and --goal-query-ste
 --destination-steps the goal query last (train/goal_query.py, on first frames of
 --goal-query-scenes sampled scenes; `robot_goal_query`). --grasp-height, with
 --fine-place-steps, fits the fine place's grasp height last (train/fine_place.py height, on
-`<out>/fine_place.npz`; `robot_grasp_height`, a ridge fit, run again each time). The last
+`<out>/fine_place.npz`; `robot_grasp_height`, a ridge fit, run again each time), and
+--drop-spot-steps S with --destination-steps the drop spot after it (train/drop_spot.py, on
+the same frames; `robot_drop_spot`). The last
 of these stages is the checkpoint `--export` ships (`--export-vla`: the VLA's, the
 baseline).
 
@@ -138,6 +140,7 @@ class RecipeConfig:
     goal_query_scenes: int = 6000  # its first frames of sampled scenes
     goal_query_val_scenes: int = 800  # and of the scenes it is scored on
     grasp_height: bool = False  # with fine_place_steps: the fine place's grasp height, last
+    drop_spot_steps: int = 0  # with destination_steps: a region's clear release point, last
     speech_fraction: float = 0.5
     seed: int = 0
     threads: int = 1  # per branch (its DAgger workers share them)
@@ -166,7 +169,8 @@ class RecipeConfig:
                      "dagger_episodes", "dagger_steps", "fine_place_steps",
                      "fine_place_scenes", "fine_dagger_episodes", "fine_dagger_steps",
                      "held_episodes", "held_steps", "destination_steps", "unseen_steps",
-                     "goal_query_steps", "goal_query_scenes", "goal_query_val_scenes"):  # fmt: skip
+                     "goal_query_steps", "goal_query_scenes", "goal_query_val_scenes",
+                     "drop_spot_steps"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)}: must be >= 0")
         if self.pointer_steps and not (self.goal_steps and self.ground_steps):
@@ -201,6 +205,8 @@ class RecipeConfig:
             raise ValueError("goal_query_steps needs destination_steps (the reading it joins)")
         if self.grasp_height and not self.fine_place_steps:
             raise ValueError("grasp_height needs fine_place_steps (the fine place it reads)")
+        if self.drop_spot_steps and not self.destination_steps:
+            raise ValueError("drop_spot_steps needs destination_steps (the regions it reads)")
         # the stage whose part each of these inference settings acts on
         stage_of = dict.fromkeys(("carry_height", "held_peak", "held_not_grasped", "held_fine",
                                   "held_gate", "touchdown_release"), "held_steps")  # fmt: skip
@@ -437,6 +443,11 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
         for kind, branch in (("robot", vlas), ("vla", vla)):
             branch.append(frozen_rest(kind, "grasp_height", out / branch[-1].name, 0,
                                       ["fine_place", "height", "--data", str(out / FINE_PLACE)]))  # fmt: skip
+    if rc.drop_spot_steps:
+        for kind, branch in (("robot", vlas), ("vla", vla)):
+            branch.append(frozen_rest(kind, "drop_spot", out / branch[-1].name,
+                                      rc.drop_spot_steps,
+                                      ["drop_spot", "--data", str(out / FINE_PLACE)]))  # fmt: skip
     return {"vla": vla, "vlas": vlas}
 
 
