@@ -46,7 +46,7 @@ from vlas_policy.model.pointer import (
     TargetPlace,
     TargetPointer,
     put_place,
-)  # fmt: skip
+)
 from vlas_policy.model.vision import VisionTower
 
 IGNORE = -100
