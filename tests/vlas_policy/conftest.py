@@ -79,3 +79,17 @@ def tiny_full_checkpoint(tmp_path):
     save_checkpoint(tmp_path / "src", model.eval(), proc)
     return SimpleNamespace(model=model, proc=proc, tok=tok, cfg=cfg, ds=ds, src=tmp_path / "src",
                            data=tmp_path / "data")  # fmt: skip
+
+
+@pytest.fixture(scope="session")
+def fine_frames(tmp_path_factory):
+    """Labeled frames of 24 sampled training scenes, as `fine_place build` makes them, saved:
+    (path, the arrays)."""
+    from vlas_policy.train.fine_place import build_frames
+    from vlas_policy.train.relabel import save
+
+    path = tmp_path_factory.mktemp("fine") / "frames.npz"
+    data = build_frames(scenes=24, robot="ur5", previews=2, max_steps=20, size=64, seed=3,
+                        progress=False)  # fmt: skip
+    save(data, path)
+    return path, data

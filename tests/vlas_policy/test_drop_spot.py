@@ -17,7 +17,6 @@ from vlas_policy.model.destination import DestinationReading
 from vlas_policy.model.fine_place import PlaceHold
 from vlas_policy.train import drop_spot as ds
 from vlas_policy.train import fine_place as fp
-from vlas_policy.train.relabel import save
 
 
 def test_scores_shun_the_objects_and_the_outside_and_prefer_the_middle():
@@ -66,19 +65,10 @@ def test_spotted_release_takes_the_head_s_x_y_on_region_rows_read_on_the_first_f
         assert not torch.allclose(model.spotted(region, later).place, got)  # no hold: read
 
 
-@pytest.fixture(scope="module")
-def frames(tmp_path_factory):
-    path = tmp_path_factory.mktemp("drop") / "frames.npz"
-    data = fp.build_frames(scenes=40, robot="ur5", previews=1, max_steps=20, size=64, seed=5,
-                           progress=False)  # fmt: skip
-    save(data, path)
-    return path, data
-
-
 def test_training_lowers_the_loss_and_saves_a_checkpoint_that_reads_clear_spots(
-    frames, tiny_full_checkpoint, tmp_path
+    fine_frames, tiny_full_checkpoint, tmp_path
 ):
-    path, d = frames
+    path, d = fine_frames
     assert d["tray_xy"].shape == (len(d["xy"]), 2)
     model, proc = tiny_full_checkpoint.model, tiny_full_checkpoint.proc
     fine = model.pointer.fine  # a fitted pixel-to-table map, as fine_place train leaves it

@@ -14,7 +14,6 @@ from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
 from vlas_policy.model.fine_place import FinePlace
 from vlas_policy.model.pointer import TargetPlace, poly
 from vlas_policy.train import fine_place as fp
-from vlas_policy.train.relabel import save
 
 
 def tiny_placed_model():
@@ -294,17 +293,8 @@ def test_masks_shares_and_centroid_say_where_the_object_is():
     )
 
 
-@pytest.fixture(scope="module")
-def frames(tmp_path_factory):
-    path = tmp_path_factory.mktemp("fine") / "frames.npz"
-    data = fp.build_frames(scenes=24, robot="ur5", previews=2, max_steps=20, size=64, seed=3,
-                        progress=False)  # fmt: skip
-    save(data, path)
-    return path, data
-
-
-def test_frames_are_stacked_images_with_label_maps_and_object_places(frames):
-    _, d = frames
+def test_frames_are_stacked_images_with_label_maps_and_object_places(fine_frames):
+    _, d = fine_frames
     n = len(d["image"])
     assert d["image"].shape == (n, 64, 64, 3) and d["labels"].shape == (n, 64, 64)
     assert n == 3 * len(d["xy"]) and d["scene"].max() == len(d["xy"]) - 1
@@ -320,8 +310,8 @@ def test_frames_are_stacked_images_with_label_maps_and_object_places(frames):
     assert np.nanmin(cups) > np.nanmax(blocks) + 0.01  # a cup higher up
 
 
-def test_training_sharpens_the_heatmap_and_saves_a_checkpoint_that_uses_it(frames, tmp_path):
-    path, d = frames
+def test_training_sharpens_the_heatmap_and_saves_a_checkpoint_that_uses_it(fine_frames, tmp_path):
+    path, d = fine_frames
     model, proc = tiny_placed_model()
     save_checkpoint(tmp_path / "src", model.eval(), proc)
     args = Namespace(src=str(tmp_path / "src"), data=path, out=str(tmp_path / "fine"), steps=100,
@@ -360,9 +350,9 @@ def test_training_sharpens_the_heatmap_and_saves_a_checkpoint_that_uses_it(frame
 
 
 def test_grasp_height_fit_writes_a_checkpoint_that_reads_the_z_from_the_fine_place(
-    frames, tmp_path
+    fine_frames, tmp_path
 ):
-    path, d = frames
+    path, d = fine_frames
     model, proc = tiny_placed_model()
     model.enable_fine_place(*fp.jaws_reading(model.cfg, proc.stats)[:2])
     save_checkpoint(tmp_path / "src", model.eval(), proc)

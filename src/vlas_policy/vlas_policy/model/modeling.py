@@ -361,23 +361,22 @@ class VLASModel(nn.Module):
     def enable_goal_query(self) -> None:
         """Add the goal query (destination.GoalQuery), untrained: it starts as the held query.
         ValueError without the destination reading or the pixel classes."""
-        self.cfg.goal_query = True
+        self._switch_on("goal_query")
+        self.goal_query = GoalQuery(self.cfg.llm.hidden_size).to(self.device)
+
+    def _switch_on(self, name: str) -> None:
+        """Set the config's flag `name` and check the config; a ValueError leaves it off."""
+        setattr(self.cfg, name, True)
         try:
             self.cfg.__post_init__()
         except ValueError:
-            self.cfg.goal_query = False
+            setattr(self.cfg, name, False)
             raise
-        self.goal_query = GoalQuery(self.cfg.llm.hidden_size).to(self.device)
 
     def enable_drop_spot(self) -> bool:
         """Add the drop spot (model/drop_spot.py), untrained, with the fine place's pixel map;
         True when a new one was made. ValueError without the destination or the fine place."""
-        self.cfg.drop_spot = True
-        try:
-            self.cfg.__post_init__()
-        except ValueError:
-            self.cfg.drop_spot = False
-            raise
+        self._switch_on("drop_spot")
         if self.drop_spot is not None:
             return False
         n, size = len(self.cfg.destination_regions), self.cfg.vision.image_size
