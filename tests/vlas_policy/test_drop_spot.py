@@ -72,11 +72,9 @@ def test_training_lowers_the_loss_and_saves_a_checkpoint_that_reads_clear_spots(
     assert d["tray_xy"].shape == (len(d["xy"]), 2)
     model, proc = tiny_full_checkpoint.model, tiny_full_checkpoint.proc
     fine = model.pointer.fine  # a fitted pixel-to-table map, as fine_place train leaves it
-    frame, cls, scene, _ = fp.object_views(d, 0)
-    home = np.r_[True, d["scene"][1:] != d["scene"][:-1]][frame]
-    mask = torch.from_numpy(fp.static_masks(d["labels"][frame[home]], 32, 64))
-    where = fp.centroids(mask[np.arange(int(home.sum())), cls[home]], fine.coords)
-    assert fine.calibrate(where, torch.from_numpy(d["xy"][scene[home], cls[home]])) < 0.02
+    frame, cls, _, _ = fp.object_views(d, 0)
+    every = np.ones(len(frame), bool)
+    assert fp.fit_pixel_map(fine, d, frame, cls, every, model.cfg.vision)[0] < 0.02
     src = save_checkpoint(tmp_path / "src", model.eval(), proc)
     args = Namespace(src=str(src), data=str(path), out=str(tmp_path / "out"), steps=120,
                      batch_size=16, lr=3e-3, xy_weight=1.0, seed=0, threads=1, eval_every=120,

@@ -234,12 +234,10 @@ class VLASPolicy:
             return None
         state, dest = self._prefix_readings()
         pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)[None]
-        if dest is not None:  # the release point decode_chunk would use
-            dest = self.model.spotted(dest, pixels, self._hold)
         tokens, _, objects = self.model._modal_tokens(pixels, None)
         proprio = self.proc.proprio(obs.proprio)[None]
-        _, log_attn, reading = self.model.pointer(state[None], tokens, proprio, pixels, self._hold,
-                                                  dest, objects)  # fmt: skip
+        _, log_attn, reading = self.model.point(state[None], tokens, proprio, pixels, self._hold,
+                                                dest, objects)  # fmt: skip
         attn = log_attn.exp()[0].float().numpy()
         return attn, None if reading is None else reading.place[0].float().numpy()
 

@@ -384,11 +384,11 @@ class VLASModel(nn.Module):
         self.drop_spot.copy_map(self.pointer.fine.calib)
         return True
 
-    def spotted(self, destination: DestinationReading, pixels: torch.Tensor, hold=None):
+    def spotted(self, destination: DestinationReading | None, pixels: torch.Tensor, hold=None):
         """`destination` with the drop spot's x, y over (B, 3, S, S) `pixels` on the rows that
-        read a region (as it is without the head or such rows); `hold`
+        read a region (as it is without the head, such rows or a reading); `hold`
         (fine_place.PlaceHold) keeps the reading of its first frame."""
-        if self.drop_spot is None or not bool(destination.region.any()):
+        if destination is None or self.drop_spot is None or not bool(destination.region.any()):
             return destination
 
         def read():
@@ -398,6 +398,12 @@ class VLASModel(nn.Module):
         xy = read() if hold is None else hold.drop_xy(read)
         place = put_place(destination.place, xy, destination.region.to(xy.device))
         return replace(destination, place=place)
+
+    def point(self, state, tokens, proprio, pixels, hold=None, destination=None, objects=None):
+        """The target pointer's forward (TargetPointer.forward) with the destination's release
+        point at the drop spot over `pixels` (`spotted`)."""
+        destination = self.spotted(destination, pixels, hold)
+        return self.pointer(state, tokens, proprio, pixels, hold, destination, objects)
 
     def goal_queries(self, feats: torch.Tensor, mask: torch.Tensor, last: torch.Tensor):
         """(B, width) the goal query of prefixes with (B, T, 2 width) features, (B, T) mask
@@ -760,15 +766,13 @@ class VLASModel(nn.Module):
             cache, prefix_len, prefix_state, destination = self.prefill(prefix)
         elif self.destination is not None and destination is None and prefix is not None:
             destination = self.prefill(prefix)[3]  # a prefix state given without it
-        if destination is not None:
-            destination = self.spotted(destination, pixels[None], place_hold)
         query = self.instruction_query([prefix]) if prefix is not None else None
         img, prop, objects = self._modal_tokens(pixels[None], proprio[None], query)
         ptr = reading = None
         if self.pointer is not None:
-            ptr, _, reading = self.pointer(prefix_state[None], img, proprio[None].to(self.device),
-                                           pixels[None].to(self.device), place_hold,
-                                           destination, objects)  # fmt: skip
+            ptr, _, reading = self.point(prefix_state[None], img, proprio[None].to(self.device),
+                                         pixels[None].to(self.device), place_hold, destination,
+                                         objects)  # fmt: skip
         emb = self.embed_parts(suffix, img, prop, ptr)
         cond = self._pointer_of(suffix, ptr)
         if cache is None:

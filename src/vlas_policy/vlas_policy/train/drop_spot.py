@@ -39,13 +39,6 @@ def scene_obstacles(d: dict, scene: int) -> list[tuple[np.ndarray, float]]:
     return [*out, (d["tray_xy"][scene], TRAY_RADIUS)]
 
 
-def clear(points: np.ndarray, obstacles, box) -> np.ndarray:
-    """(N,) bool: each of (N, 2) `points` would pass as the expert's drop spot in `box`."""
-    from sim_bridge.tasks import drop_scores
-
-    return np.isfinite(drop_scores(points, obstacles, box))
-
-
 def train_drop_spot(args) -> dict:
     from sim_bridge.scene import REGIONS
     from sim_bridge.tasks import drop_scores
@@ -53,9 +46,10 @@ def train_drop_spot(args) -> dict:
     from vlas_policy.train.loop import finish_head, frozen_start, train_head
 
     out, model, proc = frozen_start(args, CONFIG)
-    if not model.cfg.destination_regions or not model.cfg.fine_place:
-        raise SystemExit(f"{args.src} needs the destination reading and the fine place")
-    model.enable_drop_spot()
+    try:
+        model.enable_drop_spot()
+    except ValueError as e:  # no destination reading or no fine place
+        raise SystemExit(f"{args.src}: {e}") from e
     head = model.drop_spot
     regions = model.cfg.destination_regions
     with np.load(args.data) as f:
@@ -86,34 +80,32 @@ def train_drop_spot(args) -> dict:
     trained = [p for p in head.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(trained, lr=args.lr, weight_decay=0.0)
 
-    def losses(idx):
-        pixels, r, tgt, xy = batch(idx)
-        got, log_heat = head(pixels, r)
-        heat = -(tgt * log_heat).sum(1)
-        xy_loss = F.smooth_l1_loss((got - xy) / XY_UNIT_M, torch.zeros_like(got),
-                                   reduction="none").mean(1)  # fmt: skip
-        return heat, xy_loss, got
-
     def step_loss(step):
         rng = np.random.default_rng([args.seed, step])
-        heat, xy_loss, _ = losses(rng.choice(train_idx, args.batch_size))
-        more = {"heat_loss": float(heat.mean().detach()), "xy_loss": float(xy_loss.mean().detach())}
-        return heat.mean() + args.xy_weight * xy_loss.mean(), more
+        pixels, r, tgt, xy = batch(rng.choice(train_idx, args.batch_size))
+        got, log_heat = head(pixels, r)
+        heat = -(tgt * log_heat).sum(1).mean()
+        xy_loss = F.smooth_l1_loss((got - xy) / XY_UNIT_M, torch.zeros_like(got))
+        more = {"heat_loss": float(heat.detach()), "xy_loss": float(xy_loss.detach())}
+        return heat + args.xy_weight * xy_loss, more
 
     @torch.no_grad()
     def evaluate():
         if not len(held_idx):
             return {}
         head.eval()
-        got = torch.cat([losses(held_idx[i : i + 256])[2] for i in range(0, len(held_idx), 256)])
+        got = torch.cat([head(*batch(held_idx[i : i + 256])[:2])[0]
+                         for i in range(0, len(held_idx), 256)])  # fmt: skip
         head.train()
         s, r = scene[held_idx], region[held_idx]
         err = (got - best[s, r]).norm(dim=1)
         fixed = model.destination.places[torch.from_numpy(r), :2]
 
-        def share_clear(xy):
-            return float(np.mean([clear(p[None], scene_obstacles(d, si), REGIONS[regions[ri]])[0]
-                                  for p, si, ri in zip(xy.double().numpy(), s, r, strict=True)]))  # fmt: skip
+        def share_clear(xy):  # the share of the (N, 2) points the expert would drop at
+            return float(np.mean([
+                np.isfinite(drop_scores(p[None], scene_obstacles(d, si), REGIONS[regions[ri]]))[0]
+                for p, si, ri in zip(xy.double().numpy(), s, r, strict=True)
+            ]))  # fmt: skip
 
         return {"val_xy_err": float(err.mean()), "val_xy_err_median": float(err.median()),
                 "val_clear": share_clear(got), "val_clear_fixed_place": share_clear(fixed)}  # fmt: skip

@@ -10,18 +10,19 @@
 sampling): per scene its home frame and frames on the way to random objects (the expert's
 first 1 to `--max-steps` steps of lifting one, stepped kinematically: the objects stay
 put), each as the stacked image at the model's resolution with the static view's label map,
-and every object's x, y and the tray's (the drop spot's targets, train/drop_spot.py). `train` keeps the whole model frozen and trains only the head:
-given the pointer's attention on an object (its true share per token, blurred with noise
-as the trained pointer's is) and the content the tower's tokens give under it, the heatmap
-over the static half is matched to the object's pixels (cross-entropy) and the x, y read
-from it to the object's (smooth L1 in cm: where the arm hides part of the object, the
-centroid of what shows is not its centre). The cubic map from pixel to table is fitted
-first, by least squares on the objects' pixel centroids in the home frames (where the arm
-hides none), and kept. The scenes of a fixed share of the frames are held
-out for the x, y error, which is printed beside the error of the same map read from the
-token shares alone (what the place head's resolution allows). `height` adds the grasp height
-(FinePlace.add_height) to a checkpoint with a fine place: a ridge fit of the expert's grasp
-height of each object view on the content pointed at it, scored on the held-out scenes.
+and every object's x, y and the tray's (the drop spot's targets, train/drop_spot.py).
+`train` keeps the whole model frozen and trains only the head: given the pointer's attention
+on an object (its true share per token, blurred with noise as the trained pointer's is) and
+the content the tower's tokens give under it, the heatmap over the static half is matched to
+the object's pixels (cross-entropy) and the x, y read from it to the object's (smooth L1 in
+cm: where the arm hides part of the object, the centroid of what shows is not its centre).
+The cubic map from pixel to table is fitted first, by least squares on the objects' pixel
+centroids in the home frames (where the arm hides none), and kept. The scenes of a fixed
+share of the frames are held out for the x, y error, which is printed beside the error of
+the same map read from the token shares alone (what the place head's resolution allows).
+`height` adds the grasp height (FinePlace.add_height) to a checkpoint with a fine place: a
+ridge fit of the expert's grasp height of each object view on the content pointed at it,
+scored on the held-out scenes.
 """
 
 from __future__ import annotations
@@ -167,17 +168,9 @@ def train_fine_place(args) -> dict:
         raise SystemExit(f"{args.data}: frames of {d['image'].shape[1]} px, the model takes {size}")
     frame, cls, scene, is_held = object_views(d, args.seed)
     xy = torch.from_numpy(d["xy"][scene, cls])
-    home = np.r_[True, d["scene"][1:] != d["scene"][:-1]][frame]  # the first frame of a scene
-
-    def sample_masks(idx):
-        return view_masks(d, frame, cls, idx, vcfg)
-
     if fresh:
-        fit = np.flatnonzero(home & ~is_held)
-        where = torch.cat([centroids(sample_masks(fit[i : i + 512]), fine.coords)
-                           for i in range(0, len(fit), 512)])  # fmt: skip
-        err = fine.calibrate(where, xy[fit])
-        print(f"pixel-to-table map fitted on {len(fit)} home-frame objects: mean error {err:.4f} m")
+        err, n = fit_pixel_map(fine, d, frame, cls, ~is_held, vcfg)
+        print(f"pixel-to-table map fitted on {n} home-frame objects: mean error {err:.4f} m")
 
     model.requires_grad_(False)
     fine.requires_grad_(True)
@@ -228,6 +221,18 @@ def train_fine_place(args) -> dict:
     sizes = {"train_samples": int(len(train_idx)), "held_samples": int(len(held_idx))}
     return train_head(out, model, proc, fine, trained, opt, args.steps, args.lr, step_loss,
                       evaluate, args.eval_every, args.ckpt_every, (FINE_PLACE_LOSS, "fine place"), sizes)  # fmt: skip
+
+
+def fit_pixel_map(fine, d: dict, frame, cls, use, vcfg) -> tuple[float, int]:
+    """Fit `fine`'s pixel-to-table map (FinePlace.calibrate) to the pixel centroids and x, y of
+    the object views of `object_views` in home frames (where the arm hides none) that (V,) bool
+    `use` keeps; returns its mean error (m) and how many views it was fitted on."""
+    home = np.r_[True, d["scene"][1:] != d["scene"][:-1]][frame]  # the first frame of a scene
+    fit = np.flatnonzero(home & use)
+    where = torch.cat([centroids(view_masks(d, frame, cls, fit[i : i + 512], vcfg), fine.coords)
+                       for i in range(0, len(fit), 512)])  # fmt: skip
+    xy = torch.from_numpy(d["xy"][d["scene"][frame[fit]], cls[fit]])
+    return fine.calibrate(where, xy), len(fit)
 
 
 def object_views(d: dict, seed: int):

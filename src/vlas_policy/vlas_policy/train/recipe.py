@@ -426,28 +426,30 @@ def plan(rc: RecipeConfig, data: Path, out: Path) -> dict[str, list[Stage]]:
     if rc.goal_steps:
         vlas += goal("robot")
         vla += goal("vla")
+
+    def last_on_both(suffix: str, steps: int, args_of) -> None:
+        """A `frozen_rest` stage `suffix` after the last stage of both branches (`args_of(kind)`:
+        its module and options)."""
+        for kind, branch in (("robot", vlas), ("vla", vla)):
+            branch.append(frozen_rest(kind, suffix, out / branch[-1].name, steps, args_of(kind)))
+
     if rc.unseen_steps:
-        for kind, branch in (("robot", vlas), ("vla", vla)):
-            branch.append(frozen_rest(kind, "unseen_words", out / branch[-1].name,
-                                      rc.unseen_steps, ["unseen_words", "--data", str(data)]))  # fmt: skip
+        last_on_both(
+            "unseen_words", rc.unseen_steps, lambda kind: ["unseen_words", "--data", str(data)]
+        )
     if rc.goal_query_steps:
-        for kind, branch in (("robot", vlas), ("vla", vla)):
-            spoken = rc.speech_fraction if kind == "robot" else 0.0  # the VLA reads typed only
-            branch.append(frozen_rest(kind, "goal_query", out / branch[-1].name,
-                                      rc.goal_query_steps,
-                                      ["goal_query", "--speech-store",
-                                       str(out / f"{kind}_goal_query_speech.h5"), "--scenes",
-                                       str(rc.goal_query_scenes), "--val-scenes",
-                                       str(rc.goal_query_val_scenes), "--spoken", str(spoken)]))  # fmt: skip
+        last_on_both("goal_query", rc.goal_query_steps, lambda kind: [
+            "goal_query", "--speech-store", str(out / f"{kind}_goal_query_speech.h5"),
+            "--scenes", str(rc.goal_query_scenes), "--val-scenes", str(rc.goal_query_val_scenes),
+            # the VLA reads typed only
+            "--spoken", str(rc.speech_fraction if kind == "robot" else 0.0),
+        ])  # fmt: skip
     if rc.grasp_height:  # a ridge fit: no steps, no resume state, so fitted on every run
-        for kind, branch in (("robot", vlas), ("vla", vla)):
-            branch.append(frozen_rest(kind, "grasp_height", out / branch[-1].name, 0,
-                                      ["fine_place", "height", "--data", str(out / FINE_PLACE)]))  # fmt: skip
+        last_on_both("grasp_height", 0,
+                     lambda kind: ["fine_place", "height", "--data", str(out / FINE_PLACE)])  # fmt: skip
     if rc.drop_spot_steps:
-        for kind, branch in (("robot", vlas), ("vla", vla)):
-            branch.append(frozen_rest(kind, "drop_spot", out / branch[-1].name,
-                                      rc.drop_spot_steps,
-                                      ["drop_spot", "--data", str(out / FINE_PLACE)]))  # fmt: skip
+        last_on_both("drop_spot", rc.drop_spot_steps,
+                     lambda kind: ["drop_spot", "--data", str(out / FINE_PLACE)])  # fmt: skip
     return {"vla": vla, "vlas": vlas}
 
 
