@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Which region does the destination reading send the held object to? Per evaluation episode
-and stage, against the region the stage names (or none).
+and stage, against the region the stage names, the tray, or none.
 
     python bench/probe_destination.py --vlas src/vlas_policy/checkpoints/default \\
         --families place_region preference compound two_stage --first-episode 1000 \\
@@ -10,7 +10,8 @@ Builds the evaluation's episodes (vlas_policy.evaluation: unseen scenes, held-ou
 typed, or with --speech spoken by the episode's held-out voice; with the speaker's knowledge,
 as the evaluation gives it to VLAS) and reads, for each stage, the region
 VLASPolicy.destination_readout gives, or none: a region stage's own region (a two-stage
-task's second), none for the rest (a tray, a block, a lift, a push, a turn). No episode is
+task's second), a tray stage's tray where the checkpoint reads it (its destination has the
+class and the drop spot), none for the rest (a block, a lift, a push, a turn). No episode is
 run: this tells a misread destination from a failure to carry or let go in closed loop. The
 inference settings' flags (train/servo_gate.py) apply, --destination-margin among them.
 """
@@ -28,6 +29,7 @@ REGION_FAMILIES = ("place_region", "preference", "compound", "two_stage")
 
 def main(argv=None) -> int:
     from sim_bridge.tasks import FAMILIES
+    from vlas_policy.model.destination import TRAY
     from vlas_policy.train.servo_gate import add_setting_flags, apply_settings, settings_given
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -63,6 +65,8 @@ def main(argv=None) -> int:
     # typed or spoken, with the speaker's knowledge, as the evaluation instructs VLAS
     cond = {c.name: c for c in ev.BASIC_CONDITIONS}["speech" if a.speech else "text"]
     rows, counts = [], {}
+    model = policy.model
+    tray = TRAY if TRAY in model.cfg.destination_regions and model.drop_spot is not None else None
     try:
         for family in a.families:
             for i in range(a.first_episode, a.first_episode + a.episodes):
@@ -72,9 +76,9 @@ def main(argv=None) -> int:
                 for k, stage in enumerate(spec.task.stages):
                     ev.instruct(policy, spec, cond, k)
                     read = policy.destination_readout()
-                    want = stage.target if stage.primitive == "place_region" else None
+                    want = {"place_region": stage.target, "place_tray": tray}.get(stage.primitive)
                     verdict = "right" if read == want else ("none" if read is None else "other")
-                    counts.setdefault((family, want is not None), Counter())[verdict] += 1
+                    counts.setdefault((family, want), Counter())[verdict] += 1
                     row = {"family": family, "seed": spec.seed, "stage": k,
                            "instruction": spec.instructions[k], "knowledge": spec.knowledge,
                            "region": want, "read": read}  # fmt: skip
@@ -82,13 +86,16 @@ def main(argv=None) -> int:
                     print(json.dumps(row))
     finally:
         cell.close()
-    for (family, region), c in counts.items():
-        n = sum(c.values())
-        if region:
-            print(f"{family}: {c['right']} of {n} read right, {c['none']} none, "
-                  f"{c['other']} another region")  # fmt: skip
-        else:
-            print(f"{family}, stages that name no region: {c['right']} of {n} read none")
+    for family in a.families:
+        named = Counter()  # the stages that name a region
+        for want, c in counts.items():
+            if want[0] == family and want[1] not in (None, TRAY):
+                named.update(c)
+        for what, c in (("region", named), ("tray", counts.get((family, TRAY))),
+                        ("no place", counts.get((family, None)))):  # fmt: skip
+            if c:
+                print(f"{family}, stages to {what}: {c['right']} of {sum(c.values())} read "
+                      f"right, {c['none']} none, {c['other']} another")  # fmt: skip
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1))
     return 0

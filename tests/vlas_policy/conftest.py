@@ -63,6 +63,7 @@ def tiny_full_checkpoint(tmp_path):
     from vlas_policy.model.checkpoint import build, save_checkpoint
     from vlas_policy.model.config import VisionConfig, VLASConfig
     from vlas_policy.model.processor import NormStats
+    from vlas_policy.train.destination import classes_of
     from vlas_policy.train.fine_place import jaws_reading
 
     (tmp_path / "data").mkdir()
@@ -75,7 +76,7 @@ def tiny_full_checkpoint(tmp_path):
     model, proc = build(cfg, tok, NormStats.identity(cfg.proprio_dim), seed=3)
     model.enable_fine_place(*jaws_reading(cfg, proc.stats)[:2])
     model.enable_held_pointer()
-    model.enable_destination(["right"])
+    model.enable_destination(classes_of(ds.metas))  # ["right", "tray"]
     save_checkpoint(tmp_path / "src", model.eval(), proc)
     return SimpleNamespace(model=model, proc=proc, tok=tok, cfg=cfg, ds=ds, src=tmp_path / "src",
                            data=tmp_path / "data")  # fmt: skip

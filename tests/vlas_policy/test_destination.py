@@ -12,12 +12,13 @@ import torch
 from sim_bridge.scene import region_contains
 from sim_bridge.tasks import REGION_PHRASES
 from vlas_policy.data.loader import DemoDataset
-from vlas_policy.model.destination import DestinationHead, DestinationReading
+from vlas_policy.model.destination import TRAY, DestinationHead, DestinationReading
 from vlas_policy.model.pointer import TargetPlace
-from vlas_policy.train.destination import noisy, prompts_of, release_places, variant
+from vlas_policy.train.destination import classes_of, noisy, prompts_of, release_places, variant
 
 FIXTURE = Path(__file__).parent / "fixtures" / "data_demos"
 REGIONS = sorted(REGION_PHRASES)
+CLASSES = [*REGIONS, TRAY]
 
 
 def test_head_learns_which_position_names_the_region_and_reads_its_place():
@@ -83,17 +84,22 @@ def test_a_read_region_sets_the_release_point_of_held_rows_only():
 
 def test_prompts_name_the_region_their_label_says():
     """Re-rendered stages: an instruction's region (place_region) or the knowledge's (where i
-    like), random and independent of the scene; none elsewhere."""
+    like), random and independent of the scene; the tray for a tray stage; none elsewhere."""
     metas = DemoDataset(FIXTURE).metas
+    assert classes_of(metas) == ["right", TRAY]
     rng = np.random.default_rng(0)
     seen = {m["family"]: set() for m in metas}
     for _ in range(40):
         for m in metas:
-            text, know, label, unknown = variant(m, REGIONS, rng, "train", noise=0.0)
+            text, know, label, unknown = variant(m, CLASSES, rng, "train", noise=0.0)
             assert not unknown
             stage = m["task"]["stages"][m["stage"]]
+            if stage["primitive"] == "place_tray":
+                assert label == CLASSES.index(TRAY) and "tray" in text
+                assert variant(m, REGIONS, rng, "train", noise=0.0)[2] == len(REGIONS)  # none
+                continue
             if stage["primitive"] != "place_region":
-                assert label == len(REGIONS)
+                assert label == len(CLASSES)
                 continue
             assert f"i like things put on the {REGIONS[label]}" in know
             assert not any(phrase in text for phrase in REGION_PHRASES.values())  # "where i like"
@@ -147,10 +153,10 @@ def test_noise_makes_up_words_but_keeps_the_region_names():
 
 def test_release_places_are_where_the_demonstrations_let_go():
     ds = DemoDataset(FIXTURE, successful_only=True)
-    places = release_places(ds, list(range(len(ds.metas))), ["right"])
-    assert places.shape == (1, 3)
+    places = release_places(ds, list(range(len(ds.metas))), ["right", TRAY])
+    assert places.shape == (2, 3)
     assert region_contains("right", places[0, :2], margin=0.02)
-    assert 0.0 < places[0, 2] < 0.2
+    assert (0.0 < places[:, 2]).all() and (places[:, 2] < 0.2).all()
 
 
 def test_training_writes_a_checkpoint_that_reads_the_demos_regions(tmp_path):
@@ -182,7 +188,7 @@ def test_training_writes_a_checkpoint_that_reads_the_demos_regions(tmp_path):
                      lr=3e-3, seed=0, threads=1, eval_every=20, ckpt_every=20, swap=0.2,
                      train_voices=0, source_places=False)  # fmt: skip
     record = train_destination(args)
-    assert record["regions"] == ["right"] and record["train_prompts"] == 12
+    assert record["regions"] == ["right"] and record["train_prompts"] == 12  # no tray trained
     assert 0.0 <= record["val_acc_all"] <= 1.0
     log = json.loads((tmp_path / "dest" / "resume" / "progress.json").read_text())["log"]
     assert np.mean([r["loss"] for r in log[-5:]]) < np.mean([r["loss"] for r in log[:5]])

@@ -9,11 +9,11 @@ from argparse import Namespace
 import numpy as np
 import pytest
 import torch
-from sim_bridge.scene import OBJECT_RADIUS, REGIONS, TRAY_RADIUS
+from sim_bridge.scene import OBJECT_RADIUS, REGIONS, TRAY_RADIUS, tray_box
 from sim_bridge.tasks import drop_scores
 from vlas_policy.model.checkpoint import load_checkpoint, save_checkpoint
 from vlas_policy.model.config import VLASConfig
-from vlas_policy.model.destination import DestinationReading
+from vlas_policy.model.destination import TRAY, DestinationReading
 from vlas_policy.model.fine_place import PlaceHold
 from vlas_policy.train import drop_spot as ds
 from vlas_policy.train import fine_place as fp
@@ -35,6 +35,35 @@ def test_scores_shun_the_objects_and_the_outside_and_prefer_the_middle():
     assert abs(best + 0.004) > 0.09  # the far side of the region from the block
     tray = [(np.array([0.33, 0.0]), TRAY_RADIUS)]  # a tray over the middle: none is clear
     assert np.isinf(drop_scores(points[np.abs(ys) < 0.05], tray, box)).all()
+
+
+def test_the_tray_s_spot_is_its_middle_among_the_objects():
+    """The tray's class ranks points of the scene's tray, which is no obstacle to itself."""
+    d = {"xy": np.array([[[0.62, 0.30], [np.nan, np.nan]]]), "tray_xy": np.array([[0.45, 0.20]])}
+    xs, ys = np.meshgrid(np.linspace(0.30, 0.60, 31), np.linspace(0.05, 0.35, 31))
+    points = np.stack([xs.ravel(), ys.ravel()], 1)
+    score = ds.spot_scores(points, d, 0, TRAY)
+    np.testing.assert_allclose(points[np.argmax(score)], [0.45, 0.20], atol=1e-9)
+    x0, y0, x1, y1 = tray_box(d["tray_xy"][0])
+    off = (points[:, 0] < x0) | (points[:, 0] > x1) | (points[:, 1] < y0) | (points[:, 1] > y1)
+    assert np.isinf(score[off]).all() and np.isfinite(score[~off]).any()
+    # a region's ranking shuns the same tray
+    near = np.linalg.norm(points - [0.45, 0.20], axis=1) < TRAY_RADIUS
+    assert np.isinf(ds.spot_scores(points[near], d, 0, "left")).all()
+
+
+def test_the_tray_is_a_destination_only_with_the_drop_spot(tiny_full_checkpoint):
+    """Its one place says the release height only: without the head to find it the tray
+    reads as none, and the held pointer's place stands."""
+    model = tiny_full_checkpoint.model
+    assert model.cfg.destination_regions == ["right", TRAY]
+    logits = torch.tensor([[0.0, 5.0, 0.0], [5.0, 0.0, 0.0]])  # the tray; the region
+    got = model.destination_reading(logits)
+    assert got.index.tolist() == [1, 0] and got.region.tolist() == [False, True]
+    model.enable_drop_spot()
+    assert model.destination_reading(logits).region.tolist() == [True, True]
+    model.enable_destination(["right"])  # other classes: the spot's queries go with the old
+    assert model.drop_spot is None and not model.cfg.drop_spot
 
 
 def test_drop_spot_needs_the_destination_and_the_fine_place():
@@ -84,6 +113,7 @@ def test_training_lowers_the_loss_and_saves_a_checkpoint_that_reads_clear_spots(
     first, end = (np.mean([r["heat_loss"] for r in part]) for part in (log[:10], log[-10:]))
     assert end < 0.9 * first
     assert record["train_samples"] > 40
+    assert {"val_xy_err_right", "val_xy_err_tray"} <= set(record)  # each class's, held out
     for name in (ds.CONFIG, ds.LOSS, ds.RECORD):
         assert (tmp_path / "out" / name).exists()
     again, _ = load_checkpoint(tmp_path / "out")

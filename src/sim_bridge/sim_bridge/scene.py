@@ -84,6 +84,12 @@ class ObjectInfo:
     grasp_width: float  # size across the jaws, m
 
 
+def tray_box(xy) -> tuple[float, float, float, float]:
+    """(x0, y0, x1, y1) m of a tray whose center is at `xy`."""
+    x, y = xy
+    return (x - TRAY_HALF[0], y - TRAY_HALF[1], x + TRAY_HALF[0], y + TRAY_HALF[1])
+
+
 def region_contains(region: str, xy: np.ndarray, margin: float = 0.0) -> bool:
     x0, y0, x1, y1 = REGIONS[region]
     return bool(x0 - margin <= xy[0] <= x1 + margin and y0 - margin <= xy[1] <= y1 + margin)
@@ -214,8 +220,7 @@ class Scene:
         return Pose(np.array(pos), quat_to_rot(quat))
 
     def tray_box(self) -> tuple[float, float, float, float]:
-        x, y = self.tray_xy
-        return (x - TRAY_HALF[0], y - TRAY_HALF[1], x + TRAY_HALF[0], y + TRAY_HALF[1])
+        return tray_box(self.tray_xy)
 
     def obstacles_xy(self, exclude: tuple[str, ...] = ()) -> list[tuple[np.ndarray, float]]:
         """(center xy, radius) of everything on the table except `exclude` (object names)."""

@@ -242,9 +242,10 @@ class VLASPolicy:
         return attn, None if reading is None else reading.place[0].float().numpy()
 
     def destination_readout(self) -> str | None:
-        """The region the destination reading sends a held object to under the current
-        instruction and knowledge (VLASConfig.destination_regions); None where it reads none
-        (the held pointer's place stands). ValueError without a destination reading."""
+        """The region (or the tray, with the drop spot) the destination reading sends a held
+        object to under the current instruction and knowledge
+        (VLASConfig.destination_regions); None where it reads none (the held pointer's place
+        stands). ValueError without a destination reading."""
         destination = self.model.destination
         if destination is None:
             raise ValueError("the checkpoint has no destination reading (destination_regions)")

@@ -265,9 +265,10 @@ class VLASConfig:
     # read since the jaws closed (fine_place.PlaceHold.held_xy). An inference option, as above.
     held_fine: bool = False
     # The destination reading (model/destination.py): the regions a held object can be told
-    # to go to, read from the instruction and the knowledge; while the jaws hold and a region
-    # is read, the release point is that region's. Empty: none. Needs the held pointer.
-    # Set after training (train/destination.py).
+    # to go to, and last the tray (destination.TRAY, read only with the drop spot), read from
+    # the instruction and the knowledge; while the jaws hold and one is read, the release
+    # point is its. Empty: none. Needs the held pointer. Set after training
+    # (train/destination.py).
     destination_regions: list[str] = field(default_factory=list)
     # Logit units taken off the destination reading's `none` class before its argmax: spoken
     # "where i like" instructions, with the place named in the knowledge, were read `none`

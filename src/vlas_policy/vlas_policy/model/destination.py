@@ -7,10 +7,15 @@ training scenes and hit no region of a new one (src/vlas_policy/EXPERIMENTS.md, 
 This head reads the region from the instruction and the knowledge instead: attention
 pooling over the prefix's positions (each position its input embedding and the LLM's last
 hidden state: the words and their context, so an instruction's region can win over the
-knowledge's), then an MLP to one class per region or `none` (the tray, a block, no place).
-While the jaws hold an object and a region is read, the place head's release point is that
-region's place (`places`: the demonstrations' mean release point there), not the pointer's;
-with the drop spot (drop_spot.py), its x, y is the point of the region the view shows clear.
+knowledge's), then an MLP to one class per region, the tray (`TRAY`, last), or `none` (a
+block, no place). While the jaws hold an object and a region is read, the place head's
+release point is that region's place (`places`: the demonstrations' mean release point
+there), not the pointer's; with the drop spot (drop_spot.py), its x, y is the point of the
+region the view shows clear. The tray moves from scene to scene, so its one place says only
+the release height: it is read as a destination only with the drop spot, which finds the
+tray in the view (VLASModel.destination_reading). As the arm carried an object over the tray,
+the held pointer read the release point up to 15 cm off it and up to 11 cm high, and the
+object was let go beside the tray or never (src/vlas_policy/EXPERIMENTS.md, *Tray spot*).
 Trained on the frozen LLM's states of re-rendered demo prompts (train/destination.py).
 
 The goal query (`GoalQuery`) pools the same features into the query of what a held object
@@ -27,6 +32,8 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
+
+TRAY = "tray"  # the destination class after the regions: a tray stage's
 
 
 @dataclass

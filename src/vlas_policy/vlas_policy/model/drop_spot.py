@@ -10,10 +10,11 @@ pixels: a small convolutional net over the static half of the stacked image, wit
 pixel's coordinates as two more channels (a region is a place in the image, not a look),
 gives every pixel a feature, matched against the region's learned query; the heatmap's
 expected pixel near its peak, through the fine place's pixel-to-table map (copied,
-fine_place.FinePlace.calibrate), is the release point's x, y in base_link. Trained on the
-fine place's frames with the rest of the model frozen (train/drop_spot.py); read on an
-instruction's first frame, when the arm is away and nothing has moved
-(fine_place.PlaceHold.drop_xy).
+fine_place.FinePlace.calibrate), is the release point's x, y in base_link. The tray, the
+destination reading's class after the regions, has a query too: its spot is the tray's
+middle, wherever the scene put it. Trained on the fine place's frames with the rest of the
+model frozen (train/drop_spot.py); read on an instruction's first frame, when the arm is
+away and nothing has moved (fine_place.PlaceHold.drop_xy).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ DILATIONS = (1, 2, 4, 8)  # the net's 3 x 3 layers: 31 pixels across, a region a
 
 
 class DropSpot(nn.Module):
-    """(B, 3, S, S) stacked pixels (normalized), (B,) region indices -> (B, 2) x, y (m,
+    """(B, 3, S, S) stacked pixels (normalized), (B,) class indices -> (B, 2) x, y (m,
     base_link) and (B, S/2 * S) log heatmap over the static half."""
 
     def __init__(self, n_regions: int, image_size: int, channels: int = 16):

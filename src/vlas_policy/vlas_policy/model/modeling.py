@@ -35,7 +35,7 @@ from transformers import DynamicCache, LlamaConfig, LlamaForCausalLM
 
 from vlas_policy.action_tokens import action_token_range, decode
 from vlas_policy.model.config import VLASConfig
-from vlas_policy.model.destination import DestinationHead, DestinationReading, GoalQuery
+from vlas_policy.model.destination import TRAY, DestinationHead, DestinationReading, GoalQuery
 from vlas_policy.model.destination import features as destination_features
 from vlas_policy.model.drop_spot import DropSpot
 from vlas_policy.model.fine_place import FinePlace, PlaceHold
@@ -178,13 +178,11 @@ class VLASModel(nn.Module):
         for name in POINTER_SETTINGS:
             if getattr(cfg, name):
                 self._set_pointer_setting(name, getattr(cfg, name))
-        self.destination = None
+        self.destination = self.goal_query = self.drop_spot = None
         if cfg.destination_regions:
             self.enable_destination(cfg.destination_regions)
-        self.goal_query = None
         if cfg.goal_query:
             self.enable_goal_query()
-        self.drop_spot = None
         if cfg.drop_spot:
             self.enable_drop_spot()
         n_cls = len(cfg.vision.pixel_classes or ())
@@ -353,7 +351,10 @@ class VLASModel(nn.Module):
         return True
 
     def enable_destination(self, regions: list[str]) -> None:
-        """Add the destination reading (model/destination.py) for `regions`, untrained."""
+        """Add the destination reading (model/destination.py) for `regions`, untrained; a drop
+        spot trained for other classes goes (its queries are the old classes')."""
+        if self.drop_spot is not None and list(regions) != self.cfg.destination_regions:
+            self.drop_spot, self.cfg.drop_spot = None, False
         self.cfg.destination_regions = list(regions)
         self.cfg.__post_init__()
         self.destination = DestinationHead(self.cfg.llm.hidden_size, len(regions)).to(self.device)
@@ -383,6 +384,14 @@ class VLASModel(nn.Module):
         self.drop_spot = DropSpot(n, size).to(self.device)
         self.drop_spot.copy_map(self.pointer.fine.calib)
         return True
+
+    def destination_reading(self, logits: torch.Tensor) -> DestinationReading:
+        """The destination head's reading of (B, classes + 1) logits, with the margin; the
+        tray is read as a destination only with the drop spot to find it (destination.TRAY)."""
+        dest = self.destination.reading(logits, self.cfg.destination_margin)
+        if self.drop_spot is None and TRAY in self.cfg.destination_regions:
+            dest.region &= dest.index != self.cfg.destination_regions.index(TRAY)
+        return dest
 
     def spotted(self, destination: DestinationReading | None, pixels: torch.Tensor, hold=None):
         """`destination` with the drop spot's x, y over (B, 3, S, S) `pixels` on the rows that
@@ -719,8 +728,7 @@ class VLASModel(nn.Module):
         if self.destination is not None:
             feats = destination_features(emb, out.last_hidden_state)
             mask = torch.ones(feats.shape[:2], dtype=torch.bool, device=feats.device)
-            logits = self.destination(feats, mask)
-            dest = self.destination.reading(logits, self.cfg.destination_margin)
+            dest = self.destination_reading(self.destination(feats, mask))
             if self.goal_query is not None:
                 dest.goal, named = self.goal_queries(feats, mask, out.last_hidden_state[:, -1])
                 dest.goal_named = named > 0

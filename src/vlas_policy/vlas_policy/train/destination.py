@@ -10,15 +10,17 @@ in the knowledge (so the region and the scene are independent, and the instructi
 region must beat the knowledge's; for a stage that goes "where i like", with probability
 `--unknown` no preferred region at all, labelled `none`: nothing says where, so the head
 must not guess one), with probability `--noise` some words (a share `--swap`), never a
-region's name, made up anew and a few made-up words put in (a new phrasing's words are ones
+class's name, made up anew and a few made-up words put in (a new phrasing's words are ones
 the tokenizer has never seen and fall apart into letters), and a share `--spoken` (half) of
 them spoken in the record's training voice, or with `--train-voices N` in one of N training
 voices drawn at random (encoded by the frozen Whisper into `--speech-store`, once; 0 for a
-text-only VLA). The label is the region the stage's object goes to, or `none`. Scored on
+text-only VLA). The label is the region the stage's object goes to, the tray (a tray
+stage's; model/destination.py's TRAY), or `none`. Scored on
 the held-out records (train.run's split) in held-out phrasings, as many spoken, in held-out
-voices, and the source checkpoint's own head on the same prompts (`before`). Each region's
-release point is the mean TCP where the training demonstrations let go in it
-(`--source-places`: the source head's, so that only the reading changes). The checkpoint
+voices, and the source checkpoint's own head on the same prompts (`before`, where it has the
+same classes). Each class's release point is the mean TCP where the training demonstrations
+let go in it (`--source-places`: the source head's where it has the class, so that only the
+reading changes). The checkpoint
 (the source's weights and the head) goes to --out with destination.json (the scores) and
 the run's arguments beside it.
 """
@@ -36,6 +38,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from vlas_policy.model.destination import TRAY
+
 CONFIG, LOSS, RECORD = "destination_config.json", "destination_loss.png", "destination.json"
 
 
@@ -43,15 +47,17 @@ CONFIG, LOSS, RECORD = "destination_config.json", "destination_loss.png", "desti
 class Prompt:
     text: str
     knowledge: str
-    label: int  # index into the regions; len(regions): none
+    label: int  # index into the classes (classes_of); len(classes): none
     voice: str | None  # spoken in this voice (key), else typed
     unknown: bool = False  # "where i like" with no preferred region known: label none
 
 
-def regions_of(metas: list[dict]) -> list[str]:
-    """The regions the demos' stages name, sorted: the head's classes."""
-    return sorted({s["target"] for m in metas for s in m["task"]["stages"]
-                   if s["primitive"] == "place_region"})  # fmt: skip
+def classes_of(metas: list[dict]) -> list[str]:
+    """The head's classes: the regions the demo records' stages name, sorted, then the tray
+    where a record's stage puts its object on it."""
+    stages = [m["task"]["stages"][m["stage"]] for m in metas]
+    regions = sorted({s["target"] for s in stages if s["primitive"] == "place_region"})
+    return regions + ([TRAY] if any(s["primitive"] == "place_tray" for s in stages) else [])
 
 
 def noisy(text: str, keep: set[str], rng: np.random.Generator, swap: float = 0.2) -> str:
@@ -67,16 +73,18 @@ def noisy(text: str, keep: set[str], rng: np.random.Generator, swap: float = 0.2
     return " ".join(words)
 
 
-def variant(meta: dict, regions: list[str], rng: np.random.Generator, split: str,
+def variant(meta: dict, classes: list[str], rng: np.random.Generator, split: str,
             noise: float, unknown: float = 0.0,
             swap: float = 0.2) -> tuple[str, str, int, bool]:  # fmt: skip
-    """A re-rendered (instruction, knowledge, label, unknown) of a demo record's stage."""
+    """A re-rendered (instruction, knowledge, label, unknown) of a demo record's stage, the
+    label an index into `classes` (len(classes): none)."""
     from sim_bridge.tasks import Task
     from voice_rag.knowledge import Knowledge, render_knowledge
 
     from vlas_policy.data.record import stage_phrasing
 
     task, i = copy.deepcopy(meta["task"]), meta["stage"]
+    regions = [c for c in classes if c != TRAY]
     know = copy.deepcopy(meta["knowledge_data"])
     prefs = [p for p in know["preferences"] if p["key"] != "place"]
     liked = None
@@ -84,7 +92,9 @@ def variant(meta: dict, regions: list[str], rng: np.random.Generator, split: str
         liked = regions[int(rng.integers(len(regions)))]
         prefs.append({"key": "place", "value": liked})
     know["preferences"] = prefs
-    stage, label, unknown_place = task["stages"][i], len(regions), False
+    stage, label, unknown_place = task["stages"][i], len(classes), False
+    if stage["primitive"] == "place_tray" and TRAY in classes:
+        label = classes.index(TRAY)
     if stage["primitive"] == "place_region":
         if "prefers_region" in task["knowledge"] and rng.random() < unknown:
             know["preferences"] = [p for p in know["preferences"] if p["key"] != "place"]
@@ -96,14 +106,14 @@ def variant(meta: dict, regions: list[str], rng: np.random.Generator, split: str
             task["knowledge"]["prefers_region"] = stage["target"] = liked
         else:
             stage["target"] = regions[int(rng.integers(len(regions)))]
-        label = len(regions) if unknown_place else regions.index(stage["target"])
+        label = len(classes) if unknown_place else classes.index(stage["target"])
     text = stage_phrasing(Task.from_dict(task), i, know["ownership"], rng, split)
     if rng.random() < noise:
-        text = noisy(text, set(regions), rng, swap)
+        text = noisy(text, set(classes), rng, swap)
     return text, render_knowledge(Knowledge.from_dict(know)), label, unknown_place
 
 
-def prompts_of(metas: list[dict], regions: list[str], variants: int, split: str,
+def prompts_of(metas: list[dict], classes: list[str], variants: int, split: str,
                voices: list[str] | None, noise: float, seed: int,
                unknown: float = 0.0, spoken: float = 0.5,
                swap: float = 0.2) -> list[Prompt]:  # fmt: skip
@@ -113,7 +123,7 @@ def prompts_of(metas: list[dict], regions: list[str], variants: int, split: str,
     out = []
     for m in metas:
         for _ in range(variants):
-            text, know, label, unknown_place = variant(m, regions, rng, split, noise, unknown,
+            text, know, label, unknown_place = variant(m, classes, rng, split, noise, unknown,
                                                        swap)  # fmt: skip
             voice = None
             if rng.random() < spoken:
@@ -154,40 +164,44 @@ def features(model, proc, prompts: list[Prompt], states: list, batch: int = 64):
             torch.cat([F.pad(m, (0, n - m.shape[1])) for m in masks]))  # fmt: skip
 
 
-def release_places(ds, records: list[int], regions: list[str]) -> np.ndarray:
-    """(K, 3) per region the mean TCP (m) where the demonstrations' jaws open last."""
-    sums, counts = np.zeros((len(regions), 3)), np.zeros(len(regions))
+def release_places(ds, records: list[int], classes: list[str]) -> np.ndarray:
+    """(K, 3) per class (a region or the tray) the mean TCP (m) where the demonstrations'
+    jaws open last."""
+    sums, counts = np.zeros((len(classes), 3)), np.zeros(len(classes))
     for j in records:
         meta = ds.meta(j)
         stage = meta["task"]["stages"][meta["stage"]]
-        if stage["primitive"] != "place_region":
+        name = {"place_region": stage["target"], "place_tray": TRAY}.get(stage["primitive"])
+        if name not in classes:
             continue
         arrays = ds.record(j, names=("actions", "tcp_pose")).arrays
         grip = arrays["actions"][:, 6]
         opens = np.flatnonzero((grip[1:] > 0) & (grip[:-1] <= 0)) + 1
         if len(opens):
-            k = regions.index(stage["target"])
+            k = classes.index(name)
             sums[k] += arrays["tcp_pose"][opens[-1], :3]
             counts[k] += 1
     if (counts == 0).any():
         raise SystemExit(
-            f"no release seen in {[r for r, c in zip(regions, counts, strict=True) if not c]}"
+            f"no release seen in {[r for r, c in zip(classes, counts, strict=True) if not c]}"
         )
     return sums / counts[:, None]
 
 
-def scores(head, feats, mask, prompts: list[Prompt], n_regions: int) -> dict:
-    """Accuracy of the head on the prompts: all, typed, spoken; on region and none rows."""
+def scores(head, feats, mask, prompts: list[Prompt], classes: list[str]) -> dict:
+    """Accuracy of the head on the prompts: all, typed, spoken; on region (the tray's too),
+    tray and none rows."""
     with torch.no_grad():
         got = torch.cat([head(feats[i : i + 256], mask[i : i + 256]).argmax(1)
                          for i in range(0, len(feats), 256)]).numpy()  # fmt: skip
     label = np.array([p.label for p in prompts])
     spoken = np.array([p.voice is not None for p in prompts])
     unknown = np.array([p.unknown for p in prompts])
-    ok, region = got == label, label < n_regions
+    ok, region = got == label, label < len(classes)
+    tray = label == (classes.index(TRAY) if TRAY in classes else -1)
     rows = {"all": ok, "typed": ok[~spoken], "spoken": ok[spoken],
             "region_typed": ok[region & ~spoken], "region_spoken": ok[region & spoken],
-            "none": ok[~region], "unknown_place": ok[unknown]}  # fmt: skip
+            "tray": ok[tray], "none": ok[~region], "unknown_place": ok[unknown]}  # fmt: skip
     return {f"val_acc_{k}": float(v.mean()) if len(v) else float("nan") for k, v in rows.items()}
 
 
@@ -203,16 +217,20 @@ def train_destination(args) -> dict:
     out, model, proc = frozen_start(args, CONFIG)
     ds = DemoDataset(args.data / "demos", successful_only=True)
     train_i, val_i = split(list(range(len(ds.metas))), 0)  # train.run's split
-    regions = regions_of(ds.metas)
-    source_head = model.destination  # scored on the same held-out prompts, if it reads these
-    if source_head is not None and model.cfg.destination_regions != regions:
-        source_head = None
-    model.enable_destination(regions)
-    head = model.destination
+    classes = classes_of([ds.metas[j] for j in train_i])  # each with releases to learn from
+    source_head, source_classes = model.destination, list(model.cfg.destination_regions)
     if args.source_places and source_head is None:
-        raise SystemExit(f"--source-places: {args.src} reads no destination of {regions}")
-    places = source_head.places if args.source_places else release_places(ds, train_i, regions)
+        raise SystemExit(f"--source-places: {args.src} reads no destination")
+    model.enable_destination(classes)
+    head = model.destination
+    places = release_places(ds, train_i, classes)
+    if args.source_places:  # the source's own, where it reads the class
+        for k, name in enumerate(classes):
+            if name in source_classes:
+                places[k] = source_head.places[source_classes.index(name)].numpy()
     head.places.copy_(torch.as_tensor(places, dtype=torch.float32))
+    if source_classes != classes:  # scored on the same held-out prompts where it reads these
+        source_head = None
     store = SpeechStore(args.speech_store, encoder_tag(model.cfg.speech))
     encoder = SpeechEncoder(model.cfg.speech)
     held_voices = [v.key for v in sample_voices("held_out", 60, seed=args.seed)]
@@ -224,7 +242,7 @@ def train_destination(args) -> dict:
         ("train", train_i, "train", train_voices, args.variants, args.noise),
         ("val", val_i, "held_out", held_voices, args.val_variants, 0.0),
     ):
-        prompts = prompts_of([ds.metas[j] for j in idx], regions, n, phrasings, voices, noise,
+        prompts = prompts_of([ds.metas[j] for j in idx], classes, n, phrasings, voices, noise,
                              args.seed + len(sets), args.unknown, args.spoken,
                              args.swap)  # fmt: skip
         sets[name] = (
@@ -243,13 +261,13 @@ def train_destination(args) -> dict:
 
     def evaluate():
         head.eval()
-        out = scores(head, va_x, va_m, va_p, len(regions))
+        out = scores(head, va_x, va_m, va_p, classes)
         head.train()
         return out
 
-    sizes = {"train_prompts": len(tr_p), "val_prompts": len(va_p), "regions": regions}
+    sizes = {"train_prompts": len(tr_p), "val_prompts": len(va_p), "regions": classes}
     if source_head is not None:
-        sizes["before"] = scores(source_head.eval(), va_x, va_m, va_p, len(regions))
+        sizes["before"] = scores(source_head.eval(), va_x, va_m, va_p, classes)
     last = train_head(out, model, proc, head, params, opt, args.steps, args.lr, step_loss,
                       evaluate, args.eval_every, args.ckpt_every, (LOSS, "destination"), sizes)  # fmt: skip
     return finish_head(args.src, out, (CONFIG, LOSS, RECORD),

@@ -4,10 +4,11 @@
         --data data/fine_place.npz --out runs/drop_spot --steps 2000
 
 Every frame of a scene (its home frame and those on the way to an object; the objects stay
-put) is a sample for each region of the destination reading that has a clear spot in that
-scene. The target heatmap is a softmax over the static pixels' table points (through the
-fine place's map, which the head copies) of the expert's ranking of drop spots among the
-scene's objects and tray (sim_bridge.tasks.drop_scores, at SCORE_TEMPERATURE), and the x, y
+put) is a sample for each class of the destination reading (a region, or the scene's tray)
+that has a clear spot in that scene. The target heatmap is a softmax over the static pixels'
+table points (through the fine place's map, which the head copies) of the expert's ranking
+of drop spots among the scene's objects and tray (sim_bridge.tasks.drop_scores, at
+SCORE_TEMPERATURE; on the tray, whose middle it prefers, among the objects), and the x, y
 read from the head is matched to the best of them (smooth L1 in cm). The whole model is
 frozen but the head. A fixed share of the scenes is held out: their x, y error, and how many
 read spots are clear of everything (the expert's test), beside the share of the region's one
@@ -23,6 +24,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from vlas_policy.model.destination import TRAY
 from vlas_policy.model.vision import normalize_image
 from vlas_policy.train.fine_place import HELD_SHARE, XY_UNIT_M
 
@@ -30,19 +32,31 @@ SCORE_TEMPERATURE = 0.003  # of drop_scores (m): 1 cm nearer the middle of a cle
 CONFIG, LOSS, RECORD = "drop_spot_config.json", "drop_spot_loss.png", "drop_spot.json"
 
 
-def scene_obstacles(d: dict, scene: int) -> list[tuple[np.ndarray, float]]:
-    """The (center xy, radius) of scene `scene`'s objects and tray, as Scene.obstacles_xy."""
+def scene_obstacles(d: dict, scene: int, tray: bool = True) -> list[tuple[np.ndarray, float]]:
+    """The (center xy, radius) of scene `scene`'s objects and (`tray`) its tray, as
+    Scene.obstacles_xy."""
     from sim_bridge.scene import OBJECT_RADIUS, TRAY_RADIUS
 
     xy = d["xy"][scene]
     out = [(p, OBJECT_RADIUS) for p in xy[np.isfinite(xy).all(1)]]
-    return [*out, (d["tray_xy"][scene], TRAY_RADIUS)]
+    return [*out, (d["tray_xy"][scene], TRAY_RADIUS)] if tray else out
+
+
+def spot_scores(points: np.ndarray, d: dict, scene: int, name: str) -> np.ndarray:
+    """(N,) drop_scores of the (N, 2) `points` for destination class `name` in scene `scene`:
+    a region among the objects and the tray, or the tray (destination.TRAY) among the
+    objects."""
+    from sim_bridge.scene import REGIONS, tray_box
+    from sim_bridge.tasks import drop_scores
+
+    if name == TRAY:
+        return drop_scores(
+            points, scene_obstacles(d, scene, tray=False), tray_box(d["tray_xy"][scene])
+        )
+    return drop_scores(points, scene_obstacles(d, scene), REGIONS[name])
 
 
 def train_drop_spot(args) -> dict:
-    from sim_bridge.scene import REGIONS
-    from sim_bridge.tasks import drop_scores
-
     from vlas_policy.train.loop import finish_head, frozen_start, train_head
 
     out, model, proc = frozen_start(args, CONFIG)
@@ -58,10 +72,8 @@ def train_drop_spot(args) -> dict:
         raise SystemExit(f"{args.data} has no tray places: build it again (fine_place build)")
     points = head.table_xy().detach().double().numpy()
     n_scenes = len(d["xy"])
-    scores = np.stack([
-        np.stack([drop_scores(points, scene_obstacles(d, s), REGIONS[r]) for r in regions])
-        for s in range(n_scenes)
-    ])  # (scenes, regions, pixels)  # fmt: skip
+    scores = np.stack([np.stack([spot_scores(points, d, s, r) for r in regions])
+                       for s in range(n_scenes)])  # (scenes, classes, pixels)  # fmt: skip
     feasible = np.isfinite(scores).any(-1)
     frame, region = np.nonzero(feasible[d["scene"]])
     scene = d["scene"][frame]
@@ -102,13 +114,18 @@ def train_drop_spot(args) -> dict:
         fixed = model.destination.places[torch.from_numpy(r), :2]
 
         def share_clear(xy):  # the share of the (N, 2) points the expert would drop at
-            return float(np.mean([
-                np.isfinite(drop_scores(p[None], scene_obstacles(d, si), REGIONS[regions[ri]]))[0]
-                for p, si, ri in zip(xy.double().numpy(), s, r, strict=True)
-            ]))  # fmt: skip
+            return np.array([np.isfinite(spot_scores(p[None], d, si, regions[ri]))[0]
+                             for p, si, ri in zip(xy.double().numpy(), s, r, strict=True)])  # fmt: skip
 
-        return {"val_xy_err": float(err.mean()), "val_xy_err_median": float(err.median()),
-                "val_clear": share_clear(got), "val_clear_fixed_place": share_clear(fixed)}  # fmt: skip
+        clear, clear_fixed = share_clear(got), share_clear(fixed)
+        out = {"val_xy_err": float(err.mean()), "val_xy_err_median": float(err.median()),
+               "val_clear": float(clear.mean()), "val_clear_fixed_place": float(clear_fixed.mean())}  # fmt: skip
+        for k, name in enumerate(regions):  # per class
+            on = r == k
+            if on.any():
+                out[f"val_xy_err_{name}"] = float(err[torch.from_numpy(on)].mean())
+                out[f"val_clear_{name}"] = float(clear[on].mean())
+        return out
 
     sizes = {"train_samples": int(len(train_idx)), "held_samples": int(len(held_idx))}
     last = train_head(out, model, proc, head, trained, opt, args.steps, args.lr, step_loss,
