@@ -65,8 +65,7 @@ def main(argv=None) -> int:
     # typed or spoken, with the speaker's knowledge, as the evaluation instructs VLAS
     cond = {c.name: c for c in ev.BASIC_CONDITIONS}["speech" if a.speech else "text"]
     rows, counts = [], {}
-    model = policy.model
-    tray = TRAY if TRAY in model.cfg.destination_regions and model.drop_spot is not None else None
+    tray = TRAY if policy.model.reads_tray else None
     try:
         for family in a.families:
             for i in range(a.first_episode, a.first_episode + a.episodes):

@@ -60,8 +60,9 @@ def test_the_tray_is_a_destination_only_with_the_drop_spot(tiny_full_checkpoint)
     logits = torch.tensor([[0.0, 5.0, 0.0], [5.0, 0.0, 0.0]])  # the tray; the region
     got = model.destination_reading(logits)
     assert got.index.tolist() == [1, 0] and got.region.tolist() == [False, True]
+    assert not model.reads_tray
     model.enable_drop_spot()
-    assert model.destination_reading(logits).region.tolist() == [True, True]
+    assert model.reads_tray and model.destination_reading(logits).region.tolist() == [True, True]
     model.enable_destination(["right"])  # other classes: the spot's queries go with the old
     assert model.drop_spot is None and not model.cfg.drop_spot
 

@@ -385,11 +385,17 @@ class VLASModel(nn.Module):
         self.drop_spot.copy_map(self.pointer.fine.calib)
         return True
 
+    @property
+    def reads_tray(self) -> bool:
+        """The tray is a destination: the reading has its class (destination.TRAY) and the
+        drop spot finds it; its one place says the release height only."""
+        return TRAY in self.cfg.destination_regions and self.drop_spot is not None
+
     def destination_reading(self, logits: torch.Tensor) -> DestinationReading:
-        """The destination head's reading of (B, classes + 1) logits, with the margin; the
-        tray is read as a destination only with the drop spot to find it (destination.TRAY)."""
+        """The destination head's reading of (B, classes + 1) logits, with the margin; a tray
+        read where the model does not read it (`reads_tray`) is none."""
         dest = self.destination.reading(logits, self.cfg.destination_margin)
-        if self.drop_spot is None and TRAY in self.cfg.destination_regions:
+        if TRAY in self.cfg.destination_regions and not self.reads_tray:
             dest.region &= dest.index != self.cfg.destination_regions.index(TRAY)
         return dest
 
