@@ -77,7 +77,8 @@ def main(argv=None) -> int:
                     read = policy.destination_readout()
                     want = {"place_region": stage.target, "place_tray": tray}.get(stage.primitive)
                     verdict = "right" if read == want else ("none" if read is None else "other")
-                    counts.setdefault((family, want), Counter())[verdict] += 1
+                    kind = "no place" if want is None else "tray" if want == TRAY else "region"
+                    counts.setdefault((family, kind), Counter())[verdict] += 1
                     row = {"family": family, "seed": spec.seed, "stage": k,
                            "instruction": spec.instructions[k], "knowledge": spec.knowledge,
                            "region": want, "read": read}  # fmt: skip
@@ -85,16 +86,9 @@ def main(argv=None) -> int:
                     print(json.dumps(row))
     finally:
         cell.close()
-    for family in a.families:
-        named = Counter()  # the stages that name a region
-        for want, c in counts.items():
-            if want[0] == family and want[1] not in (None, TRAY):
-                named.update(c)
-        for what, c in (("region", named), ("tray", counts.get((family, TRAY))),
-                        ("no place", counts.get((family, None)))):  # fmt: skip
-            if c:
-                print(f"{family}, stages to {what}: {c['right']} of {sum(c.values())} read "
-                      f"right, {c['none']} none, {c['other']} another")  # fmt: skip
+    for (family, kind), c in counts.items():
+        print(f"{family}, stages to {kind}: {c['right']} of {sum(c.values())} read right, "
+              f"{c['none']} none, {c['other']} another")  # fmt: skip
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1))
     return 0

@@ -223,12 +223,11 @@ def train_destination(args) -> dict:
         raise SystemExit(f"--source-places: {args.src} reads no destination")
     model.enable_destination(classes)
     head = model.destination
-    places = release_places(ds, train_i, classes)
-    if args.source_places:  # the source's own, where it reads the class
-        for k, name in enumerate(classes):
-            if name in source_classes:
-                places[k] = source_head.places[source_classes.index(name)].numpy()
-    head.places.copy_(torch.as_tensor(places, dtype=torch.float32))
+    kept = {n: source_head.places[source_classes.index(n)].numpy() for n in classes
+            if args.source_places and n in source_classes}  # the source's own  # fmt: skip
+    new = [n for n in classes if n not in kept]  # the demonstrations' releases read for these
+    kept.update(zip(new, release_places(ds, train_i, new), strict=True))
+    head.places.copy_(torch.as_tensor(np.stack([kept[n] for n in classes]), dtype=torch.float32))
     if source_classes != classes:  # scored on the same held-out prompts where it reads these
         source_head = None
     store = SpeechStore(args.speech_store, encoder_tag(model.cfg.speech))
