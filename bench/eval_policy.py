@@ -4,8 +4,11 @@
         --vla src/vlas_policy/checkpoints/vla --episodes 10 --out out/eval
 
 Prints one table (basic families: VLAS with text and with speech; personal families: VLAS
-with RAG, VLAS without RAG, the VLA with text, the VLA with RAG), writes results.json (every
-episode and the summary) and success.png to --out. See vlas_policy.evaluation for the
+with RAG, VLAS without RAG, the VLA with text, the VLA with RAG), why the failed episodes
+failed, where the target pointer looked on each stage's first frame (a `wrong_object` failure
+misread from the start, or lost on the way: evaluation.pointer_table) and success per
+phrasing, and writes results.json (every episode, with the object a `wrong_object` stage
+took instead, and the summary) and success.png to --out. See vlas_policy.evaluation for the
 protocol. --episodes is per family; every condition of a family runs the same episodes.
 """
 
@@ -118,6 +121,7 @@ def main(argv=None) -> int:
     ev.plot(summary, a.out / "success.png")
     print(ev.table(summary))
     print(ev.failure_table(summary))
+    print(ev.pointer_table(summary))
     print(ev.phrasing_table(summary))
     print(json.dumps(report["averages"], indent=1))
     if report["text_speech"]:

@@ -180,12 +180,12 @@ def test_the_monitor_tells_why_a_stage_has_not_passed(cell):
     place = Task("place_region", (Stage("place_region", a, "left", "x"),))
     monitor = TaskMonitor(place, cell.scene)
     monitor.update()
-    assert monitor.failure() == "not_grasped"
+    assert monitor.failure() == "not_grasped" and monitor.taken() is None
     _place(cell, b, pb + (0, 0, 0.05))  # the other block up, and back down
     monitor.update()
     _place(cell, b, pb)
     monitor.update()
-    assert monitor.failure() == "wrong_object"
+    assert monitor.failure() == "wrong_object" and monitor.taken() == b
     monitor = TaskMonitor(place, cell.scene)
     _place(cell, a, pa + (0, 0, 0.05))  # up, not in the jaws: let go
     monitor.update()
@@ -197,7 +197,7 @@ def test_the_monitor_tells_why_a_stage_has_not_passed(cell):
     assert monitor.failure() == "untouched"
     _place(cell, b, pb + (0.03, 0, 0))
     monitor.update()
-    assert monitor.failure() == "wrong_object"
+    assert monitor.failure() == "wrong_object" and monitor.taken() == b
     _place(cell, a, pa + (0, -0.03, 0))  # moved, the wrong way
     monitor.update()
     assert monitor.failure() == "short"

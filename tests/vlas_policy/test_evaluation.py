@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 from sim_bridge.cell import SimCell
 from sim_bridge.tasks import FAILURES
@@ -34,6 +35,36 @@ def test_an_episode_is_fixed_by_its_index_and_capped(tmp_path):
     assert r.failure in FAILURES  # a lift: why it did not pass
     assert r.template_ids == a.template_ids == b.template_ids and len(a.template_ids) == 1
     assert paraphrases.is_held_out(a.template_ids[0])
+    assert r.objects == [a.task.stages[0].obj] and r.pointed == []  # no target pointer
+    assert (r.taken != "") == (r.failure == "wrong_object")
+
+
+def test_the_first_frame_reading_names_the_object_the_pointer_shows(tiny_full_checkpoint):
+    from vlas_policy.train.pointer_labels import pointer_target
+
+    policy = VLASPolicy.from_checkpoint(tiny_full_checkpoint.src)
+    cell = SimCell("ur5", camera_size=(64, 64))
+    try:
+        spec = ev.make_spec(cell, "ownership", 2, "held_out", None)
+        cell.reset(seed=spec.seed, task=spec.task)
+        ev.instruct(policy, spec, ev.PERSONAL_CONDITIONS[2], 0)  # the VLA's: typed
+        read = ev.pointed_object(cell, policy)
+        assert read == "" or read in cell.scene.object_names()
+        assert policy._hold.xy is None and policy._hold.drop is None  # left as they were
+        labels = cell.scene.label_map(cell.world.render_segmented("static")[1])
+        vision = policy.model.cfg.vision
+        names = cell.scene.object_names()
+        shares = np.stack([pointer_target(labels, n, vision) for n in names])
+        mine = np.flatnonzero((shares > 0).sum(0) == 1)  # tokens that show one object only
+        token = int(mine[0])
+        onehot = np.eye(vision.n_tokens)
+        policy.pointer_readout = lambda seen, hold=True: (onehot[token], None)
+        assert ev.pointed_object(cell, policy) == names[int(shares[:, token].argmax())]
+        gripper_view = vision.n_tokens - 1  # the last token: the gripper camera's
+        policy.pointer_readout = lambda seen, hold=True: (onehot[gripper_view], None)
+        assert ev.pointed_object(cell, policy) == ""
+    finally:
+        cell.close()
 
 
 def test_every_episode_of_a_group_has_another_held_out_person():
@@ -130,6 +161,28 @@ def test_failures_are_counted_per_family_and_condition():
     row = dict(zip(FAILURES, map(int, counts), strict=True))
     assert row["wrong_object"] == 2 and sum(row.values()) == 2
     assert any(x.startswith("push/text") for x in lines)
+
+
+def test_wrong_objects_are_told_apart_by_where_the_pointer_began():
+    def result(failure, stages_done, pointed, objects=("red block", "blue cup")):
+        return ev.EpisodeResult("two_stage", "vlas_rag", 0, "v", ["x", "y"], not failure,
+                                stages_done, 10, "x", 2, 1.0, failure, [], 0, "",
+                                list(objects), pointed)  # fmt: skip
+
+    summary = ev.summarize([
+        result("", 2, ["red block", "blue cup"]),
+        result("wrong_object", 0, ["white cup"]),  # misread from the start
+        result("wrong_object", 1, ["red block", "blue cup"]),  # lost on the way, stage two
+        result("wrong_object", 1, ["red block", ""]),  # stage two began on nothing
+        result("held", 0, ["red block"]),
+    ])  # fmt: skip
+    counts = summary["two_stage"]["vlas_rag"]["pointer"]
+    assert counts == {"stages": 8, "on_object": 6, "wrong_object": 3, "misread": 2}
+    lines = ev.pointer_table(summary).splitlines()
+    assert lines[1].split() == ["two_stage/vlas_rag", "8", "6", "3", "2"] and len(lines) == 2
+    old = ev.summarize([dataclasses.replace(result("wrong_object", 0, []), objects=[])])
+    assert old["two_stage"]["vlas_rag"]["pointer"]["stages"] == 0  # results from before
+    assert len(ev.pointer_table(old).splitlines()) == 1
 
 
 def test_successes_are_counted_per_phrasing_of_the_first_instruction():

@@ -10,6 +10,7 @@ instruction a person would say for it) and the personal knowledge the instructio
     task.stages[0]         # Stage(primitive="place_region", obj="pink cup", target="left", ...)
     monitor = TaskMonitor(task, scene); ...; monitor.update() -> True once every stage held
     monitor.failure()      # why the stage has not passed yet: "wrong_object" (FAILURES)
+    monitor.taken()        # the object acted on instead: "blue block"
 
 CALVIN-like families carry no knowledge. Personal families draw the owner's objects and the
 preferred region at random for every task, so only the knowledge names the answer: without
@@ -353,17 +354,30 @@ class TaskMonitor:
             return None
         stage = self.stage
         rise, shift, turn = self._reach[stage.obj]
-        others = [r for n, r in self._reach.items() if n != stage.obj]
         if stage.primitive in ("push", "rotate"):
             if shift >= SHIFTED_M or turn >= TURNED_RAD:
                 return "short"
-            moved = any(s >= SHIFTED_M or t >= TURNED_RAD for _, s, t in others)
-            return "wrong_object" if moved else "untouched"
+            return "wrong_object" if self.taken() else "untouched"
         if rise >= PICKED_M:
             obj = self.scene.objects[stage.obj]
             up = self.scene.pose(stage.obj).pos[2] - self._start[stage.obj].pos[2] >= PICKED_M
             return "held" if up and self.scene.world.fingers_touching(obj.body_id) else "dropped"
-        return "wrong_object" if any(r >= PICKED_M for r, _, _ in others) else "not_grasped"
+        return "wrong_object" if self.taken() else "not_grasped"
+
+    def taken(self) -> str | None:
+        """The object other than the current stage's that was acted on since the stage
+        began, as `failure` counts it (picked up; for a push or a turn, moved or turned),
+        the one that rose (moved) most; None if none was, or once every stage has passed."""
+        if self.done:
+            return None
+        turns = self.stage.primitive in ("push", "rotate")
+        acted = {
+            n: (max(s / SHIFTED_M, t / TURNED_RAD) if turns else r / PICKED_M)
+            for n, (r, s, t) in self._reach.items()
+            if n != self.stage.obj
+        }
+        best = max(acted, key=acted.get, default=None)
+        return best if best is not None and acted[best] >= 1.0 else None
 
 
 def _reached(start: Pose, now: Pose, most: tuple) -> tuple[float, float, float]:

@@ -112,6 +112,9 @@ class EpisodeResult:
     failure: str = ""  # why the stage it ended on did not pass (sim_bridge.tasks.FAILURES)
     template_ids: list[str] = field(default_factory=list)  # each stage's (paraphrases.render)
     stalled_chunks: int = 0  # chunks sampled, the arm standing still (stall_check.py)
+    taken: str = ""  # the object a wrong_object stage acted on instead (TaskMonitor.taken)
+    objects: list[str] = field(default_factory=list)  # each stage's object, as the task has it
+    pointed: list[str] = field(default_factory=list)  # per stage begun: `pointed_object`
 
 
 def make_spec(
@@ -200,16 +203,14 @@ def run_stage(
     it and what the policy was given (its Observation). `before_chunk(obs, seen)`, if given,
     is asked first: the (r, 7) actions it returns are executed instead of a policy chunk (and
     count for no stop); None lets the policy act."""
-    cfg = policy.model.cfg
-    proprio = ProprioBuilder(cfg.robot, cfg.proprio_joints, cfg.proprio_tcp)
-    names = list(cell.robot.joint_names)
+    proprio = _proprio_of(policy)
     stage = cell.monitor.stage_index
     steps = stops = 0
     chunk_s = []
     while steps < max_steps:
         obs = cell.observe(images=True)
         t0 = time.perf_counter()
-        seen = Observation(obs.static_rgb, obs.gripper_rgb, proprio(names, obs.joints))
+        seen = _seen(cell, obs, proprio)
         actions = None if before_chunk is None else before_chunk(obs, seen)
         chunk = None
         if actions is None:
@@ -232,6 +233,41 @@ def run_stage(
     return False, steps, "step_cap", chunk_s
 
 
+def _proprio_of(policy: VLASPolicy) -> ProprioBuilder:
+    cfg = policy.model.cfg
+    return ProprioBuilder(cfg.robot, cfg.proprio_joints, cfg.proprio_tcp)
+
+
+def _seen(cell: SimCell, obs, proprio: ProprioBuilder) -> Observation:
+    """What the policy is given of the cell's observation `obs`."""
+    return Observation(obs.static_rgb, obs.gripper_rgb,
+                       proprio(list(cell.robot.joint_names), obs.joints))  # fmt: skip
+
+
+def pointed_object(cell: SimCell, policy: VLASPolicy) -> str | None:
+    """The object the target pointer's most attended token shows in the static view now,
+    under the policy's current instruction (the sim's label map; "" where it shows none),
+    read without the instruction's held readings; None without a pointer. On a stage's first
+    frame it tells a target misread from the start from one lost on the way."""
+    from sim_bridge.scene import PIXEL_CLASSES
+
+    from vlas_policy.train.pointer_labels import pointer_target
+
+    seen = _seen(cell, cell.observe(images=True), _proprio_of(policy))
+    read = policy.pointer_readout(seen, hold=False)
+    if read is None:
+        return None
+    token = int(read[0].argmax())
+    labels = cell.scene.label_map(cell.world.render_segmented("static")[1])
+    vision = policy.model.cfg.vision
+    pixels = {  # each object's pixels in the token: its share of them times how many it shows
+        n: pointer_target(labels, n, vision)[token] * (labels == PIXEL_CLASSES.index(n)).sum()
+        for n in cell.scene.object_names()
+    }
+    best = max(pixels, key=pixels.get)
+    return best if pixels[best] > 0 else ""
+
+
 def instruct(policy: VLASPolicy, spec: EpisodeSpec, cond: Condition, stage: int) -> None:
     """Give the policy stage `stage`'s instruction of `spec` as `cond` has it: spoken (the
     episode's Whisper states), through the ASR transcript, or typed; with the speaker's
@@ -252,9 +288,12 @@ def run_episode(
     """One episode of `spec` under `cond`: each stage gets its instruction, the step cap is
     shared by the stages (`on_chunk`: see run_stage)."""
     cell.reset(seed=spec.seed, task=spec.task)
-    steps, ended_by, chunk_s, stalled = 0, "step_cap", [], 0
+    steps, ended_by, chunk_s, stalled, pointed = 0, "step_cap", [], 0, []
     while not cell.monitor.done and steps < spec.max_steps:
         instruct(policy, spec, cond, cell.monitor.stage_index)
+        first = pointed_object(cell, policy)
+        if first is not None:
+            pointed.append(first)
         passed, n, ended_by, secs = run_stage(cell, policy, spec.max_steps - steps, stop_patience,
                                               on_chunk)  # fmt: skip
         steps += n
@@ -268,7 +307,8 @@ def run_episode(
         spec.family, cond.name, spec.seed, spec.voice.key, spec.instructions, cell.monitor.done,
         cell.monitor.stage_index, steps, ended_by, len(chunk_s),
         round(1000 * float(np.mean(chunk_s)) if chunk_s else 0.0, 1), cell.monitor.failure() or "",
-        spec.template_ids, stalled,
+        spec.template_ids, stalled, cell.monitor.taken() or "",
+        [stage.obj for stage in spec.task.stages], pointed,
     )  # fmt: skip
 
 
@@ -279,14 +319,16 @@ def summarize(results: list[EpisodeResult]) -> dict:
     for r in results:
         cell = out.setdefault(r.family, {}).setdefault(
             r.condition,
-            {"n": 0, "success": 0, "stage1": 0, "ended_by": {}, "failure": {}, "phrasing": {}},
-        )
+            {"n": 0, "success": 0, "stage1": 0, "ended_by": {}, "failure": {}, "phrasing": {},
+             "pointer": {"stages": 0, "on_object": 0, "wrong_object": 0, "misread": 0}},
+        )  # fmt: skip
         cell["n"] += 1
         cell["success"] += int(r.success)
         cell["stage1"] += int(r.stages_done >= 1)
         cell["ended_by"][r.ended_by] = cell["ended_by"].get(r.ended_by, 0) + 1
         if r.failure:
             cell["failure"][r.failure] = cell["failure"].get(r.failure, 0) + 1
+        _count_pointed(cell["pointer"], r)
         if r.template_ids:
             said = cell["phrasing"].setdefault(r.template_ids[0], {"n": 0, "success": 0})
             said["n"] += 1
@@ -399,6 +441,36 @@ def table(summary: dict) -> str:
             rates = [cell["rate"] for cell in cells if cell]
             lines.append(row + f"{100 * np.mean(rates):>9.1f}%")
         lines.append("")
+    return "\n".join(lines)
+
+
+def _count_pointed(counts: dict, r: EpisodeResult) -> None:
+    """Add episode `r`'s first-frame pointer readings (EpisodeResult.pointed) to `counts`:
+    stages begun with a reading, those on the stage's object, wrong_object failures, and of
+    those the ones whose failed stage began with the pointer on another object or none."""
+    if not r.pointed:
+        return
+    counts["stages"] += len(r.pointed)
+    counts["on_object"] += sum(p == o for p, o in zip(r.pointed, r.objects, strict=False))
+    if r.failure == "wrong_object":
+        counts["wrong_object"] += 1
+        stage = min(r.stages_done, len(r.pointed) - 1)
+        counts["misread"] += int(r.pointed[stage] != r.objects[stage])
+
+
+def pointer_table(summary: dict) -> str:
+    """A plain-text table of where the target pointer looked on each stage's first frame:
+    per family and condition, the stages begun, those it showed the stage's object in, and
+    of the wrong_object failures how many began on another object (misread from the start;
+    the rest were lost on the way)."""
+    lines = [f"{'pointed in':<24}{'stages':>8}{'on object':>11}{'wrong_object':>14}"
+             f"{'misread':>9}"]  # fmt: skip
+    for fam, conds in summary.items():
+        for cond, cell in conds.items():
+            c = cell.get("pointer")
+            if c and c["stages"]:
+                lines.append(f"{fam + '/' + cond:<24}{c['stages']:>8}{c['on_object']:>11}"
+                             f"{c['wrong_object']:>14}{c['misread']:>9}")  # fmt: skip
     return "\n".join(lines)
 
 

@@ -226,18 +226,20 @@ class VLASPolicy:
         return Chunk(tokens, stop)
 
     @torch.no_grad()
-    def pointer_readout(self, obs: Observation) -> tuple[np.ndarray, np.ndarray | None] | None:
+    def pointer_readout(self, obs: Observation, hold: bool = True
+                        ) -> tuple[np.ndarray, np.ndarray | None] | None:  # fmt: skip
         """The target pointer's (n_tokens,) attention over the vision tokens of `obs` under the
         current instruction and, with a place head, the (3,) place it reads (m, base_link);
-        None without a pointer (model/pointer.py)."""
+        None without a pointer (model/pointer.py). `hold` False reads them without the
+        instruction's held readings (fine_place.PlaceHold), which it leaves as they are."""
         if self.model.pointer is None:
             return None
         state, dest = self._prefix_readings()
         pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)[None]
         tokens, _, objects = self.model._modal_tokens(pixels, None)
         proprio = self.proc.proprio(obs.proprio)[None]
-        _, log_attn, reading = self.model.point(state[None], tokens, proprio, pixels, self._hold,
-                                                dest, objects)  # fmt: skip
+        _, log_attn, reading = self.model.point(state[None], tokens, proprio, pixels,
+                                                self._hold if hold else None, dest, objects)  # fmt: skip
         attn = log_attn.exp()[0].float().numpy()
         return attn, None if reading is None else reading.place[0].float().numpy()
 
