@@ -289,6 +289,7 @@ def section_eval(r: dict) -> list[str]:
         if both:
             out += [f"{paired_text(both)} The target: speech within 3 points of text.", ""]
     out += section_failures(s)
+    out += section_pointer(s)
     out += section_phrasings(s)
     out.append(copy_plot("eval", "success.png"))
     return out
@@ -312,6 +313,23 @@ def section_failures(summary: dict) -> list[str]:
             "the goal), untouched (a push or turn that moved nothing), short (moved, not far "
             "enough or the wrong way).", "",
             *md_table(["family, condition", *(f.replace("_", " ") for f in FAILURES)], rows), ""]  # fmt: skip
+
+
+def section_pointer(summary: dict) -> list[str]:
+    """Where the target pointer looked on each stage's first frame, as evaluation.summarize
+    counted it per family and condition; nothing for a run from before it did."""
+    rows = [[f"{fam}, {cond}", c["stages"], c["on_object"], c["wrong_object"], c["misread"]]
+            for fam in BASIC + PERSONAL for cond, cell in sorted(summary.get(fam, {}).items())
+            if (c := cell.get("pointer")) and c["stages"]]  # fmt: skip
+    if not rows:
+        return []
+    return ["### Where the pointer began", "",
+            "Stages begun, and those whose first frame the target pointer's most attended token "
+            "showed the stage's object in (`evaluation.pointed_object`, the sim's label map, "
+            "before the policy acts); of the wrong-object failures, those whose failed stage "
+            "began on another object: misread from the start, the rest lost on the way.", "",
+            *md_table(["family, condition", "stages", "on the object", "wrong object",
+                       "misread at the start"], rows), ""]  # fmt: skip
 
 
 def section_phrasings(summary: dict) -> list[str]:

@@ -219,6 +219,24 @@ def test_failures_are_tabled_per_family_and_condition_when_the_run_kept_them(rep
     assert report.section_failures({"lift": {"text": {"n": 1, "rate": 0.0}}}) == []  # an old run
 
 
+def test_first_frame_pointer_readings_are_tabled_when_the_run_kept_them(report):
+    from vlas_policy.evaluation import EpisodeResult, summarize
+
+    def result(family, cond, failure, pointed):
+        return EpisodeResult(family, cond, 0, "v", ["x"], not failure, 0, 1, "x", 1, 1.0, failure,
+                             [], 0, "", ["red block"], pointed)  # fmt: skip
+
+    summary = summarize([result("ownership", "vlas_rag", "wrong_object", ["blue block"]),
+                         result("ownership", "vlas_rag", "", ["red block"]),
+                         result("lift", "text", "wrong_object", ["red block"]),
+                         result("lift", "speech", "", [])])  # no pointer  # fmt: skip
+    lines = [x for x in report.section_pointer(summary) if x.startswith("| ")]
+    assert lines[0].startswith("| family, condition | stages | on the object |")
+    rows = [[c.strip() for c in x.split("|")[1:-1]] for x in lines[1:]]
+    assert rows == [["lift, text", "1", "1", "1", "0"], ["ownership, vlas_rag", "2", "1", "1", "1"]]
+    assert report.section_pointer({"lift": {"text": {"n": 1, "rate": 0.0}}}) == []  # an old run
+
+
 def test_successes_are_tabled_per_phrasing_when_the_run_counted_them(report):
     from vlas_policy.evaluation import EpisodeResult, summarize
 
