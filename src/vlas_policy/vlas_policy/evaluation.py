@@ -251,19 +251,15 @@ def pointed_object(cell: SimCell, policy: VLASPolicy) -> str | None:
     frame it tells a target misread from the start from one lost on the way."""
     from sim_bridge.scene import PIXEL_CLASSES
 
-    from vlas_policy.train.pointer_labels import pointer_target
+    from vlas_policy.train.pointer_labels import token_classes
 
     seen = _seen(cell, cell.observe(images=True), _proprio_of(policy))
     read = policy.pointer_readout(seen, hold=False)
     if read is None:
         return None
-    token = int(read[0].argmax())
     labels = cell.scene.label_map(cell.world.render_segmented("static")[1])
-    vision = policy.model.cfg.vision
-    pixels = {  # each object's pixels in the token: its share of them times how many it shows
-        n: pointer_target(labels, n, vision)[token] * (labels == PIXEL_CLASSES.index(n)).sum()
-        for n in cell.scene.object_names()
-    }
+    shows = token_classes(labels, policy.model.cfg.vision)[int(read[0].argmax())]
+    pixels = {n: shows[PIXEL_CLASSES.index(n)] for n in cell.scene.object_names()}
     best = max(pixels, key=pixels.get)
     return best if pixels[best] > 0 else ""
 

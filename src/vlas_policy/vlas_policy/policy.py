@@ -194,10 +194,8 @@ class VLASPolicy:
         if not self.has_instruction:
             raise RuntimeError("predict_chunk before set_instruction")
         prefix = self._prefix_parts()
-        if self.prefix_cache and self._cache is None:
-            self._cache, self._prefix_len, self._prefix_state, self._destination = (
-                self.model.prefill(prefix)
-            )
+        if self.prefix_cache:
+            self._prefilled(prefix)
         pixels = self.proc.pixels(obs.static_rgb, obs.gripper_rgb)
         proprio = self.proc.proprio(obs.proprio)
         stalled = self._stall is not None and self._stall(obs.proprio)
@@ -255,12 +253,20 @@ class VLASPolicy:
         return self.model.cfg.destination_regions[int(dest.index[0])] if dest.region[0] else None
 
     def _prefix_readings(self):
-        """The prefix state and the destination reading of the current instruction: the
-        cached ones if predict_chunk made them, else from a prefill of the prefix."""
-        prefix = self._prefix_parts()
-        if self.prefix_cache and self._cache is not None:
-            return self._prefix_state, self._destination
-        return self.model.prefill(prefix)[2:]
+        """The prefix state and the destination reading of the current instruction."""
+        return self._prefilled(self._prefix_parts())[2:]
+
+    def _prefilled(self, prefix):
+        """The prefill of the instruction's `prefix` (VLASModel.prefill: its KV cache, length,
+        last state and DestinationReading): with the prefix cache made once per instruction,
+        by whichever of predict_chunk and the readouts asks first, and kept; else anew."""
+        if not self.prefix_cache:
+            return self.model.prefill(prefix)
+        if self._cache is None:
+            self._cache, self._prefix_len, self._prefix_state, self._destination = (
+                self.model.prefill(prefix)
+            )
+        return self._cache, self._prefix_len, self._prefix_state, self._destination
 
     def select_action(self, obs: Observation) -> np.ndarray:
         """One (7,) token row; a new chunk is predicted only when the queue is empty."""

@@ -34,18 +34,27 @@ def home_label_maps(path: Path) -> dict[int, np.ndarray]:
     return {int(episode[i]): lab for i, lab in zip(first, labels, strict=True)}
 
 
-def pointer_target(static_labels: np.ndarray, obj: str, vcfg: VisionConfig) -> np.ndarray:
-    """(n_tokens,) float32: the share of `obj`'s static-view pixels in each vision token
-    (summing to 1), or zeros when the object shows no pixel."""
+def token_classes(static_labels: np.ndarray, vcfg: VisionConfig) -> np.ndarray:
+    """(n_tokens, len(PIXEL_CLASSES)) float32: how much of each pixel class each vision token
+    shows of the static view's (H, W) label map (its patches' shares, summed; the gripper
+    view's tokens show none of the static view's)."""
     from sim_bridge.scene import PIXEL_CLASSES
 
     from vlas_policy.train.grounding import patch_targets
 
     lab = np.asarray(static_labels)[None]
     shares = patch_targets(lab, np.zeros_like(lab), vcfg.image_size, vcfg.patch_size,
-                           len(PIXEL_CLASSES))[0, :, PIXEL_CLASSES.index(obj)]  # fmt: skip
+                           len(PIXEL_CLASSES))[0]  # fmt: skip
     side, k = vcfg.token_side, vcfg.token_pool
-    pooled = shares.reshape(side, k, side, k).sum((1, 3)).reshape(-1)
+    return shares.reshape(side, k, side, k, -1).sum((1, 3)).reshape(side * side, -1)
+
+
+def pointer_target(static_labels: np.ndarray, obj: str, vcfg: VisionConfig) -> np.ndarray:
+    """(n_tokens,) float32: the share of `obj`'s static-view pixels in each vision token
+    (summing to 1), or zeros when the object shows no pixel."""
+    from sim_bridge.scene import PIXEL_CLASSES
+
+    pooled = token_classes(static_labels, vcfg)[:, PIXEL_CLASSES.index(obj)]
     total = pooled.sum()
     return (pooled / total if total > 0 else pooled).astype(np.float32)
 
